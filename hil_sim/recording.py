@@ -524,6 +524,19 @@ class RecorderThread(threading.Thread):
         return True
 
     def run(self) -> None:
+        prof_dir = os.environ.get("HILSIM_PROFILE_DIR")    # developer aid, as for the children
+        if not prof_dir:
+            self._run()
+            return
+        import cProfile
+
+        prof = cProfile.Profile()
+        try:
+            prof.runcall(self._run)
+        finally:
+            prof.dump_stats(str(Path(prof_dir) / f"{self.name}.prof"))
+
+    def _run(self) -> None:
         try:
             while not self.stop_event.is_set():
                 # drain everything queued without waiting, then wait a little
