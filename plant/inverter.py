@@ -22,8 +22,18 @@ FAULT_NONE, FAULT_OVERTEMP, FAULT_TRIP, FAULT_CMD_TIMEOUT, FAULT_CMD_E2E, FAULT_
 MODE_STANDBY, MODE_TORQUE, MODE_RAMPDOWN, MODE_SAFE = 0, 1, 2, 3
 
 
+def command_cycle_s(db=None) -> float:
+    """The DBC cycle time of MCU_x_InvCmd [s] (``db``: a cantools database, default the
+    shipped DBC): the period the command timeout counts in."""
+    if db is None:
+        from hil_sim.resources import load_dbc
+
+        db = load_dbc()
+    return db.get_message_by_name("MCU_F_InvCmd").cycle_time / 1000.0
+
+
 class Inverter:
-    def __init__(self, params, cmd_cycle_s: float = 0.005):
+    def __init__(self, params, cmd_cycle_s: float):
         ip = params.inverter
         self.timeout_s = ip.cmd_timeout_cycles * cmd_cycle_s
         self.trac_rate = ip.trac_ramp_rate_nm_s

@@ -17,7 +17,7 @@ from __future__ import annotations
 import math
 
 from plant.driver import Driver
-from plant.inverter import Inverter
+from plant.inverter import Inverter, command_cycle_s
 from plant.model.fast import make_stepper
 from plant.model.road import Road, wheel_positions
 from plant.model.vehicle import initial_state, outputs
@@ -50,7 +50,8 @@ class PlantSim:
                              preview_time_s=lat.preview_time_s)
         self.sensors = Sensors(scenario.seed if seed is None else seed, noise=scenario.sensors.noise,
                                bias=scenario.sensors.bias)
-        self.inverters = {"F": Inverter(self.p), "R": Inverter(self.p)}
+        cycle_s = command_cycle_s()
+        self.inverters = {"F": Inverter(self.p, cycle_s), "R": Inverter(self.p, cycle_s)}
         self.advance = make_stepper(self.p, method, substeps)
         self.state = initial_state(self.p, scenario.initial.speed_kph / 3.6)
         self.k = 0                       # step counter: t = k h

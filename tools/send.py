@@ -33,8 +33,8 @@ Examples:
   hil-sim send 123#DEADBEEF
   hil-sim send 1F334455#11 -i socketcan -c vcan0
   hil-sim send 123#R
-  hil-sim send 050#00101027E803 --e2e --count 100 --interval 0.005
-      # MCU_F_InvCmd (ID 0x050 = 80) every 5 ms: InvMode Torque, 100 Nm traction,
+  hil-sim send 050#00101027E803 --e2e --count 100 --interval 0.010
+      # MCU_F_InvCmd (ID 0x050 = 80) every 10 ms: InvMode Torque, 100 Nm traction,
       # 1 Nm TV, counter 0, 1, 2, ... and a valid CRC in each frame
 
 Exit status: 0 sent; 1 the bus refused a frame; 2 malformed frame, bad

@@ -31,7 +31,7 @@ half shafts, so y is the force the shafts transmit,
 
 whose damping term b th_i' contains w_trac (w_TV), one integration away from
 u: C B_bar = ts 2 n b / (r J_trac) = 6.97 N per N m, resp. ts 2 c b / (r J_TV)
-= 4.65 N per N m at 5 ms, nonzero. The tyre forces, or the stiffness term
+= 9.29 N per N m at the 10 ms task, nonzero. The tyre forces, or the stiffness term
 K th alone, are two integrations away (C B_bar = 0, (4.24) fails with R = 0).
 
 Tyre forces are either exogenous inputs (`tyre="exogenous"`, what the ECUs

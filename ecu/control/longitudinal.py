@@ -175,7 +175,7 @@ class SlipLimiter:
        and the predicted slip s_p = s + T_p ds/dt with T_p the loop delay
        from a wheel-speed sample to the torque at the wheel
        (``prediction_time_s``: ESC sample -> VCU task -> VCU_AxleReq -> MCU
-       task -> reference filter -> motor, about 35 ms on the bench). Without
+       task -> reference filter -> motor, about 40 ms on the bench). Without
        it the limiter acts on a slip one loop delay old; on ice at walking
        pace the wheel spins up by 1.0 in that time;
     2. e = s_p - target; the fuzzy table gives d(state)/dt (the

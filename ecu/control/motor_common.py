@@ -21,6 +21,7 @@ from scipy.linalg import solve_discrete_are
 
 from .axle_model import ModeModel
 from .calibration import McuObserverCal
+from .wosa import euler_discretise
 
 
 class FirstOrderLag:
@@ -112,7 +113,7 @@ class ModeObserver:
 
     Each task: `correct(w_motor_meas, w_wheel_meas, fresh_motor, fresh_wheel)`
     gives z[k|k]; the controller uses it; `predict(tau_applied)` gives
-    z[k+1|k]. The measurements arrive on CAN slower than the 5 ms task
+    z[k+1|k]. The measurements may arrive on CAN slower than the task
     (wheel speeds and motor speed every 10 ms, the TV motor speed every
     100 ms). Correcting with a held (stale) value every task makes filter and
     deadbeat law chatter at the task rate, so only fresh channels correct.
@@ -123,10 +124,11 @@ class ModeObserver:
     as values do arrive every task, e.g. on a faster bus.)
     """
 
-    def __init__(self, mode: ModeModel, ts_s: float, noise: McuObserverCal, wheel_meas_scale: float = 2.0):
+    def __init__(self, mode: ModeModel, ts_s: float, noise: McuObserverCal, wheel_meas_scale: float = 2.0,
+                 substeps: int = 1):
         A, B, C, Cf = mode.matrices()
-        self.Ad = np.eye(4) + ts_s * A                        # (3.5) Euler, as the WOSA model
-        self.Bd = ts_s * B
+        self.Ad, S = euler_discretise(A, ts_s, substeps)    # (3.5) Euler, as the WOSA model
+        self.Bd = S @ B
         self.C = C
         self.C_shaft_force = Cf
         Qn = np.diag(np.array([noise.speed_process_std_rad_s2, noise.twist_process_std_rad_s,

@@ -7,8 +7,9 @@ w_wL, w_wR], u = tau_trac, y = half-shaft transmitted axle force
 
     tau[k] = (G^T Q G + R)^-1 G^T Q (y*[k+1] - C A_bar x[k] - C E_bar w[k])
 
-with G = C B_bar = ts 2 n b / (r J_trac) (= 6.97 N per N m at 5 ms), so (4.24)
-holds for any Q > 0 even with R = 0.
+with G = C B_bar (one Euler step: ts 2 n b / (r J_trac) = 13.9 N per N m at
+10 ms; 12.7 with the four sub-steps of ``mcu_trac.substeps``), so (4.24) holds
+for any Q > 0 even with R = 0.
 
 Design decisions (measured in tests/control/test_mcu_wosa.py):
 
@@ -21,7 +22,7 @@ Design decisions (measured in tests/control/test_mcu_wosa.py):
   linearised-at-100-km/h model is the test plant.
 - R = 0 (the dissertation: R > 0 leaves a steady-state error, because holding a
   force needs a nonzero torque that R penalises). R = 0 is deadbeat: a
-  4000 N step would ask 574 N m in one 5 ms step. A first-order reference
+  4000 N step would ask 315 N m in one 10 ms step. A first-order reference
   filter (``mcu_trac.reference_time_constant_s``, 15 ms) on y* keeps the
   request within the motor's range for ordinary steps; the torque, power
   and rate limits clip the rest. Falling targets pass a faster filter
@@ -32,15 +33,20 @@ Design decisions (measured in tests/control/test_mcu_wosa.py):
   wheel speeds (ESC), with the commanded torque through the motor lag as
   input, estimates it together with the axle tyre force. The difference
   twist does not enter y; with the TV motor idle the differential equalises
-  the shaft torques, so th_L = th_R = th_sum / 2. Speeds arrive every 10 ms,
-  the task runs every 5 ms: the observer corrects only with fresh values
-  (``fresh_*``), else it predicts.
+  the shaft torques, so th_L = th_R = th_sum / 2. The observer corrects
+  only with fresh values (``fresh_*``; speeds arrive every 10 ms, as the task
+  runs), else it predicts.
+- Four Euler sub-steps per 10 ms task (``mcu_trac.substeps``) for the model
+  and the observer: one Euler step maps the half-shaft mode (-54 +- 89j 1/s)
+  to an undamped discrete mode, and the ice launch limit-cycles at 16 Hz
+  below 1 m/s (`ecu.control.wosa.euler_discretise`).
 
 Measured on the linearised 100 km/h axle (tests/control/test_mcu_wosa.py):
-a 2000 N step is within 5 % after 25-55 ms and settles without overshoot
-or sustained oscillation; 4000 N asks 574 N m in the first step with R = 0
-and no filter, 290 N m with the 15 ms filter (then clipped to 250 N m and
-by the rate limit).
+a 2000 N step is within 5 % after 50-70 ms with 17 % overshoot (the
+observer's tyre-force estimate lags, ``mcu_observer.force_process_std_n_s``)
+and no sustained oscillation; 4000 N asks 315 N m in the first step with
+R = 0 and no filter, 172 N m with the 15 ms filter (then clipped by the rate
+limit).
 """
 from __future__ import annotations
 
@@ -53,7 +59,7 @@ from .wosa import LinearWosa
 
 
 class TractionMotorController:
-    """Force target -> traction motor torque for one axle (5 ms MCU task)."""
+    """Force target -> traction motor torque for one axle (one call per MCU control task)."""
 
     def __init__(self, cal: Calibration, ts_s: float | None = None):
         self.cal = cal
@@ -62,7 +68,8 @@ class TractionMotorController:
         self.model = traction_model(cal, "exogenous")
         self.wosa = LinearWosa(self.model.A, self.model.B, self.model.C, self.ts_s, c.q, c.r,
                                E=self.model.E, substeps=c.substeps)          # (4.21)-(4.23)
-        self.observer = ModeObserver(traction_mode(cal), self.ts_s, cal.mcu_observer)
+        self.observer = ModeObserver(traction_mode(cal), self.ts_s, cal.mcu_observer,
+                                     substeps=c.substeps)
         lim = cal.motor_limits
         self.limiter = TorqueLimiter(lim.trac_max_torque_nm, lim.trac_max_power_w, lim.trac_rate_limit_nm_s,
                                      self.ts_s)

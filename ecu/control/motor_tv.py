@@ -5,20 +5,19 @@ Model: `ecu.control.axle_model.tv_model` (front (5.24)-(5.32), rear with
 x = [Vy, w_y, w_TV, th_L, th_R, w_wL, w_wR] (5.36), u = tau_TV (5.37),
 y = F_TV = F_xL - F_xR (5.33), (5.38), taken through the half shafts:
 y = (tau_L - tau_R) / r, so that (5.40) holds: G = C B_bar = ts 2 |c| b /
-(r J_TV) = 4.65 N per N m at 5 ms (c = 1/60). Control law (5.39) with the
+(r J_TV) = 9.29 N per N m at the 10 ms task (c = 1/60). Control law (5.39) with the
 generic solver, as the traction controller (`motor_trac`): exogenous tyre
 forces from a Kalman observer of the shaft difference mode (measured TV motor
 speed and wheel-speed difference), a first-order reference filter (30 ms),
 TV motor limits 20 N m / 6 kW and a rate limit.
 
-R: unlike traction, R = 0 does not work here. The TV motor's reflected
-inertia (J_TV 60^2 = 18 kg m^2, twenty times a wheel) dominates the shaft
-difference mode; the deadbeat law, clipped at 20 N m and rate limited,
-brakes the motor too late and limit-cycles (measured ~1250 N peak-to-peak
-on a 1500 N step, tests/control/test_mcu_wosa.py). R = G^2 Q halves the
-one-step gain and settles in 0.2 s with < 10 % overshoot; its price is a
-steady-state error G u_ss (1 - k)/k (k = 1/2), 2.5 % at 1500 N, which the
-vehicle-level yaw loop removes.
+R = 0 (deadbeat, no steady-state error), as for traction, at the 10 ms task.
+The TV motor's reflected inertia (J_TV 60^2 = 18 kg m^2, twenty times a
+wheel) dominates the shaft difference mode: at a 5 ms task (one-step gain
+1/G twice as large) the deadbeat law, clipped at 20 N m and rate limited,
+brakes the motor too late and limit-cycles, and R = G^2 Q was needed; at
+10 ms it settles in 0.14 s with 24 % overshoot (tests/control/test_mcu_wosa.py
+shows both). One Euler step per task: sub-stepped models settle worse here.
 
 The lateral states Vy, w_y do not reach y within one step once the tyre
 forces are exogenous (their effect on y runs through the tyre forces), so
@@ -38,7 +37,7 @@ from .wosa import LinearWosa
 
 
 class TvMotorController:
-    """F_TV target -> TV motor torque for one axle (5 ms MCU task)."""
+    """F_TV target -> TV motor torque for one axle (one call per MCU control task)."""
 
     def __init__(self, cal: Calibration, axle: str, ts_s: float | None = None):
         self.cal = cal
@@ -48,7 +47,8 @@ class TvMotorController:
         self.model = tv_model(cal, axle, "exogenous")
         self.wosa = LinearWosa(self.model.A, self.model.B, self.model.C, self.ts_s, c.q, c.r,
                                E=self.model.E, substeps=c.substeps)          # (5.34)-(5.39)
-        self.observer = ModeObserver(tv_mode(cal), self.ts_s, cal.mcu_observer)
+        self.observer = ModeObserver(tv_mode(cal), self.ts_s, cal.mcu_observer,
+                                     substeps=c.substeps)
         lim = cal.motor_limits
         self.limiter = TorqueLimiter(lim.tv_max_torque_nm, lim.tv_max_power_w, lim.tv_rate_limit_nm_s, self.ts_s)
         self.reference = FirstOrderLag(c.reference_time_constant_s, self.ts_s)

@@ -56,6 +56,24 @@ def wosa_gain(G, Q, R) -> np.ndarray:
     return np.linalg.solve(H, G.T @ Q)
 
 
+def euler_discretise(A, ts_s: float, substeps: int = 1) -> tuple[np.ndarray, np.ndarray]:
+    """(3.5) with N Euler sub-steps of h = ts/N per sample: returns (A_bar, S) with
+    A_bar = (I + h A)^N and S = sum_i (I + h A)^i h, so that B_bar = S B (and E_bar = S E).
+    N = 1 is the dissertation's A_bar = I + ts A, B_bar = ts B. More sub-steps where one
+    Euler step of ts is (nearly) unstable: a lightly damped mode with |lambda| ts ~ 1
+    (the half-shaft modes at a 10 ms task) maps to |eig(I + ts A)| ~ 1, an undamped
+    discrete model of a damped plant."""
+    A = np.asarray(A, dtype=float)
+    n = int(substeps)
+    if n < 1:
+        raise ValueError("substeps must be >= 1")
+    h = ts_s / n
+    step = np.eye(A.shape[0]) + h * A
+    A_bar = np.linalg.matrix_power(step, n)
+    S = sum(np.linalg.matrix_power(step, i) for i in range(n)) * h
+    return A_bar, S
+
+
 class LinearWosa:
     """WOSA controller for ``x' = A x + B u + E w``, ``y = C x + D u`` (3.1)-(3.15)."""
 
@@ -72,13 +90,7 @@ class LinearWosa:
         self.substeps = int(substeps)
         if self.substeps < 1:
             raise ValueError("substeps must be >= 1")
-        # (3.5): A_bar = I + ts A, B_bar = ts B. With N > 1 sub-steps, N Euler
-        # steps of ts/N per sample: A_bar = (I + h A)^N, B_bar = sum_i (I + h A)^i h B
-        # (same for E); used where one Euler step of ts is (nearly) unstable.
-        h = self.ts_s / self.substeps
-        step = np.eye(n) + h * self.A
-        self.A_bar = np.linalg.matrix_power(step, self.substeps)
-        acc = sum(np.linalg.matrix_power(step, i) for i in range(self.substeps)) * h
+        self.A_bar, acc = euler_discretise(self.A, self.ts_s, self.substeps)     # (3.5)
         self.B_bar = acc @ self.B
         self.E_bar = None if self.E is None else acc @ self.E
         self.G = self.C @ self.B_bar + self.D                  # (3.13)

@@ -1,6 +1,6 @@
 """MCU control step of one axle: `McuController(cal, axle).step(McuInputs) -> McuOutputs`.
 
-Pure (no I/O, no clock); one call per 5 ms MCU task. Motor-level control as
+Pure (no I/O, no clock); one call per 10 ms MCU task. Motor-level control as
 chapters 4-5: traction-motor WOSA (4.15)-(4.24) (`ecu.control.motor_trac`) on
 the VCU's TracForceTarget, TV-motor WOSA (5.24)-(5.42) (`ecu.control.motor_tv`)
 on TvForceTarget when TvEnable, both with torque, power/speed and rate limits.
@@ -18,8 +18,8 @@ torque to zero, never steps):
   limit is unknown).
 - wheel speeds (ESC) invalid: McuMode Degraded; the traction torque is the
   static feed-forward tau = n r F (no dynamic compensation), TV off (ramped).
-- measurements arrive every 10 ms (ESC, INV_x_Fb) or 100 ms (TvSpeed) while
-  the task runs every 5 ms: a `FreshnessDetector` per channel tells the
+- measurements arrive every 10 ms (ESC, INV_x_Fb) or 100 ms (TvSpeed), the
+  task runs every 10 ms: a `FreshnessDetector` per channel tells the
   observers which values are new; held values are not corrected on again.
 - SpeedHold: the traction loop holds the mean wheel speed latched when
   SpeedHold rose, with a PI on the wheel ground-speed error giving the force

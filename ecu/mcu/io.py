@@ -5,7 +5,7 @@
 units (motor rpm -> rad/s). Loss of the axle request asks for the safe mode
 (the controller ramps torque to zero); loss of anything else for degraded.
 
-`McuOutputSide` packs `McuOutputs` into ``MCU_x_InvCmd`` (5 ms) and
+`McuOutputSide` packs `McuOutputs` into ``MCU_x_InvCmd`` (10 ms) and
 ``MCU_x_Status`` (20 ms).
 """
 from __future__ import annotations

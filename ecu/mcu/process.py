@@ -1,6 +1,6 @@
 """The MCU process of one axle: input side -> `McuController.step` -> output side.
 
-Tasks (DBC cycle times): ``control`` every 5 ms (read and validate inputs, one
+Tasks (DBC cycle times): ``control`` every 10 ms (read and validate inputs, one
 control step, send ``MCU_x_InvCmd``), then ``status`` every 20 ms in the same
 tick (``MCU_x_Status``). McuMode on the bus is the more severe of the
 controller's mode and the runtime's (RX supervision) mode. The controller step

@@ -121,7 +121,7 @@ class VcuController:
         """Launch limit of a driving axle request near standstill (``[slip] launch_lead_n``,
         ``launch_rate_speed_m_s``): the request may lead the force the axle's tyres carry
         now (COO estimate) by at most launch_lead_n, a lead that grows to unlimited at
-        launch_rate_speed_m_s. On ice at walking pace a request one loop delay (~35 ms)
+        launch_rate_speed_m_s. On ice at walking pace a request one loop delay (~40 ms)
         ahead of what the tyre can carry spins the wheel up by more than 1 (slip) before
         the slip limiter sees it; this bounds the excess force at the moment the tyre
         saturates, whatever mu. It rate-limits the torque rise only while the carried

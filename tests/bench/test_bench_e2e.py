@@ -33,6 +33,21 @@ def bench(tmp_path: Path, *args: str, name: str = "run", timeout: float = 240.0)
     return proc, out
 
 
+def _wait_until_running(channel: str, deadline: float, min_time_s: float = 0.5) -> None:
+    """Wait until the bench's virtual clock has passed ``min_time_s`` (asked of the bus server)."""
+    from hil_sim.bus.control import Control, ControlError
+
+    while time.monotonic() < deadline:
+        time.sleep(0.2)
+        try:
+            with Control(channel, connect_timeout_s=0.5) as c:
+                if c.stats()["time_s"] >= min_time_s:
+                    return
+        except (ControlError, OSError):
+            pass
+    raise AssertionError(f"the bench on {channel} never reached t = {min_time_s} s")
+
+
 def _no_processes_left(channel_or_out: str) -> bool:
     ps = subprocess.run(["ps", "-ww", "-eo", "args"], capture_output=True, text=True).stdout
     return not [ln for ln in ps.splitlines() if channel_or_out in ln and "ps -eo" not in ln]
@@ -153,11 +168,7 @@ def test_a_process_dying_stops_the_bench_naming_it(tmp_path):
             if "ecu.mcu" in ln and "--axle rear" in ln and channel in ln:
                 victim = int(ln.split()[0])
     assert victim, "MCU rear never started"
-    while time.monotonic() < deadline:                 # wait until the simulation runs
-        time.sleep(0.2)
-        rec_file = out / "recording.mcap"
-        if rec_file.exists() and rec_file.stat().st_size > 20000:
-            break
+    _wait_until_running(channel, deadline)
     os.kill(victim, signal.SIGKILL)
     _, err = proc.communicate(timeout=60)
     assert proc.returncode == 3
@@ -173,11 +184,7 @@ def test_sigterm_stops_everything_and_finalises_the_recording(tmp_path):
     argv = [sys.executable, "-m", "hil_sim", "bench", "--scenario", "launch-high-mu", "--duration", "30",
             "--pace", "1.0", "--out", str(out), "--quiet", "--no-plots", "-c", channel]
     proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT)
-    deadline = time.monotonic() + 60
-    while time.monotonic() < deadline:
-        time.sleep(0.3)
-        if (out / "recording.mcap").exists() and (out / "recording.mcap").stat().st_size > 20000:
-            break
+    _wait_until_running(channel, time.monotonic() + 60)
     proc.send_signal(signal.SIGTERM)
     _, err = proc.communicate(timeout=30)
     assert proc.returncode == 3 and "stopped (signal SIGTERM)" in err

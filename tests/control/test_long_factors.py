@@ -106,7 +106,9 @@ def test_slip_limiter_factor_form_reduces_fast_and_recovers_slowly(cal):
     while s.step(0.0) < 0.999:
         t_up += 1
     assert t_up * ts > 4 * t_down * ts                    # recovery much slower than reduction
-    assert s.factor == 1.0
+    for _ in range(10):
+        s.step(0.0)
+    assert s.factor == 1.0                                 # and complete
     for _ in range(1000):
         s.step(5.0)
     assert s.factor == pytest.approx(cal.slip.factor_min)

@@ -104,7 +104,7 @@ def launch_full_chain(cal, mu, pedal, t_end_s, dt=5e-5):
     cmd = {x: 0.0 for x in "FR"}
     meas = {x: (0.0, 0.0, 0.0, 0.0) for x in "FR"}
     V = ax = 0.0
-    n_vcu, n_mcu = int(round(0.01 / dt)), int(round(0.005 / dt))
+    n_vcu, n_mcu = int(round(cal.tasks.vcu_period_s / dt)), int(round(cal.tasks.mcu_period_s / dt))
     avail = {x: 250.0 for x in "FR"}
     rows = []
     for k in range(int(t_end_s / dt)):

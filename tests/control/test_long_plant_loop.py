@@ -2,7 +2,9 @@
 
 `PlantSim` (plant/sim.py) with the scenario's driver; ECU inputs are built as
 the input sides would (wheel speeds, motor feedback every 10 ms, TvSpeed every
-100 ms, held in between); MCU commands go to the plant's inverters every 5 ms.
+100 ms, held in between); MCU commands go to the plant's inverters at the MCU
+task period (calibration ``[tasks] mcu_period_s``, the DBC cycle of
+MCU_x_InvCmd: 10 ms).
 
 Two timings:
 
@@ -12,15 +14,16 @@ Two timings:
   (peak slip 1.0 after 0.5 s, mean traction 2936 N on the bench, 0.28 and
   3605 N here).
 - ``bus=True``: the delays and quantisation of the real bench (recording of
-  ``hil-sim bench``: frames are delivered 0.2-3.5 ms after their task, tasks
-  read what was delivered at or before their tick): the VCU task at t reads
+  ``hil-sim bench``: frames are delivered 0.2-3.5 ms after their task; a task
+  reads what was delivered before its tick): the VCU task at t reads
   ESC/IMU/INV_Fb/pedal sampled at t - 10 ms and the MCU_Status of t - 20 ms
-  (20 ms cycle); the MCU task at t reads the VCU_AxleReq of the VCU task at
-  or before t - 5 ms, ESC/INV_Fb sampled at or before t - 5 ms (1.1-2.2 ms
-  delivery), VCU_Status (VxEst, 20 ms cycle) of t - 20 ms or so; MCU_x_InvCmd
-  reaches the inverter in the same millisecond. Signals are quantised to
-  their DBC resolution. This is the test that catches delay-sensitive slip
-  control (`test_launch_low_mu_with_bus_timing`).
+  (20 ms cycle); the MCU task at t reads the VCU_AxleReq of the last VCU task
+  before t (t - 10 ms with both tasks at 10 ms in phase), ESC/INV_Fb sampled at
+  or before t - 2 ms (1.1-2.2 ms delivery), VCU_Status (VxEst, 20 ms cycle) of
+  t - 20 ms or so; MCU_x_InvCmd reaches the inverter in the same millisecond.
+  Signals are quantised to their DBC resolution. This harness reproduces the
+  bench's launch-low-mu figures to the newton, and it is the test that catches
+  delay-sensitive slip control (`test_launch_low_mu_with_bus_timing`).
 """
 import math
 
@@ -76,6 +79,7 @@ def run_scenario(name: str, t_end_s: float, bus: bool = False, seed: int | None 
     vcu_hist = {}                     # VCU task time [ms] -> VcuOutputs
     mcu_hist = {a: {} for a in "FR"}  # MCU task time [ms] -> McuOutputs
     vout, rows = None, []
+    mcu_ms = round(cal.tasks.mcu_period_s * 1000)
     for k in range(int(t_end_s / 0.001)):
         t = k * 0.001
         if k % 10 == 0:
@@ -87,7 +91,8 @@ def run_scenario(name: str, t_end_s: float, bus: bool = False, seed: int | None 
                 k_st = ((k - 4) // 20) * 20 if k >= 20 else None           # MCU_Status, 20 ms cycle
                 mo_hist = {a: mcu_hist[a].get(k_st) if k_st is not None else None for a in "FR"}
             else:
-                mo_hist = {a: mcu_hist[a].get(k - 5) if k >= 5 else None for a in "FR"}
+                k_mo = ((k - 1) // mcu_ms) * mcu_ms                            # the last MCU task before t
+                mo_hist = {a: mcu_hist[a].get(k_mo) if k >= 1 else None for a in "FR"}
             imu, ped = s["imu"], s["ped"]
             inp = VcuInputs(t_s=t, pedal_pct=ped["PedalPosition"], pedal_valid=True, ax_m_s2=imu["Ax"],
                             ay_m_s2=imu["Ay"], yaw_rate_rad_s=imu["YawRate"], imu_valid=True, sas_valid=True)
@@ -109,9 +114,9 @@ def run_scenario(name: str, t_end_s: float, bus: bool = False, seed: int | None 
                          max(abs(tr["slip_ratio_rl"]), abs(tr["slip_ratio_rr"])), tr["vx_m_s"], vout.vx_est_m_s,
                          vout.axle["F"].trac_force_target_n, vout.axle["R"].trac_force_target_n,
                          tr["trac_torque_f_nm"], tr["trac_torque_r_nm"]])
-        if k % 5 == 0:
+        if k % mcu_ms == 0:
             if bus:
-                kv = ((k - 5) // 10) * 10                 # VCU_AxleReq of the task at or before t - 5 ms
+                kv = ((k - 1) // 10) * 10                 # VCU_AxleReq of the last VCU task before t
                 ks = ((k - 2) // 10) * 10                 # ESC / INV_Fb delivered 1.1-2.2 ms after sampling
                 kst = ((k - 3) // 20) * 20                # VCU_Status (VxEst), 20 ms cycle
                 v_req = vcu_hist.get(kv)

@@ -37,7 +37,7 @@ def test_lost_request_ramps_both_torques_to_zero(cal, lost):
     mcu = McuController(cal, "R")
     outs = _run(mcu, _inputs(), 100)
     tq0, tv0 = outs[-1].trac_torque_cmd_nm, outs[-1].tv_torque_cmd_nm
-    assert tq0 > 100.0 and tv0 > 2.0
+    assert tq0 > 100.0 and abs(tv0) > 2.0          # (static inputs: the TV loop sits at a limit)
     outs = _run(mcu, _inputs(**lost), 200)
     trac = np.array([tq0] + [o.trac_torque_cmd_nm for o in outs])
     tv = np.array([tv0] + [o.tv_torque_cmd_nm for o in outs])

@@ -35,7 +35,7 @@ class FakeVcuController:
 
 
 class FakeMcuController:
-    ts_s = 0.005
+    ts_s = 0.010                   # the DBC cycle of MCU_x_InvCmd
 
     def __init__(self):
         self.inputs = []
@@ -110,11 +110,13 @@ def test_mcu_process_tasks_and_inputs(db, bus_pair, clock):
     mcu_process.McuProcess(rt, ctl, "rear", grace_s=1.0)
     vcu = TxLayer(db, a, "VCU")
     vcu.send("VCU_AxleReq_R", {"ReqMode": 1, "TracForceTarget": 500.0})
-    rt.run(until_s=0.02)
-    assert [round(i.t_s, 4) for i in ctl.inputs] == [0.0, 0.005, 0.01, 0.015, 0.02]
+    rt.run(until_s=0.04)
+    period_s = db.get_message_by_name("MCU_R_InvCmd").cycle_time / 1000.0    # the control task's period
+    assert period_s == ctl.ts_s
+    assert [round(i.t_s, 4) for i in ctl.inputs] == [0.0, 0.01, 0.02, 0.03, 0.04]
     assert ctl.inputs[0].req_valid and ctl.inputs[0].trac_force_target_n == 500.0
     names = _frames_by_name(db, a)
-    assert names.count("MCU_R_InvCmd") == 5 and names.count("MCU_R_Status") == 2
+    assert names.count("MCU_R_InvCmd") == 5 and names.count("MCU_R_Status") == 3      # 10 and 20 ms cycles
 
 
 def test_sigterm_in_task_stops_run(db, bus_pair, clock):

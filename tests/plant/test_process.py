@@ -51,7 +51,7 @@ def _run(sockdir, duration, mcu_until_s=None):
 
     th = threading.Thread(target=plant)
     th.start()
-    if mcu_until_s is not None:                # a stand-in MCU pair: 50 N m on both axles, 5 ms
+    if mcu_until_s is not None:                # a stand-in MCU pair: 50 N m on both axles, DBC cycle
         bus = HilSimBus("ptest", node="MCU", clocked=True)
         tx = TxLayer(db, bus, "MCU", check_sender=False)
         t = bus.clock_wait(0.0)
@@ -59,7 +59,7 @@ def _run(sockdir, duration, mcu_until_s=None):
             if t < mcu_until_s:
                 for name in ("MCU_F_InvCmd", "MCU_R_InvCmd"):
                     tx.send(name, {"InvMode": 1, "TracTorqueCmd": 50.0, "TvTorqueCmd": 0.0})
-            t = bus.clock_wait(t + 0.005)
+            t = bus.clock_wait(t + db.get_message_by_name("MCU_F_InvCmd").cycle_time / 1000.0)
         bus.shutdown()
     th.join(60)
     assert not th.is_alive()

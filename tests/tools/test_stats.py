@@ -60,28 +60,28 @@ def test_frame_bits_exact_and_worst_case():
 
 def test_nominal_bus_load_of_the_dbc():
     load = nominal_bus_load(load_dbc(), BITRATE)
-    # 2 x 115 x 200 + (135 + 3 x 115 + 95 + 4 x 135) x 100 + 5 x 135 x 50 + 2 x 135 x 10
-    assert load.bits_per_s == pytest.approx(193_950)
-    assert load.load == pytest.approx(0.3879)
+    # (2 x 115 + 135 + 3 x 115 + 95 + 4 x 135) x 100 + 5 x 135 x 50 + 2 x 135 x 10
+    assert load.bits_per_s == pytest.approx(170_950)
+    assert load.load == pytest.approx(0.3419)
     assert load.load_exact_zero < load.load
 
 
 def test_periodic_message_on_time(nominal):
-    frames = periodic(0x050, 0.005, 200, dlc=6)         # MCU_F_InvCmd, 5 ms
+    frames = periodic(0x050, 0.010, 100, dlc=6)         # MCU_F_InvCmd, 10 ms
     rep = compute_stats(frames, BITRATE, nominal, t_start=0.0, t_end=1.0)
     s = row(rep, 0x050)
-    assert (s.name, s.frames, s.cycle_ms, s.periods) == ("MCU_F_InvCmd", 200, 5, 199)
-    assert s.rate_hz == pytest.approx(200.0)
-    assert s.period_mean_ms == pytest.approx(5.0)
+    assert (s.name, s.frames, s.cycle_ms, s.periods) == ("MCU_F_InvCmd", 100, 10, 99)
+    assert s.rate_hz == pytest.approx(100.0)
+    assert s.period_mean_ms == pytest.approx(10.0)
     assert s.period_std_ms == pytest.approx(0.0, abs=1e-6)
     assert s.err_max_ms == pytest.approx(0.0, abs=1e-6)
     assert s.flag == ""
     bits = frame_bits(frames[0])
-    assert rep.bits_exact == 200 * bits
-    assert rep.bits_worst == 200 * 115
-    assert rep.load_exact == pytest.approx(200 * bits / BITRATE)
-    assert rep.load_worst == pytest.approx(200 * 115 / BITRATE)
-    assert rep.data_bytes == 200 * 6
+    assert rep.bits_exact == 100 * bits
+    assert rep.bits_worst == 100 * 115
+    assert rep.load_exact == pytest.approx(100 * bits / BITRATE)
+    assert rep.load_worst == pytest.approx(100 * 115 / BITRATE)
+    assert rep.data_bytes == 100 * 6
 
 
 def test_jitter_statistics_and_flags(nominal):
