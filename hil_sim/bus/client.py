@@ -8,6 +8,7 @@ with ``monitor=True``; plain CAN clients see frames only.
 """
 from __future__ import annotations
 
+import inspect
 import os
 import select
 import socket
@@ -29,6 +30,19 @@ class HilSimMessage(can.Message):
     """A received frame; ``sender`` is the node name the server recorded for it."""
 
     __slots__ = ("sender",)
+
+
+# can.Message's leading parameters, in the order _parse passes them positionally
+_MESSAGE_ARGS = ("timestamp", "arbitration_id", "is_extended_id", "is_remote_frame", "is_error_frame", "channel",
+                 "dlc", "data", "is_fd", "is_rx", "bitrate_switch", "error_state_indicator")
+if tuple(inspect.signature(can.Message).parameters)[:len(_MESSAGE_ARGS)] != _MESSAGE_ARGS:
+    raise ImportError(f"hilsim: can.Message({', '.join(inspect.signature(can.Message).parameters)}) "
+                      "does not take the positional parameters this client passes")
+
+# FRAME flags byte -> (is_extended_id, is_remote_frame, is_error_frame, is_fd, bitrate_switch,
+# error_state_indicator, is_rx) of the received message
+_FLAG_FIELDS = tuple((bool(f & P.F_EXT), bool(f & P.F_RTR), bool(f & P.F_ERR), bool(f & P.F_FD),
+                      bool(f & P.F_BRS), bool(f & P.F_ESI), not f & P.F_OWN) for f in range(256))
 
 
 def no_server_message(channel: str, path) -> str:
@@ -171,14 +185,14 @@ class HilSimBus(can.BusABC):
         unpack = P.FRAME_BODY.unpack_from
         nodes = self._nodes
         channel = self.channel
+        flag_fields = _FLAG_FIELDS
         for rtype, body in records:
             if rtype == P.FRAME:
                 ts, can_id, flags, dlc, snd = unpack(body)
-                m = HilSimMessage(timestamp=ts, arbitration_id=can_id, is_extended_id=bool(flags & P.F_EXT),
-                                  is_remote_frame=bool(flags & P.F_RTR), is_error_frame=bool(flags & P.F_ERR),
-                                  is_fd=bool(flags & P.F_FD), bitrate_switch=bool(flags & P.F_BRS),
-                                  error_state_indicator=bool(flags & P.F_ESI), dlc=dlc,
-                                  data=body[16:], channel=channel, is_rx=not flags & P.F_OWN)
+                ext, rtr, err, fd, brs, esi, is_rx = flag_fields[flags]
+                # positional: much cheaper than keywords (order checked at import, _MESSAGE_ARGS)
+                m = HilSimMessage(ts, can_id, ext, rtr, err, channel, dlc, bytearray(body[16:]), fd, is_rx,
+                                  brs, esi)
                 m.sender = nodes.get(snd, "")
                 rx_append(m)
             elif rtype == P.TICK:

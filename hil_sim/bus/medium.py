@@ -24,17 +24,17 @@ from collections import deque
 from .frame import BusFrame
 from .medium_faults import FaultSet
 from .protocol import F_ERR, F_EXT, F_FD, F_RTR
-from .timing import ERROR_FRAME_BITS, fd_frame_bits, frame_bits
+from .timing import ERROR_FRAME_BITS, exact_frame_bits, fd_frame_bits, frame_bits
 
 
 def bits_of(frame: BusFrame) -> int:
     """Bits on the wire of a server frame (exact stuffing, IFS included)."""
     flags = frame.flags
-    if flags & F_ERR:
-        return ERROR_FRAME_BITS
-    if flags & F_FD:
+    if flags & (F_ERR | F_FD):
+        if flags & F_ERR:
+            return ERROR_FRAME_BITS
         return fd_frame_bits(bool(flags & F_EXT), len(frame.data))
-    return frame_bits(frame.can_id, bool(flags & F_EXT), frame.dlc, frame.data, bool(flags & F_RTR))
+    return exact_frame_bits(frame.can_id, bool(flags & F_EXT), frame.dlc, frame.data, bool(flags & F_RTR))
 
 
 class BusStats:
@@ -55,14 +55,19 @@ class BusStats:
     def add(self, frame: BusFrame, start_ns: int, end_ns: int, bits: int) -> None:
         self.frames += 1
         self.bits += bits
-        key = (frame.can_id, bool(frame.flags & F_EXT))
-        self.per_id[key] = self.per_id.get(key, 0) + 1
-        self.per_sender[frame.sender_name] = self.per_sender.get(frame.sender_name, 0) + 1
-        if frame.flags & F_ERR:
+        flags = frame.flags
+        key = (frame.can_id, bool(flags & F_EXT))
+        per_id, per_sender = self.per_id, self.per_sender
+        per_id[key] = per_id.get(key, 0) + 1
+        per_sender[frame.sender_name] = per_sender.get(frame.sender_name, 0) + 1
+        if flags & F_ERR:
             self.error_frames += 1
         if end_ns > start_ns:
             self.busy_ns += end_ns - start_ns
-            self._add_busy(start_ns, end_ns)
+            if start_ns // self.window_ns == self._win_index and end_ns <= (self._win_index + 1) * self.window_ns:
+                self._win_busy += end_ns - start_ns      # within the current window (the usual case)
+            else:
+                self._add_busy(start_ns, end_ns)
 
     def _add_busy(self, start_ns: int, end_ns: int) -> None:
         w = self.window_ns
@@ -109,8 +114,8 @@ class Medium:
         self.bitrate = int(bitrate)
         self.faults = faults if faults is not None else FaultSet()
         self.stats = stats if stats is not None else BusStats()
-        self._arrivals: list = []        # heap (t_ns, n, frame)
-        self._eligible: list = []        # heap (key, sender_name, seq, n, frame)
+        self._arrivals: list = []        # heap (t_ns, n, frame, bits)
+        self._eligible: list = []        # heap (key, sender_name, seq, n, frame, bits)
         self._inflight: deque = deque()  # (end_ns, frame) in start order
         self._n = 0
         self.bus_free_ns = 0             # end of the last transmission
@@ -129,11 +134,16 @@ class Medium:
         faults = self.faults
         if faults:
             for f, t in faults.apply(frame, t_ns):
-                self._n += 1
-                heapq.heappush(self._arrivals, (t, self._n, f))
+                self._queue(f, t)
         else:
-            self._n += 1
-            heapq.heappush(self._arrivals, (t_ns, self._n, frame))
+            self._queue(frame, t_ns)
+
+    def _queue(self, frame: BusFrame, t_ns: int) -> None:
+        # the frame's length is computed on arrival rather than when it wins the bus: with the
+        # virtual clock that is while other participants still run their tick, so off the
+        # serial path from the last DONE to the next TICK
+        self._n += 1
+        heapq.heappush(self._arrivals, (t_ns, self._n, frame, bits_of(frame) if self.bitrate else 0))
 
     @property
     def pending(self) -> int:
@@ -156,35 +166,35 @@ class Medium:
         if self.faults and self.faults.has_babble() and limit >= self._babble_from:
             babble_ns = self.duration_ns(frame_bits(0, False, 8, bytes(8)))
             for f, t in self.faults.babble(self._babble_from, limit, babble_ns):
-                self._n += 1
-                heapq.heappush(self._arrivals, (t, self._n, f))
+                self._queue(f, t)
             self._babble_from = limit + 1
         arrivals, eligible, inflight = self._arrivals, self._eligible, self._inflight
         heappush, heappop = heapq.heappush, heapq.heappop
-        unlimited = self.bitrate == 0
+        bitrate = self.bitrate
+        unlimited = bitrate == 0
         stats = self.stats
+        bus_free = self.bus_free_ns
         while True:
             if eligible:
-                instant = self.bus_free_ns
+                instant = bus_free
             elif arrivals:
-                instant = max(self.bus_free_ns, arrivals[0][0])
+                instant = max(bus_free, arrivals[0][0])
             else:
                 break
             if instant > limit:
                 break
             while arrivals and arrivals[0][0] <= instant:
-                _, n, f = heappop(arrivals)
-                heappush(eligible, (f.key, f.sender_name, f.seq, n, f))
-            frame = heappop(eligible)[4]
+                _, n, f, bits = heappop(arrivals)
+                heappush(eligible, (f.key, f.sender_name, f.seq, n, f, bits))
+            _, _, _, _, frame, bits = heappop(eligible)
             if unlimited:
-                end = instant
-                stats.add(frame, instant, end, 0)
+                bus_free = instant
+                stats.add(frame, instant, instant, 0)
             else:
-                bits = bits_of(frame)
-                end = instant + self.duration_ns(bits)
-                stats.add(frame, instant, end, bits)
-            self.bus_free_ns = end
-            inflight.append((end, frame))
+                bus_free = instant + (bits * 1_000_000_000 + bitrate - 1) // bitrate    # duration_ns, inline
+                stats.add(frame, instant, bus_free, bits)
+            inflight.append((bus_free, frame))
+        self.bus_free_ns = bus_free
         self._decided_to = max(self._decided_to, limit)
         out = []
         while inflight and inflight[0][0] <= t_ns:

@@ -157,30 +157,29 @@ class RecordReader:
         ProtocolError (``strict``) or ends the records returned and sets ``error``."""
         if self.error is not None:
             return []
-        buf = self.buf
-        buf += chunk
+        # the usual chunk holds whole records: parse it as it is, buffer only an incomplete tail
+        data = bytes(self.buf) + chunk if self.buf else bytes(chunk)
         out = []
         pos = 0
-        end = len(buf)
+        end = len(data)
         unpack_from = HEADER.unpack_from
-        mv = memoryview(buf)
-        try:
-            while end - pos >= 5:
-                length, rtype = unpack_from(buf, pos)
-                if length > MAX_BODY or not 1 <= rtype <= EVENTS:
-                    self.error = f"bad record header (type {rtype}, length {length})"
-                    if self.strict:
-                        raise ProtocolError(self.error)
-                    break
-                stop = pos + 5 + length
-                if stop > end:
-                    break
-                out.append((rtype, bytes(mv[pos + 5:stop])))
-                pos = stop
-        finally:
-            mv.release()
-        if pos:
-            del buf[:pos]
+        while end - pos >= 5:
+            length, rtype = unpack_from(data, pos)
+            if length > MAX_BODY or not 1 <= rtype <= EVENTS:
+                self.error = f"bad record header (type {rtype}, length {length})"
+                if self.strict:
+                    self.buf = bytearray(data)
+                    raise ProtocolError(self.error)
+                break
+            stop = pos + 5 + length
+            if stop > end:
+                break
+            out.append((rtype, data[pos + 5:stop]))
+            pos = stop
+        if pos < end:
+            self.buf = bytearray(data[pos:])
+        elif self.buf:
+            self.buf = bytearray()
         return out
 
     @property

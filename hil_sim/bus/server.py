@@ -99,6 +99,7 @@ class BusServer:
         self._clients: dict[int, Peer] = {}
         self._monitors: list[Peer] = []
         self._can_clients: list[Peer] = []
+        self._routes: dict[tuple[int, int, int], tuple] = {}   # (id, flags, sender) -> receivers: _route
         self._next_cid = 1
         self._nodes: dict[int, str] = {0xFFFF: "babble"}
         self._dirty: set[Peer] = set()
@@ -325,7 +326,8 @@ class BusServer:
             else:
                 self._drop(c, "disconnected", clean=True)
             return
-        # wall clock: the frames of one read arrived together and compete as such
+        # the time the frames of this read are queued at: the open tick (virtual clock), or their
+        # arrival (wall clock: the frames of one read arrived together and compete as such)
         self._arrival_ns = self.wall_ns() if self.clock == "wall" else self.now_ns
         try:
             records = c.reader.feed(chunk)
@@ -349,7 +351,7 @@ class BusServer:
             c.seq += 1
             c.tx_frames += 1
             frame = BusFrame(can_id, flags & ~P.F_OWN, dlc, data, c.cid, c.node, c.seq)
-            self.medium.enqueue(frame, self.now_ns if self.clock == "virtual" else self._arrival_ns)
+            self.medium.enqueue(frame, self._arrival_ns)    # _read set it: the open tick, or arrival
             return
         if rtype == P.DONE:
             self._on_done(c, P.unpack_i64(body))
@@ -370,6 +372,7 @@ class BusServer:
                     self._mark(m)
         elif rtype == P.FILTERS:
             c.filters = self._parse_filters(P.unpack_json(body))
+            self._routes.clear()
             self._reply(c, {"ok": True})
         elif rtype == P.STATS:
             self._reply(c, {"ok": True, "stats": self.snapshot()})
@@ -429,6 +432,7 @@ class BusServer:
             for cid, name in self._nodes.items():
                 c.chunks.append(P.pack(P.NODE, P.U16.pack(cid) + name.encode()))
             self._can_clients.append(c)
+            self._routes.clear()
             if c.monitor:
                 self._monitors.append(c)
             if c.clocked and self.clock == "virtual":
@@ -511,27 +515,32 @@ class BusServer:
     def _deliver(self, delivered) -> None:
         if not delivered:
             return
-        clients = self._can_clients
-        mark = self._mark
+        routes = self._routes
         pack = P.FRAME_HEAD.pack
         size = P.FRAME_BODY.size
         max_q = self.max_queue
+        virtual = self.clock == "virtual"
+        dirty, lazy = self._dirty, self._lazy
         for end_ns, f in delivered:
+            key = (f.can_id, f.flags, f.sender)
+            route = routes.get(key)
+            if route is None:
+                route = routes[key] = self._route(*key)
+            if not route:
+                continue
             data = f.data
-            rec = pack(size + len(data), P.FRAME, end_ns / 1e9, f.can_id, f.flags, f.dlc, f.sender) + data
-            own = None
-            for c in clients:
-                if c.cid == f.sender:
-                    if not c.receive_own:
-                        continue
+            rec = own = None
+            for c, is_own in route:
+                if is_own:
                     if own is None:
                         own = pack(size + len(data), P.FRAME, end_ns / 1e9, f.can_id, f.flags | P.F_OWN,
                                    f.dlc, f.sender) + data
                     r = own
                 else:
+                    if rec is None:
+                        rec = pack(size + len(data), P.FRAME, end_ns / 1e9, f.can_id, f.flags, f.dlc,
+                                   f.sender) + data
                     r = rec
-                if c.filters is not None and not c.matches(f.can_id, f.flags):
-                    continue
                 if len(c.chunks) >= max_q and not c.lossless:
                     if not c.blocked:
                         self._flush(c)       # hand what we can to the kernel first
@@ -540,7 +549,25 @@ class BusServer:
                         continue
                 c.chunks.append(r)
                 c.rx_frames += 1
-                mark(c)
+                # self._mark(c), inline (once per frame and receiver)
+                if not virtual or len(c.chunks) >= LAZY_MAX_RECORDS:
+                    dirty.add(c)
+                elif not c.clocked:
+                    lazy.add(c)
+
+    def _route(self, can_id: int, flags: int, sender: int) -> tuple[tuple[Peer, bool], ...]:
+        """The CAN clients a frame goes to, in order, each with whether it gets the sender's own
+        copy (``receive_own``). Cached in ``_routes``; a change of the CAN clients or of a
+        filter clears the cache."""
+        out = []
+        for c in self._can_clients:
+            is_own = c.cid == sender
+            if is_own and not c.receive_own:
+                continue
+            if c.filters is not None and not c.matches(can_id, flags):
+                continue
+            out.append((c, is_own))
+        return tuple(out)
 
     def _mark(self, c: Peer) -> None:
         """Schedule a client's queue for sending.
@@ -610,6 +637,7 @@ class BusServer:
             self._monitors.remove(c)
         if c in self._can_clients:
             self._can_clients.remove(c)
+            self._routes.clear()
         self._dirty.discard(c)
         self._lazy.discard(c)
         self._dropped.append({"node": c.node, "reason": reason, "overruns": c.overruns})

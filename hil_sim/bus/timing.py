@@ -11,6 +11,12 @@ Implements the CAN 2.0 (ISO 11898-1) frame layout bit by bit:
 * unstuffed tail: CRC delimiter, ACK slot, ACK delimiter, 7-bit EOF and the
   3-bit intermission (IFS), 13 bits.
 
+``stuffed_region``, ``count_stuff_bits`` and ``crc15`` spell this out on
+strings of '0'/'1' (the reference definitions); ``frame_bits`` computes the
+same length without building the string: the header's stuffing state and CRC
+register are cached per identifier and DLC, then data and CRC go through a
+CRC-15 table and a stuffing table a byte at a time (equal; tested).
+
 ``worst_case_bits`` is the classic bound (Davis, Burns, Bril, Lukkien 2007):
 ``8n + g + 13 + floor((g + 8n - 1) / 4)`` with g = 34 (standard) or 54
 (extended), including the 3 IFS bits.
@@ -118,10 +124,80 @@ def fd_frame_bits(is_extended: bool, length: int) -> int:
     return stuffed + 2 + 7 + 3 + 1                # CRC/ACK delimiters, EOF, IFS, ACK slot
 
 
-@lru_cache(maxsize=65536)
-def _exact_bits(arbitration_id: int, is_extended: bool, dlc: int, data: bytes, is_remote: bool) -> int:
-    bits = stuffed_region(arbitration_id, is_extended, dlc, data, is_remote)
-    return len(bits) + count_stuff_bits(bits) + TAIL_BITS
+# ------------------------------------------------------------------ fast exact length
+# A stuffing state is the level of the last bit sent (stuff bits included) and the length of
+# its run, 0..4 (a fifth equal bit is followed at once by a stuff bit, which starts a run of
+# 1); index ``level * 5 + run``. Before SOF: level 1 (the idle bus), run 0, so the first bit
+# starts a run whatever its level.
+_STUFF_START = 5
+
+
+def _stuff_bits_step(state: int, value: int, width: int) -> tuple[int, int]:
+    """(state after, stuff bits inserted) sending the ``width`` bits of ``value``, MSB first."""
+    level, run = divmod(state, 5)
+    stuffed = 0
+    for i in range(width - 1, -1, -1):
+        b = (value >> i) & 1
+        if b == level:
+            run += 1
+        else:
+            level, run = b, 1
+        if run == 5:
+            stuffed += 1
+            level, run = 1 - b, 1
+    return level * 5 + run, stuffed
+
+
+def _stuff_table(width: int) -> tuple[int, ...]:
+    """``table[state << width | value]`` = new state << 2 | stuff bits, for ``width``-bit values."""
+    table = []
+    for state in range(10):
+        for value in range(1 << width):
+            new_state, stuffed = _stuff_bits_step(state, value, width)
+            table.append(new_state << 2 | stuffed)   # at most 2 stuff bits in 8 bits
+    return tuple(table)
+
+
+_STUFF8 = _stuff_table(8)   # a data byte, the CRC's top 8 bits
+_STUFF7 = _stuff_table(7)   # the CRC's low 7 bits
+
+
+@lru_cache(maxsize=4096)
+def _header_state(arbitration_id: int, is_extended: bool, dlc: int, is_remote: bool) -> tuple[int, int, int, int]:
+    """(stuffing state, stuff bits, CRC register, bit count) after SOF, arbitration and control
+    fields: the part of a frame fixed by its identifier and DLC."""
+    rtr = 1 if is_remote else 0
+    if is_extended:
+        base = (arbitration_id >> 18) & 0x7FF
+        ext = arbitration_id & 0x3FFFF
+        # SOF 0, base ID, SRR 1, IDE 1, 18-bit ID, RTR, r1 0, r0 0, DLC
+        head, width = (((base << 2 | 0b11) << 18 | ext) << 3 | rtr << 2) << 4 | (dlc & 0xF), 39
+    else:
+        # SOF 0, ID, RTR, IDE 0, r0 0, DLC
+        head, width = ((arbitration_id & 0x7FF) << 3 | rtr << 2) << 4 | (dlc & 0xF), 19
+    state, stuffed = _stuff_bits_step(_STUFF_START, head, width)
+    return state, stuffed, _crc15_bitwise(format(head, f"0{width}b")), width
+
+
+def exact_frame_bits(arbitration_id: int, is_extended: bool, dlc: int, data, is_remote: bool) -> int:
+    """:func:`frame_bits` with exact stuffing, for arguments already of the right types (int,
+    bool, bytes-like; no conversion): header from the cache, then data and CRC a byte at a time."""
+    state, stuffed, crc, nbits = _header_state(arbitration_id, is_extended, dlc, is_remote)
+    n = 0 if is_remote else min(dlc, 8)
+    if n:
+        payload = data[:n]
+        if len(payload) < n:
+            payload = bytes(payload).ljust(n, b"\x00")
+        crc_table, stuff8 = _CRC15_TABLE, _STUFF8
+        for byte in payload:
+            crc = ((crc << 8) & 0x7FFF) ^ crc_table[((crc >> 7) ^ byte) & 0xFF]
+            step = stuff8[state << 8 | byte]
+            state = step >> 2
+            stuffed += step & 3
+    step = _STUFF8[state << 8 | crc >> 7]
+    stuffed += step & 3
+    stuffed += _STUFF7[(step >> 2) << 7 | (crc & 0x7F)] & 3
+    return nbits + 8 * n + 15 + stuffed + TAIL_BITS
 
 
 def frame_bits(arbitration_id: int, is_extended: bool, dlc: int, data: bytes = b"",
@@ -132,7 +208,7 @@ def frame_bits(arbitration_id: int, is_extended: bool, dlc: int, data: bytes = b
     ``data`` shorter than ``min(dlc, 8)`` is padded with zero bytes."""
     if worst_case:
         return worst_case_bits(0 if is_remote else dlc, is_extended)
-    return _exact_bits(int(arbitration_id), bool(is_extended), int(dlc), bytes(data), bool(is_remote))
+    return exact_frame_bits(int(arbitration_id), bool(is_extended), int(dlc), bytes(data), bool(is_remote))
 
 
 def message_bits(msg, worst_case: bool = False) -> int:

@@ -103,3 +103,21 @@ def test_fast_crc15_and_stuffing_equal_the_bitwise_definitions():
         bits = "".join(rng.choice(alphabet) for _ in range(rng.randint(1, 140)))
         assert T.crc15(bits) == T._crc15_bitwise(bits)
         assert T.count_stuff_bits(bits) == stuff_bitwise(bits)
+
+
+def test_table_driven_frame_bits_equal_the_string_definition():
+    """frame_bits (header cache, byte-wise CRC and stuffing tables) equals the length of the
+    bit string stuffed_region spells out plus its stuff bits and the tail, on random and
+    run-heavy frames of both formats, remote frames and short data."""
+    from hil_sim.bus.timing import TAIL_BITS
+
+    rng = random.Random(11)
+    for _ in range(5000):
+        ext = rng.random() < 0.5
+        can_id = rng.choice([0, (1 << (29 if ext else 11)) - 1, rng.getrandbits(29 if ext else 11)])
+        dlc = rng.randint(0, 15)
+        data = bytes(rng.choice([0x00, 0xFF, 0x0F, 0xF0, 0x1F, 0xF8, rng.getrandbits(8)])
+                     for _ in range(rng.randint(0, 8)))
+        rtr = rng.random() < 0.1
+        region = stuffed_region(can_id, ext, dlc, data, rtr)
+        assert frame_bits(can_id, ext, dlc, data, rtr) == len(region) + count_stuff_bits(region) + TAIL_BITS
