@@ -39,6 +39,7 @@ from pathlib import Path
 from typing import Any, Callable, Iterable, Iterator, Mapping
 
 import numpy as np
+from e2e.p01 import e2e_p01_check
 
 TOPIC_TRUTH = "/plant/truth"
 TOPIC_EVENTS = "/events"
@@ -98,13 +99,45 @@ def _finite(obj: Any) -> Any:
     return obj
 
 
+# what json.dumps(payload, separators=(",", ":"), allow_nan=False, default=_json_default)
+# builds on every call, built once
+_ENCODER = json.JSONEncoder(separators=(",", ":"), allow_nan=False, default=_json_default)
+
+
 def _dumps(payload: Any) -> bytes:
+    """Compact JSON; NaN and inf are written as null."""
     try:
-        text = json.dumps(payload, separators=(",", ":"), allow_nan=False, default=_json_default)
+        text = _ENCODER.encode(payload)
     except ValueError:  # a NaN or inf somewhere
-        text = json.dumps(_finite(payload), separators=(",", ":"), allow_nan=False,
-                          default=_json_default)
+        text = _ENCODER.encode(_finite(payload))
     return text.encode()
+
+
+class _FrameJson:
+    """The `_dumps` bytes of a raw-frame record (``/can/<channel>``), assembled from
+    cached pieces: the text around the timestamp and the payload depends only on
+    (id, extended, dlc) and (sender, error, remote, fd), which repeat frame after frame."""
+
+    def __init__(self) -> None:
+        self._heads: dict[tuple, str] = {}
+        self._tails: dict[tuple, str] = {}
+
+    def __call__(self, t: float, can_id: int, extended: bool, dlc: int, data_hex: str,
+                 sender: str, error_frame: bool, remote_frame: bool, fd: bool) -> bytes:
+        key = (can_id, extended, dlc)
+        head = self._heads.get(key)
+        if head is None:
+            head = self._heads[key] = _ENCODER.encode(
+                {"id": can_id, "extended": extended, "dlc": dlc})[1:-1] + ',"data":"'
+        key = (sender, error_frame, remote_frame, fd)
+        tail = self._tails.get(key)
+        if tail is None:
+            tail = self._tails[key] = '",' + _ENCODER.encode(
+                {"sender": sender, "error_frame": error_frame, "remote_frame": remote_frame,
+                 "fd": fd})[1:]
+        # a float is written as repr(); NaN/inf as null, as _dumps does
+        stamp = repr(t) if t - t == 0.0 else "null"
+        return f'{{"timestamp":{stamp},{head}{data_hex}{tail}'.encode()
 
 
 def _json_type(value: Any) -> list[str]:
@@ -183,6 +216,7 @@ class _DbcMessage:
     topic: str
     channel_id: int = 0
     e2e_data_id: int = 0    # 0: not protected
+    codec: Any = None       # ecu.common.interaction.FrameCodec when it covers the message
 
 
 class Recorder:
@@ -233,15 +267,19 @@ class Recorder:
         self._topics: dict[str, int] = {}
         self._frame_channel = self._channel_for(can_topic(channel), "hil_sim.CanFrame",
                                                 _FRAME_SCHEMA)
+        self._frame_json = _FrameJson()
         self._by_id: dict[tuple[int, bool], _DbcMessage] = {}
         if self._db is not None:
+            from ecu.common.interaction import FrameCodec
+
             for m in self._db.messages:
                 data_id = 0
                 attrs = getattr(getattr(m, "dbc", None), "attributes", {}) or {}
                 if "E2EDataID" in attrs:
                     data_id = int(attrs["E2EDataID"].value or 0)
+                codec = FrameCodec(m)
                 self._by_id[(m.frame_id, bool(m.is_extended_frame))] = _DbcMessage(
-                    m, message_topic(channel, m.name), 0, data_id)
+                    m, message_topic(channel, m.name), 0, data_id, codec if codec.fast else None)
 
     # -- channels ---------------------------------------------------------------------
     def _channel_for(self, topic: str, schema_name: str, schema: bytes) -> int:
@@ -321,11 +359,12 @@ class Recorder:
             data = bytes(msg.data or b"")
             t = float(msg.timestamp or 0.0)
             log_ns = self._ns(t)
-            raw = {"timestamp": t, "id": int(msg.arbitration_id), "extended": bool(msg.is_extended_id),
-                   "dlc": int(msg.dlc), "data": data.hex(), "sender": str(sender or ""),
-                   "error_frame": bool(msg.is_error_frame), "remote_frame": bool(msg.is_remote_frame),
-                   "fd": bool(msg.is_fd)}
-            self._add(self._frame_channel, log_ns, _dumps(raw))
+            # the record {"timestamp", "id", "extended", "dlc", "data", "sender", "error_frame",
+            # "remote_frame", "fd"} as _dumps writes it
+            self._add(self._frame_channel, log_ns, self._frame_json(
+                t, int(msg.arbitration_id), bool(msg.is_extended_id), int(msg.dlc), data.hex(),
+                str(sender or ""), bool(msg.is_error_frame), bool(msg.is_remote_frame),
+                bool(msg.is_fd)))
             self.frames += 1
             if msg.is_error_frame:
                 self.error_frames += 1
@@ -343,7 +382,10 @@ class Recorder:
             self.unknown_ids += 1
             return
         try:
-            signals = entry.message.decode(data, decode_choices=False, scaling=True)
+            if entry.codec is not None and len(data) == entry.codec.length:
+                signals = entry.codec.decode(data)      # the same values, precomputed layout
+            else:
+                signals = entry.message.decode(data, decode_choices=False, scaling=True)
         except Exception as exc:  # noqa: BLE001 - any undecodable frame is only counted
             self.decode_errors += 1
             self._decode_error_ids.setdefault(can_id, f"{type(exc).__name__}: {exc}")
@@ -439,7 +481,6 @@ def e2e_p01_ok(data: bytes, data_id: int) -> bool:
     are the receivers' business (RX supervision), not the recorder's."""
     if len(data) < 2 or (data[1] & 0x0F) == 0x0F:
         return False
-    from e2e.p01 import e2e_p01_check
     try:
         return bool(e2e_p01_check(bytearray(data), int(data_id), length=len(data)))
     except (ValueError, TypeError):
@@ -463,6 +504,8 @@ class RecorderThread(threading.Thread):
     recorded. Counts: ``frames``, ``side`` (per topic); a bus failure stops the
     thread and is kept in ``error`` (the bench reports it)."""
 
+    MAX_FRAMES_PER_ROUND = 256     # then the side records get their turn
+
     def __init__(self, bus, recorder: Recorder, stop_event: threading.Event | None = None, *,
                  poll_s: float = 0.01, drain_s: float = 2.0,
                  sender_of: Callable[[Any], str] | None = None, name: str = "recorder"):
@@ -482,16 +525,24 @@ class RecorderThread(threading.Thread):
         self._recv_side = getattr(bus, "recv_side", None)
 
     def _pump(self, timeout: float) -> bool:
-        """One round: up to one frame (waiting ``timeout``) and all queued side records.
-        True when anything was recorded."""
+        """One round: the frames already queued (waiting up to ``timeout`` for the first;
+        at most ``MAX_FRAMES_PER_ROUND``), then all queued side records. True when
+        anything was recorded. (Each empty ``recv`` asks the socket again; taking the
+        queued frames in a row asks once per round, not once per frame.)"""
         got = False
+        write_frame, sender_of = self.recorder.write_frame, self.sender_of
         msg = self.bus.recv(timeout=timeout)
-        if msg is not None:
-            self.recorder.write_frame(msg, self.sender_of(msg))
+        n = 0
+        while msg is not None:
+            write_frame(msg, sender_of(msg))
             self.frames += 1
             if msg.timestamp and msg.timestamp > self.sim_time_s:
                 self.sim_time_s = float(msg.timestamp)
             got = True
+            n += 1
+            if n >= self.MAX_FRAMES_PER_ROUND:
+                break
+            msg = self.bus.recv(timeout=0.0)
         if self._recv_side is not None:
             while True:
                 rec = self._recv_side(0.0)

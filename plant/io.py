@@ -15,7 +15,7 @@ from __future__ import annotations
 import math
 
 from ecu.common.e2e import E2eChecker
-from ecu.common.interaction import TxLayer, cycle_time_s, e2e_data_id
+from ecu.common.interaction import FrameCodec, TxLayer, cycle_time_s, e2e_data_id
 
 AXLES = ("F", "R")
 NODE = "PLANT"
@@ -30,6 +30,7 @@ class PlantIO:
         self.sim = sim
         self.tx = TxLayer(db, bus, NODE, check_sender=False)
         self.schedule = []          # (name, period_s, signal function)
+        self._due_ms = []           # (period in ms, name, signal function): the TX grid
         fns = {
             "IMU_Data": sim.imu_signals,
             "SAS_Data": sim.sas_signals,
@@ -50,12 +51,14 @@ class PlantIO:
             if not period:
                 raise ValueError(f"plant: DBC message {m.name} has no GenMsgCycleTime")
             self.schedule.append((m.name, period, fns[m.name]))
+            self._due_ms.append((int(round(period * 1000)), m.name, fns[m.name]))
             self.tx.entry(m.name)
         self.periods_ms = sorted({int(round(p * 1000)) for _n, p, _f in self.schedule})
         self.rx = {}
         for name, axle in CMD_MESSAGES.items():
             m = db.get_message_by_name(name)
-            self.rx[m.frame_id] = (m, axle, E2eChecker(e2e_data_id(m), max_delta_counter=2))
+            self.rx[m.frame_id] = (m, axle, E2eChecker(e2e_data_id(m), max_delta_counter=2),
+                                   FrameCodec(m))
         self.frames_rx = 0
         self.frames_bad = 0
         self.frames_tx = 0
@@ -73,7 +76,7 @@ class PlantIO:
         entry = self.rx.get(msg.arbitration_id)
         if entry is None or msg.is_extended_id or msg.is_error_frame or msg.is_remote_frame:
             return None
-        m, axle, checker = entry
+        m, axle, checker, codec = entry
         data = bytes(msg.data or b"")
         if len(data) != m.length:
             return axle, 0.0, 0.0, 0, False
@@ -81,7 +84,7 @@ class PlantIO:
         if not st.data_usable:
             return axle, 0.0, 0.0, 0, False
         try:
-            v = m.decode_simple(data, decode_choices=False, scaling=True)
+            v = codec.decode(data)      # = m.decode_simple(data, decode_choices=False, scaling=True)
         except Exception:  # noqa: BLE001 - garbage never takes the plant down
             return axle, 0.0, 0.0, 0, False
         trac, tv = float(v["TracTorqueCmd"]), float(v["TvTorqueCmd"])
@@ -93,7 +96,7 @@ class PlantIO:
     def due(self, t_s: float) -> list:
         """Names of the messages due at t_s (a multiple of their cycle time)."""
         k_ms = int(round(t_s * 1000.0))
-        return [(name, fn) for name, period, fn in self.schedule if k_ms % int(round(period * 1000)) == 0]
+        return [(name, fn) for period_ms, name, fn in self._due_ms if k_ms % period_ms == 0]
 
     def send_due(self, t_s: float) -> int:
         n = 0

@@ -44,9 +44,12 @@ class RxDiagnostics:
         self.groups = dict(groups or {})
         self.faulty: set[str] = set()
         self._t0: float | None = None
-        for d in self.table:
-            rt.dtc.define(d.lost_code, f"lost communication with {d.module} ({d.message})")
-            rt.dtc.define(d.invalid_code, f"invalid data received from {d.module} ({d.message})")
+        # per table row: (row, its lost DTC, its invalid DTC); the RxMessage is added on the
+        # first update (the messages may be supervised after this constructor)
+        self._dtcs = [(d, rt.dtc.define(d.lost_code, f"lost communication with {d.module} ({d.message})"),
+                       rt.dtc.define(d.invalid_code, f"invalid data received from {d.module} ({d.message})"))
+                      for d in self.table]
+        self._rows: list | None = None
 
     def update(self, now_s: float) -> None:
         """Set/clear each message's DTCs and mode request from its RX status now."""
@@ -54,14 +57,20 @@ class RxDiagnostics:
             self._t0 = now_s
         in_grace = now_s - self._t0 < self.grace_s
         rx, dtc, mode = self.rt.rx, self.rt.dtc, self.rt.mode
+        if self._rows is None:
+            self._rows = [(d, rx.get(d.message), lost_dtc, invalid_dtc)
+                          for d, lost_dtc, invalid_dtc in self._dtcs]
         self.faulty = set()
         with mode.batch(now_s):
-            for d in self.table:
-                st = rx.get(d.message).status
+            for d, rm, lost_dtc, invalid_dtc in self._rows:
+                st = rm.status
                 lost = st == TIMEOUT or (st == NEVER and not in_grace)
                 invalid = st not in (OK, NEVER, TIMEOUT)
-                dtc.set(d.lost_code, lost, now_s)
-                dtc.set(d.invalid_code, invalid, now_s)
+                # dtc.set changes nothing while a DTC already is in that state: skip the call
+                if lost_dtc.active != lost:
+                    dtc.set(d.lost_code, lost, now_s)
+                if invalid_dtc.active != invalid:
+                    dtc.set(d.invalid_code, invalid, now_s)
                 mode.request(d.message, d.mode, lost or invalid, now_s)
                 if lost or invalid:
                     self.faulty.add(d.message)

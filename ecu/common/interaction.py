@@ -16,6 +16,10 @@ length, bad CRC, remote/error frame) never raises: it is counted and flagged.
 Statuses: ``ok``, ``never`` (nothing usable received yet), ``timeout``,
 ``crc`` (integrity: bad CRC or malformed frame), ``sequence`` (counter jumped
 further than allowed), ``repeated`` (counter frozen).
+
+Both layers pack and unpack payloads with `FrameCodec`: the same bytes and values
+as cantools, computed from a precomputed bit layout (cantools itself handles
+whatever the layout does not cover).
 """
 from __future__ import annotations
 
@@ -24,6 +28,8 @@ import math
 from typing import Callable, Iterable
 
 import can
+from cantools.database.conversion import (BaseConversion, IdentityConversion, LinearConversion,
+                                          LinearIntegerConversion, NamedSignalConversion)
 
 from ecu.common.clock import BusLostError
 from ecu.common.e2e import E2eChecker, E2eProtector, E2eStatus, SequenceTracker
@@ -72,12 +78,125 @@ def _start_value(sig) -> float:
     return v
 
 
+# ----------------------------------------------------------------------------- codec
+
+_NUMBER = (int, float)
+_IDENTITY, _LINEAR, _OTHER = 0, 1, 2  # how `FrameCodec` turns a physical value into its raw integer
+_PLAIN_CONVERSIONS = (IdentityConversion, LinearConversion, LinearIntegerConversion)
+
+
+class _NotFast(Exception):
+    """A value the precomputed layout does not cover: cantools encodes it."""
+
+
+def _plain_conversion(conv):
+    """The numeric conversion cantools applies to a signal (a named-value signal scales
+    like the plain conversion of its scale and offset; decode_choices=False)."""
+    if isinstance(conv, NamedSignalConversion):
+        return BaseConversion.factory(scale=conv.scale, offset=conv.offset, is_float=conv.is_float)
+    return conv
+
+
+def _fast_layout(message) -> bool:
+    """True when every signal is a little-endian integer with an identity or linear
+    conversion, in a plain message (no multiplexing, no container): the layouts
+    `FrameCodec` computes itself."""
+    if message.is_container or message.is_multiplexed() or not message.signals:
+        return False
+    return all(s.byte_order == "little_endian" and not s.conversion.is_float
+               and type(_plain_conversion(s.conversion)) in _PLAIN_CONVERSIONS
+               for s in message.signals)
+
+
+class FrameCodec:
+    """Payload <-> physical values of one DBC message, identical to cantools'
+    ``encode(values, scaling=True, padding=False, strict=False)`` and
+    ``decode_simple(data, decode_choices=False, scaling=True)``.
+
+    For little-endian integer signals (`_fast_layout`) the shifts, masks, scales and
+    raw ranges are precomputed; anything else (another layout, a value that is not a
+    plain number, a raw value outside its bits, a payload of another length) goes
+    through cantools, so results and errors stay cantools' own."""
+
+    __slots__ = ("message", "length", "_tx", "_rx")
+
+    def __init__(self, message) -> None:
+        self.message = message
+        self.length = message.length
+        self._tx: tuple = ()     # (name, start, mask, raw_lo, raw_hi, kind, scale, offset, to_raw)
+        self._rx: tuple = ()     # (name, start, mask, sign_bit, scale (None: identity), offset)
+        if not _fast_layout(message):
+            return
+        tx, rx = [], []
+        for sig in message.signals:
+            conv = sig.conversion
+            mask = (1 << sig.length) - 1
+            if sig.is_signed:
+                sign_bit = 1 << (sig.length - 1)
+                raw_lo, raw_hi = -sign_bit, sign_bit - 1
+            else:
+                sign_bit, raw_lo, raw_hi = 0, 0, mask
+            # cantools' scaled -> raw: identity round(v), linear round((v - offset) / scale),
+            # linear integer its own method (exact integer division when possible)
+            plain = type(_plain_conversion(conv))
+            kind = {IdentityConversion: _IDENTITY, LinearConversion: _LINEAR}.get(plain, _OTHER)
+            tx.append((sig.name, sig.start, mask, raw_lo, raw_hi, kind, conv.scale, conv.offset,
+                       conv.numeric_scaled_to_raw))
+            # raw -> scaled: identity raw, (integer) linear raw * scale + offset
+            rx.append((sig.name, sig.start, mask, sign_bit,
+                       None if kind == _IDENTITY else conv.scale, conv.offset))
+        self._tx, self._rx = tuple(tx), tuple(rx)
+
+    @property
+    def fast(self) -> bool:
+        """True when the precomputed layout covers this message."""
+        return bool(self._tx)
+
+    def encode(self, values: dict) -> bytearray:
+        """Payload of ``values`` (every signal; physical units, already in range)."""
+        if self._tx:
+            word = 0
+            try:
+                for name, start, mask, raw_lo, raw_hi, kind, scale, offset, to_raw in self._tx:
+                    v = values[name]
+                    if not isinstance(v, _NUMBER):
+                        raise _NotFast
+                    if kind == _IDENTITY:
+                        raw = round(v)
+                    elif kind == _LINEAR:
+                        raw = round((v - offset) / scale)
+                    else:
+                        raw = to_raw(v)
+                    if raw.__class__ is not int or not raw_lo <= raw <= raw_hi:
+                        raise _NotFast
+                    word |= (raw & mask) << start
+                return bytearray(word.to_bytes(self.length, "little"))
+            except Exception:  # noqa: BLE001 - not covered: cantools gives the result or the error
+                pass
+        return bytearray(self.message.encode(values, scaling=True, padding=False, strict=False))
+
+    def decode(self, data) -> dict:
+        """Physical values of a payload (numbers, choices not decoded), in DBC signal order."""
+        if self._rx and len(data) == self.length:
+            word = int.from_bytes(data, "little")
+            out = {}
+            for name, start, mask, sign_bit, scale, offset in self._rx:
+                raw = (word >> start) & mask
+                if raw & sign_bit:
+                    raw -= mask + 1
+                out[name] = raw if scale is None else raw * scale + offset
+            return out
+        return self.message.decode_simple(data, decode_choices=False, scaling=True)
+
+
 # ----------------------------------------------------------------------------- TX
+
+_FLOAT_MAX = 1.7976931348623157e308   # "no DBC limit" in the fast range test (inf stays outside)
 
 
 class _TxEntry:
     __slots__ = ("message", "name", "frame_id", "extended", "is_fd", "defaults", "limits",
-                 "protector", "status_counter", "names", "count")
+                 "protector", "status_counter", "names", "count", "codec")
 
     def __init__(self, message) -> None:
         self.message = message
@@ -87,13 +206,19 @@ class _TxEntry:
         self.is_fd = bool(message.is_fd)
         self.defaults = {s.name: _start_value(s) for s in message.signals}
         self.names = frozenset(self.defaults)
-        self.limits = tuple((s.name, s.minimum, s.maximum, self.defaults[s.name])
+        # (signal, min, max, start value, low, high): [low, high] is [min, max] within the
+        # finite floats (no limit: the largest float), so that one chained comparison
+        # accepts exactly the values that need neither replacing nor clamping
+        self.limits = tuple((s.name, s.minimum, s.maximum, self.defaults[s.name],
+                             -_FLOAT_MAX if s.minimum is None else max(s.minimum, -_FLOAT_MAX),
+                             _FLOAT_MAX if s.maximum is None else min(s.maximum, _FLOAT_MAX))
                             for s in message.signals
                             if s.name not in E2E_SIGNALS and s.name != STATUS_COUNTER)
         data_id = e2e_data_id(message)
         self.protector = E2eProtector(data_id) if data_id is not None else None
         self.status_counter = 0 if STATUS_COUNTER in self.names else None
         self.count = 0
+        self.codec = FrameCodec(message)
 
 
 class TxLayer:
@@ -147,8 +272,13 @@ class TxLayer:
             if len(values) != len(e.defaults):
                 unknown = sorted(set(signals) - e.names)
                 raise KeyError(f"TX message {name!r}: unknown signal(s) {', '.join(unknown)}")
-        for sig, lo, hi, default in e.limits:
+        for sig, lo, hi, default, low, high in e.limits:
             v = values[sig]
+            try:
+                if low <= v <= high:            # the common case: finite and in range
+                    continue
+            except TypeError:                   # not a number: the checks below decide
+                pass
             if v.__class__ is bool:
                 continue
             if v != v or v in (math.inf, -math.inf):
@@ -167,7 +297,7 @@ class TxLayer:
         if e.status_counter is not None and (not signals or STATUS_COUNTER not in signals):
             values[STATUS_COUNTER] = e.status_counter
             e.status_counter = (e.status_counter + 1) & 0x0F
-        data = bytearray(e.message.encode(values, scaling=True, padding=False, strict=False))
+        data = e.codec.encode(values)
         if e.protector is not None:
             e.protector.protect(data)
         return data
@@ -206,11 +336,12 @@ class RxMessage:
 
     __slots__ = ("name", "frame_id", "extended", "length", "cycle_s", "timeout_s",
                  "signals", "valid", "status", "age_s", "last_rx_s", "rx_count",
-                 "errors", "lost_frames", "last_e2e", "_message", "_checker", "_seq",
+                 "errors", "lost_frames", "last_e2e", "_message", "_codec", "_checker", "_seq",
                  "_bad_run", "_good_run", "_bad_kind", "_ever")
 
     def __init__(self, message, timeout_s: float | None, max_delta_counter: int) -> None:
         self._message = message
+        self._codec = FrameCodec(message)
         self.name = message.name
         self.frame_id = message.frame_id
         self.extended = message.is_extended_frame
@@ -355,7 +486,7 @@ class RxLayer:
             if st is E2eStatus.OK_SOME_LOST:
                 rm.lost_frames += checker.lost
         try:
-            values = rm._message.decode_simple(data, decode_choices=False, scaling=True)
+            values = rm._codec.decode(data)
         except Exception:     # noqa: BLE001 - garbage must never take the ECU down
             rm.errors["dlc"] += 1
             self.bad_frames += 1

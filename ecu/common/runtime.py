@@ -50,6 +50,11 @@ def _ns(t_s: float) -> int:
     return int(round(t_s * _NS))
 
 
+def _release_order(task: "Task") -> tuple[int, int]:
+    """Tasks due at one wake-up run by release time, then registration order."""
+    return task.next_ns, task.index
+
+
 def _percentile(sorted_vals, q: float) -> float:
     if not sorted_vals:
         return math.nan
@@ -287,8 +292,9 @@ class Runtime:
             self.wakeups += 1
             self._drain()
             self.rx.update(now)
-            due = sorted((t for t in self._tasks if t.next_ns <= now_ns),
-                         key=lambda t: (t.next_ns, t.index))
+            due = [t for t in self._tasks if t.next_ns <= now_ns]
+            if len(due) > 1:
+                due.sort(key=_release_order)
             for task in due:
                 self._run_task(task, wall)
                 if self._stop_reason is not None:
@@ -337,13 +343,14 @@ class Runtime:
             if end_s > release_s + task.deadline_s:
                 task.deadline_misses += 1
         task.next_ns = release_ns + task.period_ns
-        now_ns = _ns(self.clock.now_s())
-        if task.next_ns < now_ns and wall:
-            # overran: run the latest passed release at once (late, jitter recorded), skip older
-            missed = (now_ns - task.next_ns) // task.period_ns
-            task.skipped += missed
-            task.next_ns += missed * task.period_ns
-        elif task.next_ns <= _ns(start_s) and not wall:
+        if wall:
+            now_ns = _ns(self.clock.now_s())
+            if task.next_ns < now_ns:
+                # overran: run the latest passed release at once (late, jitter recorded), skip older
+                missed = (now_ns - task.next_ns) // task.period_ns
+                task.skipped += missed
+                task.next_ns += missed * task.period_ns
+        elif task.next_ns <= _ns(start_s):
             # virtual: the tick jumped past several releases; run once, skip the rest
             before = task.next_ns
             task.rebase(_ns(start_s) + 1)
