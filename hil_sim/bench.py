@@ -134,6 +134,13 @@ def make_config(args: argparse.Namespace) -> BenchConfig:
         raise BenchInputError(f"--clock virtual needs the hilsim interface (got -i {args.interface}); use --clock wall")
     if args.pace is not None and (args.pace <= 0 or clock != "virtual"):
         raise BenchInputError("--pace takes a positive factor and works with --clock virtual only")
+    if clock == "virtual":
+        from hil_sim.process_faults import ProcessFaultError, check_virtual_clock_faults
+
+        try:
+            check_virtual_clock_faults(faults)
+        except ProcessFaultError as exc:
+            raise BenchInputError(f"--fault {exc}") from None
     controller = scenario.ecu.controller
     if args.out:
         out_dir = Path(args.out)

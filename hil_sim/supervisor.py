@@ -5,7 +5,9 @@ thread, and the plant, VCU and MCU processes, each with its log file in
 ``<out>/logs``. A process that dies unexpectedly stops the bench with a message
 naming it and its last log lines; Ctrl-C / SIGTERM stop everything within 2 s
 and still finalise the recording. Process faults (kill, pause, restart) are
-applied here at their simulation times.
+applied here: on the virtual clock kill/restart from the command line at their exact
+time by a clocked participant (`hil_sim.process_faults`), else (wall clock, or
+`hil-sim inject` at run time) when the supervisor sees their time pass.
 """
 from __future__ import annotations
 
@@ -108,6 +110,7 @@ class Bench:
         self.stop_reason: str | None = None
         self.recorder = None
         self.rec_thread = None
+        self.fault_timer = None                    # virtual clock: kill/restart at their exact time
         self.sim_time_s = 0.0
         self.events: list = []
         self.t_run_start: float | None = None     # wall time of the first simulated tick
@@ -214,6 +217,7 @@ class Bench:
     def _start_all(self) -> None:
         env = self._env()
         cfg = self.cfg
+        timed = []
         if cfg.interface == "hilsim":
             from hil_sim.bus.paths import socket_path_for
 
@@ -221,9 +225,10 @@ class Bench:
             if self._server_answers():
                 raise BenchFailure(f"channel {cfg.channel!r} is in use: a hilsim bus server (another bench?) "
                                    f"is already running on it; choose another with -c")
+            timed = self._timed_process_faults()
             argv = [sys.executable, "-m", "hil_sim", "bus", "-c", cfg.channel,
                     "--bitrate", str(cfg.bitrate), "--clock", cfg.clock,
-                    "--expect-participants", str(len(PARTICIPANTS)),
+                    "--expect-participants", str(len(PARTICIPANTS) + (1 if timed else 0)),
                     "--end", repr(cfg.scenario.duration_s + END_MARGIN_S)]
             if cfg.pace:
                 argv += ["--pace", str(cfg.pace)]
@@ -237,10 +242,33 @@ class Bench:
                 with Control(cfg.channel) as ctl:
                     ctl.set_faults(medium)
         self._start_recorder()
+        if cfg.interface == "hilsim" and timed:
+            self._start_fault_timer(timed)      # joins the barrier before the first tick
         for name in PARTICIPANTS:
             child = Child(name, self._child_argv(name), self.logs / f"{name}.log")
             self.children[name] = child
             child.start(env)
+
+    def _timed_process_faults(self) -> list:
+        """Process faults the virtual clock applies at their exact time (`ProcessFaultTimer`)."""
+        if self.cfg.clock != "virtual" or self.cfg.interface != "hilsim":
+            return []
+        return [f for f in self.cfg.faults if f.domain == "process"]
+
+    def _start_fault_timer(self, faults: list) -> None:
+        import can
+
+        from hil_sim.process_faults import ProcessFaultTimer, task_slot_s
+        from hil_sim.resources import load_dbc
+
+        def bus_factory():
+            # a clocked participant that receives no frames (one filter on an ID nobody sends)
+            return can.Bus(interface="hilsim", channel=self.cfg.channel, node="FAULTS", clocked=True,
+                           can_filters=[{"can_id": 0x7FF, "can_mask": 0x7FF, "extended": False}])
+
+        self.fault_timer = ProcessFaultTimer(faults, bus_factory, self._apply_process_fault,
+                                             slot_s=task_slot_s(load_dbc()))
+        self.fault_timer.start()
 
     def _server_answers(self) -> bool:
         import can
@@ -331,8 +359,8 @@ class Bench:
 
         duration = self.cfg.scenario.duration_s
         deadline = time.monotonic() + self.cfg.timeout_s
-        process_faults = sorted((f for f in self.cfg.faults if f.domain == "process"),
-                                key=lambda f: f.start_s)
+        process_faults = [] if self.fault_timer is not None else \
+            sorted((f for f in self.cfg.faults if f.domain == "process"), key=lambda f: f.start_s)
         pending = [(f.start_s, "start", f) for f in process_faults]
         pending += [(f.end_s, "end", f) for f in process_faults if f.kind == "pause" and not math.isinf(f.end_s)]
         pending.sort(key=lambda item: item[0])
@@ -368,6 +396,8 @@ class Bench:
                     raise BenchFailure("the bus server died unexpectedly; last log lines:\n" + self.server.tail())
                 if self.rec_thread.error:
                     raise BenchFailure(f"the recorder failed: {self.rec_thread.error}")
+                if self.fault_timer is not None and self.fault_timer.error:
+                    raise BenchFailure(f"a process fault failed: {self.fault_timer.error}")
                 if time.monotonic() > deadline:
                     raise BenchFailure(f"timeout: the run did not finish within {self.cfg.timeout_s:g} s wall time "
                                        f"(simulation reached {self.sim_time_s:.2f} s of {duration:g} s)")
@@ -388,14 +418,22 @@ class Bench:
             if spec.domain == "process":
                 self.injected.append(spec)
 
-    def _apply_process_fault(self, fault, phase: str) -> None:
+    def _apply_process_fault(self, fault, phase: str, t_s: float | None = None) -> None:
+        """Apply a process fault now; ``t_s``: its simulation time when known exactly (the
+        virtual-clock timer), else the time the supervisor saw. Returns when a killed
+        process has exited."""
         child = self.children.get(fault.target)
         if child is None:
             return
-        event = {"kind": "fault", "fault": fault.to_dict(), "phase": phase, "t_s": self.sim_time_s}
+        t_s = self.sim_time_s if t_s is None else t_s
+        event = {"kind": "fault", "fault": fault.to_dict(), "phase": phase, "t_s": t_s}
         if fault.kind == "kill":
             child.expected_exit = True
             child.signal(signal.SIGKILL)
+            try:
+                child.proc.wait(2.0)
+            except subprocess.TimeoutExpired:
+                pass
         elif fault.kind == "pause":
             child.signal(signal.SIGSTOP if phase == "start" else signal.SIGCONT)
         elif fault.kind == "restart":
@@ -405,11 +443,31 @@ class Bench:
                 child.proc.wait(2.0)
             except subprocess.TimeoutExpired:
                 pass
-            child.expected_exit = False
             child.restarts += 1
             child.log_file.close()
             child.start(self._env())
-        self.recorder.write_side("/events", self.sim_time_s, event)
+            child.expected_exit = False         # only now: the watch loop must not see the old one die
+            if self.fault_timer is not None and threading.current_thread() is self.fault_timer:
+                self._wait_clocked(child)       # hold the barrier until the new process has joined
+        self.recorder.write_side("/events", t_s, event)
+
+    def _wait_clocked(self, child: Child, timeout_s: float = 60.0) -> None:
+        """Virtual clock: wait until a (re)started participant is a clocked client of the server,
+        so that the barrier waits for its first tick instead of running on while it boots."""
+        from hil_sim.bus.control import Control
+
+        node = NODE_OF[child.name]
+        deadline = time.monotonic() + timeout_s
+        with Control(self.cfg.channel) as ctl:
+            while time.monotonic() < deadline:
+                pid = child.proc.pid
+                if any(c.get("pid") == pid and c.get("clocked") for c in ctl.stats()["clients"]):
+                    return
+                if not child.alive():
+                    raise BenchFailure(f"process '{child.name}' ({node}) exited while restarting; last log lines:\n"
+                                       + child.tail())
+                time.sleep(0.02)
+        raise BenchFailure(f"process '{child.name}' ({node}) did not rejoin the bus within {timeout_s:g} s")
 
     # ----------------------------------------------------------------- stop
     def _stop_all(self) -> None:
@@ -425,6 +483,8 @@ class Bench:
                 except subprocess.TimeoutExpired:
                     child.signal(signal.SIGKILL)
             child.stop(0.2)
+        if self.fault_timer is not None:
+            self.fault_timer.release()          # the processes it restarted are gone
         if self.rec_thread is not None:
             self.rec_thread.drain(timeout_s=0.5)
             self.rec_stop.set()

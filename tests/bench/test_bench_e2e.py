@@ -112,6 +112,7 @@ def test_same_scenario_twice_gives_a_bit_identical_can_trace(tmp_path, short_lau
     (["--fault", "explode:IMU_Data"], "unknown kind"),
     (["--duration", "-1"], "--duration"),
     (["--clock", "virtual", "-i", "socketcan"], "--clock virtual needs the hilsim interface"),
+    (["--fault", "pause:vcu@1.0-1.2"], "needs --clock wall"),
 ])
 def test_bad_input_exits_2_with_one_line(tmp_path, args, fragment):
     proc, out = bench(tmp_path, *args)
@@ -151,6 +152,30 @@ def test_faults_are_detected_and_reacted_to(tmp_path):
     assert any(e["node"] == "VCU" and e["code"] == "U0111" for e in dtc)
     vs = rec.messages["VCU_Status"]
     assert np.all(vs["AxleAvailR"][vs["t_s"] > 2.5] == 0) and np.all(vs["AxleAvailR"][(vs["t_s"] > 0.5) & (vs["t_s"] < 2.0)] == 1)
+
+
+def test_process_faults_act_at_their_virtual_time_and_repeat_bit_identically(tmp_path):
+    """kill/restart on the virtual clock: applied in the first free 1 ms tick after their time
+    (hil_sim/process_faults.py), so two runs give the same CAN trace, and the killed MCU's
+    last frames are those of its task at 1.5 s."""
+    args = ("--scenario", "launch-high-mu", "--duration", "2.0", "--no-plots",
+            "--fault", "kill:mcu-rear@1.5", "--fault", "restart:mcu-front@1.0")
+    runs = [bench(tmp_path, *args, name=f"r{i}") for i in (1, 2)]
+    recs = []
+    for proc, out in runs:
+        assert proc.returncode in (0, 1), proc.stderr
+        recs.append(read_recording(out / "recording.mcap"))
+    a, b = (r.frames for r in recs)
+    assert len(a.t_s) > 1000
+    np.testing.assert_array_equal(a.t_s, b.t_s)
+    np.testing.assert_array_equal(a.id, b.id)
+    assert list(a.data) == list(b.data)
+    faults = [e for e in recs[0].events if e.get("kind") == "fault"]
+    assert sorted((e["fault"]["kind"], e["t_s"]) for e in faults) == [("kill", 1.501), ("restart", 1.001)]
+    rear = a.t_s[np.asarray(a.sender) == "MCU_R"]
+    assert 1.5 <= rear.max() < 1.51              # frames of the 1.5 s task (delivered up to 3.5 ms later), none later
+    front = a.t_s[np.asarray(a.sender) == "MCU_F"]
+    assert front.max() > 1.9                                           # the restarted MCU runs on
 
 
 def test_a_process_dying_stops_the_bench_naming_it(tmp_path):
