@@ -291,15 +291,17 @@ class StatsAccumulator:
 def compute_stats(frames, bitrate: int = DEFAULT_BITRATE, nominal: dict[Key, Nominal] | None = None,
                   t_start: float | None = None, t_end: float | None = None,
                   period_tolerance: float = 0.10, jitter_tolerance: float = 0.50) -> Report:
-    """:class:`Report` of a list of frames; the window defaults to first..last timestamp."""
+    """:class:`Report` of the frames in the window [t_start, t_end] (default: first..last
+    timestamp); frames outside it are not counted."""
     frames = list(frames)
-    acc = StatsAccumulator(bitrate, nominal)
-    for f in sorted(frames, key=lambda f: f.t):
-        acc.add(f)
     if t_start is None:
         t_start = min((f.t for f in frames), default=0.0)
     if t_end is None:
         t_end = max((f.t for f in frames), default=t_start)
+    acc = StatsAccumulator(bitrate, nominal)
+    for f in sorted(frames, key=lambda f: f.t):
+        if t_start <= f.t <= t_end:
+            acc.add(f)
     return acc.report(t_start, t_end, period_tolerance, jitter_tolerance)
 
 

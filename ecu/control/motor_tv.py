@@ -11,13 +11,17 @@ forces from a Kalman observer of the shaft difference mode (measured TV motor
 speed and wheel-speed difference), a first-order reference filter (30 ms),
 TV motor limits 20 N m / 6 kW and a rate limit.
 
-R = 0 (deadbeat, no steady-state error), as for traction, at the 10 ms task.
-The TV motor's reflected inertia (J_TV 60^2 = 18 kg m^2, twenty times a
-wheel) dominates the shaft difference mode: at a 5 ms task (one-step gain
-1/G twice as large) the deadbeat law, clipped at 20 N m and rate limited,
-brakes the motor too late and limit-cycles, and R = G^2 Q was needed; at
-10 ms it settles in 0.14 s with 24 % overshoot (tests/control/test_mcu_wosa.py
-shows both). One Euler step per task: sub-stepped models settle worse here.
+R: unlike traction, R = 0 does not do here. The TV motor's reflected inertia
+(J_TV 60^2 = 18 kg m^2, twenty times a wheel) dominates the shaft difference
+mode; the deadbeat law, clipped at 20 N m and rate limited, brakes the motor
+too late. At a 5 ms task it limit-cycles on a free step; at the 10 ms task it
+settles a free step but limit-cycles when one side's tyres saturate (split-mu
+launch: 530 N m/s of TV torque chatter, the low-mu wheels spin up to slip 2.4).
+R = G^2 Q halves the one-step gain: 39 N m/s there, and on the linearised axle
+an 8 % band in 0.26 s with 17 % overshoot (tests/control/test_mcu_wosa.py). Its
+price is a steady-state error G u_ss (1 - k)/k (k = 1/2), about 5 % at 1500 N,
+which the vehicle-level yaw loop removes. One Euler step per task: sub-stepped
+models settle worse here.
 
 The lateral states Vy, w_y do not reach y within one step once the tyre
 forces are exogenous (their effect on y runs through the tyre forces), so

@@ -165,16 +165,19 @@ def _run_tv(cal, target, t_end_s=0.8, motor_period_steps=1, wheel_period_steps=1
 
 
 @pytest.mark.parametrize("motor_period_s, wheel_period_s, settle_s, overshoot", [
-    (None, None, 0.20, 1.30),      # every measurement every task: 5 % band from 0.14 s, 24 % overshoot
-    (0.100, 0.010, 0.25, 1.25),    # CAN rates: TvSpeed 100 ms, wheel speeds 10 ms: 0.20 s, 20 %
+    (None, None, 0.30, 1.20),      # every measurement every task: 8 % band from 0.26 s, 17 % overshoot
+    (0.100, 0.010, 0.35, 1.10),    # CAN rates: TvSpeed 100 ms, wheel speeds 10 ms: 0.33 s, 5 %
 ])
 def test_tv_force_step_on_difference_mode(cal, motor_period_s, wheel_period_s, settle_s, overshoot):
+    """R = G^2 Q: settles into an 8 % band (its steady-state error (1 - k)/k G u_ss is ~5 %,
+    measured 4.6-4.9 %), without sustained oscillation."""
     ts = cal.tasks.mcu_period_s
     motor_steps = 1 if motor_period_s is None else round(motor_period_s / ts)
     wheel_steps = 1 if wheel_period_s is None else round(wheel_period_s / ts)
     target = 1500.0
     t, ys, us, ctl = _run_tv(cal, target, motor_period_steps=motor_steps, wheel_period_steps=wheel_steps)
-    assert np.all(np.abs(ys[t >= settle_s] - target) < 0.05 * target)
+    assert np.all(np.abs(ys[t >= settle_s] - target) < 0.08 * target)
+    assert 0.0 < 1.0 - ys[-1] / target < 0.06                          # the price of R > 0
     assert ys.max() < overshoot * target
     tail = ys[t >= 0.5]
     assert tail.max() - tail.min() < 0.03 * target                    # no sustained oscillation
@@ -184,8 +187,9 @@ def test_tv_force_step_on_difference_mode(cal, motor_period_s, wheel_period_s, s
 
 @pytest.mark.parametrize("task_period_s, limit_cycles", [(0.005, True), (0.010, False)])
 def test_tv_deadbeat_r0_under_saturation_depends_on_the_task_period(cal, task_period_s, limit_cycles):
-    """Why [mcu_tv] r = 0 is right at the 10 ms task and was not at 5 ms: at 5 ms (one-step
-    gain 1/G twice as large) the saturated deadbeat law does not settle; at 10 ms it does."""
+    """The saturated deadbeat law (R = 0) on a free step: at 5 ms (one-step gain 1/G twice
+    as large) it does not settle; at 10 ms it does. ([mcu_tv] r = G^2 Q all the same: with
+    one side's tyres saturated, split-mu-launch, R = 0 limit-cycles at 10 ms too.)"""
     import dataclasses
     r0 = dataclasses.replace(cal, mcu_tv=dataclasses.replace(cal.mcu_tv, r=0.0, reference_time_constant_s=0.015),
                              tasks=dataclasses.replace(cal.tasks, mcu_period_s=task_period_s))
