@@ -11,6 +11,9 @@
   twist is not measured. The tyre force is a random-walk state.
 - `FirstOrderLag`: discrete first-order filter (reference filter, motor lag).
 - `FreshnessDetector`: whether a held CAN value is new this task.
+- `MotorWosaController`: what the two motor controllers share: the WOSA law on
+  the axle model, the shaft-mode observer, the reference filter, the motor lag
+  and the limiter, and `commit` (the observer advances with the torque commanded).
 """
 from __future__ import annotations
 
@@ -20,8 +23,8 @@ import numpy as np
 from scipy.linalg import solve_discrete_are
 
 from .axle_model import ModeModel
-from .calibration import McuObserverCal
-from .wosa import euler_discretise
+from .calibration import Calibration, McuObserverCal
+from .wosa import LinearWosa, euler_discretise
 
 
 class FirstOrderLag:
@@ -171,3 +174,44 @@ class ModeObserver:
     @property
     def shaft_force_n(self) -> float:
         return float((self.C_shaft_force @ self.z)[0])
+
+
+class MotorWosaController:
+    """Base of `TractionMotorController` and `TvMotorController` (one call per MCU task).
+
+    ``model``: the axle model of the WOSA law (exogenous tyre forces); ``mode``: the shaft
+    mode the observer estimates; ``wosa_cal``: the ``[mcu_trac]`` / ``[mcu_tv]`` section
+    (q, r, substeps, reference filter); ``limits``: (max torque [N m], max power [W], rate
+    limit [N m/s]) of the motor; ``motor_tau_s``: its first-order torque lag."""
+
+    def __init__(self, cal: Calibration, ts_s: float | None, model, mode: ModeModel, wosa_cal,
+                 limits: tuple[float, float, float], motor_tau_s: float,
+                 reference_tau_decrease_s: float | None = None):
+        self.cal = cal
+        self.ts_s = cal.tasks.mcu_period_s if ts_s is None else ts_s
+        c = wosa_cal
+        self.model = model
+        self.wosa = LinearWosa(model.A, model.B, model.C, self.ts_s, c.q, c.r, E=model.E,
+                               substeps=c.substeps)                              # (3.15)
+        self.observer = ModeObserver(mode, self.ts_s, cal.mcu_observer, substeps=c.substeps)
+        self.limiter = TorqueLimiter(*limits, self.ts_s)
+        self.reference = FirstOrderLag(c.reference_time_constant_s, self.ts_s,
+                                       tau_decrease_s=reference_tau_decrease_s)
+        self.motor_lag = FirstOrderLag(motor_tau_s, self.ts_s)
+        self.last_request_nm = 0.0
+
+    def reset(self) -> None:
+        self.observer.reset()
+        self.limiter.reset()
+        self.reference.reset()
+        self.motor_lag.reset()
+        self.last_request_nm = 0.0
+
+    def commit(self, tau_cmd_nm: float) -> None:
+        """Advance the observer with the torque actually commanded this task."""
+        self.limiter.last_nm = tau_cmd_nm
+        self.observer.predict(self.motor_lag.step(tau_cmd_nm))
+
+    @property
+    def torque_limited(self) -> bool:
+        return self.limiter.limited

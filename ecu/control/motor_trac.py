@@ -54,38 +54,22 @@ import numpy as np
 
 from .axle_model import traction_mode, traction_model
 from .calibration import Calibration
-from .motor_common import FirstOrderLag, ModeObserver, TorqueLimiter
-from .wosa import LinearWosa
+from .motor_common import MotorWosaController
 
 
-class TractionMotorController:
+class TractionMotorController(MotorWosaController):
     """Force target -> traction motor torque for one axle (one call per MCU control task)."""
 
     def __init__(self, cal: Calibration, ts_s: float | None = None):
-        self.cal = cal
-        self.ts_s = cal.tasks.mcu_period_s if ts_s is None else ts_s
-        c = cal.mcu_trac
-        self.model = traction_model(cal, "exogenous")
-        self.wosa = LinearWosa(self.model.A, self.model.B, self.model.C, self.ts_s, c.q, c.r,
-                               E=self.model.E, substeps=c.substeps)          # (4.21)-(4.23)
-        self.observer = ModeObserver(traction_mode(cal), self.ts_s, cal.mcu_observer,
-                                     substeps=c.substeps)
-        lim = cal.motor_limits
-        self.limiter = TorqueLimiter(lim.trac_max_torque_nm, lim.trac_max_power_w, lim.trac_rate_limit_nm_s,
-                                     self.ts_s)
+        c, lim = cal.mcu_trac, cal.motor_limits
         tau_dec = c.reference_time_constant_decrease_s
-        self.reference = FirstOrderLag(c.reference_time_constant_s, self.ts_s,
-                                       tau_decrease_s=None if tau_dec < 0.0 else tau_dec)
-        self.motor_lag = FirstOrderLag(lim.trac_time_constant_s, self.ts_s)
-        self.last_request_nm = 0.0
+        super().__init__(cal, ts_s, traction_model(cal, "exogenous"), traction_mode(cal), c,   # (4.21)-(4.23)
+                         (lim.trac_max_torque_nm, lim.trac_max_power_w, lim.trac_rate_limit_nm_s),
+                         lim.trac_time_constant_s, reference_tau_decrease_s=None if tau_dec < 0.0 else tau_dec)
         self.last_x = np.zeros(6)
 
     def reset(self) -> None:
-        self.observer.reset()
-        self.limiter.reset()
-        self.reference.reset()
-        self.motor_lag.reset()
-        self.last_request_nm = 0.0
+        super().reset()
         self.last_x = np.zeros(6)
 
     def observe(self, trac_speed_rad_s: float, wheel_l_rad_s: float, wheel_r_rad_s: float,
@@ -111,11 +95,6 @@ class TractionMotorController:
         self.commit(tau)
         return tau
 
-    def commit(self, tau_cmd_nm: float) -> None:
-        """Advance the observer with the torque actually commanded this task."""
-        self.limiter.last_nm = tau_cmd_nm
-        self.observer.predict(self.motor_lag.step(tau_cmd_nm))
-
     @property
     def tyre_force_est_n(self) -> float:
         return self.observer.tyre_force_n
@@ -123,7 +102,3 @@ class TractionMotorController:
     @property
     def shaft_force_est_n(self) -> float:
         return self.observer.shaft_force_n
-
-    @property
-    def torque_limited(self) -> bool:
-        return self.limiter.limited

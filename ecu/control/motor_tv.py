@@ -36,35 +36,17 @@ import numpy as np
 
 from .axle_model import tv_mode, tv_model
 from .calibration import Calibration
-from .motor_common import FirstOrderLag, ModeObserver, TorqueLimiter
-from .wosa import LinearWosa
+from .motor_common import MotorWosaController
 
 
-class TvMotorController:
+class TvMotorController(MotorWosaController):
     """F_TV target -> TV motor torque for one axle (one call per MCU control task)."""
 
     def __init__(self, cal: Calibration, axle: str, ts_s: float | None = None):
-        self.cal = cal
-        self.axle = axle
-        self.ts_s = cal.tasks.mcu_period_s if ts_s is None else ts_s
-        c = cal.mcu_tv
-        self.model = tv_model(cal, axle, "exogenous")
-        self.wosa = LinearWosa(self.model.A, self.model.B, self.model.C, self.ts_s, c.q, c.r,
-                               E=self.model.E, substeps=c.substeps)          # (5.34)-(5.39)
-        self.observer = ModeObserver(tv_mode(cal), self.ts_s, cal.mcu_observer,
-                                     substeps=c.substeps)
         lim = cal.motor_limits
-        self.limiter = TorqueLimiter(lim.tv_max_torque_nm, lim.tv_max_power_w, lim.tv_rate_limit_nm_s, self.ts_s)
-        self.reference = FirstOrderLag(c.reference_time_constant_s, self.ts_s)
-        self.motor_lag = FirstOrderLag(lim.tv_time_constant_s, self.ts_s)
-        self.last_request_nm = 0.0
-
-    def reset(self) -> None:
-        self.observer.reset()
-        self.limiter.reset()
-        self.reference.reset()
-        self.motor_lag.reset()
-        self.last_request_nm = 0.0
+        super().__init__(cal, ts_s, tv_model(cal, axle, "exogenous"), tv_mode(cal), cal.mcu_tv,  # (5.34)-(5.39)
+                         (lim.tv_max_torque_nm, lim.tv_max_power_w, lim.tv_rate_limit_nm_s), lim.tv_time_constant_s)
+        self.axle = axle
 
     def step(self, f_tv_target_n: float, tv_speed_rad_s: float, wheel_l_rad_s: float, wheel_r_rad_s: float,
              vy_m_s: float = 0.0, yaw_rate_rad_s: float = 0.0, fresh_motor: bool = True,
@@ -88,15 +70,7 @@ class TvMotorController:
         """Correct the observer only (TV disabled or ramping)."""
         self.observer.correct(tv_speed_rad_s, wheel_l_rad_s - wheel_r_rad_s, fresh_motor, fresh_wheel)
 
-    def commit(self, tau_cmd_nm: float) -> None:
-        self.limiter.last_nm = tau_cmd_nm
-        self.observer.predict(self.motor_lag.step(tau_cmd_nm))
-
     @property
     def tv_force_est_n(self) -> float:
         """Estimated F_TV at the tyres (difference-mode tyre force)."""
         return self.observer.tyre_force_n
-
-    @property
-    def torque_limited(self) -> bool:
-        return self.limiter.limited
