@@ -13,9 +13,9 @@ import argparse
 import logging
 import sys
 
-from ecu.common.modes import merge_control_mode
 from ecu.common.process import (EXIT_BAD_INPUT, EcuInputError, add_common_arguments,
                                 guarded_main, run_ecu, setup_logging)
+from ecu.common.wiring import EcuWiring
 from ecu.mcu.io import McuInputSide, McuOutputSide, axle_letter, tx_messages
 from ecu.mcu.state import McuOutputs
 
@@ -28,42 +28,18 @@ def node_name(axle: str) -> str:
     return f"MCU_{axle_letter(axle)}"
 
 
-class McuProcess:
-    """Wires one MCU's three parts onto a `Runtime`."""
+class McuProcess(EcuWiring):
+    """Wires one MCU's three parts onto a `Runtime` (`EcuWiring`); McuMode Init until a
+    valid request arrives."""
 
     def __init__(self, rt, controller, axle: str, *, grace_s: float = 0.3) -> None:
-        self.rt = rt
         self.axle = axle_letter(axle)
-        self.controller = controller
-        self.inputs = McuInputSide(rt, self.axle, grace_s=grace_s)
-        self.outputs = McuOutputSide(rt, self.axle)
-        self.last_out = McuOutputs()
-        self.last_inputs = None
         inv_cmd, status = tx_messages(self.axle)
-        period = rt.db.get_message_by_name(inv_cmd).cycle_time / 1000.0
-        status_period = rt.db.get_message_by_name(status).cycle_time / 1000.0
-        ts = getattr(controller, "ts_s", None)
-        if ts is not None and abs(ts - period) > 1e-9:
-            log.warning("controller period %.4f s differs from the DBC cycle time %.4f s of %s",
-                        ts, period, inv_cmd)
-        rt.every(period, self.control_step, name="control")
-        rt.every(status_period, self.status_step, name="status")
-
-    def control_step(self, now_s: float) -> McuOutputs:
-        inp = self.inputs.read(now_s)
-        with self.rt.measure("mcu_step"):
-            out = self.controller.step(inp)
-        out.mcu_mode = self._merge_mode(int(out.mcu_mode), now_s)
-        self.outputs.send_inverter_command(out)
-        self.last_inputs = inp
-        self.last_out = out
-        return out
-
-    def status_step(self, now_s: float) -> None:
-        self.outputs.send_status(self.last_out)
-
-    def _merge_mode(self, code: int, now_s: float) -> int:
-        return merge_control_mode(self.rt.mode, code, now_s)      # Init until a valid request arrives
+        outputs = McuOutputSide(rt, self.axle)
+        super().__init__(rt, controller, McuInputSide(rt, self.axle, grace_s=grace_s), outputs,
+                         control_message=inv_cmd, status_message=status, step_label="mcu_step",
+                         mode_field="mcu_mode", send_control=outputs.send_inverter_command,
+                         send_status=outputs.send_status, initial_outputs=McuOutputs(), log=log)
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -18,9 +18,9 @@ import logging
 import sys
 from pathlib import Path
 
-from ecu.common.modes import merge_control_mode
 from ecu.common.process import (EXIT_BAD_INPUT, EcuInputError, add_common_arguments,
                                 guarded_main, run_ecu, setup_logging)
+from ecu.common.wiring import EcuWiring
 from ecu.vcu.io import AXLE_REQ, VcuInputSide, VcuOutputSide
 from ecu.vcu.state import VcuOutputs
 
@@ -33,41 +33,16 @@ _OPTION_ALIASES = {"tv": "tv_enable"}
 log = logging.getLogger("ecu.vcu")
 
 
-class VcuProcess:
-    """Wires the VCU's three parts onto a `Runtime`."""
+class VcuProcess(EcuWiring):
+    """Wires the VCU's three parts onto a `Runtime` (`EcuWiring`); VcuMode Init until an
+    MCU is heard."""
 
     def __init__(self, rt, controller, *, grace_s: float = 0.3) -> None:
-        self.rt = rt
-        self.controller = controller
-        self.inputs = VcuInputSide(rt, grace_s=grace_s)
-        self.outputs = VcuOutputSide(rt)
-        self.last_out = VcuOutputs()
-        self.last_inputs = None
-        db = rt.db
-        period = db.get_message_by_name(AXLE_REQ["F"]).cycle_time / 1000.0
-        status_period = db.get_message_by_name("VCU_Status").cycle_time / 1000.0
-        ts = getattr(controller, "ts_s", None)
-        if ts is not None and abs(ts - period) > 1e-9:
-            log.warning("controller period %.4f s differs from the DBC cycle time %.4f s of %s",
-                        ts, period, AXLE_REQ["F"])
-        rt.every(period, self.control_step, name="control")
-        rt.every(status_period, self.status_step, name="status")
-
-    def control_step(self, now_s: float) -> VcuOutputs:
-        inp = self.inputs.read(now_s)
-        with self.rt.measure("vcu_step"):
-            out = self.controller.step(inp)
-        out.vcu_mode = self._merge_mode(int(out.vcu_mode), now_s)
-        self.outputs.send_axle_requests(out)
-        self.last_inputs = inp
-        self.last_out = out
-        return out
-
-    def status_step(self, now_s: float) -> None:
-        self.outputs.send_status(self.last_out)
-
-    def _merge_mode(self, code: int, now_s: float) -> int:
-        return merge_control_mode(self.rt.mode, code, now_s)      # Init until an MCU is heard
+        outputs = VcuOutputSide(rt)
+        super().__init__(rt, controller, VcuInputSide(rt, grace_s=grace_s), outputs,
+                         control_message=AXLE_REQ["F"], status_message="VCU_Status", step_label="vcu_step",
+                         mode_field="vcu_mode", send_control=outputs.send_axle_requests,
+                         send_status=outputs.send_status, initial_outputs=VcuOutputs(), log=log)
 
 
 def build_parser() -> argparse.ArgumentParser:
