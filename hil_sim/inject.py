@@ -49,6 +49,14 @@ def run(args: argparse.Namespace) -> int:
         print(f"hil-sim inject: {str(exc).splitlines()[0]}", file=sys.stderr)
         return EXIT_BENCH_ERROR
     with ctl:
+        if ctl.clock_mode == "virtual":
+            from hil_sim.process_faults import ProcessFaultError, check_virtual_clock_faults
+
+            try:
+                check_virtual_clock_faults(specs)
+            except ProcessFaultError as exc:
+                print(f"hil-sim inject: {exc}", file=sys.stderr)
+                return EXIT_BAD_INPUT
         current = [] if args.clear else [f["spec"] for f in ctl.stats().get("faults", []) if "spec" in f]
         medium = [s.to_medium() for s in specs if s.domain == "medium"]
         if medium or args.clear:
