@@ -35,7 +35,9 @@ def task_slot_s(db) -> float:
 
 def fault_tick_ns(t_s: float, slot_s: float) -> int:
     """The first grid tick at or after ``t_s`` that is not a task slot [ns]."""
-    slot_ns = max(int(round(slot_s * 1e9)), GRID_NS)
+    slot_ns = int(round(slot_s * 1e9))
+    if slot_ns <= GRID_NS or slot_ns % GRID_NS:
+        raise ProcessFaultError(f"task slots of {slot_s * 1e3:g} ms leave no free 1 ms tick for process faults")
     tick = -(-max(int(round(t_s * 1e9)), 0) // GRID_NS) * GRID_NS
     while tick % slot_ns == 0:
         tick += GRID_NS
@@ -74,25 +76,37 @@ class ProcessFaultTimer(threading.Thread):
         self.error: BaseException | None = None
         self.bus_error: BaseException | None = None
         self.applied: list[tuple[str, str, float]] = []      # (kind, target, tick time [s])
+        self._by_tick: dict[int, list] = {}
+        for f in self.faults:
+            self._by_tick.setdefault(fault_tick_ns(f.start_s, slot_s), []).append(f)
         self._released = threading.Event()
+        self._cancelled = threading.Event()
         self.bus = bus_factory()
+
+    def cancel(self) -> None:
+        """The bench stops: apply nothing more and leave the barrier (closing the bus ends a
+        blocked ``clock_wait``)."""
+        self._cancelled.set()
+        try:
+            self.bus.shutdown()
+        except Exception:  # noqa: BLE001 - closing anyway
+            pass
 
     def release(self) -> None:
         """Let the thread end (the bench has stopped the processes it may have started)."""
         self._released.set()
 
     def run(self) -> None:
-        by_tick: dict[int, list] = {}
-        for f in self.faults:
-            by_tick.setdefault(fault_tick_ns(f.start_s, self.slot_s), []).append(f)
         try:
-            for tick_ns in sorted(by_tick):
+            for tick_ns in sorted(self._by_tick):
                 try:
                     t_s = self.bus.clock_wait(tick_ns / 1e9)
                 except Exception as exc:  # noqa: BLE001 - the server is gone: the bench is stopping
                     self.bus_error = exc
                     return
-                for f in by_tick[tick_ns]:
+                for f in self._by_tick[tick_ns]:
+                    if self._cancelled.is_set():
+                        return
                     self.apply(f, "start", t_s)
                     self.applied.append((f.kind, f.target, t_s))
         except Exception as exc:  # noqa: BLE001 - reported by the supervisor

@@ -26,6 +26,8 @@ from hil_sim.cli import EXIT_BENCH_ERROR, EXIT_FAIL, EXIT_OK
 
 PARTICIPANTS = ("plant", "vcu", "mcu-front", "mcu-rear")
 END_MARGIN_S = 0.05   # the virtual clock stops here after the manoeuvre: a deterministic trace end
+RESTART_JOIN_TIMEOUT_S = 30.0    # a restarted participant must rejoin the virtual clock within this
+PARTICIPANT_TIMEOUT_S = 45.0     # the server's per-tick limit while a restart fault is pending (default 10)
 NODE_OF = {"plant": "PLANT", "vcu": "VCU", "mcu-front": "MCU_F", "mcu-rear": "MCU_R"}
 
 
@@ -53,6 +55,7 @@ class Child:
     proc: subprocess.Popen | None = None
     log_file: object = None
     expected_exit: bool = False
+    restarting: bool = False        # a restart fault is between kill and the new process
     restarts: int = 0
 
     def start(self, env: dict) -> None:
@@ -111,6 +114,7 @@ class Bench:
         self.recorder = None
         self.rec_thread = None
         self.fault_timer = None                    # virtual clock: kill/restart at their exact time
+        self.stopping = False                      # _stop_all runs: process faults no longer apply
         self.sim_time_s = 0.0
         self.events: list = []
         self.t_run_start: float | None = None     # wall time of the first simulated tick
@@ -230,6 +234,8 @@ class Bench:
                     "--bitrate", str(cfg.bitrate), "--clock", cfg.clock,
                     "--expect-participants", str(len(PARTICIPANTS) + (1 if timed else 0)),
                     "--end", repr(cfg.scenario.duration_s + END_MARGIN_S)]
+            if any(f.kind == "restart" for f in timed):    # the timer holds a tick while the process boots
+                argv += ["--participant-timeout", repr(PARTICIPANT_TIMEOUT_S)]
             if cfg.pace:
                 argv += ["--pace", str(cfg.pace)]
             self.server = Child("bus", argv, self.logs / "bus.log")
@@ -258,7 +264,7 @@ class Bench:
     def _start_fault_timer(self, faults: list) -> None:
         import can
 
-        from hil_sim.process_faults import ProcessFaultTimer, task_slot_s
+        from hil_sim.process_faults import ProcessFaultError, ProcessFaultTimer, task_slot_s
         from hil_sim.resources import load_dbc
 
         def bus_factory():
@@ -266,8 +272,11 @@ class Bench:
             return can.Bus(interface="hilsim", channel=self.cfg.channel, node="FAULTS", clocked=True,
                            can_filters=[{"can_id": 0x7FF, "can_mask": 0x7FF, "extended": False}])
 
-        self.fault_timer = ProcessFaultTimer(faults, bus_factory, self._apply_process_fault,
-                                             slot_s=task_slot_s(load_dbc()))
+        try:
+            self.fault_timer = ProcessFaultTimer(faults, bus_factory, self._apply_process_fault,
+                                                 slot_s=task_slot_s(load_dbc()))
+        except ProcessFaultError as exc:
+            raise BenchFailure(str(exc)) from None
         self.fault_timer.start()
 
     def _server_answers(self) -> bool:
@@ -381,11 +390,14 @@ class Bench:
                     _, phase, fault = pending.pop(0)
                     self._apply_process_fault(fault, phase)
                 plant = self.children["plant"]
-                if not plant.alive():
+                if not plant.alive() and not plant.restarting:
                     code = plant.proc.returncode
                     if code == 0:
                         self.t_run_end = time.monotonic()
                         break  # manoeuvre finished
+                    if plant.expected_exit:
+                        raise BenchFailure(f"process 'plant' was killed by a fault at t = {self.sim_time_s:.2f} s: "
+                                           f"the manoeuvre cannot finish")
                     raise BenchFailure(f"process 'plant' died unexpectedly (exit {code}); last log lines:\n"
                                        + plant.tail())
                 for name, child in self.children.items():
@@ -403,27 +415,50 @@ class Bench:
                                        f"(simulation reached {self.sim_time_s:.2f} s of {duration:g} s)")
                 time.sleep(0.05)
             progress.update(self.rec_thread.sim_time_s)
+        self._check_fault_timer(duration)
+
+    def _check_fault_timer(self, duration_s: float) -> None:
+        """After a completed run: every timed process fault inside the run was applied."""
+        timer = self.fault_timer
+        if timer is None or self.stop_reason:
+            return
+        if timer.error:
+            raise BenchFailure(f"a process fault failed: {timer.error}")
+        due = [f for f in timer.faults if f.start_s <= duration_s]
+        if len(timer.applied) < len(due):
+            missed = ", ".join(f.format() for f in due[len(timer.applied):])
+            why = f" ({timer.bus_error})" if timer.bus_error else ""
+            raise BenchFailure(f"process fault(s) not applied: {missed}{why}")
 
     def _on_side(self, topic: str, t_s, payload) -> None:
         """Recorder thread: process faults that `hil-sim inject` published on ``/faults``."""
         if topic != "/faults" or not isinstance(payload, dict):
             return
         from hil_sim.faults import FaultSpec
+        from hil_sim.process_faults import ProcessFaultError, check_virtual_clock_faults
 
         for item in payload.get("faults", []):
             try:
                 spec = FaultSpec.from_dict(item)
             except (KeyError, TypeError, ValueError):
                 continue
-            if spec.domain == "process":
-                self.injected.append(spec)
+            if spec.domain != "process":
+                continue
+            if self.cfg.clock == "virtual":
+                try:
+                    check_virtual_clock_faults([spec])
+                except ProcessFaultError as exc:     # a pause would hold the virtual clock
+                    self.recorder.write_side("/events", t_s, {"kind": "fault_rejected", "fault": spec.to_dict(),
+                                                              "reason": str(exc), "t_s": t_s})
+                    continue
+            self.injected.append(spec)
 
     def _apply_process_fault(self, fault, phase: str, t_s: float | None = None) -> None:
         """Apply a process fault now; ``t_s``: its simulation time when known exactly (the
         virtual-clock timer), else the time the supervisor saw. Returns when a killed
         process has exited."""
         child = self.children.get(fault.target)
-        if child is None:
+        if child is None or self.stopping:
             return
         t_s = self.sim_time_s if t_s is None else t_s
         event = {"kind": "fault", "fault": fault.to_dict(), "phase": phase, "t_s": t_s}
@@ -437,7 +472,7 @@ class Bench:
         elif fault.kind == "pause":
             child.signal(signal.SIGSTOP if phase == "start" else signal.SIGCONT)
         elif fault.kind == "restart":
-            child.expected_exit = True
+            child.expected_exit = child.restarting = True
             child.signal(signal.SIGKILL)
             try:
                 child.proc.wait(2.0)
@@ -446,14 +481,15 @@ class Bench:
             child.restarts += 1
             child.log_file.close()
             child.start(self._env())
-            child.expected_exit = False         # only now: the watch loop must not see the old one die
+            child.expected_exit = child.restarting = False   # only now: the watch loop must not see the old one die
             if self.fault_timer is not None and threading.current_thread() is self.fault_timer:
                 self._wait_clocked(child)       # hold the barrier until the new process has joined
         self.recorder.write_side("/events", t_s, event)
 
-    def _wait_clocked(self, child: Child, timeout_s: float = 60.0) -> None:
+    def _wait_clocked(self, child: Child, timeout_s: float = RESTART_JOIN_TIMEOUT_S) -> None:
         """Virtual clock: wait until a (re)started participant is a clocked client of the server,
-        so that the barrier waits for its first tick instead of running on while it boots."""
+        so that the barrier waits for its first tick instead of running on while it boots.
+        The timer holds its tick meanwhile: the server's participant timeout must be longer."""
         from hil_sim.bus.control import Control
 
         node = NODE_OF[child.name]
@@ -471,7 +507,12 @@ class Bench:
 
     # ----------------------------------------------------------------- stop
     def _stop_all(self) -> None:
-        # ECUs first (the plant has normally exited), then the server, then the recorder.
+        # The fault timer first (no fault may fire while the bench stops: with the ECUs gone
+        # it would be the only participant left and the clock would race to its faults),
+        # then the ECUs (the plant has normally exited), the server, the recorder.
+        self.stopping = True
+        if self.fault_timer is not None:
+            self.fault_timer.cancel()
         for child in self.children.values():
             child.signal(signal.SIGTERM)
             child.signal(signal.SIGCONT)

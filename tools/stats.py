@@ -291,16 +291,18 @@ class StatsAccumulator:
 def compute_stats(frames, bitrate: int = DEFAULT_BITRATE, nominal: dict[Key, Nominal] | None = None,
                   t_start: float | None = None, t_end: float | None = None,
                   period_tolerance: float = 0.10, jitter_tolerance: float = 0.50) -> Report:
-    """:class:`Report` of the frames in the window [t_start, t_end] (default: first..last
-    timestamp); frames outside it are not counted."""
+    """:class:`Report` of the frames in the window [t_start, t_end) (half open, so that
+    adjacent windows count each frame once); without ``t_end`` the window runs to the last
+    frame, included. Frames outside the window are not counted."""
     frames = list(frames)
     if t_start is None:
         t_start = min((f.t for f in frames), default=0.0)
+    last_included = t_end is None
     if t_end is None:
         t_end = max((f.t for f in frames), default=t_start)
     acc = StatsAccumulator(bitrate, nominal)
     for f in sorted(frames, key=lambda f: f.t):
-        if t_start <= f.t <= t_end:
+        if t_start <= f.t and (f.t < t_end or (last_included and f.t == t_end)):
             acc.add(f)
     return acc.report(t_start, t_end, period_tolerance, jitter_tolerance)
 

@@ -58,6 +58,7 @@ _LOG = logging.getLogger("hil_sim.bus")
 
 LAZY_FLUSH_S = 0.02        # virtual clock: batch period for non-clocked clients (monitors, dump, ...)
 LAZY_MAX_RECORDS = 2000    # ... or as soon as a queue holds this many records
+MAX_ROUTES = 4096          # cached receiver lists per (id, flags, sender); cleared when full
 
 
 class BusServerError(RuntimeError):
@@ -525,6 +526,8 @@ class BusServer:
             key = (f.can_id, f.flags, f.sender)
             route = routes.get(key)
             if route is None:
+                if len(routes) >= MAX_ROUTES:        # e.g. a sender sweeping extended IDs
+                    routes.clear()
                 route = routes[key] = self._route(*key)
             if not route:
                 continue

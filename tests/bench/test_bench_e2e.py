@@ -219,6 +219,24 @@ def test_sigterm_stops_everything_and_finalises_the_recording(tmp_path):
     assert json.loads((out / "summary.json").read_text())["stopped"] == "signal SIGTERM"
 
 
+def test_sigterm_with_a_process_fault_pending_applies_nothing_more(tmp_path):
+    """Stopping cancels the fault timer first (hil_sim/supervisor.py `_stop_all`), so a
+    pending fault (a restart at 25 s) is never applied while the bench shuts down."""
+    channel = _channel()
+    out = tmp_path / "pending"
+    argv = [sys.executable, "-m", "hil_sim", "bench", "--scenario", "launch-high-mu", "--duration", "30",
+            "--out", str(out), "--quiet", "--no-plots", "-c", channel, "--fault", "restart:vcu@25.0"]
+    proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT)
+    _wait_until_running(channel, time.monotonic() + 60)
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=30)
+    assert proc.returncode == 3 and "stopped (signal SIGTERM)" in err
+    assert _no_processes_left(channel)
+    rec = read_recording(out / "recording.mcap")
+    assert not any(e.get("kind") == "fault" for e in rec.events)
+    assert rec.frames.t_s.max() < 20.0
+
+
 def test_a_channel_in_use_is_refused_without_touching_the_other_bench(tmp_path):
     from hil_sim.bus.server import BusServer
 

@@ -142,8 +142,8 @@ def test_an_explicit_window_counts_only_its_frames(nominal):
     frames = periodic(0x050, 0.010, 300, dlc=6)                      # 0 .. 2.99 s
     rep = compute_stats(frames, BITRATE, nominal, t_start=1.0, t_end=2.0)
     s = row(rep, 0x050)
-    assert s.frames == 101 and s.rate_hz == pytest.approx(101.0)     # 1.00, 1.01, ..., 2.00
-    assert rep.load_exact == pytest.approx(101 * frame_bits(frames[0]) / BITRATE)
+    assert s.frames == 100 and s.rate_hz == pytest.approx(100.0)     # 1.00, 1.01, ..., 1.99
+    assert rep.load_exact == pytest.approx(100 * frame_bits(frames[0]) / BITRATE)
 
 
 def test_empty_input_and_bad_bitrate():
