@@ -72,7 +72,6 @@ class ProcessFaultTimer(threading.Thread):
         self.faults = sorted((f for f in faults if f.domain == "process"), key=lambda f: f.start_s)
         check_virtual_clock_faults(self.faults)
         self.apply = apply
-        self.slot_s = slot_s
         self.error: BaseException | None = None
         self.bus_error: BaseException | None = None
         self.applied: list[tuple[str, str, float]] = []      # (kind, target, tick time [s])

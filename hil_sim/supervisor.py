@@ -221,7 +221,7 @@ class Bench:
     def _start_all(self) -> None:
         env = self._env()
         cfg = self.cfg
-        timed = []
+        timed = self._timed_process_faults()      # empty unless virtual clock on hilsim
         if cfg.interface == "hilsim":
             from hil_sim.bus.paths import socket_path_for
 
@@ -229,7 +229,6 @@ class Bench:
             if self._server_answers():
                 raise BenchFailure(f"channel {cfg.channel!r} is in use: a hilsim bus server (another bench?) "
                                    f"is already running on it; choose another with -c")
-            timed = self._timed_process_faults()
             argv = [sys.executable, "-m", "hil_sim", "bus", "-c", cfg.channel,
                     "--bitrate", str(cfg.bitrate), "--clock", cfg.clock,
                     "--expect-participants", str(len(PARTICIPANTS) + (1 if timed else 0)),
@@ -248,7 +247,7 @@ class Bench:
                 with Control(cfg.channel) as ctl:
                     ctl.set_faults(medium)
         self._start_recorder()
-        if cfg.interface == "hilsim" and timed:
+        if timed:
             self._start_fault_timer(timed)      # joins the barrier before the first tick
         for name in PARTICIPANTS:
             child = Child(name, self._child_argv(name), self.logs / f"{name}.log")

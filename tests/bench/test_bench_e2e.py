@@ -203,17 +203,24 @@ def test_a_process_dying_stops_the_bench_naming_it(tmp_path):
     assert any(e.get("kind") == "client_dropped" and e.get("node") == "MCU_R" for e in rec.events)
 
 
-def test_sigterm_stops_everything_and_finalises_the_recording(tmp_path):
+def _sigterm_a_running_bench(tmp_path, name: str, *args: str):
+    """Start a 30 s launch-high-mu bench, SIGTERM it once it runs; returns (stderr, run folder,
+    channel) after checking it stopped as SIGTERM says and left no process behind."""
     channel = _channel()
-    out = tmp_path / "term"
+    out = tmp_path / name
     argv = [sys.executable, "-m", "hil_sim", "bench", "--scenario", "launch-high-mu", "--duration", "30",
-            "--pace", "1.0", "--out", str(out), "--quiet", "--no-plots", "-c", channel]
+            "--out", str(out), "--quiet", "--no-plots", "-c", channel, *args]
     proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT)
     _wait_until_running(channel, time.monotonic() + 60)
     proc.send_signal(signal.SIGTERM)
     _, err = proc.communicate(timeout=30)
     assert proc.returncode == 3 and "stopped (signal SIGTERM)" in err
     assert _no_processes_left(channel)
+    return err, out, channel
+
+
+def test_sigterm_stops_everything_and_finalises_the_recording(tmp_path):
+    _, out, _ = _sigterm_a_running_bench(tmp_path, "term", "--pace", "1.0")
     rec = read_recording(out / "recording.mcap")
     assert len(rec.frames.t_s) > 100
     assert json.loads((out / "summary.json").read_text())["stopped"] == "signal SIGTERM"
@@ -222,16 +229,7 @@ def test_sigterm_stops_everything_and_finalises_the_recording(tmp_path):
 def test_sigterm_with_a_process_fault_pending_applies_nothing_more(tmp_path):
     """Stopping cancels the fault timer first (hil_sim/supervisor.py `_stop_all`), so a
     pending fault (a restart at 25 s) is never applied while the bench shuts down."""
-    channel = _channel()
-    out = tmp_path / "pending"
-    argv = [sys.executable, "-m", "hil_sim", "bench", "--scenario", "launch-high-mu", "--duration", "30",
-            "--out", str(out), "--quiet", "--no-plots", "-c", channel, "--fault", "restart:vcu@25.0"]
-    proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT)
-    _wait_until_running(channel, time.monotonic() + 60)
-    proc.send_signal(signal.SIGTERM)
-    _, err = proc.communicate(timeout=30)
-    assert proc.returncode == 3 and "stopped (signal SIGTERM)" in err
-    assert _no_processes_left(channel)
+    _, out, _ = _sigterm_a_running_bench(tmp_path, "pending", "--fault", "restart:vcu@25.0")
     rec = read_recording(out / "recording.mcap")
     assert not any(e.get("kind") == "fault" for e in rec.events)
     assert rec.frames.t_s.max() < 20.0
