@@ -22,6 +22,10 @@ Definitions (all from plant ground truth unless said otherwise):
 - ``fx_tracking_rmse_n``: RMS of ``VCU_Long.FxTarget`` - true ``fx_total_n``
   (interpolated at the frame times) from the first pedal press to the end of the
   manoeuvre, pedal back-offs included (pedal scenarios);
+- ``fx_tracking_steady_rmse_n`` (extra): the same RMS over the frames whose target has
+  been settled for ``STEADY_SETTLE_S`` (every target of the second before within
+  max(2 %, 20 N) of it, and at least 100 N): what the Fx tracking adjustment (4.5)
+  acts on, without the pedal-step transients that the loop delay makes;
 - ``max_abs_beta_deg`` counts samples with |Vx| >= 1 m/s only (side slip is
   undefined at standstill, e.g. before a launch);
 - ``cones_hit``: the plant's count, on cone courses only (a path named
@@ -51,6 +55,30 @@ SLIP_SETTLE_S = 0.5            # slip maxima ignore the first 0.5 s
 BETA_MIN_SPEED_M_S = 1.0       # side slip is undefined at standstill: ignored below this speed
 CONE_PATHS = ("iso3888",)      # named paths that carry cones (plant/paths.py)
 DURATION_TOL_S = 0.05          # the truth comes every 10 ms; the last sample may fall short
+
+STEADY_SETTLE_S = 1.0          # fx_tracking_steady_rmse_n: the target held this long
+STEADY_REL_TOL, STEADY_ABS_TOL_N, STEADY_MIN_TARGET_N = 0.02, 20.0, 100.0
+
+
+def settled_mask(t_s: np.ndarray, target: np.ndarray, settle_s: float = STEADY_SETTLE_S,
+                 rel_tol: float = STEADY_REL_TOL, abs_tol: float = STEADY_ABS_TOL_N,
+                 min_target: float = STEADY_MIN_TARGET_N) -> np.ndarray:
+    """True where ``target`` has stayed within max(rel_tol |target|, abs_tol) of its current
+    value over the ``settle_s`` before (and there is that much history), |target| >= min_target."""
+    t_s = np.asarray(t_s, float)
+    target = np.asarray(target, float)
+    out = np.zeros(len(target), bool)
+    start = 0
+    for i in range(len(target)):
+        while t_s[start] < t_s[i] - settle_s:
+            start += 1
+        if t_s[i] - t_s[0] < settle_s or abs(target[i]) < min_target:
+            continue
+        tol = max(rel_tol * abs(target[i]), abs_tol)
+        window = target[max(start - 1, 0):i + 1]          # from the last frame at or before t - settle_s
+        out[i] = bool(np.all(np.abs(window - target[i]) <= tol))
+    return out
+
 
 METRIC_NAMES = (
     "max_abs_beta_deg", "yaw_rate_mse", "max_abs_lateral_deviation_m", "max_slip_front",
@@ -253,6 +281,7 @@ def compute_metrics(rec, scenario: Any = None) -> dict:
 
     long_msg = rec.messages.get("VCU_Long")
     m["fx_tracking_rmse_n"] = None
+    m["fx_tracking_steady_rmse_n"] = None
     m["peak_fx_target_n"] = None
     if long_msg is not None and long_msg.n and "FxTarget" in long_msg:
         tg = long_msg.t_s
@@ -265,6 +294,9 @@ def compute_metrics(rec, scenario: Any = None) -> dict:
             if sel.any():
                 err = target[sel] - _interp(tg[sel], t, fx)
                 m["fx_tracking_rmse_n"] = float(np.sqrt(np.mean(err ** 2)))
+                steady = settled_mask(tg, target)[sel]
+                if steady.any():
+                    m["fx_tracking_steady_rmse_n"] = float(np.sqrt(np.mean(err[steady] ** 2)))
 
     m["final_speed_kph"] = _f(3.6 * vx[man][np.isfinite(vx[man])][-1]) if vx is not None and np.isfinite(vx[man]).any() else None
 

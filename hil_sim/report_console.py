@@ -12,6 +12,7 @@ KEY_METRICS = (
     ("max_slip_rear", "peak slip rear (t > 0.5 s)", "-"),
     ("mean_traction_force_n", "mean traction force", "N"),
     ("fx_tracking_rmse_n", "Fx tracking RMSE", "N"),
+    ("fx_tracking_steady_rmse_n", "Fx tracking RMSE, settled target", "N"),
     ("final_speed_kph", "final speed", "km/h"),
     ("max_abs_ay_g", "peak |Ay|", "g"),
     ("cones_hit", "cones hit", "-"),

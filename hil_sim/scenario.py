@@ -40,6 +40,7 @@ METRICS = ("max_abs_beta_deg", "yaw_rate_mse", "max_abs_lateral_deviation_m", "m
 # extras hil_sim/metrics.py computes as well (criteria may use them)
 EXTRA_METRICS = ("max_slip_front_all", "max_slip_rear_all", "max_abs_vy_m_s", "max_abs_alpha_front_deg",
                  "max_abs_alpha_rear_deg", "max_abs_mz_nm", "mz_total_variation_per_s", "peak_fx_target_n",
+                 "fx_tracking_steady_rmse_n",
                  "vcu_step_p99_ms", "sim_time_s")
 BOOL_METRICS = ("completed", "path_end_reached")
 MU_MAX = 1.5

@@ -42,10 +42,22 @@ def bench_end_to_end(scenario: str = "launch-low-mu") -> dict:
         if not summary_path.exists():
             return {"error": f"bench exited {proc.returncode}: {proc.stderr.strip()[-400:]}"}
         s = json.loads(summary_path.read_text())
-    return {"scenario": scenario, "exit": proc.returncode, "sim_time_s": s.get("sim_time_s"),
+        load = measured_bus_load(out / "recording.mcap", 1.0, float(s.get("sim_time_s") or 2.0) - 1.0)
+    return {**load, "scenario": scenario, "exit": proc.returncode, "sim_time_s": s.get("sim_time_s"),
             "wall_time_s": s.get("wall_time_s"), "realtime_factor": s.get("realtime_factor"),
             "command_wall_s": round(wall, 2), "vcu_step_p99_ms": s.get("vcu_step_p99_ms"),
             "passed": s.get("passed")}
+
+
+def measured_bus_load(recording: Path, t_start: float, t_end: float) -> dict:
+    """Bus load of a recorded run over [t_start, t_end), as `hil-sim stats --file` computes it."""
+    from hil_sim.replay import load_frames
+    from tools.stats import Frame, compute_stats
+
+    frames = [Frame.from_message(rf.msg, rf.t_s) for rf in load_frames(recording)]
+    rep = compute_stats(frames, 500_000, None, t_start=t_start, t_end=t_end)
+    return {"bus_load_exact": round(rep.load_exact, 4), "bus_load_worst_case": round(rep.load_worst, 4),
+            "bus_load_window_s": [t_start, t_end]}
 
 
 def bench_vcu_task(scenario: str = "dlc-low-mu", duration_s: float = 8.0) -> dict:

@@ -17,6 +17,7 @@ sys.path.insert(0, str(ROOT))
 
 COLS = [("passed", "pass"), ("max_slip_front", "peak slip F"), ("max_slip_rear", "peak slip R"),
         ("mean_traction_force_n", "mean Fx [N]"), ("fx_tracking_rmse_n", "Fx RMSE [N]"),
+        ("fx_tracking_steady_rmse_n", "Fx RMSE settled [N]"),
         ("final_speed_kph", "final [km/h]"), ("max_abs_beta_deg", "peak |beta| [deg]"),
         ("yaw_rate_mse", "yaw MSE"), ("max_abs_lateral_deviation_m", "lat. dev. [m]"),
         ("max_abs_ay_g", "peak |Ay| [g]"), ("cones_hit", "cones"), ("completed", "completed"),

@@ -24,6 +24,7 @@ import sys
 import threading
 import time
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import can
 
@@ -375,12 +376,14 @@ MISSING (a cyclic DBC message not seen), "not in DBC". At the end (after
 --duration or Ctrl-C) a summary of the whole run.
 
 Times are the frames' timestamps (virtual seconds on a virtual-clock bench);
-while the bus is idle the wall clock stands in.
+while the bus is idle the wall clock stands in. With --file, one table for a
+recording (MCAP) or a python-can log over [--start, --end) of its timestamps.
 
 Examples:
   hil-sim stats                                # eawd0, 1 s intervals, until Ctrl-C
   hil-sim stats --duration 10 --interval 2
   hil-sim stats -i socketcan -c can0 --bitrate 250000 --dbc my.dbc
+  hil-sim stats --file runs/x/recording.mcap --start 1 --end 9   # offline, one window
 
 Exit status: 0 done; 1 the bus went away; 2 bad argument or bus not opened."""
 
@@ -396,6 +399,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="stop after S seconds of bus time, counted from the first frame "
                              "(from the start if the first interval passes without one; "
                              "default: until Ctrl-C)")
+    parser.add_argument("--file", default=None, metavar="PATH",
+                        help="offline: a recording (.mcap) or python-can log (.log, .asc, .blf, ...) "
+                             "instead of a live bus")
+    parser.add_argument("--start", type=float, default=None, metavar="S",
+                        help="--file: window start [s of the file's timestamps] (default: first frame)")
+    parser.add_argument("--end", type=float, default=None, metavar="S",
+                        help="--file: window end, excluded (default: the last frame, included)")
     parser.add_argument("--dbc", default=None, metavar="PATH",
                         help="DBC with the nominal cycle times (default: the shipped eawd.dbc)")
     parser.add_argument("--period-tolerance", type=_positive_float, default=10.0, metavar="PCT",
@@ -551,6 +561,11 @@ def run(args: argparse.Namespace) -> int:
     except Exception as exc:
         _err(f"cannot load DBC {path!r}: {_first_line(exc)}")
         return EXIT_BAD_INPUT
+    if args.file:
+        return _file_report(args, bitrate, nominal)
+    if args.start is not None or args.end is not None:
+        _err("--start/--end work with --file only")
+        return EXIT_BAD_INPUT
     try:
         bus = open_bus(args, node="stats")
     except Exception as exc:
@@ -574,3 +589,27 @@ def run(args: argparse.Namespace) -> int:
             bus.shutdown()
         except Exception:
             pass
+
+
+def _file_report(args: argparse.Namespace, bitrate: int, nominal: dict[Key, Nominal]) -> int:
+    """One report over a window of a recording or log (``--file``)."""
+    from rich.console import Console
+
+    from hil_sim.replay import ReplayError, load_frames
+
+    try:
+        recorded = load_frames(args.file)
+    except ReplayError as exc:
+        _err(str(exc))
+        return EXIT_BAD_INPUT
+    frames = [Frame.from_message(rf.msg, rf.t_s) for rf in recorded]
+    t_start = args.start if args.start is not None else frames[0].t
+    if args.end is not None and args.end <= t_start:
+        _err(f"--end {args.end:g} must be after the window start {t_start:g}")
+        return EXIT_BAD_INPUT
+    report = compute_stats(frames, bitrate, nominal, t_start=t_start, t_end=args.end,
+                           period_tolerance=args.period_tolerance / 100.0,
+                           jitter_tolerance=args.jitter_tolerance / 100.0)
+    console = Console(width=None if sys.stdout.isatty() else 160)
+    render(report, Path(args.file).name, console, title=f"{args.file}, t = {report.t_start:g}..{report.t_end:g} s")
+    return EXIT_OK

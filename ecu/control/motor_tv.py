@@ -16,8 +16,8 @@ R: unlike traction, R = 0 does not do here. The TV motor's reflected inertia
 mode; the deadbeat law, clipped at 20 N m and rate limited, brakes the motor
 too late. At a 5 ms task it limit-cycles on a free step; at the 10 ms task it
 settles a free step but limit-cycles when one side's tyres saturate (split-mu
-launch: 530 N m/s of TV torque chatter, the low-mu wheels spin up to slip 2.4).
-R = G^2 Q halves the one-step gain: 39 N m/s there, and on the linearised axle
+launch: 945 N m/s of TV torque chattering, the low-mu wheels spin up to slip 2.4).
+R = G^2 Q halves the one-step gain: 100 N m/s there, and on the linearised axle
 an 8 % band in 0.26 s with 17 % overshoot (tests/control/test_mcu_wosa.py). Its
 price is a steady-state error G u_ss (1 - k)/k (k = 1/2), about 5 % at 1500 N,
 which the vehicle-level yaw loop removes. One Euler step per task: sub-stepped

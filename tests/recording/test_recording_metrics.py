@@ -5,7 +5,9 @@ import math
 
 import pytest
 
-from hil_sim.metrics import METRIC_NAMES, check_pass, compute_metrics
+import numpy as np
+
+from hil_sim.metrics import METRIC_NAMES, check_pass, compute_metrics, settled_mask
 from hil_sim.recording import read_recording
 
 from recsynth import SCENARIO_PATH, write_synthetic
@@ -24,6 +26,8 @@ def test_known_answers(synthetic):
     # from the first press (1.0 s) to done (4.0 s): 100 frames 100 N off, then 50 frames
     # after the release with the target still at 1100 N and no force
     assert m["fx_tracking_rmse_n"] == pytest.approx(math.sqrt((100 * 100.0**2 + 50 * 1100.0**2) / 150))
+    # the target is 1100 N from the first frame on: every frame of the window is settled
+    assert m["fx_tracking_steady_rmse_n"] == pytest.approx(m["fx_tracking_rmse_n"])
     assert m["final_speed_kph"] == pytest.approx(72.0)                      # at done, not after
     assert m["max_abs_ay_g"] == pytest.approx(0.5)
     assert m["cones_hit"] is None
@@ -146,3 +150,13 @@ def test_metrics_from_scenario_object(tmp_path):
     assert m["max_abs_lateral_deviation_m"] == pytest.approx(1.0)
     assert check_pass(m, sc.pass_criteria)[0]
     assert rec.sim_time_s == pytest.approx(5.0) and m["sim_time_s"] == pytest.approx(5.0)
+
+
+def test_settled_mask_counts_a_target_only_after_it_was_held_for_a_second():
+    t = np.round(np.arange(0.0, 6.0, 0.02), 10)
+    target = np.where(t < 1.0, 0.0, np.where(t < 3.0, 1000.0, 500.0))
+    target = target + np.where((t > 4.5) & (t < 4.6), 15.0, 0.0)       # inside the 20 N band
+    settled = settled_mask(t, target)
+    expected = ((t >= 2.02) & (t < 3.0)) | (t >= 4.02)
+    np.testing.assert_array_equal(settled, expected)
+    assert not settled_mask(t, np.full_like(t, 50.0)).any()              # below 100 N: no target

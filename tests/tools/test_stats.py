@@ -235,3 +235,33 @@ def test_monitor_windows_follow_a_slow_virtual_clock(nominal):
     assert rc == 0
     heads = [line for line in buf.getvalue().splitlines() if line.startswith("v@500000")]
     assert [h.split("frames ")[1].split()[0] for h in heads] == ["200", "200", "200", "600"]
+
+
+def _log_file(tmp_path, period_s=0.010, n=300):
+    path = tmp_path / "trace.log"
+    with can.Logger(str(path)) as log:
+        for i in range(n):
+            log.on_message_received(can.Message(arbitration_id=0x050, data=bytes(6), is_extended_id=False,
+                                                timestamp=100.0 + i * period_s, channel="vcan0"))
+    return path
+
+
+def test_stats_on_a_log_file_reports_one_window(tmp_path, capsys):
+    path = _log_file(tmp_path)
+    assert main(["stats", "--file", str(path), "--start", "101", "--end", "102"]) == 0
+    out = capsys.readouterr().out
+    bits = 100 * frame_bits(Frame(t=0.0, arbitration_id=0x050, dlc=6, data=bytes(6)))
+    assert f"frames 100  bits {bits} exact" in out and "MCU_F_InvCmd" in out
+    assert "MISSING" in out                                       # the other cyclic messages
+
+
+@pytest.mark.parametrize("args, fragment", [
+    (["--file", "/no/such.log"], "no such file"),
+    (["--file", "{log}", "--start", "102", "--end", "101"], "must be after"),
+    (["--start", "1"], "with --file only"),
+])
+def test_stats_file_bad_input_exits_2_with_one_line(tmp_path, capsys, args, fragment):
+    log = _log_file(tmp_path, n=10)
+    assert main(["stats", *[a.format(log=log) for a in args]]) == 2
+    err = [ln for ln in capsys.readouterr().err.splitlines() if ln.strip()]
+    assert len(err) == 1 and fragment in err[0]
