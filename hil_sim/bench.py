@@ -20,7 +20,7 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from hil_sim.busargs import add_bus_arguments
+from hil_sim.core.busargs import add_bus_arguments
 from hil_sim.cli import EXIT_BAD_INPUT, EXIT_BENCH_ERROR, EXIT_FAIL, EXIT_OK
 
 DEFAULT_SCENARIO = "launch-low-mu"
@@ -93,8 +93,8 @@ class BenchInputError(ValueError):
 
 
 def make_config(args: argparse.Namespace) -> BenchConfig:
-    from hil_sim.faults import FaultError, parse_faults
-    from hil_sim.resources import load_dbc
+    from hil_sim.core.faults import FaultError, parse_faults
+    from hil_sim.core.dbc import load_dbc
     from hil_sim.scenario import ScenarioError, apply_overrides, load_scenario, resolve_scenario_path
 
     try:

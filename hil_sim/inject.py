@@ -30,8 +30,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from hil_sim.faults import FaultError, parse_faults
-    from hil_sim.resources import load_dbc
+    from hil_sim.core.faults import FaultError, parse_faults
+    from hil_sim.core.dbc import load_dbc
 
     try:
         specs = parse_faults(args.specs, tuple(m.name for m in load_dbc().messages))

@@ -216,7 +216,7 @@ class _DbcMessage:
     topic: str
     channel_id: int = 0
     e2e_data_id: int = 0    # 0: not protected
-    codec: Any = None       # ecu.common.interaction.FrameCodec when it covers the message
+    codec: Any = None       # hil_sim.core.codec.FrameCodec when it covers the message
 
 
 class Recorder:
@@ -254,7 +254,7 @@ class Recorder:
         self._decode_error_ids: dict[int, str] = {}
 
         if decode and db is None:
-            from hil_sim.resources import load_dbc
+            from hil_sim.core.dbc import load_dbc
             db = load_dbc()
         self._db = db if decode else None
         # decode="deferred": during the run only raw frames (and side records) are written,
@@ -270,7 +270,7 @@ class Recorder:
         self._frame_json = _FrameJson()
         self._by_id: dict[tuple[int, bool], _DbcMessage] = {}
         if self._db is not None:
-            from ecu.common.interaction import FrameCodec
+            from hil_sim.core.codec import FrameCodec
 
             for m in self._db.messages:
                 data_id = 0

@@ -25,7 +25,7 @@ from typing import Iterable, Iterator, Sequence
 
 import can
 
-from hil_sim.busargs import add_bus_arguments, open_bus
+from hil_sim.core.busargs import add_bus_arguments, open_bus
 
 EXIT_OK, EXIT_BAD_INPUT, EXIT_BUS_ERROR = 0, 2, 3
 MCAP_SUFFIXES = (".mcap",)
@@ -232,7 +232,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def run_ecu_replay(args: argparse.Namespace) -> int:
     from hil_sim.ecu_replay import print_result, replay_ecu
     from hil_sim.recording import RecordingError, read_recording
-    from hil_sim.resources import load_dbc
+    from hil_sim.core.dbc import load_dbc
 
     try:
         rec = read_recording(args.file, require_truth=False, allow_truncated=args.allow_truncated)

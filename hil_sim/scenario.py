@@ -1,7 +1,7 @@
 """Scenario files: TOML -> a validated, frozen `Scenario` dataclass tree.
 
 `load_scenario(name_or_path)`: a path to a .toml file, or a name resolved in
-`hil_sim.resources.scenarios_dir()` ("dlc-low-mu" -> scenarios/dlc-low-mu.toml).
+`hil_sim.core.dbc.scenarios_dir()` ("dlc-low-mu" -> scenarios/dlc-low-mu.toml).
 Every error is a `ScenarioError` with ONE line: `<file>: <key>: expected <what>, got <what>`.
 
 Keys (DESIGN.md "Scenarios"):
@@ -361,7 +361,7 @@ def scenario_from_dict(data: dict, source: str = "<scenario>") -> Scenario:
 
 def resolve_scenario_path(name_or_path: str | Path) -> Path:
     """A file path as given, or a shipped scenario name -> its file."""
-    from hil_sim.resources import scenarios_dir
+    from hil_sim.core.dbc import scenarios_dir
 
     p = Path(name_or_path)
     if p.suffix == ".toml" or p.exists() or "/" in str(name_or_path):
@@ -391,7 +391,7 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
 
 def list_scenarios() -> list[str]:
     """Names of the shipped scenarios, sorted."""
-    from hil_sim.resources import scenarios_dir
+    from hil_sim.core.dbc import scenarios_dir
 
     d = scenarios_dir()
     return sorted(p.stem for p in d.glob("*.toml")) if d.is_dir() else []

@@ -264,7 +264,7 @@ class Bench:
         import can
 
         from hil_sim.process_faults import ProcessFaultError, ProcessFaultTimer, task_slot_s
-        from hil_sim.resources import load_dbc
+        from hil_sim.core.dbc import load_dbc
 
         def bus_factory():
             # a clocked participant that receives no frames (one filter on an ID nobody sends)
@@ -310,14 +310,14 @@ class Bench:
         import can
 
         from hil_sim.recording import Recorder, RecorderThread
-        from hil_sim.resources import load_dbc
+        from hil_sim.core.dbc import load_dbc
 
         self.recorder = Recorder(self.out / "recording.mcap", load_dbc(), channel=self.cfg.channel, decode="deferred")
         self.recorder.write_meta(self._meta())
         kwargs = {}
         if self.cfg.interface == "hilsim":
             kwargs = dict(node="RECORDER", monitor=True, lossless=True)
-        from hil_sim.busargs import parse_bus_kwargs
+        from hil_sim.core.busargs import parse_bus_kwargs
 
         kwargs.update(parse_bus_kwargs(self.cfg.bus_args))
         if self.cfg.interface != "hilsim":
@@ -433,7 +433,7 @@ class Bench:
         """Recorder thread: process faults that `hil-sim inject` published on ``/faults``."""
         if topic != "/faults" or not isinstance(payload, dict):
             return
-        from hil_sim.faults import FaultSpec
+        from hil_sim.core.faults import FaultSpec
         from hil_sim.process_faults import ProcessFaultError, check_virtual_clock_faults
 
         for item in payload.get("faults", []):

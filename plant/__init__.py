@@ -8,5 +8,5 @@ road; `python -m plant --scenario NAME` runs it as a clocked participant of the 
 - plant/sim.py: PlantSim, the plant loop without I/O; plant/driver.py, plant/paths.py,
   plant/sensors.py, plant/inverter.py
 - plant/io.py, plant/process.py: the CAN side and the process; plant/truth.py: TRUTH_FIELDS
-- plant/bench.py: run_benchmark()
+- the plant benchmark is tools/bench_plant.py (not part of the plant)
 """

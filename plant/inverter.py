@@ -26,7 +26,7 @@ def command_cycle_s(db=None) -> float:
     """The DBC cycle time of MCU_x_InvCmd [s] (``db``: a cantools database, default the
     shipped DBC): the period the command timeout counts in."""
     if db is None:
-        from hil_sim.resources import load_dbc
+        from hil_sim.core.dbc import load_dbc
 
         db = load_dbc()
     return db.get_message_by_name("MCU_F_InvCmd").cycle_time / 1000.0

@@ -2,9 +2,9 @@
 APP, INV_F, INV_R) and what it receives (MCU_F_InvCmd, MCU_R_InvCmd).
 
 TX: every DBC message the plant's modules send, at its ``GenMsgCycleTime`` (aligned to
-multiples of the cycle time), packed by `ecu.common.interaction.TxLayer` (DBC ranges, start
+multiples of the cycle time), packed by `hil_sim.core.tx.TxLayer` (DBC ranges, start
 values, E2E profile 1 alive counter and CRC with the message's ``E2EDataID``).
-RX: each MCU_x_InvCmd frame is checked with E2E profile 1 (`ecu.common.e2e.E2eChecker`: CRC,
+RX: each MCU_x_InvCmd frame is checked with E2E profile 1 (`hil_sim.core.e2e.E2eChecker`: CRC,
 counter 0..14, max counter jump 2); the verdict and the decoded torques go to that axle's
 `Inverter` at the frame's delivery time (plant/inverter.py applies timeouts and ramps).
 
@@ -14,8 +14,10 @@ from __future__ import annotations
 
 import math
 
-from ecu.common.e2e import E2eChecker
-from ecu.common.interaction import FrameCodec, TxLayer, cycle_time_s, e2e_data_id
+from hil_sim.core.e2e import E2eChecker
+from hil_sim.core.codec import FrameCodec
+from hil_sim.core.dbc import cycle_time_s, e2e_data_id
+from hil_sim.core.tx import TxLayer
 
 AXLES = ("F", "R")
 NODE = "PLANT"

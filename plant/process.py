@@ -13,7 +13,7 @@ Virtual clock: `bus.clock_wait(t)` is the only wait; the plant is woken 100 time
 Wall clock: the same schedule on the monotonic clock, frames stamped on arrival; a late
 wake-up integrates the missed steps (late wake-ups are counted and logged).
 
-Plant faults (`--fault`, grammar of hil_sim/faults.py): sensor stuck / bias / noise on the
+Plant faults (`--fault`, grammar of hil_sim/core/faults.py): sensor stuck / bias / noise on the
 sensor channels of plant/sensors.py and motor derate (factor = torque fraction left) / trip
 on INV_F / INV_R, each active between its start and end time.
 
@@ -35,7 +35,7 @@ log = logging.getLogger("plant")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    from hil_sim.busargs import add_bus_arguments
+    from hil_sim.core.busargs import add_bus_arguments
 
     parser.add_argument("--scenario", required=True, metavar="NAME|PATH",
                         help="scenario name (scenarios/) or TOML file")
@@ -94,7 +94,7 @@ class PlantFaults:
 
 
 def parse_faults(texts) -> list:
-    from hil_sim.faults import FaultSpec
+    from hil_sim.core.faults import FaultSpec
 
     out = []
     for text in texts:
@@ -242,7 +242,7 @@ class PlantProcess:
         recv_side = getattr(self.bus, "recv_side", None)
         if recv_side is None:
             return
-        from hil_sim.faults import FaultSpec
+        from hil_sim.core.faults import FaultSpec
 
         while True:
             try:
@@ -270,9 +270,9 @@ class PlantProcess:
 
 
 def run(args: argparse.Namespace) -> int:
-    from ecu.common.clock import BusLostError, make_clock
-    from hil_sim.busargs import open_bus
-    from hil_sim.resources import load_dbc
+    from hil_sim.core.clock import BusLostError, make_clock
+    from hil_sim.core.busargs import open_bus
+    from hil_sim.core.dbc import load_dbc
     from hil_sim.scenario import ScenarioError, apply_overrides, load_scenario
 
     logging.basicConfig(level=getattr(logging, args.log_level), stream=sys.stderr,

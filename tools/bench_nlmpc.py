@@ -3,7 +3,7 @@
     python -m tools.bench_nlmpc [--duration 7.0] [--slsqp-every 5]
 
 1. NLMPC in closed loop on the bicycle model through the DLC-like steering
-   trace (`ecu.control.lateral.sim`): every solve's state, previous moment,
+   trace (`tools.lateral_sim`): every solve's state, previous moment,
    cost and wall time is recorded (p50/p99/max).
 2. The *same* problem (6.15)-(6.17) at every `slsqp_every`-th recorded state
    solved by ``scipy.optimize.minimize(method="SLSQP")`` on the plain-Python
@@ -32,7 +32,7 @@ from ecu.control.lateral.calibration import load_lateral_calibration
 from ecu.control.lateral.chain import LateralChain, LateralOptions
 from ecu.control.lateral.model import BicycleModel
 from ecu.control.lateral.nlmpc import NlmpcLateralController, numpy_cost
-from ecu.control.lateral.sim import dlc_steering_wheel_rad, simulate_chain
+from tools.lateral_sim import dlc_steering_wheel_rad, simulate_chain
 from ecu.control.yaw_reference import YawReference
 
 CONTROLLERS = ("off", "wosa", "nlmpc", "flc", "smc")

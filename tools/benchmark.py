@@ -24,8 +24,8 @@ sys.path.insert(0, str(ROOT))
 
 SECTIONS = {
     "bus": ("tools.bench_bus", "run_benchmarks"),
-    "plant": ("plant.bench", "run_benchmark"),
-    "fuzzy": ("ecu.control.bench", "run_benchmark"),
+    "plant": ("tools.bench_plant", "run_benchmark"),
+    "fuzzy": ("tools.bench_fuzzy", "run_benchmark"),
     "nlmpc": ("tools.bench_nlmpc", "run_benchmarks"),
 }
 
@@ -66,7 +66,7 @@ def bench_vcu_task(scenario: str = "dlc-low-mu", duration_s: float = 8.0) -> dic
     the same recorded inputs for each controller, one process, no bus."""
     from hil_sim.ecu_replay import replay_ecu
     from hil_sim.recording import read_recording
-    from hil_sim.resources import load_dbc
+    from hil_sim.core.dbc import load_dbc
 
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(tmp) / "run"

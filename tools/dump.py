@@ -18,7 +18,7 @@ from pathlib import Path
 
 import can
 
-from hil_sim.busargs import add_bus_arguments, open_bus
+from hil_sim.core.busargs import add_bus_arguments, open_bus
 from tools.canframe import (
     FILTER_SYNTAX,
     FrameSyntaxError,
@@ -131,7 +131,7 @@ class Decoder:
     IDs the DBC does not know)."""
 
     def __init__(self, db) -> None:
-        from ecu.common.e2e import E2eChecker
+        from hil_sim.core.e2e import E2eChecker
 
         self.db = db
         self.by_id = {(m.frame_id, bool(m.is_extended_frame)): m for m in db.messages}
@@ -174,7 +174,7 @@ class Decoder:
 
     @staticmethod
     def _e2e(name: str, checker, data: bytes) -> str | None:
-        from ecu.common.e2e import E2eStatus, p01_crc
+        from hil_sim.core.e2e import E2eStatus, p01_crc
 
         last = checker.last_counter
         status = checker.check(data)
@@ -229,7 +229,7 @@ class Options:
             if self.log_format:
                 raise ValueError("--decode cannot be combined with -L (the log format has no room "
                                  "for decoded signals)")
-            from hil_sim.resources import dbc_path, load_dbc
+            from hil_sim.core.dbc import dbc_path, load_dbc
 
             path = decode or str(dbc_path())
             if not Path(path).is_file():

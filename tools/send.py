@@ -7,7 +7,7 @@ import time
 
 import can
 
-from hil_sim.busargs import add_bus_arguments, open_bus
+from hil_sim.core.busargs import add_bus_arguments, open_bus
 from tools.canframe import CANSEND_SYNTAX, FrameSyntaxError, e2e_data_id, parse_frame
 
 EXIT_OK, EXIT_SEND_FAILED, EXIT_BAD_INPUT = 0, 1, 2
@@ -88,8 +88,8 @@ def _first_line(exc: BaseException) -> str:
 
 def make_protector(msg: can.Message, dbc: str | None):
     """The E2E protector for ``msg``'s message in the DBC (ValueError if not protected)."""
-    from ecu.common.e2e import COUNTER_MODULUS, E2eProtector
-    from hil_sim.resources import dbc_path, load_dbc
+    from hil_sim.core.e2e import COUNTER_MODULUS, E2eProtector
+    from hil_sim.core.dbc import dbc_path, load_dbc
 
     if msg.is_remote_frame or msg.is_error_frame:
         raise ValueError("--e2e needs a data frame")

@@ -29,7 +29,7 @@ from pathlib import Path
 import can
 
 from hil_sim.bus import timing
-from hil_sim.busargs import DEFAULT_BITRATE, add_bus_arguments, open_bus
+from hil_sim.core.busargs import DEFAULT_BITRATE, add_bus_arguments, open_bus
 
 EXIT_OK, EXIT_BUS_LOST, EXIT_BAD_INPUT = 0, 1, 2
 PROG = "hil-sim stats"
@@ -549,7 +549,7 @@ def _on_sigterm(signum, frame):  # pragma: no cover - exercised through subproce
 
 
 def run(args: argparse.Namespace) -> int:
-    from hil_sim.resources import dbc_path, load_dbc
+    from hil_sim.core.dbc import dbc_path, load_dbc
 
     bitrate = args.bitrate or DEFAULT_BITRATE
     if bitrate <= 0:

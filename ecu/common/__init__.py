@@ -1,8 +1,9 @@
 """What the ECUs share (DESIGN.md "ECU runtime"), one job per module:
 
-- `ecu.common.e2e`: AUTOSAR E2E profile 1 sender/receiver (CRC-8 SAE J1850, alive counter);
-- `ecu.common.clock`: virtual (hilsim barrier) and wall clocks; ECU code never reads time;
-- `ecu.common.interaction`: TX (DBC packing, counters, CRC) and RX supervision layers;
+(E2E, the frame codec, the TX layer and the clocks are in the bottom layer
+`hil_sim.core`, shared with the plant and the bench.)
+
+- `ecu.common.rx`: RX supervision (timeouts, E2E and counter checks, debounce);
 - `ecu.common.dtc`: fault memory; `ecu.common.modes`: normal/degraded/safe with reasons;
 - `ecu.common.diagnostics`: RX status -> DTCs and mode requests;
 - `ecu.common.runtime`: periodic tasks, RX before tasks, task timing, events;

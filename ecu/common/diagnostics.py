@@ -15,7 +15,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from ecu.common.interaction import NEVER, OK, TIMEOUT
+from ecu.common.rx import NEVER, OK, TIMEOUT
 
 
 @dataclass(frozen=True)

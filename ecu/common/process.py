@@ -3,7 +3,7 @@
 An ECU main parses its options with `add_common_arguments`, then calls
 `run_ecu` with a ``setup(rt)`` function that declares its I/O and tasks.
 `run_ecu` opens the bus (hilsim, socketcan, ... through
-``hil_sim.busargs.open_bus``), makes the clock and the `Runtime`, runs it,
+``hil_sim.core.busargs.open_bus``), makes the clock and the `Runtime`, runs it,
 publishes the ``task_stats`` event and shuts the bus down.
 
 Exit status: 0 after ``--until``, SIGTERM/SIGINT or when the bus (server)
@@ -20,7 +20,7 @@ from typing import Callable
 
 import can
 
-from ecu.common.clock import make_clock
+from hil_sim.core.clock import make_clock
 from ecu.common.runtime import Runtime
 
 EXIT_OK, EXIT_BAD_INPUT, EXIT_ECU_ERROR = 0, 2, 3
@@ -55,7 +55,7 @@ def guarded_main(prog: str, body: Callable[[], int]) -> int:
 
 
 def add_common_arguments(parser: argparse.ArgumentParser) -> None:
-    from hil_sim.busargs import add_bus_arguments
+    from hil_sim.core.busargs import add_bus_arguments
 
     add_bus_arguments(parser)
     parser.add_argument("--clock", choices=("virtual", "wall"), default="virtual",
@@ -82,8 +82,8 @@ def _err(prog: str, text: str) -> None:
 def run_ecu(args: argparse.Namespace, node: str, prog: str,
             setup: Callable[[Runtime], None]) -> int:
     """Open bus and clock, build the runtime, ``setup(rt)``, run; returns the exit status."""
-    from hil_sim.busargs import open_bus
-    from hil_sim.resources import load_dbc
+    from hil_sim.core.busargs import open_bus
+    from hil_sim.core.dbc import load_dbc
 
     try:
         db = load_dbc()

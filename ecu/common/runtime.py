@@ -34,9 +34,10 @@ from typing import Callable, Iterator
 
 import can
 
-from ecu.common.clock import BusLostError, Clock
+from hil_sim.core.clock import BusLostError, Clock
 from ecu.common.dtc import Dtc, FaultMemory
-from ecu.common.interaction import RxLayer, RxMessage, TxLayer
+from ecu.common.rx import RxLayer, RxMessage
+from hil_sim.core.tx import TxLayer
 from ecu.common.modes import ModeManager
 
 log = logging.getLogger("ecu.runtime")

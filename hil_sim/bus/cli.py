@@ -6,7 +6,7 @@ import logging
 import signal
 import sys
 
-from hil_sim.busargs import DEFAULT_BITRATE, DEFAULT_CHANNEL
+from hil_sim.core.busargs import DEFAULT_BITRATE, DEFAULT_CHANNEL
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

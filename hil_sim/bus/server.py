@@ -670,7 +670,7 @@ class BusServer:
         if self._name_to_id is None:
             self._name_to_id, self._node_ids = {}, {}
             try:
-                from hil_sim.resources import load_dbc
+                from hil_sim.core.dbc import load_dbc
                 for m in load_dbc().messages:
                     self._name_to_id[m.name] = m.frame_id
                     for node in m.senders or ():

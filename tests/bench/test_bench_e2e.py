@@ -84,7 +84,7 @@ def test_bench_writes_summary_plots_and_a_valid_recording(short_launch):
     assert len(rec.truth["t_s"]) >= 190                       # /plant/truth every 10 ms
     assert rec.meta and rec.meta.get("scenario", {}).get("name") == "launch-high-mu"
     # ground truth is not on the ECU bus: no frame carries a truth-only quantity
-    from hil_sim.resources import load_dbc
+    from hil_sim.core.dbc import load_dbc
 
     names = {s.name for m in load_dbc().messages for s in m.signals}
     assert not {"Vy", "Beta", "SlipRatio", "TireForce"} & names

@@ -3,7 +3,7 @@ import math
 
 import pytest
 
-from hil_sim.faults import FaultError, FaultSpec, parse_faults
+from hil_sim.core.faults import FaultError, FaultSpec, parse_faults
 
 NAMES = ("VCU_AxleReq_F", "IMU_Data", "MCU_R_InvCmd")
 

@@ -1,10 +1,10 @@
 """hil_sim/process_faults.py: which tick a process fault acts in, what the virtual clock refuses."""
 import pytest
 
-from hil_sim.faults import FaultSpec
+from hil_sim.core.faults import FaultSpec
 from hil_sim.process_faults import (ProcessFaultError, ProcessFaultTimer, check_virtual_clock_faults,
                                     fault_tick_ns, task_slot_s)
-from hil_sim.resources import load_dbc
+from hil_sim.core.dbc import load_dbc
 
 
 def test_the_task_slot_is_the_gcd_of_the_dbc_cycle_times():

@@ -2,7 +2,7 @@
 import numpy as np
 import pytest
 
-from ecu.control.bench import run_benchmark
+from tools.bench_fuzzy import run_benchmark
 from ecu.control.fuzzy import (FUZZY_DIR, FuzzyDefinitionError, load_rule_set, load_table,
                                shipped_rule_sets)
 

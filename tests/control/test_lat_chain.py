@@ -7,7 +7,7 @@ import pytest
 from ecu.control.lateral.calibration import load_lateral_calibration
 from ecu.control.lateral.chain import (LAT_STATE_ACTIVE, LAT_STATE_INHIBITED, LAT_STATE_OFF,
                                        SOLVE_NONE, SOLVE_OK, LateralChain, LateralOptions)
-from ecu.control.lateral.sim import mismatched_vehicle, simulate_chain
+from tools.lateral_sim import mismatched_vehicle, simulate_chain
 from ecu.vcu.state import VcuInputs
 
 CAL = load_lateral_calibration()
@@ -130,7 +130,7 @@ def test_limited_reference_keeps_side_slip_low_on_low_mu():
     # 5.6.2 / 5.6.4 qualitatively: on mu = 0.5 (saturating tyres in the test plant) TV with the
     # unlimited reference (5.8) drives the car to large side slip; with (5.9) it stays small.
     import functools
-    from ecu.control.lateral.sim import dlc_steering_wheel_rad
+    from tools.lateral_sim import dlc_steering_wheel_rad
     steer = functools.partial(dlc_steering_wheel_rad, amplitude_rad=math.radians(35.0))
     kw = dict(tyre="saturating", mu=0.5, duration_s=8.0, steering=steer)
     unlimited = simulate_chain(CAL, LateralOptions(controller="wosa", yaw_ref_limit=False), **kw)

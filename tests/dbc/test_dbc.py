@@ -7,7 +7,7 @@ import re
 import cantools
 import pytest
 
-from hil_sim.resources import dbc_path, load_dbc
+from hil_sim.core.dbc import dbc_path, load_dbc
 from tools.canframe import e2e_data_id
 from tools.stats import nominal_bus_load
 

@@ -6,7 +6,7 @@ import itertools
 import can
 import pytest
 
-from hil_sim.resources import load_dbc
+from hil_sim.core.dbc import load_dbc
 
 _channels = itertools.count()
 

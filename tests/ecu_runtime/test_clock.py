@@ -4,7 +4,7 @@ from __future__ import annotations
 import can
 import pytest
 
-from ecu.common.clock import BusLostError, VirtualClock, WallClock, make_clock
+from hil_sim.core.clock import BusLostError, VirtualClock, WallClock, make_clock
 
 
 class BarrierBus:

@@ -4,7 +4,7 @@ from __future__ import annotations
 import pytest
 from e2e.p01 import e2e_p01_check
 
-from ecu.common.e2e import (E2eChecker, E2eProtector, E2eStatus, crc8_sae_j1850, p01_crc,
+from hil_sim.core.e2e import (E2eChecker, E2eProtector, E2eStatus, crc8_sae_j1850, p01_crc,
                             read_counter)
 
 

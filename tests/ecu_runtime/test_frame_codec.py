@@ -6,7 +6,7 @@ import random
 
 import pytest
 
-from ecu.common.interaction import FrameCodec
+from hil_sim.core.codec import FrameCodec
 
 
 def _outcome(fn):

@@ -8,7 +8,8 @@ import can
 import pytest
 from e2e.p01 import e2e_p01_check
 
-from ecu.common.interaction import RxLayer, TxLayer
+from ecu.common.rx import RxLayer
+from hil_sim.core.tx import TxLayer
 
 from .conftest import drain
 
@@ -64,7 +65,7 @@ def test_missing_signals_take_start_values_and_saturation(db, bus_pair):
 
 
 def test_send_errors_counted_then_bus_lost(db):
-    from ecu.common.clock import BusLostError
+    from hil_sim.core.clock import BusLostError
 
     class FlakyBus:
         def __init__(self):

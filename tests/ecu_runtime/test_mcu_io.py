@@ -5,7 +5,7 @@ import math
 
 import pytest
 
-from ecu.common.interaction import TxLayer
+from hil_sim.core.tx import TxLayer
 from ecu.common.runtime import Runtime
 from ecu.mcu.io import McuInputSide, McuOutputSide, axle_letter, rx_messages
 from ecu.mcu.state import McuOutputs

@@ -7,7 +7,7 @@ import threading
 import can
 import pytest
 
-from ecu.common.clock import make_clock
+from hil_sim.core.clock import make_clock
 from ecu.common.runtime import Runtime
 
 server_mod = pytest.importorskip("hil_sim.bus.server")

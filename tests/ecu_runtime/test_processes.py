@@ -8,7 +8,7 @@ import time
 import can
 import pytest
 
-from ecu.common.interaction import TxLayer
+from hil_sim.core.tx import TxLayer
 from ecu.common.runtime import Runtime
 from ecu.mcu import process as mcu_process
 from ecu.mcu.state import McuOutputs
@@ -176,7 +176,7 @@ def test_main_bus_cannot_be_opened(monkeypatch, capsys):
         raise can.CanInitializationError("no hilsim bus server on channel 'x' (socket /tmp/x): "
                                          "start one with 'hil-sim bus -c x'")
 
-    monkeypatch.setattr("hil_sim.busargs.open_bus", refuse)
+    monkeypatch.setattr("hil_sim.core.busargs.open_bus", refuse)
     assert mcu_process.main(["--axle", "rear", "-c", "x"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert err == ["ecu.mcu: cannot open bus hilsim:x: no hilsim bus server on channel 'x' "
@@ -214,7 +214,7 @@ def test_main_exits_0_when_bus_goes_away(monkeypatch, caplog):
             pass
 
     bus = VanishingBus()
-    monkeypatch.setattr("hil_sim.busargs.open_bus", lambda args, **kw: bus)
+    monkeypatch.setattr("hil_sim.core.busargs.open_bus", lambda args, **kw: bus)
     with caplog.at_level("INFO"):
         assert mcu_process.main(["--axle", "front"]) == 0
     assert [p["kind"] for p in bus.side] == ["process_start"]

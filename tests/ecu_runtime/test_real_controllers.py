@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from ecu.common.interaction import TxLayer
+from hil_sim.core.tx import TxLayer
 from ecu.common.runtime import Runtime
 
 control = pytest.importorskip("ecu.mcu.control")

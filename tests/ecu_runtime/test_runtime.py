@@ -4,8 +4,8 @@ from __future__ import annotations
 import can
 import pytest
 
-from ecu.common.clock import BusLostError, WallClock
-from ecu.common.interaction import TxLayer
+from hil_sim.core.clock import BusLostError, WallClock
+from hil_sim.core.tx import TxLayer
 from ecu.common.runtime import Runtime
 
 from .conftest import FakeClock

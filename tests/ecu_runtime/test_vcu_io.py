@@ -102,7 +102,7 @@ def _send_sensors(tx, **over):
 
 
 def test_inputs_in_si(db, bus_pair, clock):
-    from ecu.common.interaction import TxLayer
+    from hil_sim.core.tx import TxLayer
 
     a, b = bus_pair
     rt = Runtime("VCU", b, clock, db, handle_signals=False)
@@ -128,7 +128,7 @@ def test_inputs_in_si(db, bus_pair, clock):
 
 
 def test_sensor_status_fault_and_lost_imu(db, bus_pair, clock):
-    from ecu.common.interaction import TxLayer
+    from hil_sim.core.tx import TxLayer
 
     a, b = bus_pair
     rt = Runtime("VCU", b, clock, db, handle_signals=False)

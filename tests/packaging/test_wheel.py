@@ -123,7 +123,7 @@ def test_installed_cli_and_resources_outside_the_tree(installed):
     r = _run([bindir / "hil-sim", "dump", "--help"], cwd=outside, env=env)
     assert "ID:MASK" in r.stdout
     probe = (
-        "import hil_sim, hil_sim.resources as r, hil_sim.bus.client as c, tools.dump\n"
+        "import hil_sim, hil_sim.core.dbc as r, hil_sim.bus.client as c, tools.dump\n"
         "from importlib.metadata import entry_points\n"
         "db = r.load_dbc()\n"
         "print(hil_sim.__file__); print(r.dbc_path()); print(r.scenarios_dir()); print(c.__file__)\n"

@@ -125,7 +125,7 @@ def test_dlc_low_mu_without_tv_loses_control():
 
 
 def test_plant_fault_hooks():
-    from hil_sim.faults import FaultSpec
+    from hil_sim.core.faults import FaultSpec
     from plant.process import PlantFaults, parse_faults
 
     sim = PlantSim(load_scenario("dlc-high-mu"))

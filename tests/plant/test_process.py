@@ -9,9 +9,10 @@ import threading
 
 import pytest
 
-from ecu.common.e2e import E2eChecker
-from ecu.common.interaction import TxLayer, e2e_data_id
-from hil_sim.resources import load_dbc
+from hil_sim.core.e2e import E2eChecker
+from hil_sim.core.dbc import e2e_data_id
+from hil_sim.core.tx import TxLayer
+from hil_sim.core.dbc import load_dbc
 from hil_sim.scenario import scenario_from_dict
 
 
@@ -29,7 +30,7 @@ def _scenario(duration):
 
 
 def _run(sockdir, duration, mcu_until_s=None):
-    from ecu.common.clock import make_clock
+    from hil_sim.core.clock import make_clock
     from hil_sim.bus.client import HilSimBus
     from hil_sim.bus.server import BusServer
     from plant.process import PlantProcess

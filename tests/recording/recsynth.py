@@ -8,7 +8,7 @@ from pathlib import Path
 import can
 
 from hil_sim.recording import Recorder
-from hil_sim.resources import load_dbc
+from hil_sim.core.dbc import load_dbc
 
 G = 9.80665
 DONE_T = 4.0          # the plant says "done" from here on

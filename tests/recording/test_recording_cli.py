@@ -141,7 +141,7 @@ def test_replay_log_loops_and_bad_input(synthetic, tmp_path, capsys):
 
 
 def test_sender_exclusion_and_ecu_helpers(tmp_path):
-    from hil_sim.resources import load_dbc
+    from hil_sim.core.dbc import load_dbc
     p = tmp_path / "s.mcap"
     with Recorder(p) as rec:
         rec.write_frame(can.Message(timestamp=0.0, arbitration_id=80, data=bytes(6), is_extended_id=False), "MCU_F")

@@ -15,7 +15,7 @@ from mcap.reader import make_reader
 
 from hil_sim.recording import (Recorder, RecordingError, RecorderThread, read_recording,
                                repair_recording)
-from hil_sim.resources import load_dbc
+from hil_sim.core.dbc import load_dbc
 
 from recsynth import write_synthetic
 

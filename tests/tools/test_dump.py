@@ -8,9 +8,9 @@ import threading
 import can
 import pytest
 
-from ecu.common.e2e import E2eProtector
+from hil_sim.core.e2e import E2eProtector
 from hil_sim.cli import build_parser, main
-from hil_sim.resources import load_dbc
+from hil_sim.core.dbc import load_dbc
 from tools.canframe import e2e_data_id
 from tools.dump import Options, dump
 
@@ -174,7 +174,7 @@ def test_decode_flags_invalid_counter_and_wrong_length():
     f = protected("SAS_Data", {}, counter=0)
     data = bytearray(f.data)
     data[1] |= 0x0F                                  # counter 15 with a matching CRC
-    from ecu.common.e2e import p01_crc
+    from hil_sim.core.e2e import p01_crc
     data[0] = p01_crc(data, 144)
     out = dump_list([msg(0x090, bytes(data)), msg(0x090, b"\x00\x00", t=1.0)], "--decode", "-n", "2")
     assert "*** E2E ERROR SAS_Data: invalid alive counter 15" in out

@@ -11,7 +11,7 @@ from hil_sim.bus.client import HilSimBus
 from hil_sim.bus.control import Control
 from hil_sim.bus.server import BusServer
 from hil_sim.cli import main
-from hil_sim.resources import load_dbc
+from hil_sim.core.dbc import load_dbc
 
 CH = "tinj"
 

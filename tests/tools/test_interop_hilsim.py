@@ -11,7 +11,7 @@ import time
 import can
 import pytest
 
-from hil_sim.resources import dbc_path
+from hil_sim.core.dbc import dbc_path
 
 from tools_testlib import REPO, hil_sim_cmd, hilsim_available, run_cli, wait_for_client
 
@@ -62,7 +62,7 @@ def test_can_logger_captures_what_send_sent(hilsim, tmp_path):
         (0x123, False, False, 4), (0x1F334455, True, False, 1), (0x123, False, True, 0),
         (0x050, False, False, 6), (0x050, False, False, 6)]
     assert bytes(frames[0].data) == b"\xde\xad\xbe\xef"
-    from ecu.common.e2e import E2eChecker, E2eStatus
+    from hil_sim.core.e2e import E2eChecker, E2eStatus
     checker = E2eChecker(80, max_delta_counter=1)
     assert [checker.check(bytes(m.data)) for m in frames[3:]] == [E2eStatus.INITIAL, E2eStatus.OK]
 

@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import pytest
 
-from ecu.common.e2e import E2eChecker, E2eStatus
+from hil_sim.core.e2e import E2eChecker, E2eStatus
 from hil_sim.cli import main
 
 

@@ -10,7 +10,7 @@ from rich.console import Console
 
 from hil_sim.bus import timing
 from hil_sim.cli import main
-from hil_sim.resources import load_dbc
+from hil_sim.core.dbc import load_dbc
 from tools.stats import (
     Frame,
     StatsAccumulator,

@@ -9,7 +9,7 @@ import functools
 import importlib.util
 from pathlib import Path
 
-_REPO_ROOT = Path(__file__).resolve().parents[1]
+_REPO_ROOT = Path(__file__).resolve().parents[2]
 
 
 def _package_dir(package: str, marker: str, fallback: Path) -> Path:
@@ -47,3 +47,43 @@ def load_dbc(path: str | None = None):
     import cantools
 
     return cantools.database.load_file(str(path or dbc_path()), strict=True)
+
+
+# ----------------------------------------------------------------------------- message attributes
+
+E2E_ATTRIBUTE = "E2EDataID"
+CYCLE_ATTRIBUTE = "GenMsgCycleTime"
+STATUS_COUNTER = "StatusCounter"
+E2E_SIGNALS = ("CRC", "AliveCounter")
+
+
+def _attr(message, name: str):
+    dbc = message.dbc
+    if dbc is None or name not in dbc.attributes:
+        return None
+    return dbc.attributes[name].value
+
+
+def e2e_data_id(message) -> int | None:
+    """The message's E2E data ID, or None when it is not E2E protected."""
+    value = _attr(message, E2E_ATTRIBUTE)
+    if value is None or int(value) == 0:
+        return None
+    return int(value)
+
+
+def cycle_time_s(message) -> float | None:
+    """``GenMsgCycleTime`` in seconds (None when not cyclic)."""
+    ms = message.cycle_time if message.cycle_time else _attr(message, CYCLE_ATTRIBUTE)
+    return float(ms) / 1000.0 if ms else None
+
+
+def start_value(sig) -> float:
+    v = sig.initial
+    if v is None:
+        v = 0
+    if sig.minimum is not None and v < sig.minimum:
+        v = sig.minimum
+    if sig.maximum is not None and v > sig.maximum:
+        v = sig.maximum
+    return v

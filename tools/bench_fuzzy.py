@@ -1,6 +1,6 @@
 """Speed of the compiled fuzzy lookup tables against skfuzzy's own inference.
 
-``python -m ecu.control.bench`` prints, per shipped rule set, the mean time per
+``python -m tools.bench_fuzzy`` prints, per shipped rule set, the mean time per
 call of `FuzzyRuleSet.infer_skfuzzy` and of the compiled `LookupTable`, and
 the speed-up. `run_benchmark()` returns the same numbers as a dict.
 """
@@ -10,7 +10,7 @@ import time
 
 import numpy as np
 
-from .fuzzy import FUZZY_DIR, load_rule_set, shipped_rule_sets
+from ecu.control.fuzzy import FUZZY_DIR, load_rule_set, shipped_rule_sets
 
 
 def _time_per_call(fn, xs) -> float:

@@ -4,7 +4,7 @@ Measures (1) the bare integrator step (inlined derivative, Heun RK2, 1 ms) and (
 plant loop of `PlantSim` (driver, inverters, road, sensors-free) on the dlc-high-mu
 scenario, with truth evaluation every 10 ms as the process does. The realtime factor is
 simulated time / wall time; the requirement is >= 20 (one 1 ms step in < 50 us).
-`python -m plant.bench` prints the result.
+`python -m tools.bench_plant` prints the result.
 """
 from __future__ import annotations
 

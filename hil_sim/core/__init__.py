@@ -1,0 +1,15 @@
+"""The bottom layer of the bench: what ECUs, plant, bus and bench orchestration share.
+
+Imports only the standard library and third-party packages (never `ecu`, `plant`,
+`tools` or the rest of `hil_sim`; an import-linter contract in pyproject.toml keeps
+it so). One job per module:
+
+- `hil_sim.core.dbc`: where the DBC and scenarios live, `load_dbc`, message attributes
+  (E2E data ID, cycle time, signal start values);
+- `hil_sim.core.e2e`: AUTOSAR E2E profile 1 protect/check (CRC-8 SAE J1850, alive counter);
+- `hil_sim.core.codec`: `FrameCodec`, payload <-> physical values of one DBC message;
+- `hil_sim.core.tx`: `TxLayer`, cyclic sending with start values, ranges, counters, CRC;
+- `hil_sim.core.clock`: virtual (hilsim barrier) and wall clocks, `BusLostError`;
+- `hil_sim.core.busargs`: python-can bus arguments and opening the bus they name;
+- `hil_sim.core.faults`: the fault grammar (`FaultSpec`).
+"""
