@@ -11,17 +11,13 @@ Exit status: 0 the scenario's ``[pass]`` criteria hold, 1 they fail,
 from __future__ import annotations
 
 import argparse
-import json
-import os
-import signal
 import sys
-import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
 from hil_sim.core.busargs import add_bus_arguments
-from hil_sim.cli import EXIT_BAD_INPUT, EXIT_BENCH_ERROR, EXIT_FAIL, EXIT_OK
+from hil_sim.core.exitcodes import EXIT_BAD_INPUT
 
 DEFAULT_SCENARIO = "launch-low-mu"
 CONTROLLERS = ("wosa", "nlmpc", "flc", "smc", "off")

@@ -1,8 +1,8 @@
 """`hil-sim`: the bench's command line. Each subcommand lives in its own module
 with ``add_arguments(parser)`` and ``run(args) -> int`` and is imported only when used.
 
-Exit status: 0 success (bench: pass criteria hold), 1 criteria failed,
-2 bad input, 3 the bench itself failed.
+Exit status (`hil_sim.core.exitcodes`, every command): 0 ok/passed, 1 the check failed,
+2 bad input, 3 the bench or tool failed, 4 stopped by SIGINT/SIGTERM.
 """
 from __future__ import annotations
 
@@ -10,7 +10,8 @@ import argparse
 import importlib
 import sys
 
-EXIT_OK, EXIT_FAIL, EXIT_BAD_INPUT, EXIT_BENCH_ERROR = 0, 1, 2, 3
+from hil_sim.core.exitcodes import EXIT_BAD_INPUT, SUMMARY
+from hil_sim.core.process import run_main
 
 # name -> (module, one-line help)
 COMMANDS: dict[str, tuple[str, str]] = {
@@ -43,21 +44,14 @@ def build_parser() -> argparse.ArgumentParser:
                "  hil-sim dump -c eawd0 --decode               # watch a running bench\n"
                "  hil-sim send 123#DEADBEEF\n"
                "  hil-sim report runs/dlc/recording.mcap\n"
-               "Exit status: 0 ok/passed, 1 criteria failed, 2 bad input, 3 bench failure.",
+               f"Exit status: {SUMMARY}.",
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for name, (module, help_text) in COMMANDS.items():
         p = sub.add_parser(name, help=help_text, description=help_text, formatter_class=_Formatter)
         p.set_defaults(_module=module)
-        try:
-            mod = importlib.import_module(module)
-        except ModuleNotFoundError as exc:
-            if exc.name and (exc.name == module or module.startswith(exc.name + ".")):
-                p.set_defaults(_missing=True)
-                continue
-            raise
-        mod.add_arguments(p)
+        importlib.import_module(module).add_arguments(p)
     return parser
 
 
@@ -67,14 +61,8 @@ def main(argv: list[str] | None = None) -> int:
     if not args.command:
         parser.print_help()
         return EXIT_BAD_INPUT
-    if getattr(args, "_missing", False):
-        print(f"hil-sim: command '{args.command}' is not available in this build", file=sys.stderr)
-        return EXIT_BENCH_ERROR
     mod = importlib.import_module(args._module)
-    try:
-        return int(mod.run(args) or 0)
-    except KeyboardInterrupt:
-        return 130
+    return run_main(f"hil-sim {args.command}", lambda: mod.run(args))
 
 
 if __name__ == "__main__":  # pragma: no cover

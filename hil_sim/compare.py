@@ -20,7 +20,7 @@ from concurrent.futures import ThreadPoolExecutor, as_completed
 from pathlib import Path
 
 from hil_sim.report_console import fmt_value
-from hil_sim.cli import EXIT_BAD_INPUT, EXIT_BENCH_ERROR, EXIT_FAIL, EXIT_OK
+from hil_sim.core.exitcodes import EXIT_BAD_INPUT, EXIT_ERROR, EXIT_FAIL, EXIT_OK
 
 DEFAULT_CONTROLLERS = ("wosa", "nlmpc", "flc", "smc")
 DEFAULT_SCENARIOS = ("dlc-high-mu", "dlc-low-mu")
@@ -132,7 +132,7 @@ def run(args: argparse.Namespace) -> int:
     write_charts(out, args.scenarios, args.controllers, results)
     print((out / "compare.md").read_text())
     if any(r.get("exit_code", 3) >= 2 for r in results.values()):
-        return EXIT_BENCH_ERROR
+        return EXIT_ERROR
     return EXIT_OK if all(r.get("completed") for r in results.values()) else EXIT_FAIL
 
 

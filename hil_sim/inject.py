@@ -17,7 +17,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from hil_sim.cli import EXIT_BAD_INPUT, EXIT_BENCH_ERROR, EXIT_OK
+from hil_sim.core.exitcodes import EXIT_BAD_INPUT, EXIT_OK
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -47,7 +47,7 @@ def run(args: argparse.Namespace) -> int:
         ctl = Control(args.channel, socket_path=args.socket)
     except Exception as exc:  # noqa: BLE001 - one line for any connection problem
         print(f"hil-sim inject: {str(exc).splitlines()[0]}", file=sys.stderr)
-        return EXIT_BENCH_ERROR
+        return EXIT_BAD_INPUT              # a server that cannot be reached
     with ctl:
         if ctl.clock_mode == "virtual":
             from hil_sim.process_faults import ProcessFaultError, check_virtual_clock_faults

@@ -26,8 +26,8 @@ from typing import Iterable, Iterator, Sequence
 import can
 
 from hil_sim.core.busargs import add_bus_arguments, open_bus
+from hil_sim.core.exitcodes import EXIT_BAD_INPUT, EXIT_ERROR, EXIT_FAIL, EXIT_OK
 
-EXIT_OK, EXIT_BAD_INPUT, EXIT_BUS_ERROR = 0, 2, 3
 MCAP_SUFFIXES = (".mcap",)
 ECU_NODES = {"vcu": "VCU", "mcu-front": "MCU_F", "mcu-rear": "MCU_R"}
 
@@ -242,7 +242,7 @@ def run_ecu_replay(args: argparse.Namespace) -> int:
         return EXIT_BAD_INPUT
     if not args.quiet:
         print_result(res)
-    return 0 if res.identical else 1
+    return EXIT_OK if res.identical else EXIT_FAIL
 
 
 def run(args: argparse.Namespace) -> int:
@@ -267,20 +267,11 @@ def run(args: argparse.Namespace) -> int:
     if not frames:
         print(f"hil-sim replay: {args.file}: no frames left after filters and window", file=sys.stderr)
         return EXIT_BAD_INPUT
-    try:
-        bus = open_bus(args, node="REPLAY")
-    except (can.CanError, OSError, ValueError) as exc:
-        print(f"hil-sim replay: cannot open bus {args.interface}:{args.channel}: "
-              f"{str(exc).splitlines()[0] if str(exc) else type(exc).__name__}", file=sys.stderr)
-        return EXIT_BUS_ERROR
+    bus = open_bus(args, node="REPLAY")      # BusOpenError: one line, exit 2
     try:
         stats = replay_frames(bus, frames, rate=args.rate, loops=args.loop)
-    except KeyboardInterrupt:
-        stats = None
     finally:
         bus.shutdown()
-    if stats is None:
-        return 130
     if not args.quiet:
         print(f"replayed {stats.sent} frames ({stats.loops} loop{'s' if stats.loops != 1 else ''}) "
               f"in {stats.wall_s:.2f} s on {args.interface}:{args.channel}"
@@ -288,5 +279,5 @@ def run(args: argparse.Namespace) -> int:
               + (f", up to {1000 * stats.max_lateness_s:.1f} ms late" if stats.max_lateness_s > 0.005 else ""))
     if stats.failed and not stats.sent:
         print(f"hil-sim replay: every send failed on {args.interface}:{args.channel}", file=sys.stderr)
-        return EXIT_BUS_ERROR
+        return EXIT_ERROR
     return EXIT_OK

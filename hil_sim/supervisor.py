@@ -22,7 +22,7 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from hil_sim.cli import EXIT_BENCH_ERROR, EXIT_FAIL, EXIT_OK
+from hil_sim.core.exitcodes import EXIT_ERROR, EXIT_FAIL, EXIT_OK, EXIT_STOPPED
 
 PARTICIPANTS = ("plant", "vcu", "mcu-front", "mcu-rear")
 END_MARGIN_S = 0.05   # the virtual clock stops here after the manoeuvre: a deterministic trace end
@@ -182,7 +182,7 @@ class Bench:
 
         ru0 = resource.getrusage(resource.RUSAGE_CHILDREN)
         cpu0 = time.process_time()
-        status = EXIT_BENCH_ERROR
+        status = EXIT_ERROR
         failure = None
         try:
             self._start_all()
@@ -206,11 +206,11 @@ class Bench:
         print_summary(summary, quiet=self.cfg.quiet)
         if failure:
             print(f"hil-sim bench: {failure}", file=sys.stderr)
-            return EXIT_BENCH_ERROR
+            return EXIT_ERROR
         if self.stop_reason:
             print(f"hil-sim bench: stopped ({self.stop_reason}); recording finalised in {self.out}",
                   file=sys.stderr)
-            return EXIT_BENCH_ERROR
+            return EXIT_STOPPED
         status = EXIT_OK if summary.get("passed") else EXIT_FAIL
         return status
 
@@ -330,8 +330,6 @@ class Bench:
         self.rec_thread.start()
 
     def _meta(self) -> dict:
-        from hil_sim.scenario import Scenario  # noqa: F401
-
         import platform
 
         versions = {"python": platform.python_version()}

@@ -17,8 +17,8 @@ Plant faults (`--fault`, grammar of hil_sim/core/faults.py): sensor stuck / bias
 sensor channels of plant/sensors.py and motor derate (factor = torque fraction left) / trip
 on INV_F / INV_R, each active between its start and end time.
 
-Exit status: 0 done (or bus gone, logged), 2 bad input (scenario, bus, options: one line on
-stderr), 3 the plant itself failed.
+Exit status (`hil_sim.core.exitcodes`): 0 done (or bus gone, logged), 2 bad input (scenario,
+bus, options: one line on stderr), 3 the plant itself failed, 4 stopped by SIGTERM/SIGINT.
 """
 from __future__ import annotations
 
@@ -30,13 +30,17 @@ import time
 
 import can
 
-EXIT_OK, EXIT_BAD_INPUT, EXIT_PLANT_ERROR = 0, 2, 3
+from hil_sim.core.busargs import add_bus_arguments, open_bus
+from hil_sim.core.clock import BusLostError, make_clock
+from hil_sim.core.dbc import load_dbc
+from hil_sim.core.exitcodes import EXIT_ERROR, EXIT_OK
+from hil_sim.core.faults import FaultSpec
+from hil_sim.core.process import CommandError, run_main
+
 log = logging.getLogger("plant")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    from hil_sim.core.busargs import add_bus_arguments
-
     parser.add_argument("--scenario", required=True, metavar="NAME|PATH",
                         help="scenario name (scenarios/) or TOML file")
     add_bus_arguments(parser)
@@ -94,8 +98,6 @@ class PlantFaults:
 
 
 def parse_faults(texts) -> list:
-    from hil_sim.core.faults import FaultSpec
-
     out = []
     for text in texts:
         spec = FaultSpec.parse(text)
@@ -242,8 +244,6 @@ class PlantProcess:
         recv_side = getattr(self.bus, "recv_side", None)
         if recv_side is None:
             return
-        from hil_sim.core.faults import FaultSpec
-
         while True:
             try:
                 rec = recv_side(0.0)
@@ -270,35 +270,29 @@ class PlantProcess:
 
 
 def run(args: argparse.Namespace) -> int:
-    from hil_sim.core.clock import BusLostError, make_clock
-    from hil_sim.core.busargs import open_bus
-    from hil_sim.core.dbc import load_dbc
+    """The plant process; bad input raises `CommandError` (one line, exit 2 through `run_main`)."""
+    # the scenario loader sits above the plant; removed by the typed-config change
     from hil_sim.scenario import ScenarioError, apply_overrides, load_scenario
 
     logging.basicConfig(level=getattr(logging, args.log_level), stream=sys.stderr,
                         format="%(asctime)s PLANT %(levelname)s %(message)s")
-    prog = "plant"
     try:
         scenario = load_scenario(args.scenario)
         if args.seed is not None or args.duration is not None:
             scenario = apply_overrides(scenario, seed=args.seed, duration_s=args.duration)
         faults = parse_faults(args.fault)
     except (ScenarioError, ValueError) as exc:
-        print(f"{prog}: {str(exc).splitlines()[0]}", file=sys.stderr)
-        return EXIT_BAD_INPUT
+        raise CommandError(str(exc)) from None
     try:
         db = load_dbc()
-        bus = open_bus(args, node="PLANT", clocked=(args.clock == "virtual"), monitor=True)
-    except (can.CanError, OSError, ValueError, ImportError, TypeError) as exc:
-        text = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
-        print(f"{prog}: cannot open bus {args.interface}:{args.channel}: {text}", file=sys.stderr)
-        return EXIT_BAD_INPUT
+    except Exception as exc:  # noqa: BLE001 - a broken install is bad input, one line
+        raise CommandError(f"cannot load the DBC: {exc}") from None
+    bus = open_bus(args, node="PLANT", clocked=(args.clock == "virtual"), monitor=True)
     try:
         try:
             clock = make_clock(args.clock, bus)
         except ValueError as exc:
-            print(f"{prog}: {exc}", file=sys.stderr)
-            return EXIT_BAD_INPUT
+            raise CommandError(str(exc)) from None
         proc = PlantProcess(scenario, bus, clock, db, faults=faults, seed=args.seed)
         log.info("plant up: scenario %s (%g s), clock %s, %s:%s", scenario.name, scenario.duration_s,
                  clock.kind, args.interface, args.channel)
@@ -314,7 +308,7 @@ def run(args: argparse.Namespace) -> int:
             return EXIT_OK
         except Exception:  # noqa: BLE001 - a plant bug: traceback, exit 3
             log.exception("plant failed at t=%.3f s", proc.sim.t_s)
-            return EXIT_PLANT_ERROR
+            return EXIT_ERROR
         wall = time.monotonic() - wall0
         cpu = time.process_time() - cpu0
         log.info("plant done: %.3f s simulated in %.3f s wall (x%.1f; plant CPU %.3f s: x%.1f), %d wake-ups "
@@ -334,4 +328,4 @@ def main(argv=None) -> int:
     parser = argparse.ArgumentParser(prog="python -m plant", description="eAWD vehicle plant (replaces CarSim)")
     add_arguments(parser)
     args = parser.parse_args(argv)
-    return run(args)
+    return run_main("plant", lambda: run(args))

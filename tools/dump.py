@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import argparse
 import os
-import signal
 import sys
 import threading
 import time
@@ -32,7 +31,7 @@ from tools.canframe import (
     parse_filters,
 )
 
-EXIT_OK, EXIT_BUS_LOST, EXIT_BAD_INPUT = 0, 1, 2
+from hil_sim.core.exitcodes import EXIT_BAD_INPUT, EXIT_ERROR, EXIT_OK
 PROG = "hil-sim dump"
 
 EPILOG = f"""\
@@ -286,7 +285,7 @@ def dump(bus: can.BusABC, opts: Options, out=None, stop: threading.Event | None 
             msg = bus.recv(timeout=wait)
         except (can.CanError, OSError, ValueError) as exc:
             _err(f"bus '{opts.channel}' went away: {str(exc).splitlines()[0] if str(exc) else type(exc).__name__}")
-            return EXIT_BUS_LOST
+            return EXIT_ERROR
         if msg is None or not opts.filters.match(msg):
             continue
         last_rx = time.monotonic()
@@ -298,29 +297,15 @@ def dump(bus: can.BusABC, opts: Options, out=None, stop: threading.Event | None 
     return EXIT_OK
 
 
-def _on_sigterm(signum, frame):  # pragma: no cover - exercised through subprocess tests
-    raise KeyboardInterrupt
-
-
 def run(args: argparse.Namespace) -> int:
     try:
         opts = Options(args)
     except (FrameSyntaxError, ValueError) as exc:
         _err(str(exc))
         return EXIT_BAD_INPUT
+    bus = open_bus(args, node="dump")      # BusOpenError: one line, exit 2 (hil_sim.core.process)
     try:
-        bus = open_bus(args, node="dump")
-    except Exception as exc:
-        _err(f"cannot open bus {args.interface!r} channel {args.channel!r}: "
-             f"{str(exc).splitlines()[0] if str(exc) else type(exc).__name__}")
-        return EXIT_BAD_INPUT
-    old_term = None
-    if threading.current_thread() is threading.main_thread():
-        old_term = signal.signal(signal.SIGTERM, _on_sigterm)
-    try:
-        return dump(bus, opts)
-    except KeyboardInterrupt:
-        return EXIT_OK
+        return dump(bus, opts)            # SIGINT/SIGTERM: the bus is shut down, exit 4
     except BrokenPipeError:
         # stdout closed by the reader (dump | head): stop quietly
         try:
@@ -330,8 +315,6 @@ def run(args: argparse.Namespace) -> int:
             pass
         return EXIT_OK
     finally:
-        if old_term is not None:
-            signal.signal(signal.SIGTERM, old_term)
         try:
             bus.shutdown()
         except Exception:

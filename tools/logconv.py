@@ -18,7 +18,7 @@ from pathlib import Path
 
 import can
 
-EXIT_OK, EXIT_BAD_INPUT = 0, 2
+from hil_sim.core.exitcodes import EXIT_BAD_INPUT, EXIT_OK
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:

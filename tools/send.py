@@ -10,7 +10,7 @@ import can
 from hil_sim.core.busargs import add_bus_arguments, open_bus
 from tools.canframe import CANSEND_SYNTAX, FrameSyntaxError, e2e_data_id, parse_frame
 
-EXIT_OK, EXIT_SEND_FAILED, EXIT_BAD_INPUT = 0, 1, 2
+from hil_sim.core.exitcodes import EXIT_BAD_INPUT, EXIT_ERROR, EXIT_OK
 PROG = "hil-sim send"
 
 EPILOG = """\
@@ -127,11 +127,7 @@ def run(args: argparse.Namespace) -> int:
         except ValueError as exc:
             _err(str(exc))
             return EXIT_BAD_INPUT
-    try:
-        bus = open_bus(args, node="send")
-    except Exception as exc:
-        _err(f"cannot open bus {args.interface!r} channel {args.channel!r}: {_first_line(exc)}")
-        return EXIT_BAD_INPUT
+    bus = open_bus(args, node="send")      # BusOpenError: one line, exit 2 (hil_sim.core.process)
     sent = 0
     try:
         start = time.monotonic()
@@ -146,7 +142,7 @@ def run(args: argparse.Namespace) -> int:
                 bus.send(msg, timeout=1.0)
             except (can.CanError, OSError, ValueError) as exc:
                 _err(f"frame {sent + 1} not sent on {args.channel!r}: {_first_line(exc)}")
-                return EXIT_SEND_FAILED
+                return EXIT_ERROR
             sent += 1
         return EXIT_OK
     finally:

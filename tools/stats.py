@@ -31,7 +31,7 @@ import can
 from hil_sim.bus import timing
 from hil_sim.core.busargs import DEFAULT_BITRATE, add_bus_arguments, open_bus
 
-EXIT_OK, EXIT_BUS_LOST, EXIT_BAD_INPUT = 0, 1, 2
+from hil_sim.core.exitcodes import EXIT_BAD_INPUT, EXIT_ERROR, EXIT_OK, EXIT_STOPPED
 PROG = "hil-sim stats"
 
 Key = tuple  # (arbitration_id, is_extended)
@@ -507,7 +507,7 @@ def monitor(bus: can.BusABC, *, channel: str, bitrate: int, interval: float,
                 msg = bus.recv(timeout=wait)
             except (can.CanError, OSError, ValueError) as exc:
                 _err(f"bus '{channel}' went away: {_first_line(exc)}")
-                rc = EXIT_BUS_LOST
+                rc = EXIT_ERROR
                 break
             if msg is None:
                 continue
@@ -534,8 +534,8 @@ def monitor(bus: can.BusABC, *, channel: str, bitrate: int, interval: float,
             window.add(frame)
             total.add(frame)
             last_t = max(last_t, ts)
-    except KeyboardInterrupt:
-        pass
+    except KeyboardInterrupt:             # Ctrl-C / SIGTERM: the last report, then exit 4
+        rc = EXIT_STOPPED
     t_stop = min(clock.now(), end) if end is not None else clock.now()
     if window.frames or t_stop - t0 > 0.05 * interval:
         emit(t0, max(t_stop, t0), window)
@@ -566,11 +566,7 @@ def run(args: argparse.Namespace) -> int:
     if args.start is not None or args.end is not None:
         _err("--start/--end work with --file only")
         return EXIT_BAD_INPUT
-    try:
-        bus = open_bus(args, node="stats")
-    except Exception as exc:
-        _err(f"cannot open bus {args.interface!r} channel {args.channel!r}: {_first_line(exc)}")
-        return EXIT_BAD_INPUT
+    bus = open_bus(args, node="stats")     # BusOpenError: one line, exit 2 (hil_sim.core.process)
     from rich.console import Console
 
     console = Console(width=None if sys.stdout.isatty() else 160)

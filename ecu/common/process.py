@@ -1,62 +1,41 @@
 """What every ECU process shares: command line, bus, clock, runtime, exit codes.
 
-An ECU main parses its options with `add_common_arguments`, then calls
+An ECU main parses its options with `add_common_arguments`, then runs its body
+through `hil_sim.core.process.run_main` (one-line errors, SIGTERM/SIGINT) and calls
 `run_ecu` with a ``setup(rt)`` function that declares its I/O and tasks.
 `run_ecu` opens the bus (hilsim, socketcan, ... through
 ``hil_sim.core.busargs.open_bus``), makes the clock and the `Runtime`, runs it,
 publishes the ``task_stats`` event and shuts the bus down.
 
-Exit status: 0 after ``--until``, SIGTERM/SIGINT or when the bus (server)
+Exit status (`hil_sim.core.exitcodes`): 0 after ``--until`` or when the bus (server)
 goes away (logged); 2 on bad input (bus cannot be opened, bad calibration or
-options; one line on stderr); 3 when the ECU itself failed.
+options; one line on stderr); 3 when the ECU itself failed; 4 stopped by
+SIGTERM/SIGINT (in the runtime loop or before/after it).
 """
 from __future__ import annotations
 
 import argparse
 import logging
-import signal
 import sys
 from typing import Callable
 
 import can
 
-from hil_sim.core.clock import make_clock
 from ecu.common.runtime import Runtime
-
-EXIT_OK, EXIT_BAD_INPUT, EXIT_ECU_ERROR = 0, 2, 3
+from hil_sim.core.busargs import add_bus_arguments, open_bus
+from hil_sim.core.clock import make_clock
+from hil_sim.core.dbc import load_dbc
+from hil_sim.core.exitcodes import EXIT_ERROR, EXIT_OK, EXIT_STOPPED
+from hil_sim.core.process import CommandError
 
 log = logging.getLogger("ecu.process")
 
 
-class EcuInputError(Exception):
-    """Bad input for an ECU process (options, calibration); one-line message."""
-
-
-class Terminated(Exception):
-    """SIGTERM/SIGINT outside the runtime loop (start-up: building the controller can take s)."""
-
-
-def _terminate(signum, frame) -> None:
-    raise Terminated(signal.Signals(signum).name)
-
-
-def guarded_main(prog: str, body: Callable[[], int]) -> int:
-    """Run ``body`` so that SIGTERM/SIGINT outside `Runtime.run` also exits 0 (one line)."""
-    previous = {sig: signal.signal(sig, _terminate) for sig in (signal.SIGTERM, signal.SIGINT)}
-    try:
-        return body()
-    except Terminated as exc:
-        print(f"{prog}: {exc} before the runtime started or after it ended; exiting",
-              file=sys.stderr)
-        return EXIT_OK
-    finally:
-        for sig, handler in previous.items():
-            signal.signal(sig, handler)
+class EcuInputError(CommandError):
+    """Bad input for an ECU process (options, calibration); one-line message, exit 2."""
 
 
 def add_common_arguments(parser: argparse.ArgumentParser) -> None:
-    from hil_sim.core.busargs import add_bus_arguments
-
     add_bus_arguments(parser)
     parser.add_argument("--clock", choices=("virtual", "wall"), default="virtual",
                         help="virtual: a participant of the hilsim clock barrier; "
@@ -75,39 +54,24 @@ def setup_logging(node: str, level: str) -> None:
                         format=f"%(asctime)s {node} %(levelname)s %(message)s")
 
 
-def _err(prog: str, text: str) -> None:
-    print(f"{prog}: {text}", file=sys.stderr)
-
-
 def run_ecu(args: argparse.Namespace, node: str, prog: str,
             setup: Callable[[Runtime], None]) -> int:
-    """Open bus and clock, build the runtime, ``setup(rt)``, run; returns the exit status."""
-    from hil_sim.core.busargs import open_bus
-    from hil_sim.core.dbc import load_dbc
+    """Open bus and clock, build the runtime, ``setup(rt)``, run; returns the exit status.
 
+    Bad input (DBC, bus, clock, `EcuInputError` from ``setup``) raises a
+    `CommandError` that `run_main` reports in one line (exit 2)."""
     try:
         db = load_dbc()
     except Exception as exc:  # noqa: BLE001 - a broken install is bad input, one line
-        _err(prog, f"cannot load the DBC: {exc}")
-        return EXIT_BAD_INPUT
-    try:
-        bus = open_bus(args, node=node, clocked=(args.clock == "virtual"))
-    except (can.CanError, OSError, ValueError, ImportError, TypeError) as exc:
-        text = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
-        _err(prog, f"cannot open bus {args.interface}:{args.channel}: {text}")
-        return EXIT_BAD_INPUT
+        raise CommandError(f"cannot load the DBC: {exc}") from None
+    bus = open_bus(args, node=node, clocked=(args.clock == "virtual"))
     try:
         try:
             clock = make_clock(args.clock, bus)
         except ValueError as exc:
-            _err(prog, str(exc))
-            return EXIT_BAD_INPUT
+            raise CommandError(str(exc)) from None
         rt = Runtime(node, bus, clock, db, rx_timeout_factor=args.rx_timeout_cycles)
-        try:
-            setup(rt)
-        except EcuInputError as exc:
-            _err(prog, str(exc))
-            return EXIT_BAD_INPUT
+        setup(rt)
         # receive only the supervised messages (hilsim filters in the server, socketcan in
         # the kernel): the ECU parses a fraction of the bus instead of every frame
         filters = rt.rx.can_filters()
@@ -127,7 +91,7 @@ def run_ecu(args: argparse.Namespace, node: str, prog: str,
                 rt.event("process_error", error=f"{type(exc).__name__}: {exc}")
             except Exception:  # noqa: BLE001
                 pass
-            return EXIT_ECU_ERROR
+            return EXIT_ERROR
         if reason == "bus_lost":
             log.warning("%s: bus went away at t=%.3f s (%s); exiting", node, clock.now_s(),
                         rt.bus_lost_error)
@@ -137,7 +101,7 @@ def run_ecu(args: argparse.Namespace, node: str, prog: str,
         rt.publish_task_stats()
         rt.event("process_stop", reason=reason)
         _log_stats(node, rt)
-        return EXIT_OK
+        return EXIT_STOPPED if reason == "signal" else EXIT_OK
     finally:
         try:
             bus.shutdown()

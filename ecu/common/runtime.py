@@ -302,7 +302,7 @@ class Runtime:
                     return
 
     def _wait_receiving(self, t_s: float) -> None:
-        clock, bus, rx = self.clock, self.bus, self.rx
+        clock, rx = self.clock, self.rx
         while self._stop_reason is None:
             remaining = t_s - clock.now_s()
             if remaining <= 0.0:

@@ -11,10 +11,9 @@ from __future__ import annotations
 
 import argparse
 import logging
-import sys
 
-from ecu.common.process import (EXIT_BAD_INPUT, EcuInputError, add_common_arguments,
-                                guarded_main, run_ecu, setup_logging)
+from ecu.common.process import EcuInputError, add_common_arguments, run_ecu, setup_logging
+from hil_sim.core.process import run_main
 from ecu.common.wiring import EcuWiring
 from ecu.mcu.io import McuInputSide, McuOutputSide, axle_letter, tx_messages
 from ecu.mcu.state import McuOutputs
@@ -70,11 +69,7 @@ def main(argv: list[str] | None = None) -> int:
     setup_logging(node, args.log_level)
 
     def body() -> int:
-        try:
-            controller = build_controller(args)
-        except EcuInputError as exc:
-            print(f"{PROG}: {exc}", file=sys.stderr)
-            return EXIT_BAD_INPUT
+        controller = build_controller(args)       # EcuInputError: one line, exit 2
         return run_ecu(args, node, PROG, lambda rt: McuProcess(rt, controller, args.axle))
 
-    return guarded_main(PROG, body)
+    return run_main(PROG, body)

@@ -15,11 +15,10 @@ import argparse
 import dataclasses
 import json
 import logging
-import sys
 from pathlib import Path
 
-from ecu.common.process import (EXIT_BAD_INPUT, EcuInputError, add_common_arguments,
-                                guarded_main, run_ecu, setup_logging)
+from ecu.common.process import EcuInputError, add_common_arguments, run_ecu, setup_logging
+from hil_sim.core.process import run_main
 from ecu.common.wiring import EcuWiring
 from ecu.vcu.io import AXLE_REQ, VcuInputSide, VcuOutputSide
 from ecu.vcu.state import VcuOutputs
@@ -135,11 +134,7 @@ def main(argv: list[str] | None = None) -> int:
     setup_logging(NODE, args.log_level)
 
     def body() -> int:
-        try:
-            controller = build_controller(args)
-        except EcuInputError as exc:
-            print(f"{PROG}: {exc}", file=sys.stderr)
-            return EXIT_BAD_INPUT
+        controller = build_controller(args)       # EcuInputError: one line, exit 2
         return run_ecu(args, NODE, PROG, lambda rt: VcuProcess(rt, controller))
 
-    return guarded_main(PROG, body)
+    return run_main(PROG, body)

@@ -12,6 +12,8 @@ import ast
 
 import can
 
+from hil_sim.core.process import CommandError, one_line
+
 DEFAULT_INTERFACE = "hilsim"
 DEFAULT_CHANNEL = "eawd0"
 DEFAULT_BITRATE = 500_000
@@ -45,13 +47,23 @@ def parse_bus_kwargs(items: list[str]) -> dict:
     return out
 
 
+class BusOpenError(CommandError):
+    """The bus the arguments name cannot be opened (bad input, exit 2); one line
+    ``cannot open bus INTERFACE:CHANNEL: why``."""
+
+
 def open_bus(args: argparse.Namespace, **extra) -> can.BusABC:
     """Open the bus the command-line arguments name. ``extra`` are hilsim-only
     keywords (``node``, ``clocked``, ``monitor``); they are dropped for other
-    interfaces, which do not know them."""
-    kwargs = parse_bus_kwargs(getattr(args, "bus_arg", []) or [])
-    if args.bitrate is not None and args.interface != "hilsim":
-        kwargs.setdefault("bitrate", args.bitrate)
-    if args.interface == "hilsim":
-        kwargs.update(extra)
-    return can.Bus(interface=args.interface, channel=args.channel, **kwargs)
+    interfaces, which do not know them. Raises `BusOpenError` (one line) when the
+    bus cannot be opened: no server, unknown interface, bad ``--bus-arg``..."""
+    try:
+        kwargs = parse_bus_kwargs(getattr(args, "bus_arg", []) or [])
+        if args.bitrate is not None and args.interface != "hilsim":
+            kwargs.setdefault("bitrate", args.bitrate)
+        if args.interface == "hilsim":
+            kwargs.update(extra)
+        return can.Bus(interface=args.interface, channel=args.channel, **kwargs)
+    except (can.CanError, OSError, ValueError, ImportError, TypeError) as exc:
+        raise BusOpenError(f"cannot open bus {args.interface}:{args.channel}: {one_line(exc)}") \
+            from exc

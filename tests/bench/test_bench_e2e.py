@@ -214,7 +214,7 @@ def _sigterm_a_running_bench(tmp_path, name: str, *args: str):
     _wait_until_running(channel, time.monotonic() + 60)
     proc.send_signal(signal.SIGTERM)
     _, err = proc.communicate(timeout=30)
-    assert proc.returncode == 3 and "stopped (signal SIGTERM)" in err
+    assert proc.returncode == 4 and "stopped (signal SIGTERM)" in err
     assert _no_processes_left(channel)
     return err, out, channel
 

@@ -172,11 +172,11 @@ def test_main_virtual_clock_needs_hilsim(monkeypatch, capsys):
 def test_main_bus_cannot_be_opened(monkeypatch, capsys):
     _patch_controllers(monkeypatch)
 
-    def refuse(args, **kw):
+    def refuse(**kw):
         raise can.CanInitializationError("no hilsim bus server on channel 'x' (socket /tmp/x): "
                                          "start one with 'hil-sim bus -c x'")
 
-    monkeypatch.setattr("hil_sim.core.busargs.open_bus", refuse)
+    monkeypatch.setattr("hil_sim.core.busargs.can.Bus", refuse)
     assert mcu_process.main(["--axle", "rear", "-c", "x"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert err == ["ecu.mcu: cannot open bus hilsim:x: no hilsim bus server on channel 'x' "
@@ -214,7 +214,7 @@ def test_main_exits_0_when_bus_goes_away(monkeypatch, caplog):
             pass
 
     bus = VanishingBus()
-    monkeypatch.setattr("hil_sim.core.busargs.open_bus", lambda args, **kw: bus)
+    monkeypatch.setattr("ecu.common.process.open_bus", lambda args, **kw: bus)
     with caplog.at_level("INFO"):
         assert mcu_process.main(["--axle", "front"]) == 0
     assert [p["kind"] for p in bus.side] == ["process_start"]
@@ -243,7 +243,7 @@ def test_vcu_options_precedence(tmp_path):
             ["--scenario-ecu", '{"slip_control": "yes"}']))
 
 
-def test_sigterm_during_startup_exits_0(monkeypatch, capsys):
+def test_sigterm_during_startup_exits_4(monkeypatch, capsys):
     def slow_build(args):
         os.kill(os.getpid(), signal.SIGTERM)      # e.g. the bench stops while fuzzy tables build
         time.sleep(5.0)
@@ -251,6 +251,6 @@ def test_sigterm_during_startup_exits_0(monkeypatch, capsys):
 
     monkeypatch.setattr(vcu_process, "build_controller", slow_build)
     before = signal.getsignal(signal.SIGTERM)
-    assert vcu_process.main(["-i", "virtual", "-c", "proc-c", "--clock", "wall"]) == 0
-    assert "SIGTERM before the runtime started" in capsys.readouterr().err
+    assert vcu_process.main(["-i", "virtual", "-c", "proc-c", "--clock", "wall"]) == 4
+    assert capsys.readouterr().err.strip().splitlines() == ["ecu.vcu: stopped (SIGTERM)"]
     assert signal.getsignal(signal.SIGTERM) is before

@@ -233,6 +233,6 @@ def test_bus_going_away_ends_with_one_line(channel, capsys):
     bus = can.Bus(interface="virtual", channel=channel)
     threading.Timer(0.3, bus.shutdown).start()
     rc = dump(bus, options("-c", channel), io.StringIO())
-    assert rc == 1
+    assert rc == 3                    # the tool could not carry on (hil_sim.core.exitcodes)
     err = capsys.readouterr().err
     assert err.startswith(f"hil-sim dump: bus '{channel}' went away") and err.count("\n") == 1

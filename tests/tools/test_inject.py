@@ -40,9 +40,9 @@ def test_bad_spec_and_nothing_to_do_exit_2(server, capsys):
     assert "nothing to do" in _one_line(capsys.readouterr().err)
 
 
-def test_no_server_exits_3_with_one_line(capsys, monkeypatch):
+def test_no_server_exits_2_with_one_line(capsys, monkeypatch):
     monkeypatch.setenv("HILSIM_SOCKET_DIR", tempfile.mkdtemp(prefix="hs", dir="/tmp"))
-    assert main(["inject", "-c", "nobody-here", "drop:VCU_AxleReq_F@1"]) == 3
+    assert main(["inject", "-c", "nobody-here", "drop:VCU_AxleReq_F@1"]) == 2    # cannot be reached
     assert "no hilsim bus server" in _one_line(capsys.readouterr().err)
 
 

@@ -156,12 +156,12 @@ def test_dump_ends_cleanly_when_the_bus_goes_away_and_on_ctrl_c(hilsim):
     wait_for_client(server, dump.pid)
     dump.send_signal(signal.SIGINT)
     rc, out, err = finish(dump)
-    assert rc == 0 and err == "" and out == ""
+    assert rc == 4 and err == "hil-sim dump: stopped (SIGINT)\n" and out == ""     # stopped by signal
     dump = start(hil_sim_cmd("dump", "-c", ch), env)
     wait_for_client(server, dump.pid)
     server.stop()
     rc, out, err = finish(dump)
-    assert rc == 1
+    assert rc == 3                                   # the tool could not carry on
     assert err.startswith(f"hil-sim dump: bus '{ch}' went away") and err.count("\n") == 1
 
 
