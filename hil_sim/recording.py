@@ -41,6 +41,8 @@ from typing import Any, Callable, Iterable, Iterator, Mapping
 import numpy as np
 from e2e.p01 import e2e_p01_check
 
+from hil_sim.core.jsonsafe import json_default, jsonable
+
 TOPIC_TRUTH = "/plant/truth"
 TOPIC_EVENTS = "/events"
 TOPIC_META = "/bench/meta"
@@ -66,42 +68,9 @@ def message_topic(channel: str, name: str) -> str:
 
 # --------------------------------------------------------------------------- JSON helpers
 
-def _json_default(obj: Any) -> Any:
-    if isinstance(obj, np.generic):
-        return obj.item()
-    if isinstance(obj, np.ndarray):
-        return obj.tolist()
-    if isinstance(obj, (bytes, bytearray)):
-        return bytes(obj).hex()
-    if isinstance(obj, Path):
-        return str(obj)
-    if isinstance(obj, (set, frozenset, tuple)):
-        return list(obj)
-    if hasattr(obj, "__dataclass_fields__"):
-        from dataclasses import asdict
-        return asdict(obj)
-    return str(obj)
-
-
-def _finite(obj: Any) -> Any:
-    """NaN/inf are not JSON: they become null."""
-    if isinstance(obj, float):
-        return obj if math.isfinite(obj) else None
-    if isinstance(obj, np.floating):
-        v = float(obj)
-        return v if math.isfinite(v) else None
-    if isinstance(obj, dict):
-        return {str(k): _finite(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_finite(v) for v in obj]
-    if isinstance(obj, np.ndarray):
-        return [_finite(v) for v in obj.tolist()]
-    return obj
-
-
-# what json.dumps(payload, separators=(",", ":"), allow_nan=False, default=_json_default)
+# what json.dumps(payload, separators=(",", ":"), allow_nan=False, default=json_default)
 # builds on every call, built once
-_ENCODER = json.JSONEncoder(separators=(",", ":"), allow_nan=False, default=_json_default)
+_ENCODER = json.JSONEncoder(separators=(",", ":"), allow_nan=False, default=json_default)
 
 
 def _dumps(payload: Any) -> bytes:
@@ -109,7 +78,7 @@ def _dumps(payload: Any) -> bytes:
     try:
         text = _ENCODER.encode(payload)
     except ValueError:  # a NaN or inf somewhere
-        text = _ENCODER.encode(_finite(payload))
+        text = _ENCODER.encode(jsonable(payload))
     return text.encode()
 
 
@@ -272,11 +241,10 @@ class Recorder:
         if self._db is not None:
             from hil_sim.core.codec import FrameCodec
 
+            from hil_sim.core.dbc import e2e_data_id
+
             for m in self._db.messages:
-                data_id = 0
-                attrs = getattr(getattr(m, "dbc", None), "attributes", {}) or {}
-                if "E2EDataID" in attrs:
-                    data_id = int(attrs["E2EDataID"].value or 0)
+                data_id = e2e_data_id(m) or 0     # 0: not protected
                 codec = FrameCodec(m)
                 self._by_id[(m.frame_id, bool(m.is_extended_frame))] = _DbcMessage(
                     m, message_topic(channel, m.name), 0, data_id, codec if codec.fast else None)

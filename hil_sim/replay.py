@@ -26,6 +26,7 @@ from typing import Iterable, Iterator, Sequence
 import can
 
 from hil_sim.core.busargs import add_bus_arguments, open_bus
+from hil_sim.core.frames import IdFilter
 from hil_sim.core.exitcodes import EXIT_BAD_INPUT, EXIT_ERROR, EXIT_FAIL, EXIT_OK
 
 MCAP_SUFFIXES = (".mcap",)
@@ -45,30 +46,16 @@ class RecordedFrame:
     sender: str = ""
 
 
-@dataclass(frozen=True)
-class IdFilter:
-    can_id: int
-    mask: int
-    inverted: bool = False
-
-    @classmethod
-    def parse(cls, text: str) -> "IdFilter":
-        for sep, inv in ((":", False), ("~", True)):
-            if sep in text:
-                a, b = text.split(sep, 1)
-                try:
-                    return cls(int(a, 16), int(b, 16), inv)
-                except ValueError:
-                    break
-        raise ReplayError(f"--filter {text!r}: expected ID:MASK or ID~MASK in hex (e.g. 100:7F0)")
-
-    def accepts(self, can_id: int) -> bool:
-        hit = (can_id & self.mask) == (self.can_id & self.mask)
-        return hit != self.inverted
+def parse_filter(text: str) -> IdFilter:
+    """``--filter ID:MASK`` / ``ID~MASK`` (candump's syntax); `ReplayError` otherwise."""
+    try:
+        return IdFilter.parse(text)
+    except ValueError as exc:
+        raise ReplayError(f"--filter: {exc}") from None
 
 
-def _accept(filters: Sequence[IdFilter], can_id: int) -> bool:
-    return not filters or any(f.accepts(can_id) for f in filters)
+def _accept(filters: Sequence[IdFilter], msg: can.Message) -> bool:
+    return not filters or any(f.accepts(msg) for f in filters)
 
 
 def load_frames(path: str | Path, *, channel: str | None = None,
@@ -124,7 +111,7 @@ def select_frames(frames: Sequence[RecordedFrame], *, filters: Sequence[IdFilter
             continue
         if excl and f.sender.upper() in excl:
             continue
-        if not _accept(filters, f.msg.arbitration_id):
+        if not _accept(filters, f.msg):
             continue
         out.append(f)
     return out
@@ -249,7 +236,7 @@ def run(args: argparse.Namespace) -> int:
     if args.ecu:
         return run_ecu_replay(args)
     try:
-        filters = [IdFilter.parse(f) for f in args.filter]
+        filters = [parse_filter(f) for f in args.filter]
         if args.rate < 0:
             raise ReplayError(f"--rate {args.rate}: must be >= 0")
         if args.loop < 0:

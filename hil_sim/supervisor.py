@@ -22,6 +22,7 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
+from hil_sim.core.jsonsafe import json_default
 from hil_sim.core.exitcodes import EXIT_ERROR, EXIT_FAIL, EXIT_OK, EXIT_STOPPED
 
 PARTICIPANTS = ("plant", "vcu", "mcu-front", "mcu-rear")
@@ -173,7 +174,7 @@ class Bench:
         self.out.mkdir(parents=True, exist_ok=True)
         self.logs.mkdir(exist_ok=True)
         (self.out / "scenario.json").write_text(json.dumps(self.cfg.scenario.to_dict(), indent=2,
-                                                           default=_json_default) + "\n")
+                                                           default=json_default) + "\n")
         old_handlers = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
         for s in old_handlers:
             signal.signal(s, self._on_signal)
@@ -586,7 +587,7 @@ class Bench:
             summary["failure"] = summary["failure"] or f"recording unreadable: {exc}"
         summary.update({k: v for k, v in metrics.items() if k not in summary})
         summary["criteria"] = rows
-        (self.out / "summary.json").write_text(json.dumps(summary, indent=2, default=_json_default) + "\n")
+        (self.out / "summary.json").write_text(json.dumps(summary, indent=2, default=json_default) + "\n")
         return summary
 
 
@@ -606,16 +607,3 @@ def _task_timing(events) -> dict:
                 "cpu_p99_ms": ms(st.get("cpu_p99_s")), "jitter_p99_ms": ms(st.get("jitter_p99_s")),
                 "deadline_misses": st.get("deadline_misses"), "skipped": st.get("skipped")}
     return out
-
-
-def _json_default(o):
-    try:
-        import numpy as np
-
-        if isinstance(o, np.generic):
-            return o.item()
-    except ImportError:  # pragma: no cover
-        pass
-    if isinstance(o, float) and math.isinf(o):
-        return None
-    return str(o)

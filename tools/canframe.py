@@ -8,8 +8,8 @@
 * :class:`TimestampFormatter`: candump's ``-t a|A|d|z`` timestamps;
 * :func:`parse_filters` / :class:`FilterSet`: candump's ``ID:MASK``,
   ``ID~MASK``, ``#ERRMASK`` and ``j`` filters, applied in software so that
-  they work on any python-can bus;
-* E2E helpers reading the DBC's ``E2EDataID`` attribute.
+  they work on any python-can bus (one ID filter: `hil_sim.core.frames.IdFilter`);
+* :func:`format_value`: a decoded signal value with its unit.
 
 Frames are compared against filters the way SocketCAN does: as a 32-bit
 ``can_id`` word carrying the flags ``0x80000000`` (extended), ``0x40000000``
@@ -24,19 +24,14 @@ from decimal import Decimal
 
 import can
 
-CAN_EFF_FLAG = 0x80000000
-CAN_RTR_FLAG = 0x40000000
-CAN_ERR_FLAG = 0x20000000
-CAN_SFF_MASK = 0x000007FF
-CAN_EFF_MASK = 0x1FFFFFFF
-CAN_ERR_MASK = 0x1FFFFFFF
-CAN_ERR_BUSERROR = 0x00000080
+from hil_sim.core.frames import (CAN_EFF_MASK, CAN_ERR_FLAG, CAN_ERR_MASK, CAN_SFF_MASK, CANFD_LENGTHS,
+                                 IdFilter, can_id_word, error_class)
+
 CAN_ERR_DLC = 8
 CANFD_BRS = 0x01
 CANFD_ESI = 0x02
 CAN_MAX_DLEN = 8
 CANFD_MAX_DLEN = 64
-CANFD_LENGTHS = (0, 1, 2, 3, 4, 5, 6, 7, 8, 12, 16, 20, 24, 32, 48, 64)
 
 CANSEND_SYNTAX = ("<can_id>#{data}, <can_id>#R{len} or <can_id>##<flags>{data} with a 3-digit "
                   "(standard) or 8-digit (extended) hex ID, e.g. 123#DEADBEEF, 1F334455#11, "
@@ -134,26 +129,6 @@ def _parse_data(text: str, maxlen: int) -> bytes:
 
 
 # --------------------------------------------------------------------------- candump output
-
-def error_class(msg: can.Message) -> int:
-    """Error class bits of an error frame; an error frame without class bits
-    counts as a bus error (0x080), as python-can's own log writer writes it."""
-    cls = (msg.arbitration_id or 0) & CAN_ERR_MASK
-    return cls or CAN_ERR_BUSERROR
-
-
-def can_id_word(msg: can.Message) -> int:
-    """SocketCAN's 32-bit ``can_id`` of ``msg``: identifier plus EFF/RTR/ERR flags."""
-    if msg.is_error_frame:
-        return CAN_ERR_FLAG | error_class(msg)
-    if msg.is_extended_id:
-        word = CAN_EFF_FLAG | (msg.arbitration_id & CAN_EFF_MASK)
-    else:
-        word = msg.arbitration_id & CAN_SFF_MASK
-    if msg.is_remote_frame:
-        word |= CAN_RTR_FLAG
-    return word
-
 
 def payload(msg: can.Message) -> bytes:
     """The data bytes as candump shows them (error frames always 8 bytes)."""
@@ -289,17 +264,6 @@ class TimestampFormatter:
 
 # --------------------------------------------------------------------------- filters
 
-@dataclass(frozen=True)
-class IdFilter:
-    can_id: int          # 32-bit word, flags included (EFF flag set for 8-digit IDs)
-    mask: int            # 32-bit mask (the error flag is never part of it)
-    inverse: bool = False
-
-    def match(self, word: int) -> bool:
-        hit = (word & self.mask) == (self.can_id & self.mask)
-        return not hit if self.inverse else hit
-
-
 @dataclass
 class FilterSet:
     """candump's filter semantics on a single interface.
@@ -347,18 +311,12 @@ def parse_filter_item(item: str, fs: FilterSet) -> None:
             raise FrameSyntaxError(f"bad error mask {item!r}: expected #<hex mask>, e.g. #FFFFFFFF")
         fs.err_mask = int(m, 16) & CAN_ERR_MASK
         return
-    sep = ":" if ":" in item else "~" if "~" in item else None
-    if sep is None:
+    if ":" not in item and "~" not in item:
         raise FrameSyntaxError(f"bad filter {item!r}: expected {FILTER_SYNTAX}")
-    ident, _, mask = item.partition(sep)
-    for part, what in ((ident, "ID"), (mask, "mask")):
-        if not part or len(part) > 8 or not _HEX.match(part):
-            raise FrameSyntaxError(f"bad filter {item!r}: {what} {part!r} is not 1..8 hex digits; "
-                                   f"expected {FILTER_SYNTAX}")
-    can_id = int(ident, 16)
-    if len(ident) == 8 and not can_id & CAN_ERR_FLAG:
-        can_id |= CAN_EFF_FLAG
-    fs.filters.append(IdFilter(can_id, int(mask, 16) & ~CAN_ERR_FLAG, inverse=(sep == "~")))
+    try:
+        fs.filters.append(IdFilter.parse(item))
+    except ValueError as exc:
+        raise FrameSyntaxError(str(exc)) from None
 
 
 def parse_filters(tokens: list[str], channel: str | None = None) -> tuple[str | None, FilterSet]:
@@ -385,20 +343,7 @@ def parse_filters(tokens: list[str], channel: str | None = None) -> tuple[str | 
     return found_channel, fs
 
 
-# --------------------------------------------------------------------------- DBC helpers
-
-def e2e_data_id(message) -> int | None:
-    """The E2E profile-1 data ID of a cantools message (attribute ``E2EDataID``
-    set on the message), or None when the message is not protected."""
-    attrs = getattr(getattr(message, "dbc", None), "attributes", None) or {}
-    attr = attrs.get("E2EDataID")
-    if attr is None:
-        return None
-    names = {s.name for s in message.signals}
-    if "CRC" not in names or "AliveCounter" not in names:
-        return None
-    return int(attr.value)
-
+# --------------------------------------------------------------------------- decoded values
 
 def _decimals(x) -> int:
     exp = Decimal(str(x)).normalize().as_tuple().exponent

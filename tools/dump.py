@@ -18,20 +18,20 @@ from pathlib import Path
 import can
 
 from hil_sim.core.busargs import add_bus_arguments, open_bus
+from hil_sim.core.dbc import e2e_data_id
+from hil_sim.core.exitcodes import EXIT_BAD_INPUT, EXIT_ERROR, EXIT_OK
 from tools.canframe import (
     FILTER_SYNTAX,
     FrameSyntaxError,
     TimestampFormatter,
     candump_frame,
     describe_error_frame,
-    e2e_data_id,
     format_value,
     log_line,
     looks_like_filter,
     parse_filters,
 )
 
-from hil_sim.core.exitcodes import EXIT_BAD_INPUT, EXIT_ERROR, EXIT_OK
 PROG = "hil-sim dump"
 
 EPILOG = f"""\

@@ -8,9 +8,10 @@ import time
 import can
 
 from hil_sim.core.busargs import add_bus_arguments, open_bus
-from tools.canframe import CANSEND_SYNTAX, FrameSyntaxError, e2e_data_id, parse_frame
-
+from hil_sim.core.dbc import e2e_data_id
 from hil_sim.core.exitcodes import EXIT_BAD_INPUT, EXIT_ERROR, EXIT_OK
+from tools.canframe import CANSEND_SYNTAX, FrameSyntaxError, parse_frame
+
 PROG = "hil-sim send"
 
 EPILOG = """\

@@ -37,6 +37,7 @@ import can
 from hil_sim.core.clock import BusLostError, Clock
 from ecu.common.dtc import Dtc, FaultMemory
 from ecu.common.rx import RxLayer, RxMessage
+from hil_sim.core.jsonsafe import jsonable
 from hil_sim.core.tx import TxLayer
 from ecu.common.modes import ModeManager
 
@@ -123,18 +124,6 @@ class _Interrupted(Exception):
     """Raised from the signal handler to leave a blocking wait."""
 
 
-def _json_safe(value):
-    if isinstance(value, float) and not math.isfinite(value):
-        return None
-    if isinstance(value, dict):
-        return {str(k): _json_safe(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_json_safe(v) for v in value]
-    if isinstance(value, (str, int, float, bool)) or value is None:
-        return value
-    return str(value)
-
-
 class Runtime:
     """Periodic tasks, RX/TX layers, fault memory, modes and events of one ECU.
 
@@ -193,8 +182,8 @@ class Runtime:
 
     def event(self, kind: str, **fields) -> dict:
         """Publish an event on the side channel ``/events`` (hilsim) or log it."""
-        payload = _json_safe({"t_s": self.clock.now_s(), "node": self.node, "kind": kind,
-                              **fields})
+        payload = jsonable({"t_s": self.clock.now_s(), "node": self.node, "kind": kind,
+                                **fields})
         self.events.append(payload)
         if self._publish is not None and not self._side_failed:
             try:

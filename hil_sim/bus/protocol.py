@@ -31,6 +31,8 @@ from __future__ import annotations
 import json
 import struct
 
+from hil_sim.core.jsonsafe import json_default
+
 MAX_BODY = 16 * 1024 * 1024
 
 # record types
@@ -60,16 +62,7 @@ def pack(rtype: int, body: bytes = b"") -> bytes:
 
 
 def pack_json(rtype: int, obj) -> bytes:
-    return pack(rtype, json.dumps(obj, separators=(",", ":"), default=_json_default).encode())
-
-
-def _json_default(o):
-    # numpy scalars and arrays, sets, paths...
-    if hasattr(o, "tolist"):
-        return o.tolist()
-    if isinstance(o, (set, frozenset, tuple)):
-        return list(o)
-    return str(o)
+    return pack(rtype, json.dumps(obj, separators=(",", ":"), default=json_default).encode())
 
 
 def unpack_json(body) -> object:
@@ -109,7 +102,7 @@ def unpack_frame(body) -> tuple[float, int, int, int, int, bytes]:
 def pack_side(topic: str, t_ns: int, payload) -> bytes:
     t = topic.encode()
     body = SIDE_HEAD.pack(t_ns, len(t)) + t + json.dumps(payload, separators=(",", ":"),
-                                                        default=_json_default).encode()
+                                                        default=json_default).encode()
     return pack(SIDE, body)
 
 

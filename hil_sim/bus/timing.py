@@ -38,7 +38,6 @@ CRC15_POLY = 0x4599
 TAIL_BITS = 13            # CRC delimiter 1 + ACK slot 1 + ACK delimiter 1 + EOF 7 + IFS 3
 ERROR_FRAME_BITS = 17     # error flag 6 + error delimiter 8 + IFS 3
 ERROR_FRAME_WORST_BITS = 23
-_FD_LENGTHS = (0, 1, 2, 3, 4, 5, 6, 7, 8, 12, 16, 20, 24, 32, 48, 64)
 
 
 def _crc15_bitwise(bits: str, crc: int = 0) -> int:
@@ -219,8 +218,3 @@ def message_bits(msg, worst_case: bool = False) -> int:
         return fd_frame_bits(msg.is_extended_id, len(msg.data))
     return frame_bits(msg.arbitration_id, msg.is_extended_id, msg.dlc, bytes(msg.data),
                       msg.is_remote_frame, worst_case)
-
-
-def fd_dlc_to_length(dlc: int) -> int:
-    """CAN FD DLC code (0..15) to data length in bytes."""
-    return _FD_LENGTHS[dlc & 0xF]

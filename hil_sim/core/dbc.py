@@ -65,20 +65,30 @@ def _attr(message, name: str):
 
 
 def e2e_data_id(message) -> int | None:
-    """The message's E2E data ID, or None when it is not E2E protected."""
+    """The message's E2E profile-1 data ID (attribute ``E2EDataID``), or None when it is
+    not E2E protected: no attribute, or the attribute's value 0 (the DBC's default,
+    ``BA_DEF_DEF_ "E2EDataID" 0``). The one reader of the attribute (ECUs, plant,
+    recorder, tools). A protected message must carry the ``CRC`` and ``AliveCounter``
+    signals the protection writes; a DBC where it does not raises ValueError."""
     value = _attr(message, E2E_ATTRIBUTE)
     if value is None or int(value) == 0:
         return None
+    missing = [s for s in E2E_SIGNALS if s not in {sig.name for sig in message.signals}]
+    if missing:
+        raise ValueError(f"DBC message {message.name}: E2EDataID {int(value)} but no "
+                         f"{' and '.join(missing)} signal")
     return int(value)
 
 
 def cycle_time_s(message) -> float | None:
-    """``GenMsgCycleTime`` in seconds (None when not cyclic)."""
+    """``GenMsgCycleTime`` in seconds; None when the message is not cyclic (no
+    attribute, or 0 ms)."""
     ms = message.cycle_time if message.cycle_time else _attr(message, CYCLE_ATTRIBUTE)
     return float(ms) / 1000.0 if ms else None
 
 
 def start_value(sig) -> float:
+    """A signal's start value (``GenSigStartValue``, else 0), clamped into [min, max]."""
     v = sig.initial
     if v is None:
         v = 0

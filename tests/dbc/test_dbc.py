@@ -7,8 +7,7 @@ import re
 import cantools
 import pytest
 
-from hil_sim.core.dbc import dbc_path, load_dbc
-from tools.canframe import e2e_data_id
+from hil_sim.core.dbc import dbc_path, e2e_data_id, load_dbc
 from tools.stats import nominal_bus_load
 
 REQUIRED_NODES = {"VCU", "MCU_F", "MCU_R", "IMU", "ESC", "SAS", "APP", "INV_F", "INV_R"}

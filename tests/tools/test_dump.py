@@ -10,8 +10,7 @@ import pytest
 
 from hil_sim.core.e2e import E2eProtector
 from hil_sim.cli import build_parser, main
-from hil_sim.core.dbc import load_dbc
-from tools.canframe import e2e_data_id
+from hil_sim.core.dbc import e2e_data_id, load_dbc
 from tools.dump import Options, dump
 
 

@@ -1,0 +1,45 @@
+"""One ID filter (hil_sim.core.frames.IdFilter) for dump, stats and replay."""
+import can
+import pytest
+
+from hil_sim.core.frames import CANFD_LENGTHS, IdFilter, can_id_word
+from hil_sim.replay import ReplayError, parse_filter
+from tools.canframe import FrameSyntaxError, parse_filters
+
+
+def std(i):
+    return can.Message(arbitration_id=i, is_extended_id=False)
+
+
+def ext(i):
+    return can.Message(arbitration_id=i, is_extended_id=True)
+
+
+def test_parse_standard_extended_and_inverse():
+    f = IdFilter.parse("100:7F0")
+    assert f.accepts(std(0x10F)) and not f.accepts(std(0x110))
+    e = IdFilter.parse("12345678:1FFFFFFF")           # 8 digits: extended only
+    assert e.accepts(ext(0x12345678)) and not e.accepts(std(0x678))
+    inv = IdFilter.parse("100~7FF")
+    assert not inv.accepts(std(0x100)) and inv.accepts(std(0x101))
+    assert f.match(can_id_word(std(0x101)))
+
+
+@pytest.mark.parametrize("text", ["100", "zz:7FF", "100:", "123456789:7FF"])
+def test_bad_filters_are_one_line_errors(text):
+    with pytest.raises(ValueError) as exc:
+        IdFilter.parse(text)
+    assert "\n" not in str(exc.value) and text in str(exc.value)
+
+
+def test_dump_and_replay_filters_are_the_same_class():
+    _, fs = parse_filters(["12345678:1FFFFFFF"])
+    assert fs.filters == [parse_filter("12345678:1FFFFFFF")]
+    with pytest.raises(ReplayError, match="--filter: bad filter 'zz'"):
+        parse_filter("zz")
+    with pytest.raises(FrameSyntaxError, match="bad filter 'zz:1'"):
+        parse_filters(["zz:1"])
+
+
+def test_fd_lengths():
+    assert len(CANFD_LENGTHS) == 16 and CANFD_LENGTHS[8] == 8 and CANFD_LENGTHS[15] == 64
