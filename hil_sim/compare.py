@@ -236,11 +236,9 @@ def write_tables(out: Path, scenarios, controllers, results, wall_s: float) -> N
 
 
 def write_charts(out: Path, scenarios, controllers, results) -> None:
-    try:
-        from hil_sim.plots import bar_chart, overlay_plots
-        from hil_sim.recording import RecordingError, read_recording
-    except ImportError:  # pragma: no cover
-        return
+    from hil_sim.plots import bar_chart, overlay_plots
+    from hil_sim.recording import RecordingError, read_recording
+
     for s in scenarios:
         key = Path(s).stem
         table = {c: results.get((s, c), {}) for c in controllers}

@@ -120,6 +120,11 @@ class Bench:
         self.events: list = []
         self.t_run_start: float | None = None     # wall time of the first simulated tick
         self.t_run_end: float | None = None
+        self.rec_bus = None                        # the recorder's monitor connection
+        self.rec_stop = threading.Event()
+        self.injected: list = []                   # process faults from `hil-sim inject`, applied by _supervise
+        self.cpu_children_s = 0.0                  # CPU of the child processes in this run
+        self.cpu_bench_s = 0.0                     # CPU of this process: recorder thread + supervision
 
     # ------------------------------------------------------------------ setup
     def _env(self) -> dict:
@@ -156,13 +161,12 @@ class Bench:
                 argv.append("--no-yaw-ref-limit")
             if not ecu.slip_control:
                 argv.append("--no-slip-control")
-            if not getattr(ecu, "fx_adjust", True):
+            if not ecu.fx_adjust:
                 argv.append("--no-fx-adjust")
-            if not getattr(ecu, "tv_enable", True):
+            if not ecu.tv_enable:
                 argv.append("--no-tv")
-            surface = getattr(ecu, "mz_ftv_surface", "linear")
-            if surface and surface != "linear":
-                argv += ["--mz-ftv-surface", surface]
+            if ecu.mz_ftv_surface != "linear":
+                argv += ["--mz-ftv-surface", ecu.mz_ftv_surface]
             return argv
         axle = "front" if name == "mcu-front" else "rear"
         return py + ["ecu.mcu", "--axle", axle] + common
@@ -324,10 +328,8 @@ class Bench:
         if self.cfg.interface != "hilsim":
             kwargs.setdefault("bitrate", self.cfg.bitrate)
         self.rec_bus = can.Bus(interface=self.cfg.interface, channel=self.cfg.channel, **kwargs)
-        self.rec_stop = threading.Event()
         self.rec_thread = RecorderThread(self.rec_bus, self.recorder, self.rec_stop)
         self.rec_thread.on_side = self._on_side
-        self.injected: list = []          # process faults from `hil-sim inject`, applied by _supervise
         self.rec_thread.start()
 
     def _meta(self) -> dict:
@@ -553,8 +555,8 @@ class Bench:
             "total_wall_s": round(wall_s, 3),
             # CPU seconds of the bus server, plant and ECU processes (start-up included) and of
             # this process (recorder, supervision): a load-independent cost figure
-            "cpu_processes_s": round(getattr(self, "cpu_children_s", 0.0), 3),
-            "cpu_recorder_s": round(getattr(self, "cpu_bench_s", 0.0), 3),
+            "cpu_processes_s": round(self.cpu_children_s, 3),
+            "cpu_recorder_s": round(self.cpu_bench_s, 3),
             "realtime_factor": None,
             "completed": False,
             "passed": False,

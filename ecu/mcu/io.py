@@ -19,8 +19,6 @@ RPM_TO_RAD_S = 2.0 * math.pi / 60.0
 SENSOR_OK = 0
 AXLE_NAMES = {"front": "F", "rear": "R", "F": "F", "R": "R", "f": "F", "r": "R"}
 
-MODE_TO_CODE = {"normal": 1, "degraded": 2, "safe": 3}
-
 
 def axle_letter(axle: str) -> str:
     """``"front"``/``"F"`` -> ``"F"``; ``"rear"``/``"R"`` -> ``"R"``."""

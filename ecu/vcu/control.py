@@ -13,8 +13,8 @@ Pure (no I/O, no clock); one call per 10 ms VCU task. Composition (Fig 4.10):
    control on only) -> an axle at its torque/power limit hands the excess to
    the other axle -> axle TracForceTarget (the Fx factor does not rise while
    slip control acts or the axle sits at its torque/power limit: anti-windup);
-3. lateral chain (`ecu.control.lateral.chain.LateralChain`, imported lazily;
-   without it the VCU runs longitudinal only with F_TV = 0);
+3. lateral chain (`ecu.control.lateral.chain.LateralChain`; ``lateral=None`` runs
+   the VCU longitudinal only with F_TV = 0);
 4. reactions: an axle whose MCU status or inverter feedback is lost, or whose
    inverter is tripped/ramping down or MCU is Safe, is unavailable: its share
    moves to the other axle over ``[vcu] axle_handover_time_s`` (never a step),
@@ -25,7 +25,6 @@ pedal/IMU/steering/wheel speeds invalid), Safe (both axles lost).
 """
 from __future__ import annotations
 
-import inspect
 from dataclasses import dataclass
 
 from ecu.control.calibration import Calibration
@@ -53,20 +52,13 @@ class VcuOptions:
 
 
 def _make_lateral(options: VcuOptions):
-    """LateralChain if the lateral package is present, else None."""
-    try:
-        from ecu.control.lateral import chain as lateral_chain
-    except ModuleNotFoundError as exc:
-        if exc.name and exc.name.startswith("ecu.control.lateral"):
-            return None
-        raise
-    opts_cls = getattr(lateral_chain, "LateralOptions", None)
-    if opts_cls is not None:
-        lat_opts = opts_cls(controller=options.controller, yaw_ref_limit=options.yaw_ref_limit,
-                            tv_enable=options.tv_enable, mz_ftv_surface=options.mz_ftv_surface)
-    else:
-        lat_opts = options
-    return lateral_chain.LateralChain(None, lat_opts)
+    """The lateral chain for ``options`` (imported here: casadi loads only when needed)."""
+    from ecu.control.lateral.chain import LateralChain, LateralOptions
+
+    return LateralChain(None, LateralOptions(controller=options.controller,
+                                             yaw_ref_limit=options.yaw_ref_limit,
+                                             tv_enable=options.tv_enable,
+                                             mz_ftv_surface=options.mz_ftv_surface))
 
 
 class VcuController:
@@ -86,19 +78,13 @@ class VcuController:
         self.fx_adjust = {a: FxAdjustFactor(cal) for a in AXLES}
         self.slip = {a: SlipLimiter(cal) for a in AXLES}
         self.lateral = _make_lateral(self.options) if lateral == "auto" else lateral
-        self._lateral_takes_axles = False
-        if self.lateral is not None:
-            try:
-                self._lateral_takes_axles = "axle_available" in inspect.signature(self.lateral.step).parameters
-            except (TypeError, ValueError):
-                pass
         self.reset()
 
     def reset(self) -> None:
         for obj in (self.pedal, self.vehicle_wosa, self.split, self.coo_vx, *self.coo_fx.values(),
                     *self.fx_adjust.values(), *self.slip.values()):
             obj.reset()
-        if self.lateral is not None and hasattr(self.lateral, "reset"):
+        if self.lateral is not None:
             self.lateral.reset()
         self.weight = {a: 1.0 for a in AXLES}       # 1: axle carries its share, 0: handed over
         self.limited = {a: False for a in AXLES}    # axle at its torque/power limit (last task)
@@ -237,10 +223,7 @@ class VcuController:
 
         # 3. lateral ----------------------------------------------------------
         if self.lateral is not None:
-            if self._lateral_takes_axles:
-                res = self.lateral.step(inp, vx, axle_available=dict(avail))
-            else:
-                res = self.lateral.step(inp, vx)
+            res = self.lateral.step(inp, vx, axle_available=dict(avail))
             res.fill_outputs(out)
             for a in AXLES:                # a lost axle gets no TV request
                 if not avail[a]:

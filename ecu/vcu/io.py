@@ -47,10 +47,6 @@ RX_GROUPS = {
     "both_inverters_lost": (("INV_F_Fb", "INV_R_Fb"), "safe"),
 }
 
-# DBC VcuMode <-> runtime mode
-MODE_TO_CODE = {"normal": 1, "degraded": 2, "safe": 3}
-CODE_TO_MODE = {1: "normal", 2: "degraded", 3: "safe"}
-
 
 class VcuInputSide:
     """Supervised VCU inputs -> `VcuInputs`."""

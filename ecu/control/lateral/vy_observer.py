@@ -33,7 +33,6 @@ from __future__ import annotations
 
 import math
 
-import numpy as np
 
 from ecu.control.lateral.calibration import LateralCalibration
 from ecu.control.wosa import LinearWosa
