@@ -20,6 +20,7 @@ import can
 from hil_sim.core.busargs import add_bus_arguments, open_bus
 from hil_sim.core.dbc import e2e_data_id
 from hil_sim.core.exitcodes import EXIT_BAD_INPUT, EXIT_ERROR, EXIT_OK
+from hil_sim.core.process import error, one_line
 from tools.canframe import (
     FILTER_SYNTAX,
     FrameSyntaxError,
@@ -117,10 +118,6 @@ def _positive_int(text: str) -> int:
     return value
 
 
-def _err(text: str) -> None:
-    print(f"{PROG}: {text}", file=sys.stderr, flush=True)
-
-
 # --------------------------------------------------------------------------- decoding
 
 class Decoder:
@@ -156,7 +153,7 @@ class Decoder:
         except Exception as exc:  # cantools DecodeError, struct errors on short data
             values = None
             why = (f"{len(data)} data bytes, the DBC defines {m.length}" if len(data) != m.length
-                   else f"cannot decode: {str(exc).splitlines()[0] if str(exc) else type(exc).__name__}")
+                   else f"cannot decode: {one_line(exc)}")
             out.append(f"    *** DECODE ERROR {m.name}: {why}")
         if values is not None:
             sigs = {s.name: s for s in m.signals}
@@ -236,7 +233,7 @@ class Options:
             try:
                 db = load_dbc(path)
             except Exception as exc:
-                raise ValueError(f"cannot load DBC {path!r}: {str(exc).splitlines()[0] if str(exc) else exc!r}") from None
+                raise ValueError(f"cannot load DBC {path!r}: {one_line(exc)}") from None
             self.decoder = Decoder(db)
 
 
@@ -284,7 +281,7 @@ def dump(bus: can.BusABC, opts: Options, out=None, stop: threading.Event | None 
         try:
             msg = bus.recv(timeout=wait)
         except (can.CanError, OSError, ValueError) as exc:
-            _err(f"bus '{opts.channel}' went away: {str(exc).splitlines()[0] if str(exc) else type(exc).__name__}")
+            error(PROG, f"bus '{opts.channel}' went away: {one_line(exc)}")
             return EXIT_ERROR
         if msg is None or not opts.filters.match(msg):
             continue
@@ -301,7 +298,7 @@ def run(args: argparse.Namespace) -> int:
     try:
         opts = Options(args)
     except (FrameSyntaxError, ValueError) as exc:
-        _err(str(exc))
+        error(PROG, str(exc))
         return EXIT_BAD_INPUT
     bus = open_bus(args, node="dump")      # BusOpenError: one line, exit 2 (hil_sim.core.process)
     try:

@@ -2,7 +2,6 @@
 from __future__ import annotations
 
 import argparse
-import sys
 import time
 
 import can
@@ -10,6 +9,7 @@ import can
 from hil_sim.core.busargs import add_bus_arguments, open_bus
 from hil_sim.core.dbc import e2e_data_id
 from hil_sim.core.exitcodes import EXIT_BAD_INPUT, EXIT_ERROR, EXIT_OK
+from hil_sim.core.process import error, one_line
 from tools.canframe import CANSEND_SYNTAX, FrameSyntaxError, parse_frame
 
 PROG = "hil-sim send"
@@ -78,15 +78,6 @@ def _non_negative_float(text: str) -> float:
     return value
 
 
-def _err(text: str) -> None:
-    print(f"{PROG}: {text}", file=sys.stderr, flush=True)
-
-
-def _first_line(exc: BaseException) -> str:
-    text = str(exc)
-    return text.splitlines()[0] if text else type(exc).__name__
-
-
 def make_protector(msg: can.Message, dbc: str | None):
     """The E2E protector for ``msg``'s message in the DBC (ValueError if not protected)."""
     from hil_sim.core.e2e import COUNTER_MODULUS, E2eProtector
@@ -98,7 +89,7 @@ def make_protector(msg: can.Message, dbc: str | None):
     try:
         db = load_dbc(path)
     except Exception as exc:
-        raise ValueError(f"cannot load DBC {path!r}: {_first_line(exc)}") from None
+        raise ValueError(f"cannot load DBC {path!r}: {one_line(exc)}") from None
     m = next((m for m in db.messages if m.frame_id == msg.arbitration_id
               and bool(m.is_extended_frame) == bool(msg.is_extended_id)), None)
     ident = f"{msg.arbitration_id:08X}" if msg.is_extended_id else f"{msg.arbitration_id:03X}"
@@ -119,14 +110,14 @@ def run(args: argparse.Namespace) -> int:
     try:
         msg = parse_frame(args.frame)
     except FrameSyntaxError as exc:
-        _err(f"bad frame {args.frame!r}: {exc}; expected {CANSEND_SYNTAX}")
+        error(PROG, f"bad frame {args.frame!r}: {exc}; expected {CANSEND_SYNTAX}")
         return EXIT_BAD_INPUT
     protector = None
     if args.e2e:
         try:
             protector = make_protector(msg, args.dbc)
         except ValueError as exc:
-            _err(str(exc))
+            error(PROG, str(exc))
             return EXIT_BAD_INPUT
     bus = open_bus(args, node="send")      # BusOpenError: one line, exit 2 (hil_sim.core.process)
     sent = 0
@@ -142,7 +133,7 @@ def run(args: argparse.Namespace) -> int:
             try:
                 bus.send(msg, timeout=1.0)
             except (can.CanError, OSError, ValueError) as exc:
-                _err(f"frame {sent + 1} not sent on {args.channel!r}: {_first_line(exc)}")
+                error(PROG, f"frame {sent + 1} not sent on {args.channel!r}: {one_line(exc)}")
                 return EXIT_ERROR
             sent += 1
         return EXIT_OK

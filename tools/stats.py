@@ -32,6 +32,7 @@ from hil_sim.bus import timing
 from hil_sim.core.busargs import DEFAULT_BITRATE, add_bus_arguments, open_bus
 
 from hil_sim.core.exitcodes import EXIT_BAD_INPUT, EXIT_ERROR, EXIT_OK, EXIT_STOPPED
+from hil_sim.core.process import error, one_line
 PROG = "hil-sim stats"
 
 Key = tuple  # (arbitration_id, is_extended)
@@ -429,15 +430,6 @@ def _positive_float(text: str) -> float:
     return value
 
 
-def _err(text: str) -> None:
-    print(f"{PROG}: {text}", file=sys.stderr, flush=True)
-
-
-def _first_line(exc: BaseException) -> str:
-    text = str(exc)
-    return text.splitlines()[0] if text else type(exc).__name__
-
-
 class BusClock:
     """Estimated bus time.
 
@@ -506,7 +498,7 @@ def monitor(bus: can.BusABC, *, channel: str, bitrate: int, interval: float,
             try:
                 msg = bus.recv(timeout=wait)
             except (can.CanError, OSError, ValueError) as exc:
-                _err(f"bus '{channel}' went away: {_first_line(exc)}")
+                error(PROG, f"bus '{channel}' went away: {one_line(exc)}")
                 rc = EXIT_ERROR
                 break
             if msg is None:
@@ -553,18 +545,18 @@ def run(args: argparse.Namespace) -> int:
 
     bitrate = args.bitrate or DEFAULT_BITRATE
     if bitrate <= 0:
-        _err(f"--bitrate {bitrate}: expected a positive number of bit/s")
+        error(PROG, f"--bitrate {bitrate}: expected a positive number of bit/s")
         return EXIT_BAD_INPUT
     path = args.dbc or str(dbc_path())
     try:
         nominal = cycle_table(load_dbc(path))
     except Exception as exc:
-        _err(f"cannot load DBC {path!r}: {_first_line(exc)}")
+        error(PROG, f"cannot load DBC {path!r}: {one_line(exc)}")
         return EXIT_BAD_INPUT
     if args.file:
         return _file_report(args, bitrate, nominal)
     if args.start is not None or args.end is not None:
-        _err("--start/--end work with --file only")
+        error(PROG, "--start/--end work with --file only")
         return EXIT_BAD_INPUT
     bus = open_bus(args, node="stats")     # BusOpenError: one line, exit 2 (hil_sim.core.process)
     from rich.console import Console
@@ -596,12 +588,12 @@ def _file_report(args: argparse.Namespace, bitrate: int, nominal: dict[Key, Nomi
     try:
         recorded = load_frames(args.file)
     except ReplayError as exc:
-        _err(str(exc))
+        error(PROG, str(exc))
         return EXIT_BAD_INPUT
     frames = [Frame.from_message(rf.msg, rf.t_s) for rf in recorded]
     t_start = args.start if args.start is not None else frames[0].t
     if args.end is not None and args.end <= t_start:
-        _err(f"--end {args.end:g} must be after the window start {t_start:g}")
+        error(PROG, f"--end {args.end:g} must be after the window start {t_start:g}")
         return EXIT_BAD_INPUT
     report = compute_stats(frames, bitrate, nominal, t_start=t_start, t_end=args.end,
                            period_tolerance=args.period_tolerance / 100.0,
