@@ -158,7 +158,7 @@ def actuator_metrics(recording_path) -> dict:
                 bound = float(mz.max()) if mz.max() > 0 else 1.0
                 try:
                     from ecu.control.lateral.calibration import load_lateral_calibration
-                    bound = float(load_lateral_calibration().lateral["mz_max_nm"])
+                    bound = float(load_lateral_calibration().lateral.mz_max_nm)
                 except Exception:  # noqa: BLE001 - the lateral package is optional here
                     pass
                 out["mz_saturation_share"] = float(np.mean(mz >= 0.99 * bound))

@@ -1,7 +1,9 @@
 """Plant parameters: `plant/data/vehicle.toml` read into frozen dataclasses.
 
 `load_params(path=None) -> VehicleParams`. Values come from the data file (each
-with its source there); this module only adds the derived constants:
+with its source there), read with the typed-config layer (`hil_sim.core.config`: unknown
+keys, wrong types, NaN and out-of-range values are `ParamsError`, one line with the key
+path); this module only adds the derived constants:
 
 - static wheel loads Fz = m g (b or a) / (2 L);
 - the Magic-Formula peak abscissa x_pk solving x - E (x - atan x) = tan(pi / (2 C))
@@ -13,32 +15,33 @@ from __future__ import annotations
 
 import functools
 import math
-import tomllib
-from dataclasses import dataclass, fields, replace
 from pathlib import Path
+from typing import Literal
+
+from hil_sim.core.config import (Config, ConfigError, Count, Fraction, NonNegative, Positive, convert,
+                                 read_toml, replace)
 
 DATA_FILE = Path(__file__).resolve().parent / "data" / "vehicle.toml"
 
 
-@dataclass(frozen=True, slots=True)
-class BodyParams:
-    mass_kg: float
-    yaw_inertia_kg_m2: float
-    cg_to_front_axle_m: float
-    cg_to_rear_axle_m: float
-    track_m: float
-    cg_height_m: float
-    width_m: float
-    front_overhang_m: float
-    rear_overhang_m: float
-    drag_area_m2: float
-    air_density_kg_m3: float
-    rolling_resistance: float
-    rolling_resistance_speed_m_s: float
-    roll_stiffness_front_share: float
-    load_transfer_time_constant_s: float
-    steering_ratio: float
-    gravity_m_s2: float
+class BodyParams(Config):
+    mass_kg: Positive
+    yaw_inertia_kg_m2: Positive
+    cg_to_front_axle_m: Positive
+    cg_to_rear_axle_m: Positive
+    track_m: Positive
+    cg_height_m: Positive
+    width_m: Positive
+    front_overhang_m: NonNegative
+    rear_overhang_m: NonNegative
+    drag_area_m2: NonNegative
+    air_density_kg_m3: NonNegative
+    rolling_resistance: NonNegative
+    rolling_resistance_speed_m_s: NonNegative
+    roll_stiffness_front_share: Fraction
+    load_transfer_time_constant_s: NonNegative
+    steering_ratio: Positive
+    gravity_m_s2: Positive
 
     @property
     def wheelbase_m(self) -> float:
@@ -53,26 +56,25 @@ class BodyParams:
         return self.mass_kg * self.gravity_m_s2 * self.cg_to_front_axle_m / (2.0 * self.wheelbase_m)
 
 
-@dataclass(frozen=True, slots=True)
-class TyreParams:
-    radius_m: float
-    nominal_load_n: float
+class TyreParams(Config):
+    radius_m: Positive
+    nominal_load_n: Positive
     peak_mu_load_sensitivity: float
-    long_stiffness_per_load: float
+    long_stiffness_per_load: Positive
     long_stiffness_load_sens: float
-    long_shape_c: float
+    long_shape_c: Positive
     long_curvature_e: float
-    front_axle_cornering_stiffness_n_rad: float
-    rear_axle_cornering_stiffness_n_rad: float
-    cornering_stiffness_peak_load_factor: float
-    lat_shape_c: float
+    front_axle_cornering_stiffness_n_rad: Positive
+    rear_axle_cornering_stiffness_n_rad: Positive
+    cornering_stiffness_peak_load_factor: Positive
+    lat_shape_c: Positive
     lat_curvature_e: float
-    long_relaxation_length_m: float
-    lat_relaxation_length_m: float
-    slip_floor_speed_m_s: float
-    long_slip_damping_time_s: float
-    lat_slip_damping_time_s: float
-    lat_slip_damping_fade_speed_m_s: float
+    long_relaxation_length_m: Positive
+    lat_relaxation_length_m: Positive
+    slip_floor_speed_m_s: Positive
+    long_slip_damping_time_s: NonNegative
+    lat_slip_damping_time_s: NonNegative
+    lat_slip_damping_fade_speed_m_s: NonNegative
     # derived (plant/params.py)
     long_peak_x: float = 0.0       # x_pk of the longitudinal shape (B kappa at the peak)
     lat_peak_x: float = 0.0        # x_pk of the lateral shape
@@ -80,13 +82,12 @@ class TyreParams:
     c_ky_rear_n_rad: float = 0.0
 
 
-@dataclass(frozen=True, slots=True)
-class EawdParams:
-    rho: float
-    tv_ratio: float
-    wheel_inertia_kg_m2: float
-    half_shaft_stiffness_nm_rad: float
-    half_shaft_damping_nms_rad: float
+class EawdParams(Config):
+    rho: Positive
+    tv_ratio: Positive
+    wheel_inertia_kg_m2: Positive
+    half_shaft_stiffness_nm_rad: Positive
+    half_shaft_damping_nms_rad: NonNegative
 
     @property
     def sun_to_carrier(self) -> float:
@@ -94,46 +95,41 @@ class EawdParams:
         return self.rho / (1.0 + self.rho)
 
 
-@dataclass(frozen=True, slots=True)
-class MotorParams:
-    max_torque_nm: float
-    max_power_w: float
-    max_speed_rad_s: float
-    inertia_kg_m2: float
-    torque_time_constant_s: float
+class MotorParams(Config):
+    max_torque_nm: Positive
+    max_power_w: Positive
+    max_speed_rad_s: Positive
+    inertia_kg_m2: Positive
+    torque_time_constant_s: Positive
 
 
-@dataclass(frozen=True, slots=True)
-class InverterParams:
-    cmd_timeout_cycles: int
-    trac_ramp_rate_nm_s: float
-    tv_ramp_rate_nm_s: float
+class InverterParams(Config):
+    cmd_timeout_cycles: Count
+    trac_ramp_rate_nm_s: Positive
+    tv_ramp_rate_nm_s: Positive
 
 
-@dataclass(frozen=True, slots=True)
-class IntegratorParams:
-    method: str
-    outer_step_s: float
-    substeps: int
+class IntegratorParams(Config):
+    method: Literal["rk2", "rk4"]
+    outer_step_s: Positive
+    substeps: Count
 
 
-@dataclass(frozen=True, slots=True)
-class DriverParams:
-    speed_kp_pct_per_m_s: float
-    speed_ki_pct_per_m: float
-    preview_time_s: float
-    preview_min_m: float
-    feedforward_time_s: float
-    error_gain: float
-    yaw_rate_gain: float
-    steer_rate_limit_deg_s: float
-    steer_lag_s: float
-    max_steering_wheel_deg: float
-    pedal_full_force_n: float
+class DriverParams(Config):
+    speed_kp_pct_per_m_s: NonNegative
+    speed_ki_pct_per_m: NonNegative
+    preview_time_s: NonNegative
+    preview_min_m: NonNegative
+    feedforward_time_s: NonNegative
+    error_gain: NonNegative
+    yaw_rate_gain: NonNegative
+    steer_rate_limit_deg_s: NonNegative
+    steer_lag_s: NonNegative
+    max_steering_wheel_deg: NonNegative
+    pedal_full_force_n: NonNegative
 
 
-@dataclass(frozen=True, slots=True)
-class VehicleParams:
+class VehicleParams(Config):
     body: BodyParams
     tyre: TyreParams
     eawd: EawdParams
@@ -159,17 +155,6 @@ def mf_peak_x(c: float, e: float) -> float:
     return x
 
 
-def _build(cls, table: dict, where: str):
-    names = {f.name for f in fields(cls)}
-    unknown = set(table) - names
-    if unknown:
-        raise ValueError(f"{where}: unknown parameter(s) {sorted(unknown)}")
-    try:
-        return cls(**table)
-    except TypeError as exc:
-        raise ValueError(f"{where}: {exc}") from None
-
-
 def derive_tyre(tyre: TyreParams, body: BodyParams) -> TyreParams:
     """Fill the derived tyre constants (see module docstring)."""
     p = tyre.cornering_stiffness_peak_load_factor * tyre.nominal_load_n
@@ -184,25 +169,42 @@ def derive_tyre(tyre: TyreParams, body: BodyParams) -> TyreParams:
     )
 
 
+class MotorsFile(Config):
+    traction: MotorParams
+    tv: MotorParams
+
+
+class VehicleFile(Config):
+    """The tables of ``plant/data/vehicle.toml``."""
+
+    body: BodyParams
+    tyre: TyreParams
+    eawd: EawdParams
+    motor: MotorsFile
+    inverter: InverterParams
+    integrator: IntegratorParams
+    driver: DriverParams
+
+
+class ParamsError(ValueError):
+    """A plant parameter file is wrong (one line with file and key path)."""
+
+
 def params_from_dict(data: dict, source: str = "<dict>") -> VehicleParams:
-    body = _build(BodyParams, data["body"], f"{source} [body]")
-    tyre = derive_tyre(_build(TyreParams, data["tyre"], f"{source} [tyre]"), body)
-    return VehicleParams(
-        body=body,
-        tyre=tyre,
-        eawd=_build(EawdParams, data["eawd"], f"{source} [eawd]"),
-        traction_motor=_build(MotorParams, data["motor"]["traction"], f"{source} [motor.traction]"),
-        tv_motor=_build(MotorParams, data["motor"]["tv"], f"{source} [motor.tv]"),
-        inverter=_build(InverterParams, data["inverter"], f"{source} [inverter]"),
-        integrator=_build(IntegratorParams, data["integrator"], f"{source} [integrator]"),
-        driver=_build(DriverParams, data["driver"], f"{source} [driver]"),
-        source=source,
-    )
+    try:
+        f = convert(data, VehicleFile, source)
+    except ConfigError as exc:
+        raise ParamsError(str(exc)) from None
+    return VehicleParams(body=f.body, tyre=derive_tyre(f.tyre, f.body), eawd=f.eawd,
+                         traction_motor=f.motor.traction, tv_motor=f.motor.tv, inverter=f.inverter,
+                         integrator=f.integrator, driver=f.driver, source=source)
 
 
 def load_raw(path: str | Path | None = None) -> dict:
-    with open(path or DATA_FILE, "rb") as fh:
-        return tomllib.load(fh)
+    try:
+        return read_toml(path or DATA_FILE, "vehicle parameter file")
+    except ConfigError as exc:
+        raise ParamsError(str(exc)) from None
 
 
 @functools.lru_cache(maxsize=8)

@@ -101,14 +101,14 @@ def chain_step_times(cal, duration_s: float = 7.0) -> dict:
     for c in CONTROLLERS:
         res = simulate_chain(cal, LateralOptions(controller=c), duration_s=duration_s)
         out[c] = {**_pct(res.step_time_s), "yaw_rate_mse": res.yaw_rate_mse,
-                  **res.chattering(float(cal.lateral["mz_max_nm"]))}
+                  **res.chattering(float(cal.lateral.mz_max_nm))}
     return out
 
 
 def deadbeat_comparison(cal, duration_s: float = 7.0, noise_rad_s: float = 0.0017) -> dict:
     """WOSA R = 0 vs the calibrated R, with 0.1 deg/s yaw-rate noise."""
     out = {}
-    for label, r in (("r_0_deadbeat", 0.0), ("r_calibrated", float(cal.wosa["r"]))):
+    for label, r in (("r_0_deadbeat", 0.0), ("r_calibrated", float(cal.wosa.r))):
         ch = LateralChain(cal, LateralOptions(controller="wosa"))
         ch.controller.r = r
         ch.controller._build(cal.ts_s)
@@ -117,7 +117,7 @@ def deadbeat_comparison(cal, duration_s: float = 7.0, noise_rad_s: float = 0.001
                                  yaw_rate_noise_rad_s=noise, chain=ch)
             ch.reset()
             out[f"{label}_noise_{noise:g}"] = {"yaw_rate_mse": res.yaw_rate_mse,
-                                               **res.chattering(float(cal.lateral["mz_max_nm"]))}
+                                               **res.chattering(float(cal.lateral.mz_max_nm))}
     return out
 
 

@@ -17,16 +17,18 @@ from __future__ import annotations
 import math
 import random
 import time
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 import numpy as np
 
-from ecu.control.lateral.calibration import LateralCalibration, VehicleParams
+from ecu.control.calibration import VehicleCal
+from ecu.control.lateral.calibration import LateralCalibration
 from ecu.control.lateral.chain import LateralChain, LateralOptions
 from ecu.control.lateral.metrics import chattering_metrics, yaw_rate_mse
 from ecu.control.lateral.model import BicycleModel
 from ecu.control.tv_allocation import tv_yaw_moment_nm
 from ecu.vcu.state import VcuInputs
+from hil_sim.core.config import replace
 
 
 def dlc_steering_wheel_rad(t_s: float, amplitude_rad: float = math.radians(20.0),
@@ -45,7 +47,7 @@ def dlc_steering_wheel_rad(t_s: float, amplitude_rad: float = math.radians(20.0)
 class SaturatingBicycle(BicycleModel):
     """Bicycle model whose tyres saturate at mu Fz (tanh law); only for the test plant."""
 
-    def __init__(self, vehicle: VehicleParams, mu: float, g_m_s2: float = 9.81):
+    def __init__(self, vehicle: VehicleCal, mu: float, g_m_s2: float = 9.81):
         super().__init__(vehicle)
         wb = vehicle.wheelbase_m
         self.fz_front_n = vehicle.mass_kg * g_m_s2 * vehicle.cg_to_rear_axle_m / wb
@@ -92,7 +94,7 @@ class ClosedLoopResult:
 
 def simulate_chain(cal: LateralCalibration, options: LateralOptions, duration_s: float = 7.0,
                    vx_m_s: float = 33.3, steering=dlc_steering_wheel_rad,
-                   plant_vehicle: VehicleParams | None = None, yaw_rate_noise_rad_s: float = 0.0,
+                   plant_vehicle: VehicleCal | None = None, yaw_rate_noise_rad_s: float = 0.0,
                    seed: int = 1, chain: LateralChain | None = None,
                    actuator_tau_s: float = 0.0, tyre: str = "linear", mu: float = 1.0
                    ) -> ClosedLoopResult:
@@ -139,8 +141,8 @@ def simulate_chain(cal: LateralCalibration, options: LateralOptions, duration_s:
                             out["mztv"], out["st"], out["solve"], out["status"], ts, out["beta"])
 
 
-def mismatched_vehicle(v: VehicleParams, inertia_factor: float = 1.1,
-                       rear_stiffness_factor: float = 0.85) -> VehicleParams:
+def mismatched_vehicle(v: VehicleCal, inertia_factor: float = 1.1,
+                       rear_stiffness_factor: float = 0.85) -> VehicleCal:
     """A plant that is not the controller's model (more inertia, softer rear tyres)."""
     return replace(v, yaw_inertia_kg_m2=v.yaw_inertia_kg_m2 * inertia_factor,
                    cornering_stiffness_rear_n_rad=v.cornering_stiffness_rear_n_rad * rear_stiffness_factor)

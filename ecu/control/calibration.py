@@ -1,72 +1,82 @@
 """ECU calibration: vehicle model parameters and control calibrations from TOML.
 
 `load_calibration(path=None) -> Calibration` reads ``ecu/data/calibration.toml``
-(or ``path``). Each TOML table ``[name]`` becomes the frozen dataclass held in
-the `Calibration` field of the same name; every key must be a field of that
-dataclass and every field without a default must be present. Unknown
-sections or keys, missing keys and wrong types raise `CalibrationError` with a
-one-line message naming file, section, key and what was expected.
+(or ``path``) with the typed-config layer (`hil_sim.core.config`). Each TOML table
+``[name]`` becomes the frozen struct held in the `Calibration` field of the same
+name; unknown sections or keys, missing keys, wrong types, NaN/inf and values out
+of a field's range raise `CalibrationError` with one line naming file and key path.
+
+``[vehicle]`` is the ECUs' one copy of the vehicle (`VehicleCal`): the VCU's
+longitudinal chain, its lateral chain (`ecu.control.lateral.calibration`) and the
+MCUs all read it; it may deliberately differ from the plant's ``plant/data/vehicle.toml``.
 
 Adding a section (e.g. ``[lateral]``):
 
-1. define ``@dataclass(frozen=True) class LateralCal: ...`` (fields with SI
-   unit suffixes; give a field a default only if the file may omit it),
-2. add a field ``lateral: LateralCal | None = None`` to `Calibration` (the
-   ``None`` default keeps older files loadable; use ``lateral: LateralCal``
-   without a default to make the section mandatory),
+1. define ``class LateralCal(Config): ...`` (fields with SI unit suffixes, ranges as
+   ``Positive``/``NonNegative``/``Fraction`` or ``Annotated[float, Range(...)]``; give a
+   field a default only if the file may omit it),
+2. add a field ``lateral: LateralCal | None = None`` to `Calibration` (the ``None``
+   default keeps older files loadable; without a default the section is mandatory),
 3. add the ``[lateral]`` table, with a source comment beside each value, to
    ``ecu/data/calibration.toml``.
-
-Field types understood: float (TOML ints accepted), int, bool, str,
-tuple[float, ...], tuple[str, ...], and a nested frozen dataclass (a sub-table).
 """
 from __future__ import annotations
 
-import dataclasses
-import math
-import tomllib
-import types
-import typing
-from dataclasses import dataclass
 from pathlib import Path
+
+from hil_sim.core.config import (ConfigError, Config, Count, Fraction, NonNegative, Positive, convert,
+                                 invalid, read_toml, replace)
 
 DATA_DIR = Path(__file__).resolve().parent.parent / "data"
 DEFAULT_PATH = DATA_DIR / "calibration.toml"
 
 
 class CalibrationError(ValueError):
-    """A calibration file does not match the `Calibration` schema."""
+    """A calibration file does not match the `Calibration` schema (one line)."""
 
 
-@dataclass(frozen=True)
-class VehicleCal:
-    mass_kg: float
-    cg_to_front_axle_m: float
-    cg_to_rear_axle_m: float
-    cornering_stiffness_front_n_rad: float
-    cornering_stiffness_rear_n_rad: float
-    yaw_inertia_kg_m2: float
-    track_m: float
-    cg_height_m: float
-    wheel_radius_m: float
-    gravity_m_s2: float
-    tyre_long_stiffness_n: float
+class VehicleCal(Config):
+    mass_kg: Positive
+    cg_to_front_axle_m: Positive
+    cg_to_rear_axle_m: Positive
+    cornering_stiffness_front_n_rad: Positive
+    cornering_stiffness_rear_n_rad: Positive
+    yaw_inertia_kg_m2: Positive
+    track_m: Positive
+    cg_height_m: Positive
+    wheel_radius_m: Positive
+    gravity_m_s2: Positive
+    tyre_long_stiffness_n: Positive
+    steering_ratio: Positive                   # steering-wheel angle per front wheel angle
+    tv_wheel_torque_max_nm: Positive           # vectoring torque capacity at each wheel
+
+    @property
+    def understeer_gradient_rad_s2_m(self) -> float:
+        """K_us (5.7) in rad/(m/s^2): m/(a+b) (b/Cf - a/Cr)."""
+        a, b = self.cg_to_front_axle_m, self.cg_to_rear_axle_m
+        return self.mass_kg / (a + b) * (b / self.cornering_stiffness_front_n_rad
+                                         - a / self.cornering_stiffness_rear_n_rad)
+
+    @property
+    def tv_force_max_n(self) -> float:
+        """|F_TV| per axle: the wheel torque shifted to one wheel and taken from the other,
+        F_TV = F_xL - F_xR = 2 * T_TV,wheel / r_w (about 3636 N)."""
+        return 2.0 * self.tv_wheel_torque_max_nm / self.wheel_radius_m
 
     @property
     def wheelbase_m(self) -> float:
         return self.cg_to_front_axle_m + self.cg_to_rear_axle_m
 
 
-@dataclass(frozen=True)
-class DrivetrainCal:
-    planetary_rho: float
-    tv_gear_ratio: float
+class DrivetrainCal(Config):
+    planetary_rho: Positive
+    tv_gear_ratio: Positive
     tv_kinematic_sign: float
-    trac_motor_inertia_kg_m2: float
-    tv_motor_inertia_kg_m2: float
-    wheel_inertia_kg_m2: float
-    half_shaft_stiffness_nm_rad: float
-    half_shaft_damping_nm_s_rad: float
+    trac_motor_inertia_kg_m2: Positive
+    tv_motor_inertia_kg_m2: Positive
+    wheel_inertia_kg_m2: Positive
+    half_shaft_stiffness_nm_rad: Positive
+    half_shaft_damping_nm_s_rad: NonNegative
 
     @property
     def sun_to_carrier(self) -> float:
@@ -74,61 +84,54 @@ class DrivetrainCal:
         return self.planetary_rho / (1.0 + self.planetary_rho)
 
 
-@dataclass(frozen=True)
-class MotorLimitsCal:
-    trac_max_torque_nm: float
-    trac_max_power_w: float
-    trac_rate_limit_nm_s: float
-    trac_time_constant_s: float
-    tv_max_torque_nm: float
-    tv_max_power_w: float
-    tv_rate_limit_nm_s: float
-    tv_time_constant_s: float
+class MotorLimitsCal(Config):
+    trac_max_torque_nm: Positive
+    trac_max_power_w: Positive
+    trac_rate_limit_nm_s: Positive
+    trac_time_constant_s: Positive
+    tv_max_torque_nm: Positive
+    tv_max_power_w: Positive
+    tv_rate_limit_nm_s: Positive
+    tv_time_constant_s: Positive
 
 
-@dataclass(frozen=True)
-class TasksCal:
-    vcu_period_s: float
-    mcu_period_s: float
+class TasksCal(Config):
+    vcu_period_s: Positive
+    mcu_period_s: Positive
 
 
-@dataclass(frozen=True)
-class PedalCal:
-    max_force_n: float
-    zero_pedal_force_n: float
-    target_rate_limit_n_s: float
-    invalid_ramp_n_s: float
+class PedalCal(Config):
+    max_force_n: NonNegative
+    zero_pedal_force_n: NonNegative
+    target_rate_limit_n_s: NonNegative
+    invalid_ramp_n_s: NonNegative
 
 
-@dataclass(frozen=True)
-class WeightsCal:
-    q: float
-    r: float
+class WeightsCal(Config):
+    q: NonNegative
+    r: NonNegative
 
 
-@dataclass(frozen=True)
-class SplitCal:
+class SplitCal(Config):
     table: str
-    fallback_front_share: float
+    fallback_front_share: Fraction
 
 
-@dataclass(frozen=True)
-class FxAdjustCal:
+class FxAdjustCal(Config):
     table: str
-    factor_min: float
-    factor_max: float
+    factor_min: Positive
+    factor_max: Positive
     min_target_n: float
     freeze_when_slip_limited: bool
     reference_time_constant_s: float = 0.0   # reference model of the axle response (0: none)
 
 
-@dataclass(frozen=True)
-class SlipCal:
+class SlipCal(Config):
     table: str
-    target: float
-    factor_min: float
+    target: Fraction
+    factor_min: Fraction
     proportional_gain: float
-    floor_speed_m_s: float
+    floor_speed_m_s: Positive
     definition: str
     prediction_time_s: float = 0.0        # loop-delay compensation of the slip (0: none)
     slip_rate_filter_s: float = 0.0       # low-pass of the slip rate
@@ -143,72 +146,64 @@ class SlipCal:
     launch_rate_speed_m_s: float = 0.0    # the lead grows to unlimited at this speed
 
 
-@dataclass(frozen=True)
-class CooFxCal:
-    q: float
-    r: float
-    substeps: int
+class CooFxCal(Config):
+    q: NonNegative
+    r: NonNegative
+    substeps: Count
 
 
-@dataclass(frozen=True)
-class CooVxCal:
-    q: float
-    r: float
-    standstill_wheel_speed_rad_s: float
-    standstill_pedal_pct: float
-    wheel_correction_gain_1_s: float
-    wheel_correction_max_slip: float
-    coast_force_n: float
+class CooVxCal(Config):
+    q: NonNegative
+    r: NonNegative
+    standstill_wheel_speed_rad_s: NonNegative
+    standstill_pedal_pct: NonNegative
+    wheel_correction_gain_1_s: NonNegative
+    wheel_correction_max_slip: NonNegative
+    coast_force_n: NonNegative
 
 
-@dataclass(frozen=True)
-class McuTracCal:
-    linearisation_speed_kph: float
-    q: float
-    r: float
-    reference_time_constant_s: float
-    substeps: int
+class McuTracCal(Config):
+    linearisation_speed_kph: NonNegative
+    q: NonNegative
+    r: NonNegative
+    reference_time_constant_s: NonNegative
+    substeps: Count
     reference_time_constant_decrease_s: float = -1.0   # < 0: as reference_time_constant_s
 
 
-@dataclass(frozen=True)
-class McuTvCal:
-    linearisation_speed_kph: float
-    linearisation_ay_g: float
-    cornering_stiffness_scale: float
-    q: float
-    r: float
-    reference_time_constant_s: float
-    substeps: int
+class McuTvCal(Config):
+    linearisation_speed_kph: NonNegative
+    linearisation_ay_g: NonNegative
+    cornering_stiffness_scale: NonNegative
+    q: NonNegative
+    r: NonNegative
+    reference_time_constant_s: NonNegative
+    substeps: Count
 
 
-@dataclass(frozen=True)
-class McuObserverCal:
-    speed_meas_std_rad_s: float
-    speed_process_std_rad_s2: float
-    twist_process_std_rad_s: float
-    force_process_std_n_s: float
+class McuObserverCal(Config):
+    speed_meas_std_rad_s: Positive
+    speed_process_std_rad_s2: Positive
+    twist_process_std_rad_s: Positive
+    force_process_std_n_s: Positive
 
 
-@dataclass(frozen=True)
-class McuCal:
-    trac_ramp_down_nm_s: float
-    tv_ramp_down_nm_s: float
-    speed_hold_kp_n_s_m: float
-    speed_hold_ki_n_m: float
-    speed_hold_force_limit_n: float
-    wheel_speed_period_s: float
-    trac_speed_period_s: float
-    tv_speed_period_s: float
+class McuCal(Config):
+    trac_ramp_down_nm_s: Positive
+    tv_ramp_down_nm_s: Positive
+    speed_hold_kp_n_s_m: Positive
+    speed_hold_ki_n_m: Positive
+    speed_hold_force_limit_n: Positive
+    wheel_speed_period_s: Positive
+    trac_speed_period_s: Positive
+    tv_speed_period_s: Positive
 
 
-@dataclass(frozen=True)
-class VcuCal:
-    axle_handover_time_s: float
+class VcuCal(Config):
+    axle_handover_time_s: NonNegative
 
 
-@dataclass(frozen=True)
-class Calibration:
+class Calibration(Config):
     """One field per TOML section; see the module docstring to add one."""
 
     vehicle: VehicleCal
@@ -229,77 +224,20 @@ class Calibration:
     vcu: VcuCal
     source: str = ""              # file the calibration came from (not a section)
 
-
-_NOT_SECTIONS = {"source"}
-
-
-def _convert(value, tp, where: str):
-    origin = typing.get_origin(tp)
-    if origin is typing.Union or origin is types.UnionType:
-        args = [a for a in typing.get_args(tp) if a is not type(None)]
-        return _convert(value, args[0], where)
-    if isinstance(tp, type) and dataclasses.is_dataclass(tp):
-        if not isinstance(value, dict):
-            raise CalibrationError(f"{where}: expected a table, got {type(value).__name__}")
-        return _build(tp, value, where)
-    if tp is float:
-        if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise CalibrationError(f"{where}: expected a number, got {value!r}")
-        if not math.isfinite(float(value)):
-            raise CalibrationError(f"{where}: expected a finite number, got {value!r}")
-        return float(value)
-    if tp is int:
-        if isinstance(value, bool) or not isinstance(value, int):
-            raise CalibrationError(f"{where}: expected an integer, got {value!r}")
-        return value
-    if tp is bool:
-        if not isinstance(value, bool):
-            raise CalibrationError(f"{where}: expected true or false, got {value!r}")
-        return value
-    if tp is str:
-        if not isinstance(value, str):
-            raise CalibrationError(f"{where}: expected a string, got {value!r}")
-        return value
-    if origin is tuple:
-        if not isinstance(value, list):
-            raise CalibrationError(f"{where}: expected an array, got {value!r}")
-        (elem,) = typing.get_args(tp)[:1]
-        return tuple(_convert(v, elem, f"{where}[{i}]") for i, v in enumerate(value))
-    raise CalibrationError(f"{where}: unsupported field type {tp!r} (a bug in the schema)")
-
-
-def _build(cls, table: dict, where: str):
-    hints = typing.get_type_hints(cls)
-    fields = {f.name: f for f in dataclasses.fields(cls) if f.name not in _NOT_SECTIONS}
-    unknown = sorted(set(table) - set(fields))
-    if unknown:
-        raise CalibrationError(
-            f"{where}: unknown key(s) {', '.join(unknown)}; expected some of {', '.join(sorted(fields))}")
-    kwargs = {}
-    for name, f in fields.items():
-        if name in table:
-            kwargs[name] = _convert(table[name], hints[name], f"{where}.{name}")
-        elif f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING:
-            raise CalibrationError(f"{where}: missing key '{name}' ({hints[name]})")
-    return cls(**kwargs)
+    def __post_init__(self):
+        if self.fx_adjust.factor_min > self.fx_adjust.factor_max:
+            raise invalid("fx_adjust.factor_max", f"a number >= factor_min = {self.fx_adjust.factor_min:g}",
+                          self.fx_adjust.factor_max)
 
 
 def load_calibration(path: str | Path | None = None) -> Calibration:
     """Read and validate a calibration file (default ``ecu/data/calibration.toml``)."""
     p = Path(path) if path is not None else DEFAULT_PATH
     try:
-        with open(p, "rb") as fh:
-            data = tomllib.load(fh)
-    except FileNotFoundError:
-        raise CalibrationError(f"{p}: calibration file not found") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise CalibrationError(f"{p}: not valid TOML ({exc})") from None
-    sections = {f.name for f in dataclasses.fields(Calibration)} - _NOT_SECTIONS
-    unknown = sorted(set(data) - sections)
-    if unknown:
-        raise CalibrationError(
-            f"{p}: unknown section(s) [{'], ['.join(unknown)}]; known sections are "
-            f"{', '.join(sorted(sections))} (add a field to ecu.control.calibration.Calibration "
-            "to introduce one)")
-    cal = _build(Calibration, data, str(p))
-    return dataclasses.replace(cal, source=str(p))
+        data = read_toml(p, "calibration file")
+        if "source" in data:
+            raise ConfigError(f"{p}: source: expected a section table, got a key that is not a section")
+        cal = convert(data, Calibration, str(p))
+    except ConfigError as exc:
+        raise CalibrationError(str(exc)) from None
+    return replace(cal, source=str(p))

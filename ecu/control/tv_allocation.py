@@ -52,8 +52,8 @@ class TvAllocator:
         v = cal.vehicle
         self.track_m = v.track_m
         self.f_tv_max_n = v.tv_force_max_n
-        self.surface = str(c["surface"] if surface is None else surface)
-        self.split_mode = str(c["mz_split"] if split is None else split)
+        self.surface = str(c.surface if surface is None else surface)
+        self.split_mode = str(c.mz_split if split is None else split)
         if self.split_mode not in SPLIT_MODES:
             raise ValueError(f"tv_allocation mz_split = {self.split_mode!r}, expected one of {SPLIT_MODES}")
         self.table = table if table is not None else load_table(surface_table_name(self.surface))

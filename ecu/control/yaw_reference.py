@@ -38,12 +38,13 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from ecu.control.lateral.calibration import LateralCalibration, VehicleParams
+from ecu.control.calibration import VehicleCal
+from ecu.control.lateral.calibration import LateralCalibration
 
 LIMIT_MODES = ("ay", "friction")
 
 
-def understeer_gradient(vehicle: VehicleParams) -> float:
+def understeer_gradient(vehicle: VehicleCal) -> float:
     """K_us (5.7) [rad/(m/s^2)]."""
     return vehicle.understeer_gradient_rad_s2_m
 
@@ -87,18 +88,18 @@ class YawReference:
         self.vehicle = cal.vehicle
         self.k_us = understeer_gradient(cal.vehicle)
         self.wheelbase_m = cal.vehicle.wheelbase_m
-        self.vx_floor_m_s = float(c["vx_floor_m_s"])
-        self.limit_mode = str(limit_mode or c["limit_mode"])
+        self.vx_floor_m_s = float(c.vx_floor_m_s)
+        self.limit_mode = str(limit_mode or c.limit_mode)
         if self.limit_mode not in LIMIT_MODES:
             raise ValueError(f"yaw_ref_limit_mode = {self.limit_mode!r}, expected one of {LIMIT_MODES}")
-        self.ay_filter_tau_s = float(c["ay_filter_tau_s"])
-        self.ay_gain = float(c["ay_limit_gain"])
-        self.ay_offset_m_s2 = float(c["ay_limit_offset_m_s2"])
-        self.mu_assumed = float(c["mu_assumed"])
-        self.friction_margin = float(c["friction_margin"])
-        self.g_m_s2 = float(c["gravity_m_s2"])
-        self.ref_filter_tau_s = float(c["ref_filter_tau_s"])
-        self.ref_dot_filter_tau_s = float(c["ref_dot_filter_tau_s"])
+        self.ay_filter_tau_s = float(c.ay_filter_tau_s)
+        self.ay_gain = float(c.ay_limit_gain)
+        self.ay_offset_m_s2 = float(c.ay_limit_offset_m_s2)
+        self.mu_assumed = float(c.mu_assumed)
+        self.friction_margin = float(c.friction_margin)
+        self.g_m_s2 = float(c.gravity_m_s2)
+        self.ref_filter_tau_s = float(c.ref_filter_tau_s)
+        self.ref_dot_filter_tau_s = float(c.ref_dot_filter_tau_s)
         self.reset()
 
     def reset(self) -> None:

@@ -17,5 +17,7 @@ it so). One job per module:
   3 bench/tool failure, 4 stopped by signal);
 - `hil_sim.core.process`: the process/command skeleton (`run_main`, `CommandError`,
   one-line errors, SIGTERM/SIGINT);
-- `hil_sim.core.jsonsafe`: the one JSON sanitiser (NaN/inf as null, numpy values).
+- `hil_sim.core.jsonsafe`: the one JSON sanitiser (NaN/inf as null, numpy values);
+- `hil_sim.core.config`: the typed-config mechanism (TOML -> frozen msgspec structs; unknown
+  keys, wrong types, NaN/inf, out-of-range values refused with the key path in one line).
 """

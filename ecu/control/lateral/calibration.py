@@ -1,124 +1,159 @@
 """Loader of the lateral-control calibration, ``ecu/data/lateral.toml``.
 
-`load_lateral_calibration()` returns a `LateralCalibration`: the vehicle
-parameters the VCU's bicycle model needs (SI, derivations in the TOML) and one
-plain dict per section for the controllers. Where ``ecu/data/calibration.toml``
-(owned by the longitudinal/VCU calibration) exists and has a ``[vehicle]``
-section, keys of the same name there take precedence over ``lateral.toml``'s
-``[vehicle]``, so the vehicle is described once; ``vehicle_sources`` records
-where each value came from.
+`load_lateral_calibration()` returns a `LateralCalibration`: one typed struct per
+section for the controllers (read with the typed-config layer, `hil_sim.core.config`:
+unknown keys, wrong types, NaN and out-of-range values are one-line errors with the
+key path) and the vehicle the VCU's bicycle model uses. The vehicle is NOT in this
+file: it is the ECU's one vehicle copy, ``[vehicle]`` of ``ecu/data/calibration.toml``
+(`ecu.control.calibration.VehicleCal`), so the VCU's longitudinal and lateral chains
+and the MCUs see the same car.
 """
 from __future__ import annotations
 
-import math
-import tomllib
-from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Literal
+
+from ecu.control.calibration import (DEFAULT_PATH as SHARED_CALIBRATION_PATH, CalibrationError,
+                                     VehicleCal, load_calibration)
+from hil_sim.core.config import (Config, ConfigError, Count, NonNegative, Positive, convert, invalid,
+                                 read_toml)
 
 DATA_DIR = Path(__file__).resolve().parents[2] / "data"
 DEFAULT_PATH = DATA_DIR / "lateral.toml"
-SHARED_CALIBRATION_PATH = DATA_DIR / "calibration.toml"
+
+TyreForceLimit = Literal["none", "ay"]
 
 
 class LateralCalibrationError(ValueError):
     """A lateral calibration file is missing a key or has a bad value."""
 
 
-@dataclass(frozen=True)
-class VehicleParams:
-    """Bicycle-model parameters (5.1)-(5.6), SI, stiffness per radian and axle."""
+class LateralCal(Config):
+    task_period_s: Positive
+    min_speed_on_m_s: NonNegative
+    min_speed_off_m_s: NonNegative
+    mz_ramp_time_s: NonNegative
+    mz_max_nm: Positive
 
-    mass_kg: float
-    cg_to_front_axle_m: float          # a
-    cg_to_rear_axle_m: float           # b
-    cornering_stiffness_front_n_rad: float
-    cornering_stiffness_rear_n_rad: float
-    yaw_inertia_kg_m2: float           # Jz (J_y in the dissertation)
-    track_m: float
-    wheel_radius_m: float
-    steering_ratio: float
-    tv_wheel_torque_max_nm: float
-
-    @property
-    def wheelbase_m(self) -> float:
-        return self.cg_to_front_axle_m + self.cg_to_rear_axle_m
-
-    @property
-    def understeer_gradient_rad_s2_m(self) -> float:
-        """K_us (5.7) in rad/(m/s^2): m/(a+b) (b/Cf - a/Cr)."""
-        a, b = self.cg_to_front_axle_m, self.cg_to_rear_axle_m
-        return self.mass_kg / (a + b) * (b / self.cornering_stiffness_front_n_rad
-                                         - a / self.cornering_stiffness_rear_n_rad)
-
-    @property
-    def tv_force_max_n(self) -> float:
-        """|F_TV| per axle: 600 N m shifted to one wheel and taken from the other,
-        F_TV = F_xL - F_xR = 2 * 600 / r_w (about 3636 N)."""
-        return 2.0 * self.tv_wheel_torque_max_nm / self.wheel_radius_m
+    def __post_init__(self):
+        if self.min_speed_off_m_s > self.min_speed_on_m_s:
+            raise invalid("min_speed_off_m_s", f"a number <= min_speed_on_m_s = {self.min_speed_on_m_s:g}",
+                          self.min_speed_off_m_s)
 
 
-@dataclass(frozen=True)
-class LateralCalibration:
-    vehicle: VehicleParams
-    lateral: dict
-    yaw_reference: dict
-    wosa: dict
-    nlmpc: dict
-    flc: dict
-    smc: dict
-    vy_observer: dict
-    tv_allocation: dict
+class YawReferenceCal(Config):
+    vx_floor_m_s: Positive
+    limit_mode: Literal["ay", "friction"]
+    ay_filter_tau_s: NonNegative
+    ay_limit_gain: NonNegative
+    ay_limit_offset_m_s2: NonNegative
+    mu_assumed: Positive
+    friction_margin: Positive
+    gravity_m_s2: Positive
+    ref_filter_tau_s: NonNegative
+    ref_dot_filter_tau_s: NonNegative
+
+
+class WosaLatCal(Config):
+    q: NonNegative
+    r: NonNegative
+
+
+class NlmpcCal(Config):
+    prediction_horizon: Count
+    control_horizon: Count
+    q: NonNegative
+    r: NonNegative
+    r_abs: NonNegative
+    time_budget_s: Positive
+    late_policy: Literal["use", "fallback"]
+    max_iter: Count
+    fallback: Literal["shift", "wosa"]
+    actuator_tau_s: NonNegative = 0.0
+
+    def __post_init__(self):
+        if self.control_horizon > self.prediction_horizon:
+            raise invalid("control_horizon", f"an integer <= prediction_horizon = {self.prediction_horizon}",
+                          self.control_horizon)
+
+
+class FlcCal(Config):
+    k_per_s: Positive
+    ref_dot_feedforward: bool
+    tyre_force_limit: TyreForceLimit = "none"
+    tyre_force_limit_gain: NonNegative = 1.5
+    tyre_force_limit_offset_m_s2: NonNegative = 1.0
+
+
+class SmcCal(Config):
+    epsilon_rad_s2: NonNegative
+    k_per_s: Positive
+    boundary_layer_rad_s: Positive
+    tyre_force_limit: TyreForceLimit = "none"
+    tyre_force_limit_gain: NonNegative = 1.5
+    tyre_force_limit_offset_m_s2: NonNegative = 1.0
+
+
+class VyObserverCal(Config):
+    q: NonNegative
+    r: NonNegative
+    leak_tau_s: NonNegative
+    beta_max_rad: Positive
+    vx_min_m_s: NonNegative
+
+
+class TvAllocationCal(Config):
+    mz_split: str
+    surface: str
+
+
+class LateralFile(Config):
+    """The sections of ``lateral.toml``."""
+
+    lateral: LateralCal
+    yaw_reference: YawReferenceCal
+    wosa: WosaLatCal
+    nlmpc: NlmpcCal
+    flc: FlcCal
+    smc: SmcCal
+    vy_observer: VyObserverCal
+    tv_allocation: TvAllocationCal
+
+
+class LateralCalibration(Config):
+    vehicle: VehicleCal
+    lateral: LateralCal
+    yaw_reference: YawReferenceCal
+    wosa: WosaLatCal
+    nlmpc: NlmpcCal
+    flc: FlcCal
+    smc: SmcCal
+    vy_observer: VyObserverCal
+    tv_allocation: TvAllocationCal
     source: str = ""
-    vehicle_sources: dict = field(default_factory=dict)
+    vehicle_source: str = ""
 
     @property
     def ts_s(self) -> float:
-        return float(self.lateral["task_period_s"])
+        return float(self.lateral.task_period_s)
 
 
-_VEHICLE_KEYS = [f.name for f in VehicleParams.__dataclass_fields__.values()]
-_SECTIONS = ("lateral", "yaw_reference", "wosa", "nlmpc", "flc", "smc", "vy_observer",
-             "tv_allocation")
-
-
-def _read(path: Path) -> dict:
-    try:
-        with open(path, "rb") as fh:
-            return tomllib.load(fh)
-    except FileNotFoundError:
-        raise LateralCalibrationError(f"{path}: file not found") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise LateralCalibrationError(f"{path}: not valid TOML ({exc})") from None
-
-
-def load_lateral_calibration(path: str | Path | None = None,
-                             shared_path: str | Path | None = SHARED_CALIBRATION_PATH
+def load_lateral_calibration(path: str | Path | None = None, vehicle: VehicleCal | None = None,
+                             calibration_path: str | Path | None = SHARED_CALIBRATION_PATH
                              ) -> LateralCalibration:
-    """Read ``lateral.toml`` (or `path`); vehicle keys from `shared_path`'s
-    ``[vehicle]`` win where present (pass ``shared_path=None`` to ignore it)."""
+    """Read ``lateral.toml`` (or `path`); the vehicle is `vehicle`, else ``[vehicle]`` of the
+    ECU calibration file `calibration_path` (default ``ecu/data/calibration.toml``)."""
     path = Path(path) if path is not None else DEFAULT_PATH
-    data = _read(path)
-    for sec in ("vehicle",) + _SECTIONS:
-        if sec not in data or not isinstance(data[sec], dict):
-            raise LateralCalibrationError(f"{path}: section [{sec}] missing, expected a table")
-    veh = dict(data["vehicle"])
-    sources = {k: str(path) for k in veh}
-    if shared_path is not None and Path(shared_path).is_file():
-        shared = _read(Path(shared_path)).get("vehicle", {})
-        if isinstance(shared, dict):
-            for k in _VEHICLE_KEYS:
-                if k in shared:
-                    veh[k] = shared[k]
-                    sources[k] = str(shared_path)
-    values = {}
-    for k in _VEHICLE_KEYS:
-        if k not in veh:
-            raise LateralCalibrationError(f"{path}: [vehicle] {k} missing, expected a number")
-        v = veh[k]
-        if not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0:
-            raise LateralCalibrationError(
-                f"{sources.get(k, path)}: [vehicle] {k} = {v!r}, expected a positive number")
-        values[k] = float(v)
-    return LateralCalibration(vehicle=VehicleParams(**values),
-                              source=str(path), vehicle_sources=sources,
-                              **{sec: dict(data[sec]) for sec in _SECTIONS})
+    try:
+        sections = convert(read_toml(path, "lateral calibration file"), LateralFile, str(path))
+    except ConfigError as exc:
+        raise LateralCalibrationError(str(exc)) from None
+    vehicle_source = "<given>"
+    if vehicle is None:
+        try:
+            vehicle = load_calibration(calibration_path).vehicle
+        except CalibrationError as exc:
+            raise LateralCalibrationError(str(exc)) from None
+        vehicle_source = str(calibration_path)
+    return LateralCalibration(vehicle=vehicle, source=str(path), vehicle_source=vehicle_source,
+                              **{f: getattr(sections, f) for f in LateralFile.__struct_fields__})

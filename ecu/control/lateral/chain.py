@@ -109,10 +109,10 @@ class LateralChain:
         lat = self.cal.lateral
         self.ts_s = self.cal.ts_s
         self.steering_ratio = self.cal.vehicle.steering_ratio
-        self.mz_max_nm = float(lat["mz_max_nm"])
-        self.v_on_m_s = float(lat["min_speed_on_m_s"])
-        self.v_off_m_s = float(lat["min_speed_off_m_s"])
-        self.ramp_time_s = float(lat["mz_ramp_time_s"])
+        self.mz_max_nm = float(lat.mz_max_nm)
+        self.v_on_m_s = float(lat.min_speed_on_m_s)
+        self.v_off_m_s = float(lat.min_speed_off_m_s)
+        self.ramp_time_s = float(lat.mz_ramp_time_s)
         self.controller = make_controller(o.controller, self.cal)
         self.reference = YawReference(self.cal, o.yaw_ref_limit_mode)
         self.observer = VyObserver(self.cal)

@@ -39,13 +39,13 @@ class FlcLateralController(LateralController):
                  ref_dot_feedforward: bool | None = None):
         super().__init__()
         self.model = BicycleModel(cal.vehicle)
-        self.k_per_s = float(cal.flc["k_per_s"] if k_per_s is None else k_per_s)
-        self.ref_dot_feedforward = bool(cal.flc["ref_dot_feedforward"] if ref_dot_feedforward is None
+        self.k_per_s = float(cal.flc.k_per_s if k_per_s is None else k_per_s)
+        self.ref_dot_feedforward = bool(cal.flc.ref_dot_feedforward if ref_dot_feedforward is None
                                         else ref_dot_feedforward)
-        self.vx_floor_m_s = float(cal.yaw_reference["vx_floor_m_s"])
-        self.tyre_force_limit = str(cal.flc.get("tyre_force_limit", "none"))
-        self.limit_gain = float(cal.flc.get("tyre_force_limit_gain", 1.5))
-        self.limit_offset_m_s2 = float(cal.flc.get("tyre_force_limit_offset_m_s2", 1.0))
+        self.vx_floor_m_s = float(cal.yaw_reference.vx_floor_m_s)
+        self.tyre_force_limit = str(cal.flc.tyre_force_limit)
+        self.limit_gain = float(cal.flc.tyre_force_limit_gain)
+        self.limit_offset_m_s2 = float(cal.flc.tyre_force_limit_offset_m_s2)
 
     def tyre_forces(self, x: LateralState, vx: float):
         m = self.model

@@ -36,13 +36,13 @@ import math
 
 import numpy as np
 
-from ecu.control.lateral.calibration import VehicleParams
+from ecu.control.calibration import VehicleCal
 
 
 class BicycleModel:
     """Linear-tyre bicycle model with Vx as a (constant) state; SI."""
 
-    def __init__(self, vehicle: VehicleParams):
+    def __init__(self, vehicle: VehicleCal):
         self.vehicle = vehicle
         self.m_kg = vehicle.mass_kg
         self.a_m = vehicle.cg_to_front_axle_m

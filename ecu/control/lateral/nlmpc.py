@@ -127,22 +127,22 @@ class NlmpcLateralController(LateralController):
         c = cal.nlmpc
         self.cal = cal
         self.model = BicycleModel(cal.vehicle)
-        self.m = int(c["prediction_horizon"] if prediction_horizon is None else prediction_horizon)
-        self.n = int(c["control_horizon"] if control_horizon is None else control_horizon)
+        self.m = int(c.prediction_horizon if prediction_horizon is None else prediction_horizon)
+        self.n = int(c.control_horizon if control_horizon is None else control_horizon)
         if not 1 <= self.n <= self.m:
             raise ValueError(f"nlmpc: control horizon {self.n} must be in 1..prediction horizon {self.m}")
-        self.q = float(c["q"])
-        self.r = float(c["r"])
-        self.r_abs = float(c["r_abs"])
-        self.time_budget_s = float(c["time_budget_s"])
-        self.late_policy = str(c["late_policy"])
-        self.fallback_mode = str(c["fallback"])
-        self.max_iter = int(c["max_iter"])
-        self.actuator_tau_s = float(c.get("actuator_tau_s", 0.0))
+        self.q = float(c.q)
+        self.r = float(c.r)
+        self.r_abs = float(c.r_abs)
+        self.time_budget_s = float(c.time_budget_s)
+        self.late_policy = str(c.late_policy)
+        self.fallback_mode = str(c.fallback)
+        self.max_iter = int(c.max_iter)
+        self.actuator_tau_s = float(c.actuator_tau_s)
         self._g_act = actuator_step_gain(cal.ts_s, self.actuator_tau_s)
-        self.mz_max_nm = float(cal.lateral["mz_max_nm"])           # (6.17), symmetric
+        self.mz_max_nm = float(cal.lateral.mz_max_nm)           # (6.17), symmetric
         self.mz_min_nm = -self.mz_max_nm
-        self.vx_floor_m_s = float(cal.yaw_reference["vx_floor_m_s"])
+        self.vx_floor_m_s = float(cal.yaw_reference.vx_floor_m_s)
         self._wosa = WosaLateralController(cal)
         self._build(cal.ts_s)
         self.reset()

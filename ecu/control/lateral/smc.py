@@ -38,14 +38,14 @@ class SmcLateralController(LateralController):
         super().__init__()
         self.model = BicycleModel(cal.vehicle)
         c = cal.smc
-        self.epsilon_rad_s2 = float(c["epsilon_rad_s2"] if epsilon_rad_s2 is None else epsilon_rad_s2)
-        self.k_per_s = float(c["k_per_s"] if k_per_s is None else k_per_s)
-        self.boundary_layer_rad_s = float(c["boundary_layer_rad_s"] if boundary_layer_rad_s is None
+        self.epsilon_rad_s2 = float(c.epsilon_rad_s2 if epsilon_rad_s2 is None else epsilon_rad_s2)
+        self.k_per_s = float(c.k_per_s if k_per_s is None else k_per_s)
+        self.boundary_layer_rad_s = float(c.boundary_layer_rad_s if boundary_layer_rad_s is None
                                           else boundary_layer_rad_s)
-        self.vx_floor_m_s = float(cal.yaw_reference["vx_floor_m_s"])
-        self.tyre_force_limit = str(c.get("tyre_force_limit", "none"))     # as flc.py
-        self.limit_gain = float(c.get("tyre_force_limit_gain", 1.5))
-        self.limit_offset_m_s2 = float(c.get("tyre_force_limit_offset_m_s2", 1.0))
+        self.vx_floor_m_s = float(cal.yaw_reference.vx_floor_m_s)
+        self.tyre_force_limit = str(c.tyre_force_limit)     # as flc.py
+        self.limit_gain = float(c.tyre_force_limit_gain)
+        self.limit_offset_m_s2 = float(c.tyre_force_limit_offset_m_s2)
         self.last_surface = 0.0
 
     def switching(self, s: float) -> float:

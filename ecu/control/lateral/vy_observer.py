@@ -47,11 +47,11 @@ class VyObserver:
         self.m_kg = v.mass_kg
         self.a_m, self.b_m = v.cg_to_front_axle_m, v.cg_to_rear_axle_m
         self.cf, self.cr = v.cornering_stiffness_front_n_rad, v.cornering_stiffness_rear_n_rad
-        self.q = float(c["q"])
-        self.r = float(c["r"])
-        self.leak_tau_s = float(c["leak_tau_s"] if leak_tau_s is None else leak_tau_s)
-        self.tan_beta_max = math.tan(float(c["beta_max_rad"]))
-        self.vx_min_m_s = float(c["vx_min_m_s"])
+        self.q = float(c.q)
+        self.r = float(c.r)
+        self.leak_tau_s = float(c.leak_tau_s if leak_tau_s is None else leak_tau_s)
+        self.tan_beta_max = math.tan(float(c.beta_max_rad))
+        self.vx_min_m_s = float(c.vx_min_m_s)
         self._ts_s = None
         self._wosa: LinearWosa | None = None
         self.reset()

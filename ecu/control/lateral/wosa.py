@@ -35,9 +35,9 @@ class WosaLateralController(LateralController):
         super().__init__()
         self.model = BicycleModel(cal.vehicle)
         self.ts_s = cal.ts_s
-        self.q = float(cal.wosa["q"] if q is None else q)
-        self.r = float(cal.wosa["r"] if r is None else r)
-        self.vx_floor_m_s = float(cal.yaw_reference["vx_floor_m_s"] if vx_floor_m_s is None
+        self.q = float(cal.wosa.q if q is None else q)
+        self.r = float(cal.wosa.r if r is None else r)
+        self.vx_floor_m_s = float(cal.yaw_reference.vx_floor_m_s if vx_floor_m_s is None
                                   else vx_floor_m_s)
         self._delta_rad = 0.0
         self._build(self.ts_s)
