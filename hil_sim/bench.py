@@ -16,11 +16,11 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from ecu.vcu.options import CONTROLLERS
 from hil_sim.core.busargs import add_bus_arguments
 from hil_sim.core.exitcodes import EXIT_BAD_INPUT
 
 DEFAULT_SCENARIO = "launch-low-mu"
-CONTROLLERS = ("wosa", "nlmpc", "flc", "smc", "off")
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:

@@ -19,34 +19,15 @@ import time
 from concurrent.futures import ThreadPoolExecutor, as_completed
 from pathlib import Path
 
-from hil_sim.report_console import fmt_value
+from ecu.vcu.options import CONTROLLERS
+from hil_sim import metric_registry
 from hil_sim.core.exitcodes import EXIT_BAD_INPUT, EXIT_ERROR, EXIT_FAIL, EXIT_OK
 
-DEFAULT_CONTROLLERS = ("wosa", "nlmpc", "flc", "smc")
+DEFAULT_CONTROLLERS = tuple(c for c in CONTROLLERS if c != "off")
 DEFAULT_SCENARIOS = ("dlc-high-mu", "dlc-low-mu")
 
-COLUMNS = (
-    ("yaw_rate_mse", "yaw-rate MSE (7.1) [(rad/s)^2]"),
-    ("max_abs_beta_deg", "peak |beta| [deg]"),
-    ("max_abs_ay_g", "peak |Ay| [g]"),
-    ("max_abs_vy_m_s", "peak |Vy| [m/s]"),
-    ("max_abs_lateral_deviation_m", "peak lateral deviation [m]"),
-    ("completed", "completed"),
-    ("max_abs_mz_nm", "peak |Mz| [N m]"),
-    ("mz_saturation_share", "Mz at bound [share]"),
-    ("mz_total_variation_per_s", "Mz chattering TV [N m/s]"),
-    ("tv_torque_total_variation_per_s", "TV-motor torque chattering TV [N m/s]"),
-    ("vcu_step_p99_ms", "VCU control task p99 [ms]"),
-)
-
-# Metrics ranked, smallest best: (metric, label).
-RANKED = (
-    ("yaw_rate_mse", "yaw-rate MSE"),
-    ("max_abs_beta_deg", "peak |beta|"),
-    ("max_abs_ay_g", "peak |Ay|"),
-    ("max_abs_vy_m_s", "peak |Vy|"),
-    ("mz_total_variation_per_s", "Mz chattering"),
-)
+COLUMNS = metric_registry.view("compare")           # the table's columns
+RANKED = metric_registry.view("compare_ranked")    # ranked, best first (all: smaller is better)
 
 # Chapter 7 as printed: best first. Note 7.3 contradicts 7.1: "A comparison of the
 # MSE's showed that the SMC performed the best in tracking the yaw target".
@@ -73,7 +54,7 @@ DISSERTATION_NOTE = ("Dissertation 7.3 (summary) says instead that the SMC track
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--controllers", nargs="+", default=list(DEFAULT_CONTROLLERS),
-                   choices=("wosa", "nlmpc", "flc", "smc", "off"), help="controllers to compare")
+                   choices=CONTROLLERS, help="controllers to compare")
     p.add_argument("--scenarios", nargs="+", default=list(DEFAULT_SCENARIOS), help="scenario names or paths")
     p.add_argument("--out", "-o", default="runs/compare", help="output folder")
     p.add_argument("--jobs", "-j", type=int, default=os.cpu_count() or 2, help="runs at once")
@@ -191,18 +172,18 @@ def _md(text: str) -> str:
 def ranking(scenario: str, controllers, results, metric: str) -> str:
     vals = [(results[(scenario, c)].get(metric), c) for c in controllers
             if results.get((scenario, c), {}).get(metric) is not None]
-    vals.sort()
+    vals.sort(reverse=metric_registry.BY_NAME[metric].better == metric_registry.HIGHER)
     return " < ".join(c for _, c in vals) if vals else "-"
 
 
 def write_tables(out: Path, scenarios, controllers, results, wall_s: float) -> None:
     with open(out / "compare.csv", "w", newline="") as f:
         w = csv.writer(f)
-        w.writerow(["scenario", "controller"] + [k for k, _ in COLUMNS] + ["exit_code", "run_dir"])
+        w.writerow(["scenario", "controller"] + [m.name for m in COLUMNS] + ["exit_code", "run_dir"])
         for s in scenarios:
             for c in controllers:
                 r = results.get((s, c), {})
-                w.writerow([s, c] + [r.get(k) for k, _ in COLUMNS] + [r.get("exit_code"), r.get("out_dir")])
+                w.writerow([s, c] + [r.get(m.name) for m in COLUMNS] + [r.get("exit_code"), r.get("out_dir")])
     lines = [f"# Controller comparison ({len(results)} runs, {wall_s:.0f} s wall)", "",
              "Ours: this bench (plant/, closed-loop path driver, CAN, TV actuators). Dissertation: "
              "CarSim/Simulink, chapter 7. Smaller is better for every ranked metric. "
@@ -210,11 +191,11 @@ def write_tables(out: Path, scenarios, controllers, results, wall_s: float) -> N
              "VCU control task p99 is wall time with all the runs' processes sharing the cores "
              "(compare runs several benches at once), so it is higher than in a single run.", ""]
     for s in scenarios:
-        lines += [f"## {s}", "", "| controller | " + " | ".join(_md(lbl) for _, lbl in COLUMNS) + " |",
+        lines += [f"## {s}", "", "| controller | " + " | ".join(_md(m.title) for m in COLUMNS) + " |",
                   "|---" * (len(COLUMNS) + 1) + "|"]
         for c in controllers:
             r = results.get((s, c), {})
-            cells = [fmt_value(r.get(k)) for k, _ in COLUMNS]
+            cells = [m.format(r.get(m.name)) for m in COLUMNS]
             if r.get("error"):
                 cells[-1] += f" (error: {r['error']})"
             lines.append(f"| {c} | " + " | ".join(cells) + " |")
@@ -222,9 +203,9 @@ def write_tables(out: Path, scenarios, controllers, results, wall_s: float) -> N
         key = Path(s).stem
         diss = DISSERTATION_RANKING.get(key, {})
         lines += ["| ranking (best first) | ours | dissertation |", "|---|---|---|"]
-        for metric, label in RANKED:
-            lines.append(f"| {_md(label)} | **{ranking(s, controllers, results, metric)}** | "
-                         f"{_md(diss.get(metric, 'n/a'))} |")
+        for m in RANKED:
+            lines.append(f"| {_md(m.label)} | **{ranking(s, controllers, results, m.name)}** | "
+                         f"{_md(diss.get(m.name, 'n/a'))} |")
         lines.append("")
         not_done = [c for c in controllers if results.get((s, c), {}).get("completed") is False]
         if not_done:
@@ -242,8 +223,8 @@ def write_charts(out: Path, scenarios, controllers, results) -> None:
     for s in scenarios:
         key = Path(s).stem
         table = {c: results.get((s, c), {}) for c in controllers}
-        for metric in ("yaw_rate_mse", "max_abs_beta_deg", "max_abs_ay_g", "max_abs_vy_m_s"):
-            bar_chart(table, metric, out / f"{key}-{metric}.png", title=f"{key}: {metric}")
+        for m in RANKED[:4]:
+            bar_chart(table, m.name, out / f"{key}-{m.name}.png", title=f"{key}: {m.title}")
         recs = []
         for c in controllers:
             path = table[c].get("recording")

@@ -111,14 +111,12 @@ class ReplayResult:
 
 
 def _vcu_options(meta: dict):
-    from ecu.vcu.control import VcuOptions
+    """The VCU options the bench ran with: the scenario's [ecu] table in /bench/meta."""
+    from ecu.vcu.options import VcuOptions
+    from hil_sim.core.config import convert
 
     ecu = (meta.get("scenario") or {}).get("ecu") or {}
-    kw = {}
-    for key in ("controller", "yaw_ref_limit", "slip_control", "fx_adjust", "tv_enable", "mz_ftv_surface"):
-        if key in ecu:
-            kw[key] = ecu[key]
-    return VcuOptions(**kw)
+    return convert(ecu, VcuOptions, "recording /bench/meta scenario.ecu")
 
 
 def replay_ecu(rec, ecu: str, db, calibration=None, end_s: float | None = None,
@@ -156,9 +154,9 @@ def replay_ecu(rec, ecu: str, db, calibration=None, end_s: float | None = None,
 
         opts = _vcu_options(rec.meta or {})
         if options:
-            import dataclasses
+            from hil_sim.core.config import replace
 
-            opts = dataclasses.replace(opts, **options)
+            opts = replace(opts, **options)
         VcuProcess(rt, VcuController(cal, opts))
     else:
         from ecu.mcu.control import McuController

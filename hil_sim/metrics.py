@@ -1,6 +1,7 @@
 """Run metrics from a recording, and the check of a scenario's ``[pass]`` criteria.
 
-Metric names are DESIGN.md's (``summary.json``): ``max_abs_beta_deg``,
+Metric names, units and labels: `hil_sim.metric_registry` (``compute_metrics`` returns
+exactly its "run" metrics plus ``completed_reason``). DESIGN.md's (``summary.json``): ``max_abs_beta_deg``,
 ``yaw_rate_mse`` (7.1), ``max_abs_lateral_deviation_m``, ``max_slip_front``,
 ``max_slip_rear``, ``mean_traction_force_n``, ``fx_tracking_rmse_n``,
 ``final_speed_kph``, ``max_abs_ay_g``, ``cones_hit``, and ``completed``; plus
@@ -48,6 +49,8 @@ from typing import Any, Mapping
 
 import numpy as np
 
+from hil_sim import metric_registry
+
 G_M_S2 = 9.80665
 BETA_LIMIT_DEG = 10.0          # DESIGN.md: completed only with |beta| <= 10 deg
 PATH_LIMIT_M = 2.5             # ... and never more than 2.5 m off the path
@@ -80,11 +83,7 @@ def settled_mask(t_s: np.ndarray, target: np.ndarray, settle_s: float = STEADY_S
     return out
 
 
-METRIC_NAMES = (
-    "max_abs_beta_deg", "yaw_rate_mse", "max_abs_lateral_deviation_m", "max_slip_front",
-    "max_slip_rear", "mean_traction_force_n", "fx_tracking_rmse_n", "final_speed_kph",
-    "max_abs_ay_g", "cones_hit",
-)
+METRIC_NAMES = metric_registry.SUMMARY_METRICS      # DESIGN.md's summary.json metrics
 
 
 def _dig(obj: Any, *keys: str) -> Any:
@@ -353,18 +352,13 @@ def compute_metrics(rec, scenario: Any = None) -> dict:
 
 # --------------------------------------------------------------------------- pass check
 
-def _resolve(key: str, metrics: Mapping) -> tuple[str, str]:
-    """Criterion key -> (metric name, op). ``max_X``: X <= v; ``min_X``: X >= v, where X
-    is the rest of the key if that is a metric, else the key itself
-    (``max_abs_beta_deg`` bounds the metric ``max_abs_beta_deg``). A bare metric
-    name is an upper bound for numbers and an equality for booleans."""
-    for prefix, op in (("max_", "<="), ("min_", ">=")):
-        if key.startswith(prefix):
-            rest = key[len(prefix):]
-            if rest in metrics:
-                return rest, op
-            return key, op
-    return key, "=="
+def _resolve(key: str) -> tuple[str, str]:
+    """Criterion key -> (metric name, op), as `hil_sim.metric_registry.criterion` resolves it; a
+    key naming no metric -> (key, "==") (its row then says "unknown metric")."""
+    try:
+        return metric_registry.criterion(key)
+    except metric_registry.CriterionError:
+        return key, "=="
 
 
 def _criteria(pass_criteria: Any) -> list[tuple[str, str | None, str | None, Any]]:
@@ -396,7 +390,7 @@ def check_pass(metrics: Mapping, pass_criteria: Any) -> tuple[bool, list[dict]]:
     A criterion on a metric that is null (does not apply) or unknown fails."""
     rows: list[dict] = []
     for key, c_metric, c_op, limit in _criteria(pass_criteria):
-        name, op = _resolve(key, metrics)
+        name, op = _resolve(key)
         if c_metric:
             name = str(c_metric)
         if c_op in ("<=", ">=", "=="):

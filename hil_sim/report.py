@@ -13,33 +13,10 @@ import json
 import sys
 from pathlib import Path
 
+from hil_sim import metric_registry
 from hil_sim.core.exitcodes import EXIT_BAD_INPUT, EXIT_FAIL, EXIT_OK
 
-# metric -> (label, format); the DESIGN.md metrics first, then the extras
-_ROWS = (
-    ("completed", "completed", "{}"),
-    ("max_abs_beta_deg", "max |beta| [deg]", "{:.3f}"),
-    ("yaw_rate_mse", "yaw-rate MSE (7.1) [rad^2/s^2]", "{:.3g}"),
-    ("max_abs_lateral_deviation_m", "max path deviation [m]", "{:.3f}"),
-    ("max_slip_front", "max slip front (t > 0.5 s)", "{:.3f}"),
-    ("max_slip_rear", "max slip rear (t > 0.5 s)", "{:.3f}"),
-    ("mean_traction_force_n", "mean traction force [N]", "{:.0f}"),
-    ("fx_tracking_rmse_n", "Fx tracking RMSE [N]", "{:.0f}"),
-    ("final_speed_kph", "final speed [km/h]", "{:.2f}"),
-    ("max_abs_ay_g", "max |Ay| [g]", "{:.3f}"),
-    ("cones_hit", "cones hit", "{}"),
-    ("path_end_reached", "path end reached", "{}"),
-    ("max_abs_vy_m_s", "max |Vy| [m/s]", "{:.3f}"),
-    ("max_abs_alpha_front_deg", "max |alpha front| [deg]", "{:.2f}"),
-    ("max_abs_alpha_rear_deg", "max |alpha rear| [deg]", "{:.2f}"),
-    ("max_abs_mz_nm", "max |Mz| [N m]", "{:.0f}"),
-    ("mz_total_variation_per_s", "Mz total variation [N m/s]", "{:.0f}"),
-    ("peak_fx_target_n", "peak Fx target [N]", "{:.0f}"),
-    ("max_slip_front_all", "max slip front (whole run)", "{:.3f}"),
-    ("max_slip_rear_all", "max slip rear (whole run)", "{:.3f}"),
-    ("vcu_step_p99_ms", "VCU task p99 [ms]", "{:.3f}"),
-    ("sim_time_s", "simulated time [s]", "{:.2f}"),
-)
+ROWS = metric_registry.view("report")     # the DESIGN.md metrics first, then the extras
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -79,17 +56,6 @@ def build_report(rec, out_dir: Path | None, plots: bool = True, kind: str = "aut
     }
 
 
-def _fmt(value, fmt: str) -> str:
-    if value is None:
-        return "n/a"
-    if isinstance(value, bool):
-        return "yes" if value else "no"
-    try:
-        return fmt.format(value)
-    except (ValueError, TypeError):
-        return str(value)
-
-
 def print_report(report: dict, console=None) -> None:
     from rich.console import Console
     from rich.markup import escape
@@ -110,9 +76,9 @@ def print_report(report: dict, console=None) -> None:
     t.add_column("metric")
     t.add_column("value", justify="right")
     t.add_column("name", style="dim")
-    for key, label, fmt in _ROWS:
-        if key in m:
-            t.add_row(escape(label), escape(_fmt(m[key], fmt)), key)
+    for metric in ROWS:
+        if metric.name in m:
+            t.add_row(escape(metric.title), escape(metric.format(m[metric.name])), metric.name)
     con.print(t)
     if m.get("completed") is False:
         con.print(f"not completed: {escape(str(m.get('completed_reason')))}")
@@ -124,7 +90,7 @@ def print_report(report: dict, console=None) -> None:
             res = "[green]pass[/green]" if r["ok"] else f"[red]FAIL[/red] {escape(str(r['reason']))}"
             limit = str(r["limit"]).lower() if isinstance(r["limit"], bool) else str(r["limit"])
             c.add_row(escape(r["criterion"]), escape(f"{r['op']} {limit}"),
-                      escape(_fmt(r["value"], "{:.4g}")), res)
+                      escape(metric_registry.fmt_value(r["metric"], r["value"])), res)
         con.print(c)
         con.print("[bold green]PASSED[/bold green]" if report["passed"] else "[bold red]FAILED[/bold red]")
     else:

@@ -23,12 +23,15 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from hil_sim.core.jsonsafe import json_default
+from hil_sim.core.config import to_builtins
 from hil_sim.core.exitcodes import EXIT_ERROR, EXIT_FAIL, EXIT_OK, EXIT_STOPPED
+from plant.setup import write_setup
 
 PARTICIPANTS = ("plant", "vcu", "mcu-front", "mcu-rear")
 END_MARGIN_S = 0.05   # the virtual clock stops here after the manoeuvre: a deterministic trace end
 RESTART_JOIN_TIMEOUT_S = 30.0    # a restarted participant must rejoin the virtual clock within this
 PARTICIPANT_TIMEOUT_S = 45.0     # the server's per-tick limit while a restart fault is pending (default 10)
+PLANT_SETUP_FILE = "plant_setup.json"   # the plant's part of the scenario, in the run folder
 NODE_OF = {"plant": "PLANT", "vcu": "VCU", "mcu-front": "MCU_F", "mcu-rear": "MCU_R"}
 
 
@@ -147,27 +150,14 @@ class Bench:
         cfg, sc = self.cfg, self.cfg.scenario
         py = [sys.executable, "-m"]
         common = self._bus_argv() + ["--clock", cfg.clock]
-        if name == "plant":
-            argv = py + ["plant", "--scenario", str(cfg.scenario_path)] + common
-            argv += ["--seed", str(sc.seed), "--duration", repr(sc.duration_s)]
+        if name == "plant":          # the plant's part of the scenario, written by run()
+            argv = py + ["plant", "--setup", str(self.out / PLANT_SETUP_FILE)] + common
             for f in cfg.faults:
                 if f.domain == "plant":
                     argv += ["--fault", f.text or f.format()]
             return argv
-        ecu = sc.ecu
-        if name == "vcu":
-            argv = py + ["ecu.vcu"] + common + ["--controller", ecu.controller]
-            if not ecu.yaw_ref_limit:
-                argv.append("--no-yaw-ref-limit")
-            if not ecu.slip_control:
-                argv.append("--no-slip-control")
-            if not ecu.fx_adjust:
-                argv.append("--no-fx-adjust")
-            if not ecu.tv_enable:
-                argv.append("--no-tv")
-            if ecu.mz_ftv_surface != "linear":
-                argv += ["--mz-ftv-surface", ecu.mz_ftv_surface]
-            return argv
+        if name == "vcu":            # the scenario's [ecu] table, whole
+            return py + ["ecu.vcu"] + common + ["--scenario-ecu", json.dumps(to_builtins(sc.ecu))]
         axle = "front" if name == "mcu-front" else "rear"
         return py + ["ecu.mcu", "--axle", axle] + common
 
@@ -179,6 +169,7 @@ class Bench:
         self.logs.mkdir(exist_ok=True)
         (self.out / "scenario.json").write_text(json.dumps(self.cfg.scenario.to_dict(), indent=2,
                                                            default=json_default) + "\n")
+        write_setup(self.cfg.scenario.plant_setup(), self.out / PLANT_SETUP_FILE)
         old_handlers = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
         for s in old_handlers:
             signal.signal(s, self._on_signal)

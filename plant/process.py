@@ -1,5 +1,9 @@
-"""The plant process: `python -m plant --scenario NAME|PATH [-i I -c CH] [--clock virtual|wall]
-[--seed N] [--duration S] [--fault SPEC ...]`, a clocked participant of the bench.
+"""The plant process: `python -m plant --setup FILE [-i I -c CH] [--clock virtual|wall]
+[--fault SPEC ...]`, a clocked participant of the bench.
+
+FILE: the plant's setup (`plant.setup.PlantSetup`: duration, seed, road, driver, sensors,
+initial state) as the bench writes it (``<run>/plant_setup.json``), or a scenario TOML file
+(its plant tables).
 
 Loop (both clocks): wake at the next TX time (the gcd of the plant's DBC cycle times: every
 10 ms); take every command frame delivered since the last wake-up; integrate the 1 ms steps
@@ -17,7 +21,7 @@ Plant faults (`--fault`, grammar of hil_sim/core/faults.py): sensor stuck / bias
 sensor channels of plant/sensors.py and motor derate (factor = torque fraction left) / trip
 on INV_F / INV_R, each active between its start and end time.
 
-Exit status (`hil_sim.core.exitcodes`): 0 done (or bus gone, logged), 2 bad input (scenario,
+Exit status (`hil_sim.core.exitcodes`): 0 done (or bus gone, logged), 2 bad input (setup,
 bus, options: one line on stderr), 3 the plant itself failed, 4 stopped by SIGTERM/SIGINT.
 """
 from __future__ import annotations
@@ -41,14 +45,11 @@ log = logging.getLogger("plant")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--scenario", required=True, metavar="NAME|PATH",
-                        help="scenario name (scenarios/) or TOML file")
+    parser.add_argument("--setup", required=True, metavar="FILE",
+                        help="plant setup: JSON as the bench writes it, or a scenario TOML file")
     add_bus_arguments(parser)
     parser.add_argument("--clock", choices=("virtual", "wall"), default="virtual",
                         help="virtual: clocked participant of the hilsim barrier; wall: free running")
-    parser.add_argument("--seed", type=int, default=None, help="override the scenario seed (sensor noise)")
-    parser.add_argument("--duration", type=float, default=None, metavar="S",
-                        help="override the scenario's duration_s")
     parser.add_argument("--fault", action="append", default=[], metavar="SPEC",
                         help="plant fault, e.g. stuck:yaw_rate@3.0, bias:ay@2.0,value=0.5, "
                              "derate:INV_R@2.0,factor=0.5, trip:INV_F@3.0 (repeatable)")
@@ -112,6 +113,7 @@ class PlantProcess:
     """The plant participant's loop, separate from argument parsing (testable with any bus)."""
 
     def __init__(self, scenario, bus, clock, db, faults=(), seed: int | None = None):
+        """``scenario``: a `plant.setup.PlantSetup` (or anything with its fields, e.g. a scenario)."""
         from plant.io import PlantIO
         from plant.sim import PlantSim
         from plant.truth import TRUTH_PERIOD_S, TRUTH_TOPIC
@@ -271,17 +273,14 @@ class PlantProcess:
 
 def run(args: argparse.Namespace) -> int:
     """The plant process; bad input raises `CommandError` (one line, exit 2 through `run_main`)."""
-    # the scenario loader sits above the plant; removed by the typed-config change
-    from hil_sim.scenario import ScenarioError, apply_overrides, load_scenario
+    from plant.setup import SetupError, load_setup
 
     logging.basicConfig(level=getattr(logging, args.log_level), stream=sys.stderr,
                         format="%(asctime)s PLANT %(levelname)s %(message)s")
     try:
-        scenario = load_scenario(args.scenario)
-        if args.seed is not None or args.duration is not None:
-            scenario = apply_overrides(scenario, seed=args.seed, duration_s=args.duration)
+        setup = load_setup(args.setup)
         faults = parse_faults(args.fault)
-    except (ScenarioError, ValueError) as exc:
+    except (SetupError, ValueError) as exc:
         raise CommandError(str(exc)) from None
     try:
         db = load_dbc()
@@ -293,8 +292,8 @@ def run(args: argparse.Namespace) -> int:
             clock = make_clock(args.clock, bus)
         except ValueError as exc:
             raise CommandError(str(exc)) from None
-        proc = PlantProcess(scenario, bus, clock, db, faults=faults, seed=args.seed)
-        log.info("plant up: scenario %s (%g s), clock %s, %s:%s", scenario.name, scenario.duration_s,
+        proc = PlantProcess(setup, bus, clock, db, faults=faults)
+        log.info("plant up: setup %s (%g s), clock %s, %s:%s", args.setup, setup.duration_s,
                  clock.kind, args.interface, args.channel)
         wall0 = time.monotonic()
         cpu0 = time.process_time()

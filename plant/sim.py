@@ -1,6 +1,6 @@
 """The plant without I/O: vehicle model + road + driver + inverters + sensors on the 1 ms grid.
 
-    sim = PlantSim(load_scenario("dlc-high-mu"))
+    sim = PlantSim(setup)        # a plant.setup.PlantSetup, or a scenario (which composes one)
     sim.inverters["F"].receive(t, trac_nm, tv_nm, inv_mode, e2e_ok)   # commands (plant/io.py)
     sim.step(10)                                                     # 10 x 1 ms
     sim.truth()                                                      # TRUTH_FIELDS dict
@@ -19,7 +19,7 @@ import math
 from plant.driver import Driver
 from plant.inverter import Inverter, command_cycle_s
 from plant.model.fast import make_stepper
-from plant.model.road import Road, wheel_positions
+from plant.model.road import wheel_positions
 from plant.model.vehicle import initial_state, outputs
 from plant.params import load_params
 from plant.paths import cone_hits, make_path
@@ -35,7 +35,7 @@ class PlantSim:
         self.p = params or load_params()
         self.scenario = scenario
         self.h = self.p.integrator.outer_step_s
-        self.road = Road(scenario.road.mu, tuple(scenario.road.zones))
+        self.road = scenario.road.road()
         lat = scenario.driver.lateral
         lon = scenario.driver.longitudinal
         if lat.mode == "path":

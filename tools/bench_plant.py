@@ -12,10 +12,11 @@ import time
 
 
 def run_benchmark(sim_seconds: float = 5.0, scenario: str = "dlc-high-mu") -> dict:
-    from hil_sim.scenario import load_scenario
+    from hil_sim.core.dbc import scenarios_dir
     from plant.model.fast import make_stepper
     from plant.model.vehicle import initial_state
     from plant.params import load_params
+    from plant.setup import load_setup
     from plant.sim import PlantSim
 
     p = load_params()
@@ -28,7 +29,7 @@ def run_benchmark(sim_seconds: float = 5.0, scenario: str = "dlc-high-mu") -> di
         s = adv(s, u, 1)
     raw = time.perf_counter() - t0
 
-    sim = PlantSim(load_scenario(scenario), params=p)
+    sim = PlantSim(load_setup(scenarios_dir() / f"{scenario}.toml"), params=p)
     t0 = time.perf_counter()
     for _ in range(n // 10):
         tq = sim.driver.pedal_pct / 100.0 * p.driver.pedal_full_force_n * p.tyre.radius_m / 16.0

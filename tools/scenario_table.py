@@ -15,26 +15,8 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-COLS = [("passed", "pass"), ("max_slip_front", "peak slip F"), ("max_slip_rear", "peak slip R"),
-        ("mean_traction_force_n", "mean Fx [N]"), ("fx_tracking_rmse_n", "Fx RMSE [N]"),
-        ("fx_tracking_steady_rmse_n", "Fx RMSE settled [N]"),
-        ("final_speed_kph", "final [km/h]"), ("max_abs_beta_deg", "peak |beta| [deg]"),
-        ("yaw_rate_mse", "yaw MSE"), ("max_abs_lateral_deviation_m", "lat. dev. [m]"),
-        ("max_abs_ay_g", "peak |Ay| [g]"), ("cones_hit", "cones"), ("completed", "completed"),
-        ("realtime_factor", "RTF")]
-
-
-def fmt(v):
-    if v is None:
-        return "-"
-    if isinstance(v, bool):
-        return "yes" if v else "no"
-    if isinstance(v, float):
-        return f"{v:.3g}"
-    return str(v)
-
-
 def main() -> int:
+    from hil_sim import metric_registry
     from hil_sim.scenario import list_scenarios
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -55,10 +37,11 @@ def main() -> int:
 
     with ThreadPoolExecutor(args.jobs) as pool:
         rows = list(pool.map(one, enumerate(names)))
-    print("| scenario | " + " | ".join(c for _, c in COLS) + " |")
-    print("|---" * (len(COLS) + 1) + "|")
+    cols = metric_registry.view("scenario_table")
+    print("| scenario | " + " | ".join(m.title.replace("|", "\\|") for m in cols) + " |")
+    print("|---" * (len(cols) + 1) + "|")
     for name, s in rows:
-        print(f"| {name} | " + " | ".join(fmt(s.get(k)) for k, _ in COLS) + " |")
+        print(f"| {name} | " + " | ".join(m.format(s.get(m.name)) for m in cols) + " |")
     return 0
 
 

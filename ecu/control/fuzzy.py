@@ -41,12 +41,14 @@ from __future__ import annotations
 
 import bisect
 import os
-import tomllib
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Annotated, Literal
 
 import numpy as np
+
+from hil_sim.core.config import Config, ConfigError, Positive, Range, convert, read_toml
 
 FUZZY_DIR = Path(__file__).resolve().parent.parent / "data" / "fuzzy"
 _MF_KINDS = {"trimf": 3, "trapmf": 4, "gaussmf": 2}
@@ -79,21 +81,34 @@ def _universe(v: Variable) -> np.ndarray:
     return np.linspace(v.lo, v.hi, n)
 
 
-def _parse_variable(d: dict, where: str) -> Variable:
-    try:
-        name = d["name"]
-        lo, hi = (float(u) for u in d["universe"])
-        step = float(d["step"])
-        raw_sets = d["sets"]
-    except KeyError as exc:
-        raise FuzzyDefinitionError(f"{where}: missing key {exc.args[0]!r}") from None
-    except (TypeError, ValueError):
-        raise FuzzyDefinitionError(f"{where}: universe must be [min, max] numbers") from None
-    if not hi > lo or not step > 0:
+class VariableFile(Config):
+    """An ``[[inputs]]`` or the ``[output]`` table of a rule-set file."""
+
+    name: Annotated[str, Range(min_length=1)]
+    universe: tuple[float, float]
+    step: Positive
+    sets: dict[str, dict[str, tuple[float, ...]]]
+    defuzzify: Literal["centroid", "bisector", "mom", "som", "lom"] | None = None   # output only
+
+
+class RuleSetFile(Config, kw_only=True):
+    """A rule-set file (schema in the module docstring)."""
+
+    name: str | None = None
+    description: str = ""
+    lut_points: Annotated[int, Range(ge=2)] = 201
+    inputs: Annotated[tuple[VariableFile, ...], Range(min_length=1, max_length=2)]
+    output: VariableFile
+    rules: tuple[str, ...] = ()
+
+
+def _parse_variable(d: VariableFile, where: str) -> Variable:
+    lo, hi = d.universe
+    if not hi > lo:
         raise FuzzyDefinitionError(f"{where}: need universe max > min and step > 0")
     sets = {}
-    for label, spec in raw_sets.items():
-        if not isinstance(spec, dict) or len(spec) != 1:
+    for label, spec in d.sets.items():
+        if len(spec) != 1:
             raise FuzzyDefinitionError(
                 f"{where}.sets.{label}: expected one of {{trimf|trapmf|gaussmf = [...]}}")
         (kind, params), = spec.items()
@@ -101,13 +116,12 @@ def _parse_variable(d: dict, where: str) -> Variable:
             raise FuzzyDefinitionError(
                 f"{where}.sets.{label}: '{kind}' with {len(params)} numbers; expected "
                 + ", ".join(f"{k} with {n}" for k, n in _MF_KINDS.items()))
-        params = tuple(float(p) for p in params)
         if kind != "gaussmf" and list(params) != sorted(params):
             raise FuzzyDefinitionError(f"{where}.sets.{label}: breakpoints must be non-decreasing")
         sets[label] = (kind, params)
     if not sets:
         raise FuzzyDefinitionError(f"{where}: no sets")
-    return Variable(name, lo, hi, step, sets)
+    return Variable(d.name, lo, hi, d.step, sets)
 
 
 class LookupTable:
@@ -231,30 +245,16 @@ def load_rule_set(path: str | Path) -> FuzzyRuleSet:
     """Read a rule-set TOML file (schema in the module docstring)."""
     p = Path(path)
     try:
-        with open(p, "rb") as fh:
-            d = tomllib.load(fh)
-    except FileNotFoundError:
-        raise FuzzyDefinitionError(f"{p}: fuzzy rule-set file not found") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise FuzzyDefinitionError(f"{p}: not valid TOML ({exc})") from None
-    allowed = {"name", "description", "lut_points", "inputs", "output", "rules"}
-    unknown = sorted(set(d) - allowed)
-    if unknown:
-        raise FuzzyDefinitionError(f"{p}: unknown key(s) {', '.join(unknown)}; expected {sorted(allowed)}")
-    name = d.get("name", p.stem)
-    raw_inputs = d.get("inputs")
-    if not isinstance(raw_inputs, list) or not 1 <= len(raw_inputs) <= 2:
-        raise FuzzyDefinitionError(f"{p}: expected one or two [[inputs]] tables")
-    inputs = [_parse_variable(v, f"{p}: inputs[{i}]") for i, v in enumerate(raw_inputs)]
-    if "output" not in d:
-        raise FuzzyDefinitionError(f"{p}: missing [output] table")
-    output = _parse_variable(d["output"], f"{p}: output")
-    defuzz = d["output"].get("defuzzify", "centroid")
-    if defuzz not in ("centroid", "bisector", "mom", "som", "lom"):
-        raise FuzzyDefinitionError(f"{p}: output.defuzzify '{defuzz}' is not centroid|bisector|mom|som|lom")
+        d = convert(read_toml(p, "fuzzy rule-set file"), RuleSetFile, str(p))
+    except ConfigError as exc:
+        raise FuzzyDefinitionError(str(exc)) from None
+    name = d.name if d.name is not None else p.stem
+    inputs = [_parse_variable(v, f"{p}: inputs[{i}]") for i, v in enumerate(d.inputs)]
+    output = _parse_variable(d.output, f"{p}: output")
+    defuzz = d.output.defuzzify or "centroid"
     rules = []
-    for i, text in enumerate(d.get("rules", [])):
-        if not isinstance(text, str) or "->" not in text:
+    for i, text in enumerate(d.rules):
+        if "->" not in text:
             raise FuzzyDefinitionError(f"{p}: rules[{i}] = {text!r}; expected \"IN[, IN2] -> OUT\"")
         lhs, rhs = (s.strip() for s in text.split("->", 1))
         labels = tuple(s.strip() for s in lhs.split(","))
@@ -272,9 +272,7 @@ def load_rule_set(path: str | Path) -> FuzzyRuleSet:
         raise FuzzyDefinitionError(f"{p}: no rules")
     for v in inputs:
         _check_coverage(v, f"{p}: inputs '{v.name}'")
-    lut_points = int(d.get("lut_points", 201))
-    return FuzzyRuleSet(name, d.get("description", ""), inputs, output, rules, defuzz, lut_points,
-                        source=str(p))
+    return FuzzyRuleSet(name, d.description, inputs, output, rules, defuzz, d.lut_points, source=str(p))
 
 
 _TABLES: dict[str, LookupTable] = {}

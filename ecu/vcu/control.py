@@ -25,11 +25,10 @@ pedal/IMU/steering/wheel speeds invalid), Safe (both axles lost).
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 from ecu.control.calibration import Calibration
 from ecu.control.longitudinal import (CooFx, CooVx, FrontRearSplit, FxAdjustFactor, PedalMap, SlipLimiter,
                                       VehicleWosa, slip_ratio)
+from ecu.vcu.options import VcuOptions
 from ecu.vcu.state import AXLES, VcuInputs, VcuOutputs
 
 VCU_INIT, VCU_NORMAL, VCU_DEGRADED, VCU_SAFE = 0, 1, 2, 3
@@ -40,25 +39,15 @@ _CONTROLLER_CODES = {"off": 0, "wosa": 1, "nlmpc": 2, "flc": 3, "smc": 4}
 _LIMIT_SHARE = 0.97               # at >= 97 % of the available torque an axle counts as limited
 
 
-@dataclass
-class VcuOptions:
-    controller: str = "wosa"          # wosa | nlmpc | flc | smc | off
-    yaw_ref_limit: bool = True
-    slip_control: bool = True
-    fx_adjust: bool = True
-    tv_enable: bool = True
-    mz_ftv_surface: str = "linear"
-    speed_hold: bool = False          # scenario drives at constant speed: MCUs hold wheel speed
-
-
-def _make_lateral(options: VcuOptions):
-    """The lateral chain for ``options`` (imported here: casadi loads only when needed)."""
+def _make_lateral(options: VcuOptions, cal: Calibration):
+    """The lateral chain for ``options`` on the calibration's vehicle (imported here: casadi
+    loads only when needed)."""
+    from ecu.control.lateral.calibration import load_lateral_calibration
     from ecu.control.lateral.chain import LateralChain, LateralOptions
 
-    return LateralChain(None, LateralOptions(controller=options.controller,
-                                             yaw_ref_limit=options.yaw_ref_limit,
-                                             tv_enable=options.tv_enable,
-                                             mz_ftv_surface=options.mz_ftv_surface))
+    return LateralChain(load_lateral_calibration(vehicle=cal.vehicle),
+                        LateralOptions(controller=options.controller, yaw_ref_limit=options.yaw_ref_limit,
+                                       tv_enable=options.tv_enable, mz_ftv_surface=options.mz_ftv_surface))
 
 
 class VcuController:
@@ -77,7 +66,7 @@ class VcuController:
         self.coo_fx = {a: CooFx(cal) for a in AXLES}
         self.fx_adjust = {a: FxAdjustFactor(cal) for a in AXLES}
         self.slip = {a: SlipLimiter(cal) for a in AXLES}
-        self.lateral = _make_lateral(self.options) if lateral == "auto" else lateral
+        self.lateral = _make_lateral(self.options, cal) if lateral == "auto" else lateral
         self.reset()
 
     def reset(self) -> None:

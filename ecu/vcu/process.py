@@ -12,23 +12,20 @@ line. The controller step alone is timed as ``vcu_step`` (the ``steps`` of the
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import logging
 from pathlib import Path
 
 from ecu.common.process import EcuInputError, add_common_arguments, run_ecu, setup_logging
-from hil_sim.core.process import run_main
 from ecu.common.wiring import EcuWiring
 from ecu.vcu.io import AXLE_REQ, VcuInputSide, VcuOutputSide
+from ecu.vcu.options import CONTROLLERS, VcuOptions
 from ecu.vcu.state import VcuOutputs
+from hil_sim.core.config import ConfigError, convert
+from hil_sim.core.process import run_main
 
 NODE = "VCU"
 PROG = "ecu.vcu"
-CONTROLLERS = ("wosa", "nlmpc", "flc", "smc", "off")
-# --scenario-ecu keys (the scenario's [ecu] table) -> VcuOptions fields
-_OPTION_ALIASES = {"tv": "tv_enable"}
-
 log = logging.getLogger("ecu.vcu")
 
 
@@ -53,13 +50,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--calibration", metavar="FILE", default=None,
                    help="calibration TOML (default: ecu/data/calibration.toml)")
     p.add_argument("--scenario-ecu", metavar="JSON", default=None,
-                   help="the scenario's [ecu] table as a JSON object or a JSON file path")
-    p.add_argument("--no-yaw-ref-limit", action="store_true", help="no friction limit on the yaw reference")
-    p.add_argument("--no-slip-control", action="store_true", help="no fuzzy wheel slip limiting")
-    p.add_argument("--no-fx-adjust", action="store_true", help="no fuzzy Fx tracking adjustment")
-    p.add_argument("--no-tv", action="store_true", help="torque vectoring off")
-    p.add_argument("--mz-ftv-surface", metavar="NAME", default=None,
-                   help="Mz -> F_TV rule surface (default: from the calibration/scenario)")
+                   help="the scenario's [ecu] table (ecu.vcu.options.VcuOptions) as a JSON object or a "
+                        "JSON file path, e.g. '{\"controller\": \"smc\", \"tv_enable\": false}'")
     p.add_argument("--speed-hold", action="store_true",
                    help="MCUs hold wheel speed (constant-speed lateral tests)")
     return p
@@ -85,35 +77,18 @@ def _scenario_ecu(text: str | None) -> dict:
     return data
 
 
-def options_from_args(args: argparse.Namespace):
-    """`VcuOptions` from defaults < --scenario-ecu < individual flags."""
-    from ecu.vcu.control import VcuOptions
-
-    fields = {f.name for f in dataclasses.fields(VcuOptions)}
-    values = {}
-    for key, value in _scenario_ecu(args.scenario_ecu).items():
-        key = _OPTION_ALIASES.get(key, key)
-        if key in fields:
-            values[key] = value
-        else:
-            log.warning("--scenario-ecu: key %r is not a VCU option; ignored", key)
+def options_from_args(args: argparse.Namespace) -> VcuOptions:
+    """`VcuOptions` from defaults < --scenario-ecu < --controller / --speed-hold (validated
+    like the scenario's [ecu] table: unknown keys and wrong types are one-line errors)."""
+    values = _scenario_ecu(args.scenario_ecu)
     if args.controller is not None:
         values["controller"] = args.controller
-    for flag, field in (("no_yaw_ref_limit", "yaw_ref_limit"), ("no_slip_control", "slip_control"),
-                        ("no_fx_adjust", "fx_adjust"), ("no_tv", "tv_enable")):
-        if getattr(args, flag):
-            values[field] = False
-    if args.mz_ftv_surface is not None:
-        values["mz_ftv_surface"] = args.mz_ftv_surface
     if args.speed_hold:
         values["speed_hold"] = True
-    if values.get("controller", "wosa") not in CONTROLLERS:
-        raise EcuInputError(f"controller {values['controller']!r}: expected one of "
-                            f"{', '.join(CONTROLLERS)}")
-    for key in ("yaw_ref_limit", "slip_control", "fx_adjust", "tv_enable", "speed_hold"):
-        if key in values and not isinstance(values[key], bool):
-            raise EcuInputError(f"--scenario-ecu: {key} = {values[key]!r}, expected true or false")
-    return VcuOptions(**values)
+    try:
+        return convert(values, VcuOptions, "--scenario-ecu")
+    except ConfigError as exc:
+        raise EcuInputError(str(exc)) from None
 
 
 def build_controller(args: argparse.Namespace):

@@ -42,7 +42,9 @@ Count = Annotated[int, Range(ge=1)]               # an integer >= 1
 
 
 class Config(msgspec.Struct, frozen=True, forbid_unknown_fields=True, kw_only=True):
-    """Base of every config struct: immutable, keyword-only, unknown keys refused."""
+    """Base of every config struct: immutable, unknown keys refused. (msgspec's ``kw_only``
+    covers only the fields of the class that sets it: a struct with a required field after
+    an optional one says ``class X(Config, kw_only=True)``.)"""
 
 
 def invalid(key: str, expected: str, got: Any = MISSING) -> ValueError:
