@@ -28,7 +28,7 @@ def test_actuator_gain():
 
 def test_nlmpc_cost_with_actuator_lag_matches_python():
     ctrl = NlmpcLateralController(CAL)
-    assert ctrl.actuator_tau_s == pytest.approx(float(CAL.nlmpc["actuator_tau_s"]))
+    assert ctrl.actuator_tau_s == pytest.approx(float(CAL.nlmpc.actuator_tau_s))
     x = st(0.3, 0.1, 30.0, 0.2, 0.5, 0.02)
     u = np.array([500.0, 1000.0, -200.0, 0.0, 300.0])[: ctrl.n]
     p = ctrl.parameters(x, 100.0)
@@ -110,7 +110,7 @@ def test_compare_tables_rank_and_flag(tmp_path):
     md = (tmp_path / "compare.md").read_text()
     assert "| yaw-rate MSE | **wosa < flc** | flc < wosa ~ smc < nlmpc" in md
     assert "| Mz chattering | **flc < wosa** |" in md
-    assert "| peak \\|beta\\| | **wosa < flc** |" in md
+    assert "| max \\|beta\\| | **wosa < flc** |" in md
     assert "Not completed: flc (2.70 m off the path > 2.5)" in md
     assert "TV-motor torque chattering" in md and "SMC tracked the yaw target best" in md
     csv = (tmp_path / "compare.csv").read_text().splitlines()

@@ -1,29 +1,47 @@
 """Lateral calibration loader and the NLMPC benchmark tool (structure only, no timing limits)."""
+import msgspec
 import pytest
 
-from ecu.control.lateral.calibration import (LateralCalibrationError, load_lateral_calibration)
+from ecu.control.lateral.calibration import DEFAULT_PATH, LateralCalibrationError, load_lateral_calibration
 
 pytestmark = pytest.mark.filterwarnings("ignore::DeprecationWarning")
 
 
-def test_shared_vehicle_section_wins(tmp_path):
-    shared = tmp_path / "calibration.toml"
-    shared.write_text("[vehicle]\nmass_kg = 1500.0\n")
-    cal = load_lateral_calibration(shared_path=shared)
-    assert cal.vehicle.mass_kg == 1500.0
-    assert cal.vehicle_sources["mass_kg"] == str(shared)
-    own = load_lateral_calibration(shared_path=None)
-    assert own.vehicle.mass_kg == pytest.approx(1371.36)
-    assert own.vehicle.tv_force_max_n == pytest.approx(2 * 600 / 0.33)
-    assert own.vehicle.understeer_gradient_rad_s2_m > 0
+def test_vehicle_is_the_ecu_calibration_vehicle(tmp_path):
+    from ecu.control.calibration import load_calibration
+
+    cal = load_lateral_calibration()
+    assert cal.vehicle == load_calibration().vehicle             # the ECU's one vehicle copy
+    assert cal.vehicle_source.endswith("calibration.toml")
+    assert cal.vehicle.tv_force_max_n == pytest.approx(2 * 600 / 0.33)
+    assert cal.vehicle.understeer_gradient_rad_s2_m > 0
+    heavier = msgspec.structs.replace(cal.vehicle, mass_kg=1500.0)
+    assert load_lateral_calibration(vehicle=heavier).vehicle.mass_kg == 1500.0
 
 
-def test_errors_name_file_and_key(tmp_path):
+@pytest.mark.parametrize("old, new, message", [
+    ("mz_max_nm = 5636.0", "mz_max_nm = 5636.0\nmz_min_nm = 1.0", "lateral.mz_min_nm: expected one of the keys"),
+    ("mz_max_nm = 5636.0", 'mz_max_nm = "big"', 'lateral.mz_max_nm: expected a number > 0, got "big"'),
+    ("mz_max_nm = 5636.0", "mz_max_nm = nan", "lateral.mz_max_nm: expected a number > 0, got nan"),
+    ("prediction_horizon = 20", "prediction_horizon = 0", "nlmpc.prediction_horizon: expected an integer >= 1"),
+    ('limit_mode = "ay"', 'limit_mode = "g"', 'yaw_reference.limit_mode: expected "ay" | "friction", got "g"'),
+])
+def test_errors_name_file_and_key_path(tmp_path, old, new, message):
+    base = DEFAULT_PATH.read_text()
+    assert old in base
     bad = tmp_path / "lateral.toml"
-    bad.write_text("[vehicle]\nmass_kg = 1.0\n")
-    with pytest.raises(LateralCalibrationError, match=r"section \[lateral\] missing"):
-        load_lateral_calibration(bad, shared_path=None)
-    with pytest.raises(LateralCalibrationError, match="file not found"):
+    bad.write_text(base.replace(old, new, 1))
+    with pytest.raises(LateralCalibrationError) as exc:
+        load_lateral_calibration(bad)
+    assert str(exc.value).startswith(f"{bad}: ") and message in str(exc.value) and "\n" not in str(exc.value)
+
+
+def test_missing_section_and_file(tmp_path):
+    bad = tmp_path / "lateral.toml"
+    bad.write_text("[lateral]\ntask_period_s = 0.01\n")
+    with pytest.raises(LateralCalibrationError, match=r"lateral\.min_speed_on_m_s: expected .*required key"):
+        load_lateral_calibration(bad)
+    with pytest.raises(LateralCalibrationError, match="expected an existing lateral calibration file"):
         load_lateral_calibration(tmp_path / "nope.toml")
 
 

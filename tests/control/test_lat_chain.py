@@ -49,7 +49,7 @@ def test_inhibit_ramps_to_zero_and_recovers(lost):
         r = ch.step(inputs(sas=lost != "sas", imu=lost != "imu"), 30.0)
         seen.append(r.mz_cmd_nm)
         assert r.lat_ctrl_state == LAT_STATE_INHIBITED
-    ramp_steps = CAL.lateral["mz_ramp_time_s"] / TS
+    ramp_steps = CAL.lateral.mz_ramp_time_s / TS
     assert abs(seen[0]) == pytest.approx(abs(before) * (1 - 1 / ramp_steps), rel=1e-6)   # no step
     assert np.all(np.diff(np.abs(seen)) <= 1e-9) and seen[-1] == 0.0
     assert r.solve_status == SOLVE_NONE
@@ -60,11 +60,11 @@ def test_inhibit_ramps_to_zero_and_recovers(lost):
 def test_low_speed_inhibits_with_hysteresis():
     ch = LateralChain(CAL, LateralOptions(controller="flc"))
     lat = CAL.lateral
-    assert ch.step(inputs(), lat["min_speed_on_m_s"] - 0.1).lat_ctrl_state == LAT_STATE_INHIBITED
-    assert ch.step(inputs(), lat["min_speed_on_m_s"] + 0.1).lat_ctrl_state == LAT_STATE_ACTIVE
-    mid = 0.5 * (lat["min_speed_on_m_s"] + lat["min_speed_off_m_s"])
+    assert ch.step(inputs(), lat.min_speed_on_m_s - 0.1).lat_ctrl_state == LAT_STATE_INHIBITED
+    assert ch.step(inputs(), lat.min_speed_on_m_s + 0.1).lat_ctrl_state == LAT_STATE_ACTIVE
+    mid = 0.5 * (lat.min_speed_on_m_s + lat.min_speed_off_m_s)
     assert ch.step(inputs(), mid).lat_ctrl_state == LAT_STATE_ACTIVE
-    assert ch.step(inputs(), lat["min_speed_off_m_s"] - 0.1).lat_ctrl_state == LAT_STATE_INHIBITED
+    assert ch.step(inputs(), lat.min_speed_off_m_s - 0.1).lat_ctrl_state == LAT_STATE_INHIBITED
 
 
 def test_tv_disable_and_lost_axle():
@@ -82,7 +82,7 @@ def test_limited_reference_flag():
     ch = LateralChain(CAL, LateralOptions(controller="wosa", yaw_ref_limit=True))
     r = ch.step(inputs(sw=math.radians(60.0), ay=1.0), 30.0)
     assert r.yaw_ref_limited
-    lim = (1.0 * CAL.yaw_reference["ay_limit_gain"] + CAL.yaw_reference["ay_limit_offset_m_s2"]) / 30.0
+    lim = (1.0 * CAL.yaw_reference.ay_limit_gain + CAL.yaw_reference.ay_limit_offset_m_s2) / 30.0
     assert r.yaw_rate_ref_rad_s == pytest.approx(lim)
 
 
@@ -98,7 +98,7 @@ def test_closed_loop_dlc_tv_reduces_yaw_rate_mse(controller, tv_off_mse):
     # docs/lateral-results.md) the passive car's error to the filtered reference is smaller and
     # the loops are slower; the issue-5 criterion (<= 1/2 of TV off) is checked on the real bench.
     assert res.yaw_rate_mse < 0.7 * tv_off_mse
-    assert np.max(np.abs(res.mz_tv_nm)) <= CAL.lateral["mz_max_nm"] * 1.001
+    assert np.max(np.abs(res.mz_tv_nm)) <= CAL.lateral.mz_max_nm * 1.001
     assert np.max(np.abs(res.vy_est_m_s - res.vy_m_s)) < 0.1
 
 

@@ -1,5 +1,5 @@
 """NLMPC (6.1)-(6.17): objective, bounds, tracking, warm start, fallback."""
-from dataclasses import replace
+from hil_sim.core.config import replace
 
 import numpy as np
 import pytest
@@ -13,7 +13,7 @@ from ecu.control.lateral.nlmpc import NlmpcLateralController, numpy_cost
 CAL = load_lateral_calibration()
 TS = CAL.ts_s
 M = BicycleModel(CAL.vehicle)
-MZ_MAX = CAL.lateral["mz_max_nm"]
+MZ_MAX = CAL.lateral.mz_max_nm
 
 
 def st(vy, wz, vx, ref, ref_dot=0.0, delta=0.0):
@@ -55,7 +55,7 @@ def test_solution_is_optimal_against_slsqp(ctrl):
 def test_tracks_step_reference_on_model():
     # the printed problem (no actuator lag, R_abs a mere regulariser): the bench
     # calibration's R_abs = 1e-9 leaves a steady-state error where Mz alone holds the yaw rate
-    ctrl = NlmpcLateralController(replace(CAL, nlmpc={**CAL.nlmpc, "r_abs": 1e-12, "actuator_tau_s": 0.0}))
+    ctrl = NlmpcLateralController(replace(CAL, nlmpc=replace(CAL.nlmpc, r_abs=1e-12, actuator_tau_s=0.0)))
     ctrl.reset()
     x = (0.0, 0.0, 30.0)
     ws = []
@@ -110,12 +110,11 @@ def test_fallback_on_solver_failure():
 
 
 def test_late_flag_and_policy():
-    import dataclasses
-    nl = dict(CAL.nlmpc, time_budget_s=0.0)
-    c = NlmpcLateralController(dataclasses.replace(CAL, nlmpc=nl))
+    nl = replace(CAL.nlmpc, time_budget_s=0.0)
+    c = NlmpcLateralController(replace(CAL, nlmpc=nl))
     c.step(st(0.0, 0.0, 30.0, 0.1))
     assert c.last_status == "late"                          # flagged, result used (deterministic)
-    nl = dict(CAL.nlmpc, time_budget_s=0.0, late_policy="fallback")
-    c = NlmpcLateralController(dataclasses.replace(CAL, nlmpc=nl))
+    nl = replace(CAL.nlmpc, time_budget_s=0.0, late_policy="fallback")
+    c = NlmpcLateralController(replace(CAL, nlmpc=nl))
     u = c.step(st(0.0, 0.0, 30.0, 0.1))
     assert c.last_status == "fallback" and np.isfinite(u)   # no plan yet -> WOSA law

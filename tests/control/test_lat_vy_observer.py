@@ -69,5 +69,5 @@ def test_plausibility_and_low_speed():
     obs = VyObserver(CAL, leak_tau_s=0.0)
     for _ in range(500):
         vy = obs.step(9.0, 0.0, 20.0, 0.0, TS)
-    assert abs(vy) <= math.tan(CAL.vy_observer["beta_max_rad"]) * 20.0 + 1e-9
+    assert abs(vy) <= math.tan(CAL.vy_observer.beta_max_rad) * 20.0 + 1e-9
     assert obs.step(1.0, 0.1, 1.0, 0.0, TS) == 0.0

@@ -1,5 +1,5 @@
 """Yaw-rate reference (5.7)-(5.9)."""
-from dataclasses import replace
+from hil_sim.core.config import replace
 import math
 
 import pytest
@@ -47,13 +47,13 @@ def test_limited_reference_59_ay():
 
 
 def test_yaw_reference_limits_and_flags():
-    cal = replace(CAL, yaw_reference={**CAL.yaw_reference, "ref_filter_tau_s": 0.0})   # unfiltered
+    cal = replace(CAL, yaw_reference=replace(CAL.yaw_reference, ref_filter_tau_s=0.0))   # unfiltered
     ref = YawReference(cal, "ay")
     vx, delta, ay = 33.3, math.radians(3.0), 3.0
     out = None
     for _ in range(100):                       # let the Ay filter settle
         out = ref.step(delta, vx, ay, TS, limit=True)
-    lim = (CAL.yaw_reference["ay_limit_gain"] * ay + CAL.yaw_reference["ay_limit_offset_m_s2"]) / vx
+    lim = (CAL.yaw_reference.ay_limit_gain * ay + CAL.yaw_reference.ay_limit_offset_m_s2) / vx
     assert out.limited
     assert out.yaw_rate_ref_rad_s == pytest.approx(lim, rel=1e-6)
     assert out.yaw_rate_ref_unlimited_rad_s > lim
@@ -65,7 +65,7 @@ def test_yaw_reference_limits_and_flags():
     fr = YawReference(CAL, "friction")
     o3 = fr.step(delta, vx, ay, TS, limit=True)
     c = CAL.yaw_reference
-    assert o3.yaw_rate_limit_rad_s == pytest.approx(c["friction_margin"] * c["mu_assumed"] * 9.81 / vx)
+    assert o3.yaw_rate_limit_rad_s == pytest.approx(c.friction_margin * c.mu_assumed * 9.81 / vx)
 
 
 def test_reference_next_and_derivative():

@@ -6,7 +6,6 @@ Magic-Formula tyre (peak at slip 0.18), the inner torque loop as a 20 ms lag
 and the power limit. The pedal asks about 8000 N (section 4.8.2, VEHICLE.md
 `launch-low-mu`). Slip here is the SAE form (R w - Vx)/max(Vx, 1 m/s).
 """
-import dataclasses
 import math
 
 import numpy as np
@@ -15,6 +14,7 @@ import pytest
 from ecu.control.calibration import load_calibration
 from ecu.vcu.control import VcuController, VcuOptions
 from ecu.vcu.state import AxleFeedback, VcuInputs
+from hil_sim.core.config import replace
 
 
 def _mf(s, mu, fz, B=10.0, C=1.9, E=0.97):
@@ -152,7 +152,7 @@ def launch_full_chain(cal, mu, pedal, t_end_s, dt=5e-5):
 def test_low_mu_launch_full_chain_with_mcus(cal):
     # this module's tyre peaks at slip 0.18 (the bench plant's at 0.04 on mu 0.3): the target
     # slip is a calibration of the tyre, here the dissertation's 0.2
-    cal = dataclasses.replace(cal, slip=dataclasses.replace(cal.slip, target=0.2))
+    cal = replace(cal, slip=replace(cal.slip, target=0.2))
     log = launch_full_chain(cal, 0.3, lambda t: 66.0, 2.0)
     t = log[:, 0]
     late = t >= 0.5

@@ -59,13 +59,13 @@ def run_scenario(name: str, t_end_s: float, bus: bool = False, seed: int | None 
     (default: the shipped one); ``vcu_phase_ms`` (bus timing only): the VCU task runs that long
     after the plant's 10 ms frames (>= 3: it reads the ESC/IMU/INV_Fb sampled in the same slot
     instead of the previous one; the bench runs it in phase, 0)."""
-    import dataclasses
+    from hil_sim.core.config import replace
 
     from hil_sim.scenario import apply_overrides, load_scenario
     from plant.sim import PlantSim
     sc = apply_overrides(load_scenario(name), mu=mu)
     if noise is not None:
-        sc = dataclasses.replace(sc, sensors=dataclasses.replace(sc.sensors, noise=noise, bias=noise))
+        sc = replace(sc, sensors=replace(sc.sensors, noise=noise, bias=noise))
     sim = PlantSim(sc, seed=seed)
     cal = load_calibration() if cal is None else cal
     e = sc.ecu
@@ -203,14 +203,14 @@ def test_first_slip_limiter_passes_ideal_but_fails_with_bus_timing():
     """Why the ideal loop is not enough: the first slip limiter (fuzzy rate + P on the slip error,
     target 0.2, no feed-forward, no delay compensation, no launch limit) passes there and fails
     with the bench's delays."""
-    import dataclasses
+    from hil_sim.core.config import replace
 
     cal = load_calibration()
-    old = dataclasses.replace(
-        cal, slip=dataclasses.replace(cal.slip, target=0.2, proportional_gain=4.0, prediction_time_s=0.0,
+    old = replace(
+        cal, slip=replace(cal.slip, target=0.2, proportional_gain=4.0, prediction_time_s=0.0,
                                       feedforward_margin=0.0, launch_lead_n=0.0),
-        coo_vx=dataclasses.replace(cal.coo_vx, wheel_correction_max_slip=0.05),
-        mcu_trac=dataclasses.replace(cal.mcu_trac, reference_time_constant_decrease_s=-1.0))
+        coo_vx=replace(cal.coo_vx, wheel_correction_max_slip=0.05),
+        mcu_trac=replace(cal.mcu_trac, reference_time_constant_decrease_s=-1.0))
     ideal = low_mu_figures(run_scenario("launch-low-mu", 6.5, bus=False, cal=old), old)
     bus = low_mu_figures(run_scenario("launch-low-mu", 6.5, bus=True, cal=old), old)
     assert max(ideal[:2]) <= 0.3 and max(bus[:2]) > 0.5

@@ -95,8 +95,8 @@ def test_traction_force_step_settles_without_oscillation(cal, meas_period_steps,
 def test_deadbeat_request_and_saturation(cal):
     """R = 0 without the reference filter asks beyond the motor's 250 N m for a 4000 N step;
     the 15 ms reference filter about halves it; the limiter holds 250 N m and the rate limit."""
-    import dataclasses
-    raw = dataclasses.replace(cal, mcu_trac=dataclasses.replace(cal.mcu_trac, reference_time_constant_s=0.0))
+    from hil_sim.core.config import replace
+    raw = replace(cal, mcu_trac=replace(cal.mcu_trac, reference_time_constant_s=0.0))
     log_raw = run_traction(raw, lambda t: 4000.0, t_end_s=0.2)
     log_flt = run_traction(cal, lambda t: 4000.0, t_end_s=0.2)
     assert log_raw[:, 3].max() > cal.motor_limits.trac_max_torque_nm    # deadbeat: 315 N m in one step
@@ -190,9 +190,9 @@ def test_tv_deadbeat_r0_under_saturation_depends_on_the_task_period(cal, task_pe
     """The saturated deadbeat law (R = 0) on a free step: at 5 ms (one-step gain 1/G twice
     as large) it does not settle; at 10 ms it does. ([mcu_tv] r = G^2 Q all the same: with
     one side's tyres saturated, split-mu-launch, R = 0 limit-cycles at 10 ms too.)"""
-    import dataclasses
-    r0 = dataclasses.replace(cal, mcu_tv=dataclasses.replace(cal.mcu_tv, r=0.0, reference_time_constant_s=0.015),
-                             tasks=dataclasses.replace(cal.tasks, mcu_period_s=task_period_s))
+    from hil_sim.core.config import replace
+    r0 = replace(cal, mcu_tv=replace(cal.mcu_tv, r=0.0, reference_time_constant_s=0.015),
+                             tasks=replace(cal.tasks, mcu_period_s=task_period_s))
     t, ys, _, _ = _run_tv(r0, 1500.0)
     tail = ys[t >= 0.5]
     if limit_cycles:

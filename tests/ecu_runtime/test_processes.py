@@ -225,22 +225,26 @@ def test_main_exits_0_when_bus_goes_away(monkeypatch, caplog):
 
 
 def test_vcu_options_precedence(tmp_path):
-    pytest.importorskip("ecu.vcu.control")
     args = vcu_process.build_parser().parse_args(
-        ["--scenario-ecu", '{"controller": "smc", "slip_control": false, "tv": false, "x": 1}',
-         "--controller", "flc", "--no-fx-adjust", "--mz-ftv-surface", "steep"])
+        ["--scenario-ecu", '{"controller": "smc", "slip_control": false, "tv_enable": false, '
+                           '"mz_ftv_surface": "nonlinear"}', "--controller", "flc"])
     o = vcu_process.options_from_args(args)
     assert (o.controller, o.slip_control, o.tv_enable, o.fx_adjust, o.mz_ftv_surface) == \
-        ("flc", False, False, False, "steep")
+        ("flc", False, False, True, "nonlinear")
     f = tmp_path / "ecu.json"
     f.write_text('{"yaw_ref_limit": false}')
     o = vcu_process.options_from_args(vcu_process.build_parser().parse_args(["--scenario-ecu", str(f)]))
     assert o.yaw_ref_limit is False and o.controller == "wosa"
     with pytest.raises(vcu_process.EcuInputError, match="invalid JSON"):
         vcu_process.options_from_args(vcu_process.build_parser().parse_args(["--scenario-ecu", "{nope"]))
-    with pytest.raises(vcu_process.EcuInputError, match="expected true or false"):
+    with pytest.raises(vcu_process.EcuInputError, match='slip_control: expected true or false, got "yes"'):
         vcu_process.options_from_args(vcu_process.build_parser().parse_args(
             ["--scenario-ecu", '{"slip_control": "yes"}']))
+    with pytest.raises(vcu_process.EcuInputError, match="tv: expected one of the keys controller"):
+        vcu_process.options_from_args(vcu_process.build_parser().parse_args(["--scenario-ecu", '{"tv": false}']))
+    with pytest.raises(vcu_process.EcuInputError, match='mz_ftv_surface: expected "linear"'):
+        vcu_process.options_from_args(vcu_process.build_parser().parse_args(
+            ["--scenario-ecu", '{"mz_ftv_surface": "steep"}']))
 
 
 def test_sigterm_during_startup_exits_4(monkeypatch, capsys):

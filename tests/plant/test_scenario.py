@@ -106,6 +106,61 @@ def test_error_cases_are_one_line_naming_file_and_key(tmp_path, old, new, key):
     assert f": {key}: expected " in msg
 
 
+@pytest.mark.parametrize("old, new, message", [
+    ("mu = 0.8", "mu = nan", "road.mu: expected a friction coefficient in (0, 1.5], got nan"),         # NaN
+    ("speed_kph = 50.0", "speed_kph = inf", "initial.speed_kph: expected a number in [0, 250], got inf"),
+    ("speed_kph = 50.0", "speed_kph = 251.0", "initial.speed_kph: expected a number in [0, 250], got 251.0"),
+    ("seed = 3", "seed = -1", "seed: expected an integer >= 0, got -1"),                                 # range
+    ("mu = 0.8", 'mu = "ice"', 'road.mu: expected a friction coefficient in (0, 1.5], got "ice"'),       # type
+    ("[ecu]\n", "[ecu]\nspeed_hodl = true\n", "ecu.speed_hodl: expected one of the keys controller"),   # unknown
+    ('controller = "nlmpc"', 'controller = "nlmpc"\nmz_ftv_surface = "steep"',
+     'ecu.mz_ftv_surface: expected "linear" | "deadband" | "nonlinear", got "steep"'),
+    ("max_abs_beta_deg = 3.0", "max_abs_beta_deg = nan", "pass.max_abs_beta_deg: expected a number or true or "
+                                                         "false, got nan"),
+    ("max_abs_beta_deg = 3.0", "completed = 1", "pass.completed: expected true or false, got 1.0"),
+])
+def test_bad_values_give_the_key_path(tmp_path, old, new, message):
+    assert old in BASE
+    p = _write(tmp_path, BASE.replace(old, new, 1))
+    with pytest.raises(ScenarioError) as exc:
+        load_scenario(p)
+    text = str(exc.value)
+    assert "\n" not in text and text.startswith(f"{p}: ") and message in text
+
+
+def test_unknown_criterion_lists_the_valid_names(tmp_path):
+    from hil_sim.metric_registry import NUMERIC_METRICS
+
+    p = _write(tmp_path, BASE.replace("max_abs_beta_deg = 3.0", "max_abs_bta_deg = 3.0"))
+    with pytest.raises(ScenarioError) as exc:
+        load_scenario(p)
+    text = str(exc.value)
+    assert "\n" not in text and "pass.max_abs_bta_deg: expected max_<metric>, min_<metric>" in text
+    assert all(name in text for name in NUMERIC_METRICS) and "completed / path_end_reached" in text
+
+
+def test_bench_refuses_a_bad_scenario_with_exit_2_and_one_line(tmp_path):
+    import subprocess
+    import sys
+
+    p = _write(tmp_path, BASE.replace("mu = 0.8", "mu = nan"))
+    proc = subprocess.run([sys.executable, "-m", "hil_sim", "bench", "--scenario", str(p), "--out",
+                           str(tmp_path / "run")], capture_output=True, text=True)
+    assert proc.returncode == 2
+    assert proc.stderr.strip() == f"hil-sim bench: {p}: road.mu: expected a friction coefficient in (0, 1.5], got nan"
+    assert not (tmp_path / "run").exists()
+
+
+def test_ecu_table_is_the_vcu_options():
+    from ecu.vcu.options import CONTROLLERS, VcuOptions
+
+    sc = load_scenario("dlc-low-mu-tv-off")
+    assert isinstance(sc.ecu, VcuOptions) and sc.ecu.tv_enable is False
+    assert CONTROLLERS == ("wosa", "nlmpc", "flc", "smc", "off")
+    plant = sc.plant_setup()
+    assert (plant.road, plant.driver, plant.seed, plant.duration_s) == (sc.road, sc.driver, sc.seed, sc.duration_s)
+
+
 def test_zone_errors(tmp_path):
     text = BASE + "\n[[road.zone]]\nx_min = 10.0\nx_max = 5.0\nmu = 0.3\n"
     text = text.replace("[pass]\nmax_abs_beta_deg = 3.0\n", "")

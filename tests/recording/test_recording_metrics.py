@@ -138,12 +138,14 @@ def test_check_pass_takes_parsed_criteria():
 
 
 def test_metrics_from_scenario_object(tmp_path):
-    scenario = pytest.importorskip("hil_sim.scenario")
-    sc = scenario.Scenario(
+    from hil_sim.scenario import Scenario
+    from plant.setup import DriverSetup, LateralSetup, LongitudinalSetup
+
+    sc = Scenario(
         name="obj", duration_s=5.0,
-        driver=scenario.DriverSpec(scenario.LongitudinalSpec(mode="speed", speed_kph=72.0),
-                                   scenario.LateralSpec(mode="path", path="dlc-120")),
-        pass_criteria=(scenario.Criterion("max_abs_beta_deg", "max_abs_beta_deg", "<=", 5.0),))
+        driver=DriverSetup(longitudinal=LongitudinalSetup(mode="speed", speed_kph=72.0),
+                           lateral=LateralSetup(mode="path", path="dlc-120")),
+        pass_table={"max_abs_beta_deg": 5.0})
     rec = read_recording(write_synthetic(tmp_path / "o.mcap", scenario=None))
     m = compute_metrics(rec, sc)
     assert m["mean_traction_force_n"] is None                 # speed mode: not a pedal run
