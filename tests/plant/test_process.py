@@ -9,11 +9,11 @@ import threading
 
 import pytest
 
+from hil_sim.core.config import convert
+from hil_sim.core.dbc import e2e_data_id, load_dbc
 from hil_sim.core.e2e import E2eChecker
-from hil_sim.core.dbc import e2e_data_id
 from hil_sim.core.tx import TxLayer
-from hil_sim.core.dbc import load_dbc
-from hil_sim.scenario import scenario_from_dict
+from plant.setup import PlantSetup
 
 
 @pytest.fixture
@@ -25,8 +25,8 @@ def sockdir(monkeypatch):
 
 
 def _scenario(duration):
-    return scenario_from_dict({"name": "proc", "duration_s": duration,
-                               "driver": {"longitudinal": {"mode": "pedal", "points": [[0.0, 30.0]]}}})
+    return convert({"duration_s": duration, "driver": {"longitudinal": {"mode": "pedal", "points": [[0.0, 30.0]]}}},
+                   PlantSetup, "test setup")
 
 
 def _run(sockdir, duration, mcu_until_s=None):
