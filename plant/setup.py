@@ -70,6 +70,14 @@ def _profile(points: Points | None, key: str, what: str) -> None:
         raise invalid(key, f"a non-empty list of [{what}] pairs", list(points) if points is not None else MISSING)
 
 
+def _timed_profile(points: Points | None, what: str, mode: str) -> None:
+    """A [[t_s, value], ...] profile (key ``points``): present, non-empty, times ascending."""
+    if points is None:
+        raise invalid("points", f'a profile [[{what}], ...] for mode "{mode}"')
+    _profile(points, "points", what)
+    _sorted(points, "points")
+
+
 def _sorted(points: Points, key: str) -> None:
     for i in range(1, len(points)):
         if points[i][0] < points[i - 1][0]:
@@ -90,10 +98,7 @@ class LongitudinalSetup(Config):
             return
         if self.speed_kph is not None:
             raise invalid("speed_kph", 'no speed_kph for mode "pedal" (use points)', self.speed_kph)
-        if self.points is None:
-            raise invalid("points", 'a pedal profile [[t_s, pedal_pct], ...] for mode "pedal"')
-        _profile(self.points, "points", "t_s, pedal_pct")
-        _sorted(self.points, "points")
+        _timed_profile(self.points, "t_s, pedal_pct", "pedal")
         for i, (t, pedal) in enumerate(self.points):
             if t < 0:
                 raise invalid(f"points[{i}]", "t_s >= 0", [t, pedal])
@@ -123,10 +128,7 @@ class LateralSetup(Config):
         elif self.mode == "steer":
             if self.path is not None:
                 raise invalid("path", 'no path for mode "steer" (use points)', self.path)
-            if self.points is None:
-                raise invalid("points", 'a steering profile [[t_s, steering_wheel_deg], ...] for mode "steer"')
-            _profile(self.points, "points", "t_s, steering_wheel_deg")
-            _sorted(self.points, "points")
+            _timed_profile(self.points, "t_s, steering_wheel_deg", "steer")
         else:
             for key in ("path", "points"):
                 if getattr(self, key) is not None:

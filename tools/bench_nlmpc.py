@@ -34,8 +34,8 @@ from ecu.control.lateral.model import BicycleModel
 from ecu.control.lateral.nlmpc import NlmpcLateralController, numpy_cost
 from tools.lateral_sim import dlc_steering_wheel_rad, simulate_chain
 from ecu.control.yaw_reference import YawReference
+from ecu.vcu.options import CONTROLLERS
 
-CONTROLLERS = ("off", "wosa", "nlmpc", "flc", "smc")
 
 
 def _pct(a) -> dict:

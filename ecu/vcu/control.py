@@ -28,7 +28,7 @@ from __future__ import annotations
 from ecu.control.calibration import Calibration
 from ecu.control.longitudinal import (CooFx, CooVx, FrontRearSplit, FxAdjustFactor, PedalMap, SlipLimiter,
                                       VehicleWosa, slip_ratio)
-from ecu.vcu.options import VcuOptions
+from ecu.vcu.options import CONTROLLERS, VcuOptions
 from ecu.vcu.state import AXLES, VcuInputs, VcuOutputs
 
 VCU_INIT, VCU_NORMAL, VCU_DEGRADED, VCU_SAFE = 0, 1, 2, 3
@@ -54,8 +54,8 @@ class VcuController:
     def __init__(self, cal: Calibration, options: VcuOptions | None = None, lateral="auto"):
         self.cal = cal
         self.options = options if options is not None else VcuOptions()
-        if self.options.controller not in _CONTROLLER_CODES:
-            raise ValueError(f"controller {self.options.controller!r}, expected one of {sorted(_CONTROLLER_CODES)}")
+        if self.options.controller not in CONTROLLERS:
+            raise ValueError(f"controller {self.options.controller!r}, expected one of {', '.join(CONTROLLERS)}")
         self.ts_s = cal.tasks.vcu_period_s
         self.n = cal.drivetrain.sun_to_carrier
         self.r_w = cal.vehicle.wheel_radius_m

@@ -77,21 +77,23 @@ class NlmpcCal(Config):
                           self.control_horizon)
 
 
-class FlcCal(Config):
-    k_per_s: Positive
-    ref_dot_feedforward: bool
+class TyreForceLimitCal(Config):
+    """FLC and SMC: the yaw-rate demand bounded by what the tyres can carry ("ay": |Ay| based)."""
+
     tyre_force_limit: TyreForceLimit = "none"
     tyre_force_limit_gain: NonNegative = 1.5
     tyre_force_limit_offset_m_s2: NonNegative = 1.0
 
 
-class SmcCal(Config):
+class FlcCal(TyreForceLimitCal, kw_only=True):
+    k_per_s: Positive
+    ref_dot_feedforward: bool
+
+
+class SmcCal(TyreForceLimitCal, kw_only=True):
     epsilon_rad_s2: NonNegative
     k_per_s: Positive
     boundary_layer_rad_s: Positive
-    tyre_force_limit: TyreForceLimit = "none"
-    tyre_force_limit_gain: NonNegative = 1.5
-    tyre_force_limit_offset_m_s2: NonNegative = 1.0
 
 
 class VyObserverCal(Config):
@@ -120,16 +122,10 @@ class LateralFile(Config):
     tv_allocation: TvAllocationCal
 
 
-class LateralCalibration(Config):
+class LateralCalibration(LateralFile, kw_only=True):
+    """The sections of ``lateral.toml`` and the ECU's vehicle."""
+
     vehicle: VehicleCal
-    lateral: LateralCal
-    yaw_reference: YawReferenceCal
-    wosa: WosaLatCal
-    nlmpc: NlmpcCal
-    flc: FlcCal
-    smc: SmcCal
-    vy_observer: VyObserverCal
-    tv_allocation: TvAllocationCal
     source: str = ""
     vehicle_source: str = ""
 
