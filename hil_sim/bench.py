@@ -13,7 +13,7 @@ from __future__ import annotations
 import argparse
 import sys
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 from ecu.vcu.options import CONTROLLERS
@@ -56,7 +56,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 @dataclass
 class BenchConfig:
     scenario_path: Path
-    scenario: object
+    scenario: object            # hil_sim.scenario.Scenario (its [ecu] goes to the VCU whole)
     controller: str
     clock: str
     pace: float | None
@@ -69,7 +69,6 @@ class BenchConfig:
     plots: bool = True
     quiet: bool = False
     timeout_s: float = 600.0
-    ecu_flags: list = field(default_factory=list)
 
 
 def run(args: argparse.Namespace) -> int:

@@ -24,14 +24,10 @@ from typing import Annotated
 
 import msgspec
 
-from ecu.vcu.options import CONTROLLERS, VcuOptions
+from ecu.vcu.options import VcuOptions
 from hil_sim import metric_registry
 from hil_sim.core.config import Config, ConfigError, Range, convert, invalid, read_toml, to_builtins
-from plant.setup import (MU_MAX, DriverSetup, InitialSetup, PlantSetup, RoadSetup, SensorSetup)
-
-__all__ = ["CONTROLLERS", "MU_MAX", "Criterion", "Scenario", "ScenarioError", "apply_overrides",
-           "list_scenarios", "load_scenario", "resolve_scenario_path", "scenario_from_dict"]
-
+from plant.setup import DriverSetup, InitialSetup, PlantSetup, RoadSetup, SensorSetup
 
 class ScenarioError(ValueError):
     """A scenario file is wrong; the message is one line naming file, key and expectation."""
