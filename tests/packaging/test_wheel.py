@@ -2,8 +2,9 @@
 
 Builds the wheel from a copy of the source tree (so the checkout gets no
 build/ or egg-info droppings and parallel builds do not collide), installs it
-with ``--no-deps`` into a venv that sees this machine's packages
-(``--system-site-packages``: nothing is downloaded), and runs the installed
+with ``--no-deps`` into a venv that sees this machine's packages and those of the
+virtualenv running the tests (``--system-site-packages`` and a ``.pth`` line: nothing is
+downloaded), and runs the installed
 ``hil-sim`` from a folder outside the source tree: the console script, the
 shipped DBC and scenarios as package data, the ``can.interface`` entry point
 ``hilsim``, and a dump/send round trip on a bus server started from the venv.
@@ -85,6 +86,14 @@ def installed(tmp_path_factory):
     venv = base / "venv"
     _run([sys.executable, "-m", "venv", "--system-site-packages", "--without-pip", venv], env=_clean_env())
     py = venv / "bin" / "python"
+    if sys.prefix != sys.base_prefix:
+        # the tests run in a virtualenv (as the README makes one): the wheel's venv sees the
+        # dependencies installed there (msgspec, ...), not only the base interpreter's. A .pth
+        # line adds the folder only: the checkout's editable-install hook there does not run.
+        import site
+        purelib = Path(_run([py, "-c", "import sysconfig; print(sysconfig.get_paths()['purelib'])"],
+                            env=_clean_env()).stdout.strip())
+        (purelib / "_tests_environment.pth").write_text("\n".join(site.getsitepackages()) + "\n")
     # pip comes from the system site-packages; --ignore-installed leaves the
     # machine's own (editable) install alone and puts the wheel into the venv
     _run([py, "-m", "pip", "install", "--no-deps", "--ignore-installed", "--no-index", "-q", wheel],
