@@ -4,15 +4,18 @@ Every record is ``u32 length | u8 type | body`` (little endian; ``length`` count
 the body only). CAN frames are struct-packed: ``f64 timestamp_s | u32 id |
 u8 flags | u8 dlc | u16 sender | data``; control records carry small integers
 or a JSON object. Times on the wire are integer nanoseconds of bus time
-(virtual, or monotonic since server start). Anything malformed raises
-:class:`ProtocolError`, and the server drops the peer that sent it.
+(virtual, or monotonic since server start). Anything malformed or out of
+bounds (``CLIENT_LIMITS``, ``MAX_TIME_NS``, ``MAX_NODE_NAME``, ``MAX_TOPIC``...)
+raises :class:`ProtocolError`, and the server drops the peer that sent it.
 
 Records (C = client, S = server):
 
 ========  ====  ==========================================================
-HELLO     C->S  JSON: node, role ("can"|"control"), clocked, monitor, lossless,
-                receive_own, filters, pid; must come first
-WELCOME   S->C  JSON: channel, clock, bitrate, id, node, t_ns, mono0_ns
+HELLO     C->S  JSON: node, role ("participant"|"monitor"|"recorder"|"control"; "can":
+                from the flags), clocked, monitor, lossless, receive_own, filters,
+                pid, token (the control token, if the client can read it); must
+                come first. A refused HELLO is answered by REPLY {"ok": false}
+WELCOME   S->C  JSON: channel, clock, bitrate, id, node, role, control, t_ns, mono0_ns
 FRAME     both  a CAN frame (S->C: timestamp = delivery time, sender = client id)
 NODE      S->C  u16 client id + node name (names the ``sender`` of frames)
 TICK      S->C  i64: the tick the participant is due in is open
@@ -29,11 +32,23 @@ BYE       both  orderly goodbye
 from __future__ import annotations
 
 import json
+import re
 import struct
 
 from hil_sim.core.jsonsafe import json_default
 
-MAX_BODY = 16 * 1024 * 1024
+MAX_BODY = 16 * 1024 * 1024             # any record a client accepts from its server
+
+# Bounds of what a client may send (documented in the README); a record outside them closes
+# the client's connection with a logged reason.
+MAX_TIME_NS = 10**15                     # bus times and wakes: 1e6 s (11.6 days) of bus time
+MAX_NODE_NAME = 64                       # bytes of a node name (printable ASCII)
+MAX_TOPIC = 128                          # bytes of a side-channel topic
+MAX_SIDE_BODY = 1 << 20                  # a side-channel record (topic + JSON): 1 MiB
+MAX_JSON_BODY = 64 * 1024                # HELLO, FILTERS, FAULTS
+MAX_FILTERS = 512
+_NODE_RE = re.compile(r"^[\x21-\x7e]([\x20-\x7e]*[\x21-\x7e])?$")
+_TOPIC_RE = re.compile(r"^/[\x21-\x7e]*$")
 
 # record types
 HELLO, WELCOME, FRAME, TICK, DONE, SIDE, STATS, FAULTS, SHUTDOWN, BYE, NODE, FILTERS, REPLY, EVENTS = range(1, 15)
@@ -41,8 +56,18 @@ TYPE_NAMES = {v: k for k, v in dict(HELLO=HELLO, WELCOME=WELCOME, FRAME=FRAME, T
                                     SIDE=SIDE, STATS=STATS, FAULTS=FAULTS, SHUTDOWN=SHUTDOWN, BYE=BYE,
                                     NODE=NODE, FILTERS=FILTERS, REPLY=REPLY, EVENTS=EVENTS).items()}
 
+# largest body per record type: what a client accepts from the server (ANY_LIMITS) and what the
+# server accepts from a client (CLIENT_LIMITS; -1: a type a client never sends). The header is
+# checked before the body is buffered.
+ANY_LIMITS = (-1,) + (MAX_BODY,) * EVENTS
+CLIENT_LIMITS = tuple({HELLO: MAX_JSON_BODY, FRAME: 16 + 64, DONE: 8, SIDE: MAX_SIDE_BODY, STATS: 0,
+                       FAULTS: MAX_JSON_BODY, SHUTDOWN: 0, BYE: 0, FILTERS: MAX_JSON_BODY,
+                       EVENTS: 0}.get(t, -1) for t in range(EVENTS + 1))
+
 # frame flags
 F_EXT, F_RTR, F_ERR, F_FD, F_BRS, F_ESI, F_OWN = 1, 2, 4, 8, 16, 32, 64
+F_ALL = 127
+FD_LENGTHS = frozenset((0, 1, 2, 3, 4, 5, 6, 7, 8, 12, 16, 20, 24, 32, 48, 64))
 
 HEADER = struct.Struct("<IB")
 FRAME_BODY = struct.Struct("<dIBBH")
@@ -79,6 +104,8 @@ def pack_frame(timestamp_s: float, arbitration_id: int, flags: int, dlc: int, se
 
 def check_frame(arbitration_id: int, flags: int, dlc: int, data_len: int) -> None:
     """Raise ProtocolError unless the fields form a valid CAN 2.0 / CAN FD frame."""
+    if flags & ~F_ALL:
+        raise ProtocolError(f"unknown frame flags 0x{flags:02X}")
     limit = 0x1FFFFFFF if flags & F_EXT else 0x7FF
     if arbitration_id > limit:
         raise ProtocolError(f"identifier 0x{arbitration_id:X} out of range")
@@ -120,6 +147,54 @@ def unpack_side(body) -> tuple[str, int, bytes]:
     return topic, t_ns, bytes(body[SIDE_HEAD.size + n:])
 
 
+def check_side(topic: str, t_ns: int, payload: bytes) -> None:
+    """Raise ProtocolError unless a client's side-channel record is within bounds: a topic of
+    printable ASCII starting with '/', a time of -1 (server stamps) or 0..MAX_TIME_NS, a JSON
+    object as payload."""
+    if len(topic) > MAX_TOPIC or not _TOPIC_RE.match(topic):
+        raise ProtocolError(f"side-channel topic {topic[:40]!r}: expected '/' and printable ASCII, "
+                            f"at most {MAX_TOPIC} bytes")
+    check_time(t_ns, "side-channel time", allow_none=True)
+    if not isinstance(unpack_json(payload), dict):
+        raise ProtocolError("side-channel payload is not a JSON object")
+
+
+def check_time(t_ns: int, what: str, allow_none: bool = False) -> int:
+    """``t_ns`` if it lies in 0..MAX_TIME_NS (or is -1 with ``allow_none``), else ProtocolError."""
+    if not (0 <= t_ns <= MAX_TIME_NS or (allow_none and t_ns == -1)):
+        raise ProtocolError(f"{what} {t_ns} ns out of range (0..{MAX_TIME_NS}"
+                            + (", or -1)" if allow_none else ")"))
+    return t_ns
+
+
+def check_node_name(name) -> str:
+    """A node name: printable ASCII, no leading/trailing blank, 1..MAX_NODE_NAME bytes."""
+    if not isinstance(name, str) or len(name) > MAX_NODE_NAME or not _NODE_RE.match(name):
+        shown = repr(name[:40]) if isinstance(name, str) else type(name).__name__
+        raise ProtocolError(f"node name {shown}: expected 1..{MAX_NODE_NAME} printable ASCII characters")
+    return name
+
+
+def parse_filters(raw) -> list | None:
+    """python-can filters as JSON -> ``[(can_id, can_mask, extended or None)]`` (None: all frames)."""
+    if raw is None or raw == []:
+        return None
+    if not isinstance(raw, list) or len(raw) > MAX_FILTERS:
+        raise ProtocolError(f"filters: expected a list of at most {MAX_FILTERS} objects")
+    out = []
+    for f in raw:
+        if not isinstance(f, dict):
+            raise ProtocolError("filter is not an object")
+        can_id, mask, ext = f.get("can_id"), f.get("can_mask"), f.get("extended")
+        for v in (can_id, mask):
+            if type(v) is not int or not 0 <= v <= 0x1FFFFFFF:
+                raise ProtocolError(f"filter can_id/can_mask {v!r}: expected an integer 0..0x1FFFFFFF")
+        if ext is not None and not isinstance(ext, bool):
+            raise ProtocolError(f"filter extended {ext!r}: expected true, false or null")
+        out.append((can_id, mask, ext))
+    return out
+
+
 def repack_side_time(body, t_ns: int) -> bytes:
     """A SIDE record with the same topic and payload, stamped ``t_ns``."""
     return HEADER.pack(len(body), SIDE) + I64.pack(t_ns) + bytes(body[8:])
@@ -135,33 +210,53 @@ def unpack_i64(body) -> int:
     return I64.unpack(body)[0]
 
 
+def unpack_done(body) -> int:
+    """A DONE record's next wake: NO_WAKE or 0..MAX_TIME_NS."""
+    return check_time(unpack_i64(body), "DONE wake", allow_none=True)
+
+
 class RecordReader:
-    """Splits a byte stream into ``(type, body)`` records."""
+    """Splits a byte stream into ``(type, body)`` records.
 
-    __slots__ = ("buf", "error", "strict")
+    ``limits[type]`` is the largest body accepted (-1: a type not accepted); a header outside
+    them is an error before any of its body is buffered. An incomplete record is kept in one
+    growing buffer (appending is amortised O(1), so a large record costs linear time)."""
 
-    def __init__(self, strict: bool = True) -> None:
+    __slots__ = ("buf", "error", "strict", "limits")
+
+    def __init__(self, strict: bool = True, limits: tuple = ANY_LIMITS) -> None:
         self.buf = bytearray()
         self.error: str | None = None    # set (non-strict) when the stream went bad
         self.strict = strict
+        self.limits = limits
 
     def feed(self, chunk: bytes) -> list[tuple[int, bytes]]:
         """The complete records in the stream so far. A malformed header raises
         ProtocolError (``strict``) or ends the records returned and sets ``error``."""
         if self.error is not None:
             return []
-        # the usual chunk holds whole records: parse it as it is, buffer only an incomplete tail
-        data = bytes(self.buf) + chunk if self.buf else bytes(chunk)
+        buf = self.buf
+        if buf:
+            buf += chunk
+            data = buf
+        else:                   # the usual chunk holds whole records: parse it as it is
+            data = chunk
         out = []
         pos = 0
         end = len(data)
         unpack_from = HEADER.unpack_from
+        limits = self.limits
+        top = len(limits)
         while end - pos >= 5:
             length, rtype = unpack_from(data, pos)
-            if length > MAX_BODY or not 1 <= rtype <= EVENTS:
-                self.error = f"bad record header (type {rtype}, length {length})"
+            if rtype >= top or length > limits[rtype]:
+                self.error = (f"bad record header (type {rtype}, length {length})" if rtype >= top
+                              or limits[rtype] < 0 else
+                              f"{TYPE_NAMES.get(rtype, rtype)} record of {length} bytes "
+                              f"(max {limits[rtype]})")
                 if self.strict:
-                    self.buf = bytearray(data)
+                    if data is not buf:
+                        self.buf = bytearray(data)
                     raise ProtocolError(self.error)
                 break
             stop = pos + 5 + length
@@ -169,10 +264,11 @@ class RecordReader:
                 break
             out.append((rtype, data[pos + 5:stop]))
             pos = stop
-        if pos < end:
+        if data is buf:
+            if pos:
+                del buf[:pos]
+        elif pos < end:
             self.buf = bytearray(data[pos:])
-        elif self.buf:
-            self.buf = bytearray()
         return out
 
     @property
