@@ -21,6 +21,7 @@ from can.bus import CanProtocol
 
 from . import protocol as P
 from .paths import channel_of, socket_dir, socket_path as _socket_path
+from .security import SocketSecurityError, check_dir, check_socket_file, read_token
 
 TX_BUFFER_MAX = 1 << 16     # a tick's buffered output is written early past this size
 _RECV_SIZE = 1 << 16        # larger recv() buffers cost an mmap per call
@@ -50,6 +51,48 @@ def no_server_message(channel: str, path) -> str:
             f"start one with 'hil-sim bus -c {channel}'")
 
 
+class NoServerError(Exception):
+    """Nobody listens on the socket (yet)."""
+
+
+
+def connect_socket(path, timeout_s: float) -> socket.socket:
+    """Connect to a server's socket, retrying until ``timeout_s`` while there is none; the
+    folder and the socket file are checked first (:mod:`hil_sim.bus.security`).
+
+    Raises SocketSecurityError (unsafe: never used), NoServerError, or OSError."""
+    deadline = time.monotonic() + max(0.0, timeout_s)
+    while True:
+        try:
+            check_dir(path.parent)
+            present = check_socket_file(path)
+        except FileNotFoundError:
+            present = False
+        if present:
+            s = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+            try:
+                s.connect(str(path))
+                return s
+            except (FileNotFoundError, ConnectionRefusedError, NotADirectoryError):
+                s.close()
+            except OSError:
+                s.close()
+                raise
+        if time.monotonic() >= deadline:
+            raise NoServerError()
+        time.sleep(0.05)
+
+
+def hello_refusal(records) -> str | None:
+    """The error of a REPLY refusing a HELLO among ``records`` (the server then closes)."""
+    for rtype, body in records:
+        if rtype == P.REPLY:
+            reply = P.unpack_json(body)
+            if isinstance(reply, dict) and reply.get("ok") is False:
+                return str(reply.get("error"))
+    return None
+
+
 class HilSimBus(can.BusABC):
     """A python-can bus on a hilsim server; see the module docstring."""
 
@@ -66,7 +109,7 @@ class HilSimBus(can.BusABC):
         except ValueError as exc:
             raise can.CanInitializationError(str(exc)) from None
         self.channel_info = f"hilsim channel '{channel}' ({self._path})"
-        self.node = node or f"client-{os.getpid()}"
+        self.node = node or ""          # empty: the server names it (client-<pid>)
         self._clocked = bool(clocked)
         self._monitor = bool(monitor)
         self._receive_own = bool(receive_own_messages)
@@ -87,31 +130,32 @@ class HilSimBus(can.BusABC):
         if kwargs.get("fd"):
             self._can_protocol = CanProtocol.CAN_FD
         self._sock = self._connect(float(connect_timeout_s))
+        lossless = bool(lossless) and self._monitor
+        role = ("recorder" if lossless and not self._clocked else "participant" if self._clocked
+                else "monitor" if self._monitor else "participant")
         hello = {"node": self.node, "clocked": self._clocked, "monitor": self._monitor,
-                 "lossless": bool(lossless), "receive_own": self._receive_own, "role": "can",
+                 "lossless": lossless, "receive_own": self._receive_own, "role": role,
                  "filters": _filters_json(can_filters), "pid": os.getpid()}
+        token = read_token(self._path)
+        if token is not None:
+            hello["token"] = token
         self._welcome = self._handshake(hello, float(handshake_timeout_s))
+        self.node = str(self._welcome.get("node") or self.node)
         self._mono0_ns = int(self._welcome["mono0_ns"])
         super().__init__(channel=channel, can_filters=can_filters, **kwargs)
         self._filters_ready = True
 
     # ------------------------------------------------------------ connection
     def _connect(self, timeout_s: float) -> socket.socket:
-        deadline = time.monotonic() + max(0.0, timeout_s)
-        while True:
-            s = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
-            try:
-                s.connect(str(self._path))
-                return s
-            except (FileNotFoundError, ConnectionRefusedError, NotADirectoryError):
-                s.close()
-                if time.monotonic() >= deadline:
-                    raise can.CanInitializationError(no_server_message(self.channel, self._path)) from None
-                time.sleep(0.05)
-            except OSError as exc:
-                s.close()
-                raise can.CanInitializationError(
-                    f"cannot connect to hilsim socket {self._path}: {exc.strerror or exc}") from None
+        try:
+            return connect_socket(self._path, timeout_s)
+        except SocketSecurityError as exc:
+            raise can.CanInitializationError(str(exc)) from None
+        except NoServerError:
+            raise can.CanInitializationError(no_server_message(self.channel, self._path)) from None
+        except OSError as exc:
+            raise can.CanInitializationError(
+                f"cannot connect to hilsim socket {self._path}: {exc.strerror or exc}") from None
 
     def _handshake(self, hello: dict, timeout_s: float) -> dict:
         try:
@@ -125,6 +169,12 @@ class HilSimBus(can.BusABC):
                 welcome = self._pump(left, want_welcome=True)
                 if isinstance(welcome, dict):
                     return welcome
+                refusal = next((r.get("error") for r in self._replies
+                                if isinstance(r, dict) and r.get("ok") is False), None)
+                if refusal is not None:
+                    self._sock.close()
+                    raise can.CanInitializationError(f"hilsim bus server on {self._path} refused the "
+                                                     f"connection: {refusal}")
         except (OSError, can.CanOperationError) as exc:
             self._sock.close()
             raise can.CanInitializationError(f"hilsim handshake with {self._path} failed: {exc}") from None
@@ -305,6 +355,8 @@ class HilSimBus(can.BusABC):
             return (time.monotonic_ns() - self._mono0_ns) / 1e9
         if not self._clocked:
             raise RuntimeError("hilsim clock_wait: this bus was opened without clocked=True")
+        if next_wake_s is not None and not 0 <= next_wake_s * 1e9 <= P.MAX_TIME_NS and next_wake_s >= 0:
+            raise ValueError(f"hilsim clock_wait({next_wake_s!r}): at most {P.MAX_TIME_NS / 1e9:g} s")
         wake = P.NO_WAKE if next_wake_s is None else max(0, int(round(next_wake_s * 1e9)))
         self._in_tick = False
         self._send_raw(self._take_txbuf() + P.pack_i64(P.DONE, wake))

@@ -1,6 +1,8 @@
 """Control client of a hilsim bus server: statistics, medium faults, shutdown.
 
 A control client is not on the CAN bus: it sends no frames and receives none.
+It proves it is the server's own user with the token the server wrote next to
+its socket (:mod:`hil_sim.bus.security`); without it the server refuses it.
 """
 from __future__ import annotations
 
@@ -9,9 +11,10 @@ import socket
 import time
 
 from . import protocol as P
-from .client import no_server_message
-from .medium_faults import MediumFault
+from .client import NoServerError, connect_socket, hello_refusal, no_server_message
+from .medium_faults import MediumFault, MediumFaultError
 from .paths import socket_path as _socket_path
+from .security import SocketSecurityError, read_token
 
 
 class ControlError(RuntimeError):
@@ -24,25 +27,34 @@ class Control:
     def __init__(self, channel: str = "eawd0", socket_path=None, connect_timeout_s: float = 2.0,
                  timeout_s: float = 10.0) -> None:
         self.channel = channel
-        self.path = _socket_path(channel, socket_path)
+        try:
+            self.path = _socket_path(channel, socket_path)
+        except ValueError as exc:
+            raise ControlError(str(exc)) from None
         self.timeout_s = timeout_s
-        deadline = time.monotonic() + connect_timeout_s
-        while True:
-            s = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
-            try:
-                s.connect(str(self.path))
-                break
-            except (FileNotFoundError, ConnectionRefusedError):
-                s.close()
-                if time.monotonic() >= deadline:
-                    raise ControlError(no_server_message(channel, self.path)) from None
-                time.sleep(0.05)
+        try:
+            s = connect_socket(self.path, connect_timeout_s)
+        except SocketSecurityError as exc:
+            raise ControlError(str(exc)) from None
+        except NoServerError:
+            raise ControlError(no_server_message(channel, self.path)) from None
+        except OSError as exc:
+            raise ControlError(f"cannot connect to hilsim socket {self.path}: {exc.strerror or exc}") from None
         self._sock = s
         self._reader = P.RecordReader()
         s.settimeout(timeout_s)
-        s.sendall(P.pack_json(P.HELLO, {"role": "control", "node": f"control-{os.getpid()}",
-                                        "pid": os.getpid()}))
-        self.welcome = self._wait(P.WELCOME)
+        hello = {"role": "control", "node": f"control-{os.getpid()}", "pid": os.getpid()}
+        token = read_token(self.path)
+        if token is not None:
+            hello["token"] = token
+        try:
+            s.sendall(P.pack_json(P.HELLO, hello))
+            self.welcome = self._wait(P.WELCOME)
+        except (ControlError, OSError) as exc:
+            s.close()
+            if isinstance(exc, ControlError):
+                raise
+            raise ControlError(f"hilsim bus server on {self.path}: {exc.strerror or exc}") from None
 
     def _wait(self, rtype: int):
         while True:
@@ -53,7 +65,12 @@ class Control:
                                    f"{self.timeout_s:g} s") from None
             if not chunk:
                 raise ControlError(f"hilsim bus server on {self.path} closed the connection")
-            for t, body in self._reader.feed(chunk):
+            records = self._reader.feed(chunk)
+            if rtype == P.WELCOME:
+                refusal = hello_refusal(records)
+                if refusal is not None:
+                    raise ControlError(f"hilsim bus server on {self.path} refused the connection: {refusal}")
+            for t, body in records:
                 if t == rtype:
                     return P.unpack_json(body)
 
@@ -78,7 +95,10 @@ class Control:
 
     def set_faults(self, faults) -> None:
         """Replace the medium faults (MediumFault, dicts, or FaultSpec-like objects with kind/target/...)."""
-        items = [MediumFault.from_obj(f).to_dict() for f in faults]
+        try:
+            items = [MediumFault.from_obj(f).to_dict() for f in faults]
+        except MediumFaultError as exc:
+            raise ControlError(str(exc)) from None
         self._request(P.pack_json(P.FAULTS, items))
 
     def clear_faults(self) -> None:
