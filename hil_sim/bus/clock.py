@@ -10,8 +10,9 @@ plus those that asked for no wake of their own (``None``). ``expect=N`` holds
 the first tick until N participants have joined; ``end_ns`` stops the clock:
 no tick opens after it, so a run ends at the same virtual time whenever its
 processes are stopped. Wall-clock deadlines
-(``timeout_s`` per tick, ``join_timeout_s`` for the first ``done``) find
-participants that stopped answering.
+(``timeout_s`` per tick, ``join_timeout_s`` for the first ``done`` before the
+first tick; a participant joining later has ``timeout_s``) find participants
+that stopped answering.
 """
 from __future__ import annotations
 
@@ -60,7 +61,7 @@ class VirtualClock:
 
     def join(self, key, wall_s: float) -> None:
         """A participant registers; the barrier waits for its first ``done``."""
-        p = _Participant(wall_s + self.join_timeout_s)
+        p = _Participant(wall_s + (self.timeout_s if self.opened else self.join_timeout_s))
         self._p[key] = p
         self.n_outstanding += 1
         self.next_deadline = min(self.next_deadline, p.deadline)

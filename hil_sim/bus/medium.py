@@ -15,6 +15,8 @@ Usage: ``enqueue(frame, t)`` with non-decreasing ``t`` (fault delays may queue
 later), then ``run_until(T)`` makes every arbitration decision at instants
 before ``T`` (``inclusive=True``: up to and including ``T``) and returns the
 frames whose transmission ended at or before ``T`` as ``(end_ns, frame)``.
+``max_pending`` bounds the frames waiting for the bus; beyond it a frame is
+dropped and counted in ``dropped``.
 """
 from __future__ import annotations
 
@@ -108,7 +110,7 @@ class Medium:
     """One CAN bus segment: see the module docstring."""
 
     def __init__(self, bitrate: int = 500_000, faults: FaultSet | None = None,
-                 stats: BusStats | None = None) -> None:
+                 stats: BusStats | None = None, max_pending: int | None = None) -> None:
         if bitrate < 0:
             raise ValueError(f"bitrate {bitrate}: expected >= 0 bit/s (0 = unlimited)")
         self.bitrate = int(bitrate)
@@ -121,6 +123,8 @@ class Medium:
         self.bus_free_ns = 0             # end of the last transmission
         self._decided_to = -1            # last instant already decided
         self._babble_from = 0
+        self.max_pending = max_pending   # frames waiting for the bus (None: unbounded)
+        self.dropped = 0                 # frames refused because max_pending were waiting
 
     def set_faults(self, faults: FaultSet) -> None:
         self.faults = faults
@@ -142,6 +146,9 @@ class Medium:
         # the frame's length is computed on arrival rather than when it wins the bus: with the
         # virtual clock that is while other participants still run their tick, so off the
         # serial path from the last DONE to the next TICK
+        if self.max_pending is not None and len(self._arrivals) + len(self._eligible) >= self.max_pending:
+            self.dropped += 1
+            return
         self._n += 1
         heapq.heappush(self._arrivals, (t_ns, self._n, frame, bits_of(frame) if self.bitrate else 0))
 

@@ -14,17 +14,18 @@ class Peer:
 
     __slots__ = ("sock", "fd", "cid", "node", "role", "clocked", "monitor", "lossless", "receive_own",
                  "filters", "reader", "chunks", "head", "blocked", "overruns", "rx_frames", "tx_frames",
-                 "seq", "hello", "pid", "wreg")
+                 "seq", "hello", "pid", "wreg", "trusted", "uid", "hello_deadline", "limit", "hard",
+                 "side_bytes")
 
     def __init__(self, sock: socket.socket, cid: int) -> None:
         self.sock = sock
         self.fd = sock.fileno()
         self.cid = cid
         self.node = f"conn-{cid}"
-        self.role = "can"
+        self.role = "participant"
         self.clocked = self.monitor = self.lossless = self.receive_own = False
         self.filters: list | None = None      # [(can_id, can_mask, extended or None)], python-can semantics
-        self.reader = P.RecordReader(strict=False)
+        self.reader = P.RecordReader(strict=False, limits=P.CLIENT_LIMITS)
         self.chunks: list[bytes] = []
         self.head: memoryview | None = None
         self.blocked = False                  # the kernel buffer was full at the last write
@@ -32,6 +33,11 @@ class Peer:
         self.hello = False
         self.pid = None
         self.wreg = False                     # registered for EVENT_WRITE
+        self.trusted = False                  # presented the channel's control token
+        self.uid = -1                         # the peer's uid (SO_PEERCRED)
+        self.hello_deadline = float("inf")
+        self.limit = self.hard = 10_000       # queue limit (records) and hard limit of a lossless client
+        self.side_bytes = 0                   # side-channel bytes in ``chunks``
 
     def matches(self, can_id: int, flags: int) -> bool:
         """Whether a frame passes this client's filters (``filters`` must not be None)."""
@@ -54,6 +60,7 @@ class Peer:
                 chunks = self.chunks
                 data = b"".join(chunks) if len(chunks) > 1 else chunks[0]
                 self.chunks = []
+                self.side_bytes = 0
             else:
                 data = self.head
             try:
@@ -72,5 +79,6 @@ class Peer:
     def info(self) -> dict:
         return {"id": self.cid, "node": self.node, "role": self.role, "clocked": self.clocked,
                 "monitor": self.monitor, "lossless": self.lossless, "pid": self.pid,
+                "control": self.trusted,
                 "rx_frames": self.rx_frames, "tx_frames": self.tx_frames, "overruns": self.overruns,
                 "queued": self.queued}

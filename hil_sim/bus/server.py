@@ -27,15 +27,32 @@ Wall clock: bus time is ``time.monotonic()`` seconds since the server started
 (the same clock in every process on the host); frames are queued on arrival,
 arbitrated and delivered at the modelled end of their transmission.
 
-Every client has a bounded queue of outgoing frames (``max_queue``); a frame
-that does not fit is dropped for that client and counted as its RX overrun,
-so a slow client never stalls the others. Monitor clients that ask for
-``lossless`` get an unbounded queue instead. Side-channel records go to
-monitor clients only; the server's own events go there on topic ``/events``.
+Every client has a bounded queue of outgoing frames (``max_queue``, and at
+most ``max_total_queue`` over all clients); a frame that does not fit is
+dropped for that client and counted as its RX overrun, so a slow client never
+stalls the others. Monitor clients that ask for ``lossless`` (the recorder)
+are kept lossless by backpressure instead: while one's queue is full the
+virtual clock opens no tick; one that stays full for ``stall_timeout_s`` is
+dropped (wall clock: frames beyond LOSSLESS_FACTOR x its limit are dropped and
+counted). Side-channel records go to monitor clients only; the server's own
+events go there on topic ``/events``.
+
+Security (see :mod:`hil_sim.bus.security`): the socket folder is checked
+(owner, mode, no symlink) and the socket made 0600; every peer's uid is
+checked (``SO_PEERCRED``: this user, or members of ``allow_group``); the role
+a client names in HELLO (participant, monitor, recorder, control) is fixed for
+the connection. SHUTDOWN and FAULTS need the control role, and side-channel
+records (``/events``, ``/faults``...) a connection that presented the token the
+server wrote next to its socket; ``/plant/...`` comes only from the node
+``truth_node``. Node names are unique. Every record is validated
+(:mod:`hil_sim.bus.protocol`); a bad one closes that client with a logged
+reason.
 """
 from __future__ import annotations
 
+import errno
 import logging
+import math
 import os
 import selectors
 import socket
@@ -50,8 +67,21 @@ from .medium import BusStats, Medium
 from .medium_faults import FaultSet, MediumFault, MediumFaultError
 from .paths import socket_path as _socket_path
 from .peer import Peer
+from .security import (SocketSecurityError, check_dir, check_socket_file, group_id, peer_allowed,
+                       peer_credentials, remove_token, token_matches, write_token)
 
 DEFAULT_MAX_QUEUE = 10_000
+DEFAULT_MAX_TOTAL_QUEUE = 200_000   # records queued over all clients
+DEFAULT_MAX_CLIENTS = 64            # connections at once
+DEFAULT_MAX_PENDING = 200_000       # frames queued on the medium (beyond: dropped and counted)
+LOSSLESS_FACTOR = 4                 # a lossless client's hard limit, in multiples of its queue limit,
+LOSSLESS_HARD_MIN = 100_000         # ... and at least this (a burst of reads delivered at once)
+SIDE_QUEUE_BYTES = 8 << 20          # side-channel bytes queued per client
+HELLO_TIMEOUT_S = 5.0               # a connection must say HELLO within this time
+MAX_BITRATE = 10_000_000            # bit/s (CAN FD data phases reach 8 Mbit/s)
+MAX_TIMEOUT_S = 3600.0              # participant, join and stall timeouts
+MAX_PACE = 1000.0
+ROLES = ("participant", "monitor", "recorder", "control")
 _RECV_SIZE = 1 << 16        # larger recv() buffers cost an mmap per call
 _LOG = logging.getLogger("hil_sim.bus")
 
@@ -65,6 +95,16 @@ class BusServerError(RuntimeError):
     """The server cannot start (socket in use, bad configuration)."""
 
 
+class BusSecurityError(BusServerError):
+    """The socket folder or file is not safe to use (one line; nothing was touched)."""
+
+
+def _check_range(name: str, value, lo: float, hi: float, unit: str = "") -> None:
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) \
+            or not lo <= value <= hi:
+        raise ValueError(f"{name} {value!r}: expected {lo:g}..{hi:g}{unit}")
+
+
 class BusServer:
     """A virtual CAN bus on one channel; see the module docstring."""
 
@@ -72,11 +112,52 @@ class BusServer:
                  pace: float | None = None, socket_path=None, participant_timeout_s: float = 10.0,
                  log: logging.Logger | None = None, *, join_timeout_s: float | None = None,
                  expect_participants: int = 0, max_queue: int = DEFAULT_MAX_QUEUE,
-                 faults=(), name_to_id: dict | None = None, end_s: float | None = None) -> None:
+                 faults=(), name_to_id: dict | None = None, end_s: float | None = None,
+                 allow_group: str | None = None, max_clients: int = DEFAULT_MAX_CLIENTS,
+                 max_total_queue: int = DEFAULT_MAX_TOTAL_QUEUE, max_pending: int = DEFAULT_MAX_PENDING,
+                 stall_timeout_s: float | None = None, hello_timeout_s: float = HELLO_TIMEOUT_S,
+                 truth_node: str = "PLANT") -> None:
         if clock not in ("virtual", "wall"):
             raise ValueError(f"clock {clock!r}: expected 'virtual' or 'wall'")
-        if pace is not None and pace <= 0:
-            raise ValueError(f"pace {pace}: expected a positive real-time factor")
+        if pace is not None and not (isinstance(pace, (int, float)) and math.isfinite(pace)
+                                     and 0 < pace <= MAX_PACE):
+            raise ValueError(f"pace {pace}: expected a positive real-time factor up to {MAX_PACE:g}")
+        _check_range("bitrate", bitrate, 0, MAX_BITRATE, " bit/s (0 = unlimited)")
+        _check_range("participant timeout", participant_timeout_s, 1e-3, MAX_TIMEOUT_S, " s")
+        for name, v in (("join timeout", join_timeout_s), ("stall timeout", stall_timeout_s)):
+            if v is not None:
+                _check_range(name, v, 1e-3, MAX_TIMEOUT_S, " s")
+        _check_range("HELLO timeout", hello_timeout_s, 1e-3, MAX_TIMEOUT_S, " s")
+        _check_range("max clients", max_clients, 1, 4096)
+        _check_range("expected participants", expect_participants, 0, max_clients)
+        for name, v in (("max_queue", max_queue), ("max_total_queue", max_total_queue),
+                        ("max_pending", max_pending)):
+            _check_range(name, v, 1, 100_000_000, " records")
+        if end_s is not None:
+            _check_range("end", end_s, 0, P.MAX_TIME_NS / 1e9, " s")
+        if allow_group is not None:
+            try:
+                self._group_gid = group_id(allow_group)
+            except SocketSecurityError as exc:
+                raise ValueError(str(exc)) from None
+        else:
+            self._group_gid = None
+        self.allow_group = allow_group
+        self.max_clients = int(max_clients)
+        self.max_total_queue = int(max_total_queue)
+        self.stall_timeout_s = float(stall_timeout_s if stall_timeout_s is not None else participant_timeout_s)
+        self.hello_timeout_s = float(hello_timeout_s)
+        self.truth_node = truth_node
+        self._token: str | None = None
+        self._names: dict[str, Peer] = {}          # node name -> its connection (unique)
+        self._lossless: list[Peer] = []
+        self._held_since: float | None = None      # wall time a lossless client began to hold the clock
+        self._accept_paused_until: float | None = None
+        self._accept_backoff_s = 0.0
+        self._log_times: dict[str, list] = {}      # rate-limited log lines: key -> [last time, suppressed]
+        self._next_housekeeping = 0.0
+        self._reads_paused = False                 # backpressure: non-clocked senders are not read
+        self.refused_connections = 0
         self.channel = channel
         self.bitrate = int(bitrate)
         self.clock = clock
@@ -92,7 +173,7 @@ class BusServer:
         self._name_to_id = name_to_id
         self._node_ids: dict = {}
         self.stats = BusStats()
-        self.medium = Medium(self.bitrate, stats=self.stats)
+        self.medium = Medium(self.bitrate, stats=self.stats, max_pending=int(max_pending))
         self.end_s = end_s
         self.vclock = VirtualClock(GRID_NS, self.expect_participants, self.participant_timeout_s,
                                    self.join_timeout_s, None if end_s is None else int(round(end_s * 1e9)))
@@ -125,8 +206,12 @@ class BusServer:
     # ---------------------------------------------------------------- lifecycle
     def _bind(self) -> None:
         path = self.path
-        path.parent.mkdir(mode=0o700, parents=True, exist_ok=True)
-        if path.exists() or path.is_symlink():
+        try:
+            check_dir(path.parent, create=True, group=self.allow_group)
+            exists = check_socket_file(path, server=True)
+        except (SocketSecurityError, FileNotFoundError) as exc:
+            raise BusSecurityError(str(exc)) from None
+        if exists:
             probe = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
             probe.settimeout(0.5)
             try:
@@ -152,9 +237,17 @@ class BusServer:
         except OSError as exc:
             lst.close()
             raise BusServerError(f"cannot bind hilsim socket {path}: {exc.strerror or exc}") from None
+        try:
+            os.chmod(path, 0o660 if self._group_gid is not None else 0o600)
+            if self._group_gid is not None:
+                os.chown(path, -1, self._group_gid)
+            self._inode = os.stat(path).st_ino
+            self._token = write_token(path)
+        except OSError as exc:
+            lst.close()
+            raise BusServerError(f"cannot secure hilsim socket {path}: {exc.strerror or exc}") from None
         lst.listen(128)
         lst.setblocking(False)
-        self._inode = os.stat(path).st_ino
         self._listener = lst
         # select(2) has microsecond timeouts (epoll: milliseconds), which the wall clock needs
         # to deliver a frame at the end of its transmission; a bus has few clients.
@@ -237,6 +330,8 @@ class BusServer:
                 os.unlink(self.path)
         except FileNotFoundError:
             pass
+        if self._token is not None:
+            remove_token(self.path, self._token)
         self.log.info("hilsim bus '%s' stopped", self.channel)
 
     # ---------------------------------------------------------------- time
@@ -280,11 +375,23 @@ class BusServer:
                 self._advance()
             self._flush_lazy(force=not self.vclock.n_outstanding)
             self._flush_all()
+            if self._lossless and self.clock == "virtual":
+                self._pause_reads(self._held())
+            elif self._reads_paused:
+                self._pause_reads(False)
+            now = time.monotonic()
+            if now >= self._next_housekeeping:
+                self._housekeeping(now)
+            if self._held_since is not None and self._held() and now - self._held_since > self.stall_timeout_s:
+                self._drop_stalled(now)
+                self._advance()
 
     def _timeout(self) -> float:
-        cands = [0.5]
+        cands = [0.5, self._next_housekeeping - time.monotonic()]
         if self.vclock.n_outstanding:
             cands.append(self.vclock.next_deadline - time.monotonic())
+        if self._held_since is not None:
+            cands.append(self._held_since + self.stall_timeout_s - time.monotonic() + 1e-3)
         if self.clock == "wall":
             nxt = self.medium.next_event_ns()
             if nxt is not None:
@@ -295,6 +402,38 @@ class BusServer:
                 cands.append(t / self.pace / 1e9 - self._paced_wall_ns() / 1e9)
         return max(0.0, min(cands))
 
+    def _log_limited(self, key: str, msg: str, *args) -> None:
+        """A warning at most once a second per ``key`` (with the count of the ones left out)."""
+        now = time.monotonic()
+        entry = self._log_times.setdefault(key, [-1e9, 0])
+        if now - entry[0] >= 1.0:
+            more = f" ({entry[1]} more like it)" if entry[1] else ""
+            self.log.warning(msg + more, *args)
+            entry[0], entry[1] = now, 0
+        else:
+            entry[1] += 1
+
+    def _housekeeping(self, now: float) -> None:
+        """Twice a second: connections that never said HELLO, a paused accept loop."""
+        self._next_housekeeping = now + 0.5
+        for c in [c for c in self._clients.values() if not c.hello and now > c.hello_deadline]:
+            self._drop(c, f"no HELLO within {self.hello_timeout_s:g} s")
+        self._resume_accept(now)
+
+    def _resume_accept(self, now: float) -> None:
+        if self._accept_paused_until is not None and now >= self._accept_paused_until:
+            self._accept_paused_until = None
+            self._sel.register(self._listener, selectors.EVENT_READ, None)
+
+    def _pause_accept(self, exc: OSError) -> None:
+        """Out of file descriptors (or memory): stop accepting for a while instead of spinning."""
+        self._accept_backoff_s = min(1.0, max(0.05, 2 * self._accept_backoff_s))
+        self._log_limited("accept", "accept failed (%s): not accepting for %.2f s", exc.strerror or exc,
+                          self._accept_backoff_s)
+        self._sel.unregister(self._listener)
+        self._accept_paused_until = time.monotonic() + self._accept_backoff_s
+        self._next_housekeeping = min(self._next_housekeeping, self._accept_paused_until)
+
     def _accept(self) -> None:
         while True:
             try:
@@ -302,16 +441,41 @@ class BusServer:
             except (BlockingIOError, InterruptedError):
                 return
             except OSError as exc:
-                self.log.warning("accept failed: %s", exc)
+                if exc.errno in (errno.EMFILE, errno.ENFILE, errno.ENOBUFS, errno.ENOMEM):
+                    self._pause_accept(exc)
+                else:
+                    self._log_limited("accept-other", "accept failed: %s", exc)
                 return
+            self._accept_backoff_s = 0.0
+            try:
+                pid, uid, gid = peer_credentials(sock)
+            except OSError:
+                sock.close()
+                continue
+            if not peer_allowed(uid, gid, self._group_gid):
+                self.refused_connections += 1
+                self._log_limited("peer", "refused a connection from uid %d (pid %d): not this user%s",
+                                  uid, pid, f" nor group {self.allow_group}" if self.allow_group else "")
+                sock.close()
+                continue
+            if len(self._clients) >= self.max_clients:
+                self.refused_connections += 1
+                self._log_limited("clients", "refused a connection (pid %d): %d clients already (max_clients)",
+                                  pid, len(self._clients))
+                sock.close()
+                continue
             sock.setblocking(False)
             cid = self._next_cid
             while cid in self._clients:            # ids wrap after 65534 connections
                 cid = (cid % 0xFFFE) + 1
             self._next_cid = (cid % 0xFFFE) + 1
             c = Peer(sock, cid)
+            c.uid, c.pid = uid, pid
+            c.hello_deadline = time.monotonic() + self.hello_timeout_s
+            self._next_housekeeping = min(self._next_housekeeping, c.hello_deadline + 1e-3)
             self._clients[cid] = c
-            self._sel.register(sock, selectors.EVENT_READ, c)
+            if not self._reads_paused:
+                self._sel.register(sock, selectors.EVENT_READ, c)
 
     def _read(self, c: Peer) -> None:
         try:
@@ -348,6 +512,8 @@ class BusServer:
         if rtype == P.FRAME:
             if not c.hello:
                 raise P.ProtocolError("frame before HELLO")
+            if c.role == "control":
+                raise P.ProtocolError("frame from a control connection")
             _, can_id, flags, dlc, _, data = P.unpack_frame(body)
             c.seq += 1
             c.tx_frames += 1
@@ -355,7 +521,7 @@ class BusServer:
             self.medium.enqueue(frame, self._arrival_ns)    # _read set it: the open tick, or arrival
             return
         if rtype == P.DONE:
-            self._on_done(c, P.unpack_i64(body))
+            self._on_done(c, P.unpack_done(body))
             return
         if rtype == P.HELLO:
             if c.hello:
@@ -365,14 +531,21 @@ class BusServer:
         if not c.hello:
             raise P.ProtocolError(f"{P.TYPE_NAMES.get(rtype, rtype)} before HELLO")
         if rtype == P.SIDE:
-            _, t_ns, _ = P.unpack_side(body)
+            topic, t_ns, payload = P.unpack_side(body)
+            P.check_side(topic, t_ns, payload)
+            if not c.trusted:
+                raise P.ProtocolError(f"side-channel record on {topic} from a connection without the "
+                                      "channel's control token")
+            if topic.startswith("/plant/") and c.node != self.truth_node:
+                raise P.ProtocolError(f"{topic} comes only from the plant ({self.truth_node}), not {c.node}")
             rec = P.repack_side_time(body, self.bus_time_ns() if t_ns < 0 else t_ns)
             for m in self._monitors:
                 if m is not c or m.receive_own:
-                    m.chunks.append(rec)
-                    self._mark(m)
+                    self._push_side(m, rec)
         elif rtype == P.FILTERS:
-            c.filters = self._parse_filters(P.unpack_json(body))
+            if c.role == "control":
+                raise P.ProtocolError("FILTERS from a control connection")
+            c.filters = P.parse_filters(P.unpack_json(body))
             self._routes.clear()
             self._reply(c, {"ok": True})
         elif rtype == P.STATS:
@@ -380,13 +553,21 @@ class BusServer:
         elif rtype == P.EVENTS:
             self._reply(c, {"ok": True, "events": list(self._events)})
         elif rtype == P.FAULTS:
+            if c.role != "control":
+                raise P.ProtocolError(f"FAULTS from a {c.role} connection (control only)")
+            raw = P.unpack_json(body) or []
             try:
-                self.set_faults(P.unpack_json(body) or [])
+                if not isinstance(raw, list):
+                    raise MediumFaultError("FAULTS: expected a JSON list of medium faults")
+                self.set_faults(raw)
             except (MediumFaultError, ValueError, TypeError) as exc:
+                self.log.warning("faults from %s refused: %s", c.node, exc)
                 self._reply(c, {"ok": False, "error": str(exc)})
             else:
                 self._reply(c, {"ok": True})
         elif rtype == P.SHUTDOWN:
+            if c.role != "control":
+                raise P.ProtocolError(f"SHUTDOWN from a {c.role} connection (control only)")
             self.log.info("shutdown requested by %s", c.node)
             self._reply(c, {"ok": True})
             self._stop.set()
@@ -396,52 +577,154 @@ class BusServer:
             raise P.ProtocolError(f"unexpected {P.TYPE_NAMES.get(rtype, rtype)} record from a client")
 
     def _reply(self, c: Peer, obj) -> None:
-        c.chunks.append(P.pack_json(P.REPLY, obj))
+        self._push_control(c, P.pack_json(P.REPLY, obj))
+
+    def _push_control(self, c: Peer, rec: bytes) -> None:
+        """Queue a record the client must not miss (REPLY, NODE...): a client whose queue is past
+        its hard limit does not read and is dropped."""
+        if len(c.chunks) >= c.hard:
+            self._flush(c)
+            if c.cid in self._clients and len(c.chunks) >= c.hard:
+                self._drop(c, f"not reading: {len(c.chunks)} records queued")
+                return
+        c.chunks.append(rec)
         self._dirty.add(c)
 
-    @staticmethod
-    def _parse_filters(raw) -> list | None:
-        if not raw:
-            return None
-        out = []
-        for f in raw:
-            ext = f.get("extended")
-            out.append((int(f["can_id"]), int(f["can_mask"]), None if ext is None else bool(ext)))
-        return out
+    def _push_side(self, m: Peer, rec: bytes) -> None:
+        """Queue a side-channel record for a monitor within its limits (else an overrun)."""
+        n = len(m.chunks)
+        if m.side_bytes + len(rec) > (LOSSLESS_FACTOR * SIDE_QUEUE_BYTES if m.lossless else SIDE_QUEUE_BYTES) \
+                or n >= (m.hard if m.lossless else m.limit):
+            self._flush(m)
+            if m.cid not in self._clients:
+                return
+            if m.side_bytes + len(rec) > (LOSSLESS_FACTOR * SIDE_QUEUE_BYTES if m.lossless
+                                          else SIDE_QUEUE_BYTES) or len(m.chunks) >= (m.hard if m.lossless
+                                                                                      else m.limit):
+                m.overruns += 1
+                return
+        m.chunks.append(rec)
+        m.side_bytes += len(rec)
+        self._mark(m)
+
+    def _refuse(self, c: Peer, reason: str) -> None:
+        """Answer a HELLO with an error (the client shows it as one line) and close."""
+        c.chunks.append(P.pack_json(P.REPLY, {"ok": False, "error": reason}))
+        self._flush(c)
+        self._drop(c, f"refused: {reason}")
+
+    def _update_limits(self) -> None:
+        """Per-client queue limits: ``max_queue``, shared so that all clients stay within
+        ``max_total_queue``."""
+        n = max(1, sum(1 for c in self._clients.values() if c.hello))
+        limit = max(1, min(self.max_queue, self.max_total_queue // n))
+        for c in self._clients.values():
+            c.limit = limit
+            c.hard = max(LOSSLESS_FACTOR * limit, LOSSLESS_HARD_MIN) if c.lossless else LOSSLESS_FACTOR * limit
+
+    def _pausable(self, c: Peer) -> bool:
+        return not c.lossless and not c.clocked
+
+    def _pause_reads(self, paused: bool) -> None:
+        """Backpressure of a full lossless queue (virtual clock): stop reading the clients that are
+        not clocked (their frames would queue without bound); clocked participants wait for a tick
+        anyway. Their sockets fill and their sends block, as on a busy bus."""
+        if paused == self._reads_paused:
+            return
+        self._reads_paused = paused
+        sel = self._sel
+        for c in self._clients.values():
+            if not self._pausable(c):
+                continue
+            try:
+                if paused:
+                    sel.unregister(c.sock)
+                else:
+                    sel.register(c.sock, selectors.EVENT_READ | (selectors.EVENT_WRITE if c.wreg else 0), c)
+            except (KeyError, ValueError, OSError):
+                pass
 
     def _on_hello(self, c: Peer, h: dict) -> None:
         if not isinstance(h, dict):
             raise P.ProtocolError("HELLO body is not an object")
+        flags = {}
+        for key in ("clocked", "monitor", "lossless", "receive_own"):
+            v = h.get(key, False)
+            if not isinstance(v, bool):
+                raise P.ProtocolError(f"HELLO {key}: expected true or false")
+            flags[key] = v
+        pid = h.get("pid")
+        if pid is not None and (type(pid) is not int or not 0 < pid < 2**31):
+            raise P.ProtocolError("HELLO pid: expected a process id")
+        role = h.get("role", "can")
+        if role not in ROLES and role != "can":
+            raise P.ProtocolError(f"HELLO role {str(role)[:20]!r}: expected one of {', '.join(ROLES)}")
+        monitor, lossless, clocked = flags["monitor"], flags["lossless"], flags["clocked"]
+        if role == "can":                    # the flags say what the client is
+            role = ("recorder" if monitor and lossless and not clocked else "participant" if clocked
+                    else "monitor" if monitor else "participant")
+        elif role == "monitor":
+            monitor, lossless, clocked = True, False, False
+        elif role == "recorder":
+            monitor, lossless, clocked = True, True, False
+        c.trusted = token_matches(self._token, h.get("token"))
+        c.role = role
+        c.pid = pid if pid is not None else c.pid
+        filters = P.parse_filters(h.get("filters"))
+        name = h.get("node") or None
+        if name is not None:
+            P.check_node_name(name)
+        if role == "control":
+            if not c.trusted:
+                self._refuse(c, "a control connection needs the channel's token (readable by the "
+                                "server's user only)")
+                return
+            c.node = f"{name or 'control'}#{c.cid}"
+        else:
+            if name is None:
+                name = f"client-{c.pid}" if c.pid else f"conn-{c.cid}"
+                if name in self._names:
+                    name = f"{name}-{c.cid}"
+            old = self._names.get(name)
+            if old is not None and old.cid in self._clients:
+                arrival = self._arrival_ns
+                self._read(old)              # a goodbye or disconnect it sent is read first
+                self._arrival_ns = arrival
+            if name in self._names:
+                self._refuse(c, f"node name {name!r} is in use on channel '{self.channel}'")
+                return
+            c.node = name
+            self._names[name] = c
         c.hello = True
-        c.role = "control" if h.get("role") == "control" else "can"
-        c.pid = h.get("pid")
-        c.node = str(h.get("node") or (f"client-{c.pid}" if c.pid else f"conn-{c.cid}"))
-        c.monitor = bool(h.get("monitor")) and c.role == "can"
-        c.lossless = bool(h.get("lossless")) and c.monitor
-        c.receive_own = bool(h.get("receive_own"))
-        c.clocked = bool(h.get("clocked")) and c.role == "can"
-        c.filters = self._parse_filters(h.get("filters"))
+        c.monitor = monitor and role != "control"
+        c.lossless = lossless and c.monitor
+        c.receive_own = flags["receive_own"]
+        c.clocked = clocked and role != "control"
+        c.filters = filters
+        self._update_limits()
         welcome = {"channel": self.channel, "clock": self.clock, "bitrate": self.bitrate, "id": c.cid,
-                   "node": c.node, "t_ns": self.bus_time_ns(), "mono0_ns": self._mono0_ns, "version": 1}
+                   "node": c.node, "role": role, "control": c.trusted, "t_ns": self.bus_time_ns(),
+                   "mono0_ns": self._mono0_ns, "version": 1}
         c.chunks.append(P.pack_json(P.WELCOME, welcome))
-        if c.role == "can":
+        if role != "control":
             self._nodes[c.cid] = c.node
             rec = P.pack(P.NODE, P.U16.pack(c.cid) + c.node.encode())
             for other in self._can_clients:
-                other.chunks.append(rec)
-                self._dirty.add(other)
+                self._push_control(other, rec)
             for cid, name in self._nodes.items():
                 c.chunks.append(P.pack(P.NODE, P.U16.pack(cid) + name.encode()))
             self._can_clients.append(c)
             self._routes.clear()
             if c.monitor:
                 self._monitors.append(c)
+            if c.lossless:
+                self._lossless.append(c)
             if c.clocked and self.clock == "virtual":
                 self.vclock.join(c.cid, time.monotonic())
         self._dirty.add(c)
-        self.log.info("client %s connected (%s%s%s)", c.node, c.role,
-                      ", clocked" if c.clocked else "", ", monitor" if c.monitor else "")
-        self.event("client_connected", node=c.node, client=c.cid, role=c.role, clocked=c.clocked,
+        self.log.info("client %s connected (%s%s%s%s)", c.node, role, ", clocked" if c.clocked else "",
+                      ", monitor" if c.monitor else "", ", control token" if c.trusted else "")
+        self.event("client_connected", node=c.node, client=c.cid, role=role, clocked=c.clocked,
                    monitor=c.monitor)
 
     def _on_done(self, c: Peer, next_wake_ns: int) -> None:
@@ -468,6 +751,8 @@ class BusServer:
             self._deliver(self.medium.run_until(now, inclusive=True))
             return
         vc = self.vclock
+        if self._lossless and self._held():
+            return
         while len(vc) and vc.barrier_free():
             t = vc.next_tick()
             if t is None:
@@ -475,6 +760,8 @@ class BusServer:
             if self.pace is not None and t > self._paced_wall_ns() * self.pace:
                 return
             self._open_tick(t)
+            if self._lossless and self._held():
+                return
         if not len(vc) or (vc.barrier_free() and vc.next_tick() is None):
             # nobody waits for a wake: the clock follows the medium
             if self.medium.pending and not (self.medium.faults and self.medium.faults.has_babble()):
@@ -509,8 +796,28 @@ class BusServer:
                 continue
             what = f"DONE for tick {self.now_ns / 1e9:.3f} s" if joined else "its first clock_wait"
             self.event("participant_timeout", node=c.node, client=c.cid,
-                       waited_s=self.participant_timeout_s if joined else self.join_timeout_s)
+                       waited_s=self.participant_timeout_s if joined or self.vclock.opened
+                       else self.join_timeout_s)
             self._drop(c, f"participant timeout: no {what}")
+
+    # ---------------------------------------------------------------- backpressure (lossless clients)
+    def _held(self) -> bool:
+        """Whether a lossless client's queue is full: the virtual clock then waits for it."""
+        for c in self._lossless:
+            if len(c.chunks) >= c.limit or c.side_bytes >= SIDE_QUEUE_BYTES:
+                if self._held_since is None:
+                    self._held_since = time.monotonic()
+                return True
+        self._held_since = None
+        return False
+
+    def _drop_stalled(self, now: float) -> None:
+        for c in list(self._lossless):
+            if len(c.chunks) >= c.limit or c.side_bytes >= SIDE_QUEUE_BYTES:
+                self.event("monitor_timeout", node=c.node, client=c.cid, waited_s=self.stall_timeout_s,
+                           queued=len(c.chunks))
+                self._drop(c, f"stalled: its full queue held the clock for {self.stall_timeout_s:g} s")
+        self._held_since = None
 
     # ---------------------------------------------------------------- delivery
     def _deliver(self, delivered) -> None:
@@ -519,7 +826,6 @@ class BusServer:
         routes = self._routes
         pack = P.FRAME_HEAD.pack
         size = P.FRAME_BODY.size
-        max_q = self.max_queue
         virtual = self.clock == "virtual"
         dirty, lazy = self._dirty, self._lazy
         for end_ns, f in delivered:
@@ -544,10 +850,10 @@ class BusServer:
                         rec = pack(size + len(data), P.FRAME, end_ns / 1e9, f.can_id, f.flags, f.dlc,
                                    f.sender) + data
                     r = rec
-                if len(c.chunks) >= max_q and not c.lossless:
+                if len(c.chunks) >= c.limit and (not c.lossless or len(c.chunks) >= c.hard):
                     if not c.blocked:
                         self._flush(c)       # hand what we can to the kernel first
-                    if len(c.chunks) >= max_q or c.cid not in self._clients:
+                    if c.cid not in self._clients or len(c.chunks) >= (c.hard if c.lossless else c.limit):
                         c.overruns += 1
                         continue
                 c.chunks.append(r)
@@ -617,13 +923,15 @@ class BusServer:
             return
         if not done and not c.wreg:
             c.wreg = True
-            self._sel.modify(c.sock, selectors.EVENT_READ | selectors.EVENT_WRITE, c)
+            if not (self._reads_paused and self._pausable(c)):
+                self._sel.modify(c.sock, selectors.EVENT_READ | selectors.EVENT_WRITE, c)
         elif done and c.wreg:
             c.wreg = False
-            try:
-                self._sel.modify(c.sock, selectors.EVENT_READ, c)
-            except (KeyError, ValueError):
-                pass
+            if not (self._reads_paused and self._pausable(c)):
+                try:
+                    self._sel.modify(c.sock, selectors.EVENT_READ, c)
+                except (KeyError, ValueError):
+                    pass
 
     def _drop(self, c: Peer, reason: str, clean: bool = False) -> None:
         if self._clients.pop(c.cid, None) is None:
@@ -636,6 +944,13 @@ class BusServer:
             pass
         c.sock.close()
         self.vclock.leave(c.cid)
+        if self._names.get(c.node) is c:
+            del self._names[c.node]
+        self._nodes.pop(c.cid, None)
+        if c in self._lossless:
+            self._lossless.remove(c)
+        if c.hello:
+            self._update_limits()
         if c in self._monitors:
             self._monitors.remove(c)
         if c in self._can_clients:
@@ -644,6 +959,7 @@ class BusServer:
         self._dirty.discard(c)
         self._lazy.discard(c)
         self._dropped.append({"node": c.node, "reason": reason, "overruns": c.overruns})
+        del self._dropped[:-100]
         if c.hello or not clean:         # a bare connect-and-close is a probe, not a client
             self.event("client_dropped", node=c.node, client=c.cid, reason=reason)
 
@@ -656,8 +972,7 @@ class BusServer:
         if self._monitors:
             rec = P.pack_side("/events", t, payload)
             for m in self._monitors:
-                m.chunks.append(rec)
-                self._mark(m)
+                self._push_side(m, rec)
 
     def _fault_transitions(self, t_ns: int) -> None:
         faults = self.medium.faults
@@ -739,4 +1054,6 @@ class BusServer:
             "faults": self.medium.faults.counts() if self.medium.faults else [],
             "busoff_error_frames": dict(self.medium.faults.error_frames) if self.medium.faults else {},
             "pending_frames": self.medium.pending,
+            "medium_dropped": self.medium.dropped,
+            "refused_connections": self.refused_connections,
         }

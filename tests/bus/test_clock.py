@@ -54,8 +54,8 @@ def test_leaving_releases_the_barrier_and_deadlines_find_the_silent():
     assert vc.expired(100.6) == [("b", True)]
     vc.leave("b")
     assert vc.barrier_free() and vc.next_tick() == MS
-    vc.join("late", 200.0)
-    assert vc.expired(204.0) == [] and vc.expired(205.5) == [("late", False)]
+    vc.join("late", 200.0)       # after the first tick a joiner has the tick timeout, not the join one
+    assert vc.expired(200.4) == [] and vc.expired(200.6) == [("late", False)]
 
 
 def test_no_tick_after_the_end():

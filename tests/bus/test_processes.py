@@ -120,7 +120,7 @@ def test_python_can_logger_captures_frames(make_server):
     try:
         with Control("tbus") as ctl:
             deadline = time.monotonic() + 30
-            while not [c for c in ctl.stats()["clients"] if c["role"] == "can"]:
+            while not [c for c in ctl.stats()["clients"] if c["role"] != "control"]:
                 assert logger.poll() is None, "".join(lines)
                 assert time.monotonic() < deadline, "can.logger did not connect"
                 time.sleep(0.05)
