@@ -32,6 +32,8 @@ import random
 import zlib
 from dataclasses import dataclass, field
 
+from hil_sim.faults import MAX_BABBLE_DLC, MAX_BABBLE_RATE_HZ, MAX_DELAY_MS, MAX_FAULT_TIME_S
+
 from .frame import BusFrame
 from .protocol import F_ERR, F_EXT, F_RTR
 
@@ -43,6 +45,9 @@ _ALIASES = {
 }
 MEDIUM_KINDS = frozenset(_ALIASES)
 BABBLE_UNLIMITED_RATE_HZ = 10_000.0
+MAX_FAULTS = 64                  # medium faults active at once
+MAX_TARGET = 64                  # characters of a target name
+_MAX_PARAMS = 16
 
 
 class MediumFaultError(ValueError):
@@ -69,15 +74,78 @@ class MediumFault:
         if isinstance(obj, cls):
             return obj
         get = obj.get if isinstance(obj, dict) else (lambda k, d=None: getattr(obj, k, d))
-        end = get("end_s", None)
-        end = None if end is None or math.isinf(float(end)) else float(end)
-        return cls(kind=str(get("kind")), target=get("target"), start_s=float(get("start_s", 0.0) or 0.0),
-                   end_s=end, params=dict(get("params", {}) or {}))
+        try:
+            end = get("end_s", None)
+            end = None if end is None or math.isinf(_number(end, "end_s")) else float(end)
+            params = get("params", {}) or {}
+            if not isinstance(params, dict):
+                raise MediumFaultError(f"medium fault params {type(params).__name__}: expected an object")
+            fault = cls(kind=str(get("kind")), target=get("target"),
+                        start_s=_number(get("start_s", 0.0) or 0.0, "start_s"), end_s=end, params=dict(params))
+        except (TypeError, AttributeError) as exc:
+            raise MediumFaultError(f"medium fault {str(obj)[:80]}: {exc}") from None
+        fault.check()
+        return fault
+
+    def check(self) -> "MediumFault":
+        """Raise MediumFaultError unless every field lies within its documented bound."""
+        name = f"medium fault {self.kind}:{str(self.target)[:MAX_TARGET]}"
+        if _ALIASES.get(str(self.kind).lower()) is None:
+            raise MediumFaultError(f"{name}: unknown kind {str(self.kind)[:20]!r} "
+                                   f"(expected one of {', '.join(sorted(set(_ALIASES.values())))})")
+        t = self.target
+        if type(t) is int:
+            if not 0 <= t <= 0x1FFFFFFF:
+                raise MediumFaultError(f"{name}: CAN ID out of range 0..0x1FFFFFFF")
+        elif not isinstance(t, str) or not 0 < len(t) <= MAX_TARGET:
+            raise MediumFaultError(f"{name}: target must be a CAN ID or a name of 1..{MAX_TARGET} characters")
+        elif _parse_id(t) is not None and not 0 <= _parse_id(t) <= 0x1FFFFFFF:
+            raise MediumFaultError(f"{name}: CAN ID out of range 0..0x1FFFFFFF")
+        start = _number(self.start_s, "start_s")
+        if not 0.0 <= start <= MAX_FAULT_TIME_S:
+            raise MediumFaultError(f"{name}: start_s {start!r} outside 0..{MAX_FAULT_TIME_S:g} s")
+        if self.end_s is not None and not (start < _number(self.end_s, "end_s") <= MAX_FAULT_TIME_S
+                                           or math.isinf(self.end_s)):
+            raise MediumFaultError(f"{name}: end_s {self.end_s!r} must be after start_s and at most "
+                                   f"{MAX_FAULT_TIME_S:g} s")
+        p = self.params
+        if len(p) > _MAX_PARAMS:
+            raise MediumFaultError(f"{name}: more than {_MAX_PARAMS} parameters")
+        _bounded(p, "probability", 0.0, 1.0, name)
+        _bounded(p, "delay_s", 0.0, MAX_DELAY_MS / 1000, name)
+        _bounded(p, "delay", 0.0, MAX_DELAY_MS / 1000, name)
+        _bounded(p, "ms", 0.0, MAX_DELAY_MS, name)
+        rate = p.get("rate_hz")
+        if rate is not None and rate != 0:
+            _bounded(p, "rate_hz", 0.0, MAX_BABBLE_RATE_HZ, name)
+            if rate <= 0:
+                raise MediumFaultError(f"{name}: rate_hz must be > 0")
+        _bounded(p, "id", 0, 0x1FFFFFFF, name, integer=True)
+        _bounded(p, "dlc", 0, MAX_BABBLE_DLC, name, integer=True)
+        _bounded(p, "seed", 0, 2**63 - 1, name, integer=True)
+        return self
 
     def __str__(self) -> str:
         window = f"@{self.start_s:g}" + (f"-{self.end_s:g}" if self.end_s is not None else "")
         target = f"0x{self.target:X}" if isinstance(self.target, int) else self.target
         return f"{self.kind}:{target}{window}"
+
+
+def _number(v, what: str) -> float:
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or math.isnan(v):
+        raise MediumFaultError(f"medium fault {what} {str(v)[:40]!r}: expected a number")
+    return float(v)
+
+
+def _bounded(params: dict, key: str, lo, hi, name: str, integer: bool = False) -> None:
+    if key not in params:
+        return
+    v = params[key]
+    x = _number(v, key)
+    if integer and x != int(x):
+        raise MediumFaultError(f"{name}: {key}={v!r} is not an integer")
+    if not lo <= x <= hi:
+        raise MediumFaultError(f"{name}: {key}={v!r} outside {lo:g}..{hi:g}")
 
 
 def _parse_id(target) -> int | None:
@@ -102,6 +170,7 @@ class _Active:
         if kind is None:
             raise MediumFaultError(f"medium fault {fault}: unknown kind {fault.kind!r} "
                                    f"(expected one of {', '.join(sorted(set(_ALIASES.values())))})")
+        fault.check()
         self.fault, self.kind = fault, kind
         self.ids: set[int] | None = None
         self.node: str | None = None          # upper case; matched against the sender's node name
@@ -151,6 +220,9 @@ class FaultSet:
         (a node target matches those IDs and frames from a client of that node name)."""
         self.name_to_id = dict(name_to_id or {})
         nodes = {str(k).upper(): set(v) for k, v in (node_ids or {}).items()}
+        faults = list(faults)
+        if len(faults) > MAX_FAULTS:
+            raise MediumFaultError(f"{len(faults)} medium faults: at most {MAX_FAULTS} at once")
         self._items = [_Active(MediumFault.from_obj(f), self.name_to_id, nodes) for f in faults]
         self._last_data: dict[int, bytes] = {}
         self.error_frames: dict[str, int] = {}

@@ -55,6 +55,12 @@ KIND_PARAMS: dict[str, dict[str, float]] = {
     "trip": {},
 }
 
+# Upper bounds (documented in the README); the bus server checks medium faults against them too.
+MAX_FAULT_TIME_S = 1e6           # START/END: the bus's time range
+MAX_DELAY_MS = 60_000.0          # delay
+MAX_BABBLE_RATE_HZ = 100_000.0   # babble rate_hz
+MAX_BABBLE_DLC = 8               # babble dlc: a classic data frame of 0..8 bytes
+
 _SPEC_RE = re.compile(
     r"^(?P<kind>[a-z]+):(?P<target>[A-Za-z0-9_\-]+)"
     r"(?:@(?P<start>[0-9.eE+]+)(?:-(?P<end>[0-9.eE+]+))?)?"
@@ -139,6 +145,8 @@ class FaultSpec:
             end = float(m["end"]) if m["end"] else math.inf
         except ValueError:
             raise FaultError(f"fault spec {raw!r}: START and END must be seconds, e.g. @2.0-2.5") from None
+        if start > MAX_FAULT_TIME_S or (end > MAX_FAULT_TIME_S and not math.isinf(end)):
+            raise FaultError(f"fault spec {raw!r}: START and END must be at most {MAX_FAULT_TIME_S:g} s")
         if end <= start:
             raise FaultError(f"fault spec {raw!r}: END ({end:g} s) must be after START ({start:g} s)")
         params: dict = {}
@@ -152,11 +160,19 @@ class FaultSpec:
                 params[key] = float(value)
             except ValueError:
                 raise FaultError(f"fault spec {raw!r}: parameter {key}={value!r} is not a number") from None
+            if not math.isfinite(params[key]):
+                raise FaultError(f"fault spec {raw!r}: parameter {key}={value!r} is not a finite number")
         _check_target(raw, kind, target, message_names)
         if kind in ("drop", "corrupt") and not 0.0 < params.get("probability", 1.0) <= 1.0:
             raise FaultError(f"fault spec {raw!r}: probability must be in (0, 1]")
-        if kind == "delay" and params.get("ms", 10.0) <= 0:
-            raise FaultError(f"fault spec {raw!r}: ms must be > 0")
+        if kind == "delay" and not 0 < params.get("ms", 10.0) <= MAX_DELAY_MS:
+            raise FaultError(f"fault spec {raw!r}: ms must be in (0, {MAX_DELAY_MS:g}]")
+        if kind == "babble" and not 0 < params.get("rate_hz", 1.0) <= MAX_BABBLE_RATE_HZ:
+            raise FaultError(f"fault spec {raw!r}: rate_hz must be in (0, {MAX_BABBLE_RATE_HZ:g}]")
+        if kind == "babble" and "dlc" in params:
+            if params["dlc"] != int(params["dlc"]) or not 0 <= params["dlc"] <= MAX_BABBLE_DLC:
+                raise FaultError(f"fault spec {raw!r}: dlc must be an integer 0..{MAX_BABBLE_DLC}")
+            params["dlc"] = int(params["dlc"])
         if kind == "derate" and not 0.0 <= params.get("factor", 0.5) <= 1.0:
             raise FaultError(f"fault spec {raw!r}: factor must be in [0, 1]")
         full = {**allowed, **params}
