@@ -17,7 +17,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from ecu.vcu.options import CONTROLLERS
-from hil_sim.core.busargs import add_bus_arguments
+from hil_sim.core.busargs import add_bus_arguments, check_bus_args
 from hil_sim.core.exitcodes import EXIT_BAD_INPUT
 
 DEFAULT_SCENARIO = "launch-low-mu"
@@ -123,6 +123,10 @@ def make_config(args: argparse.Namespace) -> BenchConfig:
     try:
         faults = parse_faults(args.fault, tuple(m.name for m in load_dbc().messages))
     except FaultError as exc:
+        raise BenchInputError(str(exc)) from None
+    try:
+        check_bus_args(args)
+    except ValueError as exc:
         raise BenchInputError(str(exc)) from None
     clock = args.clock or ("virtual" if args.interface == "hilsim" else "wall")
     if clock == "virtual" and args.interface != "hilsim":

@@ -41,7 +41,7 @@ def run(args: argparse.Namespace) -> int:
     if not specs and not args.list and not args.clear:
         print("hil-sim inject: nothing to do: give SPEC(s), --list or --clear", file=sys.stderr)
         return EXIT_BAD_INPUT
-    from hil_sim.bus.control import Control
+    from hil_sim.bus.control import Control, ControlError
 
     try:
         ctl = Control(args.channel, socket_path=args.socket)
@@ -60,7 +60,11 @@ def run(args: argparse.Namespace) -> int:
         current = [] if args.clear else [f["spec"] for f in ctl.stats().get("faults", []) if "spec" in f]
         medium = [s.to_medium() for s in specs if s.domain == "medium"]
         if medium or args.clear:
-            ctl.set_faults(current + medium)
+            try:
+                ctl.set_faults(current + medium)
+            except ControlError as exc:
+                print(f"hil-sim inject: {exc}", file=sys.stderr)
+                return EXIT_BAD_INPUT
         others = [s.to_dict() for s in specs if s.domain != "medium"]
         if others:
             import can

@@ -19,7 +19,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="virtual clock: keep virtual time <= PACE x wall time (1.0 = real time)")
     parser.add_argument("--socket", default=None, metavar="PATH", help="Unix socket path instead of the one named from the channel")
     parser.add_argument("--participant-timeout", type=float, default=10.0, metavar="S",
-                        help="drop a clocked participant that does not finish a tick within S wall seconds")
+                        help="drop a clocked participant that does not finish a tick within S wall seconds "
+                             "(also: a recorder whose full queue holds the clock that long); max 3600")
+    parser.add_argument("--join-timeout", type=float, default=None, metavar="S",
+                        help="wall seconds a participant has for its first clock_wait before the first "
+                             "tick (default: max(60, --participant-timeout))")
+    parser.add_argument("--allow-group", default=None, metavar="GROUP",
+                        help="also accept clients of users in GROUP (they get no control token: they "
+                             "may send and receive frames, not change faults or stop the bus)")
     parser.add_argument("--participants", "--expect-participants", dest="participants", type=int, default=0,
                         metavar="N",
                         help="virtual clock: hold time 0 until N clocked participants joined")
@@ -29,7 +36,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from .server import BusServer, BusServerError
+    from .server import BusSecurityError, BusServer, BusServerError
 
     level = logging.WARNING - 10 * min(2, args.verbose + 1)
     logging.basicConfig(level=level, format="%(asctime)s %(name)s %(levelname)s %(message)s")
@@ -39,7 +46,8 @@ def run(args: argparse.Namespace) -> int:
     try:
         server = BusServer(channel=args.channel, bitrate=args.bitrate, clock=args.clock, pace=args.pace,
                            socket_path=args.socket, participant_timeout_s=args.participant_timeout,
-                           expect_participants=args.participants, end_s=args.end)
+                           join_timeout_s=args.join_timeout, expect_participants=args.participants,
+                           end_s=args.end, allow_group=args.allow_group)
     except ValueError as exc:
         print(f"hil-sim bus: {exc}", file=sys.stderr)
         return 2
@@ -50,6 +58,9 @@ def run(args: argparse.Namespace) -> int:
     old = {s: signal.signal(s, _stop) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
         server.serve_forever()
+    except BusSecurityError as exc:       # an unsafe socket folder or file: bad input, nothing used
+        print(f"hil-sim bus: {exc}", file=sys.stderr)
+        return 2
     except BusServerError as exc:
         print(f"hil-sim bus: {exc}", file=sys.stderr)
         return 3

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import ast
+import socket
 
 import can
 
@@ -17,6 +18,7 @@ from hil_sim.core.process import CommandError, one_line
 DEFAULT_INTERFACE = "hilsim"
 DEFAULT_CHANNEL = "eawd0"
 DEFAULT_BITRATE = 500_000
+MAX_BITRATE = 10_000_000      # bit/s: --bitrate upper bound (CAN FD data phases reach 8 Mbit/s)
 
 
 def add_bus_arguments(parser: argparse.ArgumentParser) -> None:
@@ -45,6 +47,24 @@ def parse_bus_kwargs(items: list[str]) -> dict:
             value = raw
         out[key.strip()] = value
     return out
+
+
+def check_bus_args(args: argparse.Namespace) -> dict:
+    """Validate the bus arguments before anything starts; returns the parsed ``--bus-arg``s.
+
+    Raises ValueError with one line: a bitrate outside 0..MAX_BITRATE, a ``--bus-arg`` that is
+    not KEY=VALUE, ``-i socketcan`` on a kernel without SocketCAN (AF_CAN)."""
+    bitrate = getattr(args, "bitrate", None)
+    if bitrate is not None and not 0 <= bitrate <= MAX_BITRATE:
+        raise ValueError(f"--bitrate {bitrate}: expected 0..{MAX_BITRATE} bit/s (0 = unlimited, hilsim only)")
+    kwargs = parse_bus_kwargs(getattr(args, "bus_arg", []) or [])
+    if args.interface == "socketcan":
+        try:
+            socket.socket(socket.AF_CAN, socket.SOCK_RAW, socket.CAN_RAW).close()
+        except (AttributeError, OSError) as exc:
+            raise ValueError(f"-i socketcan: this kernel has no SocketCAN (AF_CAN): "
+                             f"{getattr(exc, 'strerror', None) or exc}") from None
+    return kwargs
 
 
 class BusOpenError(CommandError):
