@@ -415,10 +415,16 @@ class HilSimBus(can.BusABC):
         out = []
         folder = socket_dir()
         try:
+            check_dir(folder)
             entries = sorted(folder.glob("*.sock"))
-        except OSError:
+        except (OSError, SocketSecurityError):
             return out
         for path in entries:
+            try:
+                if not check_socket_file(path):
+                    continue
+            except SocketSecurityError:
+                continue
             s = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
             s.settimeout(0.2)
             try:

@@ -307,10 +307,11 @@ class BusServer:
 
     def _close(self) -> None:
         bye = P.pack(P.BYE)
+        deadline = time.monotonic() + 1.0        # clients that do not read cannot hold the stop up
         for c in list(self._clients.values()):
             try:
                 c.sock.setblocking(True)
-                c.sock.settimeout(0.2)
+                c.sock.settimeout(max(0.01, min(0.2, deadline - time.monotonic())))
                 self._flush(c, final=True)
                 c.sock.sendall(bye)
             except OSError:

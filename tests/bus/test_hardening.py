@@ -2,12 +2,11 @@
 resources, one-line errors with exit 2."""
 from __future__ import annotations
 
+import json
 import os
-import resource
 import socket
 import subprocess
 import sys
-import threading
 import time
 
 import can
@@ -16,7 +15,7 @@ import pytest
 from hil_sim.bus import protocol as P
 from hil_sim.bus.client import HilSimBus
 from hil_sim.bus.control import Control, ControlError
-from hil_sim.bus.medium_faults import FaultSet, MediumFault, MediumFaultError
+from hil_sim.bus.medium_faults import FaultSet, MediumFaultError
 from hil_sim.faults import FaultError, FaultSpec
 
 from .helpers import subprocess_env
@@ -50,15 +49,13 @@ def test_hostile_faults_are_refused_and_the_server_lives(make_server, bad):
     server = make_server(bitrate=0)
     with pytest.raises(MediumFaultError):
         FaultSet([bad])
-    with Control("tbus") as ctl:
-        records = ctl._request      # the client checks too; send the raw record past it
-        ctl._sock.sendall(P.pack(P.FAULTS, __import__("json").dumps([bad]).encode()))
+    with Control("tbus") as ctl:    # the client checks too: send the raw record past it first
+        ctl._sock.sendall(P.pack(P.FAULTS, json.dumps([bad]).encode()))
         reply = ctl._wait(P.REPLY)
         assert reply["ok"] is False and "\n" not in reply["error"]
         assert ctl.stats()["faults"] == []
         with pytest.raises(ControlError):
             ctl.set_faults([bad])
-        del records
     rx = HilSimBus("tbus", node="RX")
     tx = HilSimBus("tbus", node="TX")
     tx.send(can.Message(arbitration_id=0x10, is_extended_id=False, data=b"\x01"))
@@ -167,7 +164,8 @@ def test_stalled_recorder_holds_the_clock_then_is_dropped_and_the_rest_goes_on(m
     server = make_server(bitrate=0, max_queue=100, participant_timeout_s=1.0)
     rec = HilSimBus("tbus", node="RECORDER", monitor=True, lossless=True)   # never reads
     rec._sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4096)
-    obs = HilSimBus("tbus", node="OBS", monitor=True)
+    obs = HilSimBus("tbus", node="OBS", monitor=True,       # events only: no frames fill its queue
+                    can_filters=[{"can_id": 0x7FF, "can_mask": 0x7FF, "extended": False}])
     p = HilSimBus("tbus", node="P", clocked=True)
     ticks = []
 

@@ -21,7 +21,7 @@ from hil_sim.bus.control import Control, ControlError
 from hil_sim.bus.security import read_token, token_path
 from hil_sim.bus.server import BusSecurityError, BusServer
 
-from .test_client_server import drain, wait_until
+from .test_client_server import wait_until
 
 OTHER_UID = 54321
 
@@ -44,11 +44,18 @@ def raw_hello(path: Path, hello: dict, extra: bytes = b"") -> tuple[list, bool]:
     s = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
     s.settimeout(5.0)
     s.connect(str(path))
-    s.sendall(P.pack_json(P.HELLO, hello) + extra)
     reader, records, closed = P.RecordReader(), [], False
     try:
+        s.sendall(P.pack_json(P.HELLO, hello) + extra)
+    except (BrokenPipeError, ConnectionResetError):     # refused on its header, mid-send
+        s.close()
+        return records, True
+    try:
         while True:
-            chunk = s.recv(65536)
+            try:
+                chunk = s.recv(65536)
+            except ConnectionResetError:
+                chunk = b""
             if not chunk:
                 closed = True
                 break
