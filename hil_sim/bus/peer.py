@@ -37,7 +37,7 @@ class Peer:
         self.uid = -1                         # the peer's uid (SO_PEERCRED)
         self.hello_deadline = float("inf")
         self.limit = self.hard = 10_000       # queue limit (records) and hard limit of a lossless client
-        self.side_bytes = 0                   # side-channel bytes in ``chunks``
+        self.side_bytes = 0                   # bytes of records other than frames in ``chunks``
 
     def matches(self, can_id: int, flags: int) -> bool:
         """Whether a frame passes this client's filters (``filters`` must not be None)."""

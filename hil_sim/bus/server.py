@@ -582,13 +582,17 @@ class BusServer:
 
     def _push_control(self, c: Peer, rec: bytes) -> None:
         """Queue a record the client must not miss (REPLY, NODE...): a client whose queue is past
-        its hard limit does not read and is dropped."""
-        if len(c.chunks) >= c.hard:
+        its hard limit (records, or bytes of records other than frames) does not read and is dropped."""
+        budget = LOSSLESS_FACTOR * SIDE_QUEUE_BYTES
+        if len(c.chunks) >= c.hard or c.side_bytes + len(rec) > budget:
             self._flush(c)
-            if c.cid in self._clients and len(c.chunks) >= c.hard:
-                self._drop(c, f"not reading: {len(c.chunks)} records queued")
+            if c.cid in self._clients and (len(c.chunks) >= c.hard or c.side_bytes + len(rec) > budget):
+                self._drop(c, f"not reading: {len(c.chunks)} records, {c.side_bytes} bytes queued")
                 return
+        if c.cid not in self._clients:
+            return
         c.chunks.append(rec)
+        c.side_bytes += len(rec)
         self._dirty.add(c)
 
     def _push_side(self, m: Peer, rec: bytes) -> None:

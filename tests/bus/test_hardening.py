@@ -344,3 +344,20 @@ def test_bench_bus_side_bad_input_exits_2(argv, sockdir, tmp_path):
     assert out.returncode == 2, out.stderr[-2000:]
     assert len(out.stderr.strip().splitlines()) == 1 and "Traceback" not in out.stderr
     assert not (tmp_path / "run" / "recording.mcap").exists()
+
+
+def test_a_client_that_asks_but_never_reads_its_replies_is_dropped(make_server):
+    server = make_server(bitrate=0, max_queue=100)        # hard limit: 400 records
+    s = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+    s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4096)
+    s.connect(str(server.path))
+    s.sendall(P.pack_json(P.HELLO, {"node": "GREEDY"}))
+    try:
+        for _ in range(40):                     # 20000 stats replies of about 1 kB each, never read
+            s.sendall(P.pack(P.STATS) * 500)
+    except OSError:
+        pass
+    wait_until(lambda: any(d["node"] == "GREEDY" and "not reading" in d["reason"]
+                           for d in server.snapshot()["dropped_clients"]), 60)
+    s.close()
+    _alive(server)
