@@ -55,7 +55,6 @@ class NoServerError(Exception):
     """Nobody listens on the socket (yet)."""
 
 
-
 def connect_socket(path, timeout_s: float) -> socket.socket:
     """Connect to a server's socket, retrying until ``timeout_s`` while there is none; the
     folder and the socket file are checked first (:mod:`hil_sim.bus.security`).

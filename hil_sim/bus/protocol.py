@@ -219,16 +219,18 @@ class RecordReader:
     """Splits a byte stream into ``(type, body)`` records.
 
     ``limits[type]`` is the largest body accepted (-1: a type not accepted); a header outside
-    them is an error before any of its body is buffered. An incomplete record is kept in one
-    growing buffer (appending is amortised O(1), so a large record costs linear time)."""
+    them is an error before any of its body is buffered. An incomplete record grows one buffer
+    in place (amortised O(1) per byte) and is parsed once it is complete, so a large record
+    costs linear time, not a copy per chunk."""
 
-    __slots__ = ("buf", "error", "strict", "limits")
+    __slots__ = ("buf", "error", "strict", "limits", "need")
 
     def __init__(self, strict: bool = True, limits: tuple = ANY_LIMITS) -> None:
         self.buf = bytearray()
         self.error: str | None = None    # set (non-strict) when the stream went bad
         self.strict = strict
         self.limits = limits
+        self.need = 0                    # bytes the buffered record needs to be complete
 
     def feed(self, chunk: bytes) -> list[tuple[int, bytes]]:
         """The complete records in the stream so far. A malformed header raises
@@ -237,9 +239,11 @@ class RecordReader:
             return []
         buf = self.buf
         if buf:
-            buf += chunk
-            data = buf
-        else:                   # the usual chunk holds whole records: parse it as it is
+            if len(buf) + len(chunk) < self.need:
+                buf += chunk             # still incomplete: nothing to parse yet
+                return []
+            data = bytes(buf) + chunk
+        else:                            # the usual chunk holds whole records: parse it as it is
             data = chunk
         out = []
         pos = 0
@@ -247,6 +251,7 @@ class RecordReader:
         unpack_from = HEADER.unpack_from
         limits = self.limits
         top = len(limits)
+        need = 5
         while end - pos >= 5:
             length, rtype = unpack_from(data, pos)
             if rtype >= top or length > limits[rtype]:
@@ -254,21 +259,21 @@ class RecordReader:
                               or limits[rtype] < 0 else
                               f"{TYPE_NAMES.get(rtype, rtype)} record of {length} bytes "
                               f"(max {limits[rtype]})")
+                self.buf = bytearray(data[pos:]) if self.strict else bytearray()
                 if self.strict:
-                    if data is not buf:
-                        self.buf = bytearray(data)
                     raise ProtocolError(self.error)
-                break
+                return out
             stop = pos + 5 + length
             if stop > end:
+                need = 5 + length
                 break
             out.append((rtype, data[pos + 5:stop]))
             pos = stop
-        if data is buf:
-            if pos:
-                del buf[:pos]
-        elif pos < end:
+        if pos < end:
             self.buf = bytearray(data[pos:])
+            self.need = need
+        elif buf:
+            self.buf = bytearray()
         return out
 
     @property

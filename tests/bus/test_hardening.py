@@ -125,6 +125,22 @@ def test_reader_buffers_a_large_record_in_place():
     assert t == P.SIDE and P.unpack_side(body)[0] == "/big" and r.pending == 0
 
 
+def test_reader_gives_the_same_records_whatever_the_chunking():
+    import random
+
+    recs = ([P.pack_frame(0.0, i % 0x7FF, 0, 8, 0, bytes(8)) for i in range(3000)]
+            + [P.pack_side("/a", 5, {"x": "y" * 70_000})] + [P.pack_i64(P.DONE, 7)] * 10)
+    stream = b"".join(recs)
+    rng = random.Random(1)
+    for _ in range(20):
+        r, out, pos = P.RecordReader(limits=P.CLIENT_LIMITS), [], 0
+        while pos < len(stream):
+            n = rng.choice([1, 3, 7, 100, 4096, 65536, 200_000])
+            out += r.feed(stream[pos:pos + n])
+            pos += n
+        assert [P.pack(t, bytes(b)) for t, b in out] == recs and r.pending == 0
+
+
 def test_cli_fault_grammar_bounds():
     for spec in ("babble:0x000@1,dlc=300", "babble:0x000@1,rate_hz=-5", "babble:0x000@1,rate_hz=1e9",
                  "delay:0x100@1,ms=nan", "delay:0x100@1,ms=1e9", "drop:0x100@1e12"):
