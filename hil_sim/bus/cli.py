@@ -7,6 +7,7 @@ import signal
 import sys
 
 from hil_sim.core.busargs import DEFAULT_BITRATE, DEFAULT_CHANNEL
+from hil_sim.core.exitcodes import EXIT_BAD_INPUT, EXIT_ERROR, EXIT_OK
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -42,7 +43,7 @@ def run(args: argparse.Namespace) -> int:
     logging.basicConfig(level=level, format="%(asctime)s %(name)s %(levelname)s %(message)s")
     if args.bitrate < 0:
         print(f"hil-sim bus: --bitrate {args.bitrate}: expected >= 0 (0 = unlimited)", file=sys.stderr)
-        return 2
+        return EXIT_BAD_INPUT
     try:
         server = BusServer(channel=args.channel, bitrate=args.bitrate, clock=args.clock, pace=args.pace,
                            socket_path=args.socket, participant_timeout_s=args.participant_timeout,
@@ -50,7 +51,7 @@ def run(args: argparse.Namespace) -> int:
                            end_s=args.end, allow_group=args.allow_group)
     except ValueError as exc:
         print(f"hil-sim bus: {exc}", file=sys.stderr)
-        return 2
+        return EXIT_BAD_INPUT
 
     def _stop(signum, _frame):
         server.stop()
@@ -60,11 +61,11 @@ def run(args: argparse.Namespace) -> int:
         server.serve_forever()
     except BusSecurityError as exc:       # an unsafe socket folder or file: bad input, nothing used
         print(f"hil-sim bus: {exc}", file=sys.stderr)
-        return 2
+        return EXIT_BAD_INPUT
     except BusServerError as exc:
         print(f"hil-sim bus: {exc}", file=sys.stderr)
-        return 3
+        return EXIT_ERROR
     finally:
         for s, h in old.items():
             signal.signal(s, h)
-    return 0
+    return EXIT_OK

@@ -32,7 +32,7 @@ import random
 import zlib
 from dataclasses import dataclass, field
 
-from hil_sim.faults import MAX_BABBLE_DLC, MAX_BABBLE_RATE_HZ, MAX_DELAY_MS, MAX_FAULT_TIME_S
+from hil_sim.core.faults import MAX_BABBLE_DLC, MAX_BABBLE_RATE_HZ, MAX_DELAY_MS, MAX_FAULT_TIME_S
 
 from .frame import BusFrame
 from .protocol import F_ERR, F_EXT, F_RTR

@@ -16,7 +16,7 @@ from hil_sim.bus import protocol as P
 from hil_sim.bus.client import HilSimBus
 from hil_sim.bus.control import Control, ControlError
 from hil_sim.bus.medium_faults import FaultSet, MediumFaultError
-from hil_sim.faults import FaultError, FaultSpec
+from hil_sim.core.faults import FaultError, FaultSpec
 
 from .helpers import subprocess_env
 from .test_client_server import clocked_thread, drain, wait_until
