@@ -124,13 +124,13 @@ def make_config(args: argparse.Namespace) -> BenchConfig:
         faults = parse_faults(args.fault, tuple(m.name for m in load_dbc().messages))
     except FaultError as exc:
         raise BenchInputError(str(exc)) from None
+    clock = args.clock or ("virtual" if args.interface == "hilsim" else "wall")
+    if clock == "virtual" and args.interface != "hilsim":
+        raise BenchInputError(f"--clock virtual needs the hilsim interface (got -i {args.interface}); use --clock wall")
     try:
         check_bus_args(args)
     except ValueError as exc:
         raise BenchInputError(str(exc)) from None
-    clock = args.clock or ("virtual" if args.interface == "hilsim" else "wall")
-    if clock == "virtual" and args.interface != "hilsim":
-        raise BenchInputError(f"--clock virtual needs the hilsim interface (got -i {args.interface}); use --clock wall")
     if args.pace is not None and (args.pace <= 0 or clock != "virtual"):
         raise BenchInputError("--pace takes a positive factor and works with --clock virtual only")
     if clock == "virtual":

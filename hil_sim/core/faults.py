@@ -166,7 +166,7 @@ class FaultSpec:
         if kind in ("drop", "corrupt") and not 0.0 < params.get("probability", 1.0) <= 1.0:
             raise FaultError(f"fault spec {raw!r}: probability must be in (0, 1]")
         if kind == "delay" and not 0 < params.get("ms", 10.0) <= MAX_DELAY_MS:
-            raise FaultError(f"fault spec {raw!r}: ms must be in (0, {MAX_DELAY_MS:g}]")
+            raise FaultError(f"fault spec {raw!r}: ms must be > 0 and at most {MAX_DELAY_MS:g}")
         if kind == "babble" and not 0 < params.get("rate_hz", 1.0) <= MAX_BABBLE_RATE_HZ:
             raise FaultError(f"fault spec {raw!r}: rate_hz must be in (0, {MAX_BABBLE_RATE_HZ:g}]")
         if kind == "babble" and "dlc" in params:
