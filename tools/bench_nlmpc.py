@@ -62,8 +62,9 @@ def record_nlmpc(cal, duration_s: float = 7.0, vx_m_s: float = 33.3) -> dict:
         z_warm = (np.concatenate([ctrl._z_prev[1:], ctrl._z_prev[-1:]]) if ctrl._z_prev is not None
                   else np.zeros(ctrl.n))
         p_before = ctrl.parameters(st, u_prev)      # the step advances the actuator-lag state
+        t0 = time.perf_counter()                    # the controller reads no clock: timed here
         u = ctrl.step(st)
-        times.append(ctrl.last_solve_time_s)
+        times.append(time.perf_counter() - t0)
         statuses.append(ctrl.last_status)
         problems.append((st, u_prev, ctrl.last_cost, z_warm, p_before))
         x = plant.step_rk4(*x, u, delta, ts)

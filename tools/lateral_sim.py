@@ -79,7 +79,7 @@ class ClosedLoopResult:
     mz_cmd_nm: np.ndarray
     mz_tv_nm: np.ndarray                  # what the TV forces deliver
     step_time_s: np.ndarray               # wall time of each chain step
-    solve_time_s: np.ndarray
+    solve_iterations: np.ndarray
     solve_status: np.ndarray
     ts_s: float
     beta_rad: np.ndarray | None = None    # body side slip (5.10)
@@ -130,7 +130,7 @@ def simulate_chain(cal: LateralCalibration, options: LateralOptions, duration_s:
         mz_tv = sum(tv_yaw_moment_nm(f, track) for f in r.tv_force_target_n.values())
         out["t"][k], out["ref"][k], out["wz"][k], out["vy"][k] = t, r.yaw_rate_ref_rad_s, x[1], x[0]
         out["vyh"][k], out["mz"][k], out["mztv"][k] = r.vy_est_m_s, r.mz_cmd_nm, mz_tv
-        out["solve"][k], out["status"][k] = r.solve_time_s, r.solve_status
+        out["solve"][k], out["status"][k] = r.solve_iterations, r.solve_status
         out["beta"][k] = math.atan2(x[0], x[2])                                  # (5.10)
         if actuator_tau_s > 0.0:
             mz_act += ts / (actuator_tau_s + ts) * (mz_tv - mz_act)

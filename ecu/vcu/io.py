@@ -132,12 +132,12 @@ def status_signals(out: VcuOutputs) -> dict:
 
 
 def lateral_signals(out: VcuOutputs, dtc_count: int = 0) -> dict:
-    """``VCU_Lateral`` signals; SolveTime goes out in ms (DBC unit)."""
+    """``VCU_Lateral`` signals; SolveIterCount is the solver's iteration count (no time: see the DBC)."""
     return {
         "YawRateRef": out.yaw_rate_ref_rad_s,
         "MzCmd": out.mz_cmd_nm,
         "SteerAngleFront": out.steer_angle_front_rad,
-        "SolveTime": out.solve_time_s * 1000.0,
+        "SolveIterCount": min(int(out.solve_iterations), 255),
         "SolveStatus": int(out.solve_status),
         "DtcCount": min(int(dtc_count), 31),
     }

@@ -74,7 +74,7 @@ class VcuOutputs:
     yaw_rate_ref_rad_s: float = 0.0
     mz_cmd_nm: float = 0.0
     steer_angle_front_rad: float = 0.0
-    solve_time_s: float = 0.0
+    solve_iterations: int = 0     # solver iterations of the lateral controller (0: closed form)
     solve_status: int = 0         # 0 None 1 Ok 2 Late 3 Failed 4 Fallback
     # VCU_Long
     fx_target_n: float = 0.0

@@ -123,7 +123,7 @@ def test_fill_outputs():
 def test_nlmpc_in_chain_reports_solve():
     ch = LateralChain(CAL, LateralOptions(controller="nlmpc"))
     r = ch.step(inputs(), 30.0)
-    assert r.lat_controller == 2 and r.solve_status in (1, 2) and r.solve_time_s > 0.0
+    assert r.lat_controller == 2 and r.solve_status == SOLVE_OK and r.solve_iterations == 1
 
 
 def test_limited_reference_keeps_side_slip_low_on_low_mu():

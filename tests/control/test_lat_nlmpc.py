@@ -9,6 +9,7 @@ from ecu.control.lateral.base import LateralState
 from ecu.control.lateral.calibration import load_lateral_calibration
 from ecu.control.lateral.model import BicycleModel
 from ecu.control.lateral.nlmpc import NlmpcLateralController, numpy_cost
+from ecu.control.lateral.wosa import WosaLateralController
 
 CAL = load_lateral_calibration()
 TS = CAL.ts_s
@@ -78,15 +79,36 @@ def test_respects_bounds_617(ctrl):
         assert np.max(sign * ctrl.last_plan_nm) == pytest.approx(MZ_MAX, rel=1e-6)
 
 
-def test_warm_start_and_timing(ctrl):
+def test_warm_start_and_iterations(ctrl):
     ctrl.reset()
     x = (0.0, 0.0, 30.0)
+    iters = []
     for _ in range(20):
         u = ctrl.step(st(x[0], x[1], x[2], 0.1))
         x = M.step_rk4(*x, u, 0.0, TS)
-        assert ctrl.last_solve_time_s > 0.0
-        assert ctrl.last_status in ("ok", "late")
-    assert ctrl.last_iterations <= ctrl.max_iter
+        assert ctrl.last_status == "ok"
+        iters.append(ctrl.last_iterations)
+    # a QP in Mz: one SQP iteration solves it (0 once the warm start is already optimal)
+    assert max(iters) == 1 and all(0 <= i <= ctrl.max_iter for i in iters)
+
+
+def test_the_step_reads_no_clock_and_repeats_exactly():
+    """Two controllers fed the same states give the same moments, iterations and statuses."""
+    import time as _time
+    runs = []
+    for _ in range(2):
+        c = NlmpcLateralController(CAL)
+        x = (0.0, 0.0, 30.0)
+        trace = []
+        for k in range(30):
+            u = c.step(st(x[0], x[1], x[2], 0.1 if k < 15 else -0.1))
+            trace.append((u, c.last_iterations, c.last_status))
+            x = M.step_rk4(*x, u, 0.0, TS)
+        runs.append(trace)
+        _time.sleep(0.01)
+    assert runs[0] == runs[1]
+    import ecu.control.lateral.nlmpc as mod
+    assert not hasattr(mod, "time")                          # no clock module in the controller
 
 
 def test_fallback_on_solver_failure():
@@ -110,11 +132,13 @@ def test_fallback_on_solver_failure():
 
 
 def test_late_flag_and_policy():
-    nl = replace(CAL.nlmpc, time_budget_s=0.0)
+    """"late" = the iteration budget was used up (max_iter = 0 leaves no iteration)."""
+    nl = replace(CAL.nlmpc, max_iter=0)
     c = NlmpcLateralController(replace(CAL, nlmpc=nl))
     c.step(st(0.0, 0.0, 30.0, 0.1))
-    assert c.last_status == "late"                          # flagged, result used (deterministic)
-    nl = replace(CAL.nlmpc, time_budget_s=0.0, late_policy="fallback")
+    assert c.last_status == "late" and c.last_iterations == 0      # flagged, iterate used
+    nl = replace(CAL.nlmpc, max_iter=0, late_policy="fallback")
     c = NlmpcLateralController(replace(CAL, nlmpc=nl))
     u = c.step(st(0.0, 0.0, 30.0, 0.1))
     assert c.last_status == "fallback" and np.isfinite(u)   # no plan yet -> WOSA law
+    assert u == pytest.approx(WosaLateralController(CAL).step(st(0.0, 0.0, 30.0, 0.1)))

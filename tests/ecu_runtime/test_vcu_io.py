@@ -30,7 +30,7 @@ def _outputs() -> VcuOutputs:
     out.axle_avail_f, out.axle_avail_r = True, False
     out.vx_est_m_s, out.vy_est_m_s, out.fx_est_n = 33.33, -0.456, 2500.0
     out.yaw_rate_ref_rad_s, out.mz_cmd_nm, out.steer_angle_front_rad = 0.1234, -1500.0, 0.0321
-    out.solve_time_s, out.solve_status = 0.00084, 1
+    out.solve_iterations, out.solve_status = 2, 1
     out.fx_target_n, out.front_share = 3000.0, 0.42
     out.fx_adj_factor = {"F": 1.12, "R": 0.95}
     out.slip_adj_factor = {"F": 0.8, "R": 1.0}
@@ -69,7 +69,7 @@ def test_outputs_round_trip(db, bus_pair, clock):
     assert lat["YawRateRef"] == pytest.approx(0.1234, abs=0.00005)
     assert lat["MzCmd"] == pytest.approx(-1500.0, abs=0.5)
     assert lat["SteerAngleFront"] == pytest.approx(0.0321, abs=0.00005)
-    assert lat["SolveTime"] == pytest.approx(0.84, abs=0.01)          # ms on the bus
+    assert lat["SolveIterCount"] == 2                                         # iterations, no time
     assert lat["SolveStatus"] == 1 and lat["DtcCount"] == 1
     lo = frames["VCU_Long"]
     assert lo["FxTarget"] == pytest.approx(3000.0, abs=0.5)

@@ -80,7 +80,7 @@ def write_synthetic(path: Path, *, scenario=SCENARIO_PATH, lat_dev_peak: float =
             ref = 0.1 * t + 0.01 if t <= DONE_T else 1.0   # error 0.01 rad/s in the manoeuvre
             mz = 500.0 if k % 2 else -500.0            # chattering: |dMz| = 1000 per frame
             data = lat.encode({"YawRateRef": ref, "MzCmd": mz, "SteerAngleFront": 0.0,
-                               "SolveTime": 0.2, "SolveStatus": 1, "DtcCount": 0})
+                               "SolveIterCount": 1, "SolveStatus": 1, "DtcCount": 0})
             rec.write_frame(can.Message(timestamp=t, arbitration_id=lat.frame_id, data=data,
                                         is_extended_id=False), "VCU")
             t2 = 0.01 + 0.02 * k

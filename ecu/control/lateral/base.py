@@ -4,7 +4,8 @@ A controller maps one `LateralState` (estimated and measured states, the
 yaw-rate reference and its next value / derivative, the front wheel angle and
 the task period) to a yaw moment Mz [N m] about the CG, positive
 counter-clockwise seen from above (ISO 8855). Controllers are pure: no I/O and
-no clock (the NLMPC measures its own solve time for diagnostics only).
+no clock. Diagnostics are functions of the inputs alone: ``last_iterations``
+(solver iterations, 0 for the closed-form laws) and ``last_status``.
 """
 from __future__ import annotations
 
@@ -35,11 +36,11 @@ class LateralController:
     name: str = "base"
 
     def __init__(self) -> None:
-        self.last_solve_time_s: float = 0.0
+        self.last_iterations: int = 0
         self.last_status: str = STATUS_OK
 
     def reset(self) -> None:
-        self.last_solve_time_s = 0.0
+        self.last_iterations = 0
         self.last_status = STATUS_OK
 
     def step(self, x: LateralState) -> float:  # pragma: no cover - interface

@@ -65,8 +65,7 @@ class NlmpcCal(Config):
     q: NonNegative
     r: NonNegative
     r_abs: NonNegative
-    time_budget_s: Positive
-    late_policy: Literal["use", "fallback"]
+    late_policy: Literal["use", "fallback"]     # for a solve that used up max_iter (no time budget)
     max_iter: Count
     fallback: Literal["shift", "wosa"]
     actuator_tau_s: NonNegative = 0.0

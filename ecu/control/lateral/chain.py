@@ -17,7 +17,7 @@ Supervision: lateral control is Active only with a valid steering angle
 Inhibited: the last moment is ramped to zero over ``mz_ramp_time_s`` (never a
 step), the controller is reset, and on re-activation the moment is ramped in
 over the same time. ``controller = "off"`` gives state Off and Mz = 0.
-Pure: no I/O, no clock (the NLMPC times its own solve for diagnostics).
+Pure: no I/O, no clock (the runtime times the task; the NLMPC reports iterations).
 """
 from __future__ import annotations
 
@@ -59,7 +59,7 @@ class LateralResult:
     vy_est_m_s: float = 0.0
     lat_ctrl_state: int = LAT_STATE_OFF
     yaw_ref_limited: bool = False
-    solve_time_s: float = 0.0
+    solve_iterations: int = 0
     solve_status: int = SOLVE_NONE
     lat_controller: int = 0
     delta_front_rad: float = 0.0
@@ -75,7 +75,7 @@ class LateralResult:
         out.yaw_rate_ref_rad_s = self.yaw_rate_ref_rad_s
         out.mz_cmd_nm = self.mz_cmd_nm
         out.steer_angle_front_rad = self.delta_front_rad
-        out.solve_time_s = self.solve_time_s
+        out.solve_iterations = self.solve_iterations
         out.solve_status = self.solve_status
         for axle, req in out.axle.items():
             req.tv_force_target_n = float(self.tv_force_target_n.get(axle, 0.0))
@@ -174,7 +174,7 @@ class LateralChain:
             self._mz_hold_nm = mz
             self._blend = min(1.0, self._blend + ts / self.ramp_time_s) if self.ramp_time_s > 0 else 1.0
             res.lat_ctrl_state = LAT_STATE_ACTIVE
-            res.solve_time_s = self.controller.last_solve_time_s
+            res.solve_iterations = self.controller.last_iterations
             res.solve_status = _STATUS_CODES.get(self.controller.last_status, SOLVE_OK)
         else:
             self._blend = max(0.0, self._blend - ts / self.ramp_time_s) if self.ramp_time_s > 0 else 0.0

@@ -40,14 +40,18 @@ shifted by one period, with its multipliers.
 Failure (solver not successful, non-finite result) -> fallback: the previous
 plan shifted by one period (``fallback = "shift"``) while one is left, else
 the WOSA law (5.21); status "fallback" ("failed" if no fallback exists).
-A solve over ``time_budget_s`` is flagged "late"; with ``late_policy =
-"fallback"`` its result is also replaced. The default "use" keeps virtual-clock
-runs deterministic (a wall-time decision would not be).
+A solve that used up its iteration budget (``max_iter``, CasADi status
+"Maximum_Iterations_Exceeded") is flagged "late"; with ``late_policy =
+"fallback"`` its result is replaced, with "use" (default) the iterate is used.
+
+No clock: the step reads no time (docs/design.md §4.3). The runtime times the
+whole VCU task; what the controller reports is the SQP iteration count
+(``last_iterations``, on the bus as ``VCU_Lateral.SolveIterCount``) and the status,
+both functions of the inputs alone, so a virtual-clock run repeats bit for bit.
 """
 from __future__ import annotations
 
 import math
-import time
 
 import casadi as ca
 import numpy as np
@@ -134,7 +138,6 @@ class NlmpcLateralController(LateralController):
         self.q = float(c.q)
         self.r = float(c.r)
         self.r_abs = float(c.r_abs)
-        self.time_budget_s = float(c.time_budget_s)
         self.late_policy = str(c.late_policy)
         self.fallback_mode = str(c.fallback)
         self.max_iter = int(c.max_iter)
@@ -183,7 +186,6 @@ class NlmpcLateralController(LateralController):
         self._mz_act_nm = 0.0               # internal actuator-lag model state
         self.last_cost = math.nan
         self.last_plan_nm = np.zeros(self.n)
-        self.last_iterations = 0
         self._wosa.reset()
 
     # ---- helpers --------------------------------------------------------------
@@ -222,22 +224,21 @@ class NlmpcLateralController(LateralController):
         else:
             z0 = np.zeros(self.n)
             lam0 = np.zeros(self.n)
-        t0 = time.perf_counter()
         ok = False
+        late = False
+        self.last_iterations = 0
         try:
             sol = self._solver(x0=z0, p=p, lbx=self._lbx, ubx=self._ubx, lam_x0=lam0)
             stats = self._solver.stats()
             z = np.asarray(sol["x"]).ravel()
             # The problem is a QP in u: the first SQP step is already the optimum, so a
             # "Maximum_Iterations_Exceeded" iterate (feasible: bounds are simple) is usable.
-            ok = bool(stats.get("success", False)) or stats.get("return_status") in (
-                "Maximum_Iterations_Exceeded",)
+            late = stats.get("return_status") == "Maximum_Iterations_Exceeded"
+            ok = bool(stats.get("success", False)) or late
             ok = ok and bool(np.all(np.isfinite(z)))
             self.last_iterations = int(stats.get("iter_count", 0))
         except RuntimeError:
             z = None
-        self.last_solve_time_s = time.perf_counter() - t0
-        late = self.last_solve_time_s > self.time_budget_s
         if ok and not (late and self.late_policy == "fallback"):
             z = np.clip(z, self._lbx, self._ubx)
             self._z_prev = z
