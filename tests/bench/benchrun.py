@@ -1,0 +1,42 @@
+"""Running `hil-sim bench` from the bench tests: a unique channel per run (so runs and other
+benches on the machine never meet), several runs at a time, and the raw CAN trace of a run."""
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import uuid
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+
+import numpy as np
+
+from hil_sim.recording import read_recording
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def channel() -> str:
+    return "t" + uuid.uuid4().hex[:8]
+
+
+def bench(out: Path, *args: str, timeout: float = 600.0) -> tuple[subprocess.CompletedProcess, dict]:
+    """One bench run into ``out``; returns the process and its summary ({} if none was written)."""
+    argv = [sys.executable, "-m", "hil_sim", "bench", "--out", str(out), "--quiet", "-c", channel(), *args]
+    proc = subprocess.run(argv, capture_output=True, text=True, cwd=ROOT, timeout=timeout)
+    p = out / "summary.json"
+    return proc, (json.loads(p.read_text()) if p.exists() else {})
+
+
+def bench_many(jobs: list[tuple[Path, tuple[str, ...]]], parallel: int = 2):
+    """Several bench runs, ``parallel`` at a time (each on its own channel); results in order."""
+    with ThreadPoolExecutor(parallel) as pool:
+        return list(pool.map(lambda job: bench(job[0], *job[1]), jobs))
+
+
+def raw_trace(recording: Path, end_s: float | None = None) -> list[tuple]:
+    """The raw CAN frames of a recording as (time, id, sender, data) up to ``end_s``."""
+    f = read_recording(recording).frames
+    keep = np.ones(len(f.t_s), dtype=bool) if end_s is None else f.t_s <= end_s
+    sender = np.asarray(f.sender)
+    return [(float(f.t_s[i]), int(f.id[i]), str(sender[i]), bytes(f.data[i])) for i in np.flatnonzero(keep)]
