@@ -62,7 +62,7 @@ def short_launch(tmp_path_factory):
 
 def test_bench_writes_summary_plots_and_a_valid_recording(short_launch):
     proc, out = short_launch
-    assert proc.returncode in (0, 1), proc.stderr
+    assert proc.returncode == 0, proc.stderr                  # 2 s of launch-high-mu meet its criteria
     summary = json.loads((out / "summary.json").read_text())
     for key in ("scenario", "controller", "clock", "sim_time_s", "wall_time_s", "realtime_factor", "completed",
                 "passed", "max_abs_beta_deg", "yaw_rate_mse", "max_abs_lateral_deviation_m", "max_slip_front",
@@ -74,8 +74,14 @@ def test_bench_writes_summary_plots_and_a_valid_recording(short_launch):
     assert summary["final_speed_kph"] > 5.0                    # the car was driven by the ECUs
     assert summary["passed"] == (proc.returncode == 0)
     assert "launch-high-mu" in proc.stdout and "real-time factor" in proc.stdout
-    pngs = sorted(p.name for p in out.glob("*.png"))
-    assert len(pngs) >= 4, pngs
+    pngs = sorted(out.glob("*.png"))
+    assert {p.name for p in pngs} >= {"long_fx_tracking.png", "long_wheel_slip.png", "long_speed_accel.png",
+                                      "long_motor_torques.png"}, pngs
+    from matplotlib.image import imread
+    for p in pngs:                                            # a figure with data drawn in colour
+        img = imread(str(p))[..., :3]
+        coloured = (img.max(axis=-1) - img.min(axis=-1)) > 0.3   # axes and text are black/grey
+        assert img.shape[1] >= 1000 and coloured.sum() > 500, (p.name, img.shape, int(coloured.sum()))
     rec = read_recording(out / "recording.mcap")              # CRCs validated by the mcap reader
     senders = set(rec.frames.sender)
     assert {"PLANT", "VCU", "MCU_F", "MCU_R"} <= senders
@@ -95,7 +101,7 @@ def test_bench_writes_summary_plots_and_a_valid_recording(short_launch):
 def test_same_scenario_twice_gives_a_bit_identical_can_trace(tmp_path, short_launch):
     _, out1 = short_launch
     proc, out2 = bench(tmp_path, "--scenario", "launch-high-mu", "--duration", "2.0", "--no-plots")
-    assert proc.returncode in (0, 1), proc.stderr
+    assert proc.returncode == 0, proc.stderr
     a, b = read_recording(out1 / "recording.mcap").frames, read_recording(out2 / "recording.mcap").frames
     end = 2.0                                                  # the manoeuvre; stop messages follow
     ka, kb = a.t_s <= end, b.t_s <= end
@@ -125,13 +131,20 @@ def test_bad_input_exits_2_with_one_line(tmp_path, args, fragment):
 def test_faults_are_detected_and_reacted_to(tmp_path):
     proc, out = bench(tmp_path, "--scenario", "launch-high-mu", "--duration", "3.0", "--no-plots",
                       "--fault", "drop:VCU_AxleReq_F@1.0-1.5", "--fault", "kill:mcu-rear@2.2",
-                      "--fault", "stuck:yaw_rate@0.5")
-    assert proc.returncode in (0, 1), proc.stderr
+                      "--fault", "bias:yaw_rate@0.5,value=0.05")
+    assert proc.returncode == 0, proc.stderr            # the car copes: launch-high-mu's criteria hold
     rec = read_recording(out / "recording.mcap")
     ev = rec.events
     kinds = [(e.get("kind"), e.get("node") or e.get("source")) for e in ev]
     assert ("fault_activated", "bus") in kinds and ("fault_deactivated", "bus") in kinds
     assert ("fault_activated", "plant") in kinds                       # sensor fault
+    # the sensor fault's effect: the IMU reports the truth + 0.05 rad/s from 0.5 s on
+    imu = rec.messages["IMU_Data"]
+    truth = np.interp(imu["t_s"], rec.truth["t_s"], rec.truth["yaw_rate_rad_s"])
+    err = imu["YawRate"] - truth
+    res = 1e-3                                                         # a little over the DBC resolution
+    assert np.all(np.abs(err[imu["t_s"] < 0.49]) < res)
+    assert np.all(np.abs(err[(imu["t_s"] > 0.52) & (imu["t_s"] < 3.0)] - 0.05) < res)
     dtc = [e for e in ev if e.get("kind") == "dtc" and e.get("active")]
     u0100 = [e for e in dtc if e["node"] == "MCU_F" and e["code"] == "U0100"]
     assert u0100 and 1.0 < u0100[0]["t_s"] <= 1.06                      # detected within 3 cycles + margin
@@ -163,7 +176,7 @@ def test_process_faults_act_at_their_virtual_time_and_repeat_bit_identically(tmp
     runs = [bench(tmp_path, *args, name=f"r{i}") for i in (1, 2)]
     recs = []
     for proc, out in runs:
-        assert proc.returncode in (0, 1), proc.stderr
+        assert proc.returncode == 0, proc.stderr
         recs.append(read_recording(out / "recording.mcap"))
     a, b = (r.frames for r in recs)
     assert len(a.t_s) > 1000

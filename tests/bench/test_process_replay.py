@@ -18,7 +18,7 @@ def recording(tmp_path_factory):
                            "--duration", "1.5", "--out", str(out), "--quiet", "--no-plots",
                            "-c", "r" + uuid.uuid4().hex[:8]], capture_output=True, text=True, cwd=ROOT,
                           timeout=240)
-    assert proc.returncode in (0, 1), proc.stderr
+    assert proc.returncode == 0, proc.stderr
     return out / "recording.mcap"
 
 

@@ -178,7 +178,7 @@ def test_fault_errors_are_one_line():
 
 
 def test_fault_specs_from_the_bench_grammar():
-    FaultSpec = pytest.importorskip("hil_sim.core.faults").FaultSpec
+    from hil_sim.core.faults import FaultSpec
     specs = [FaultSpec.parse(t) for t in ("delay:0x200@0.0,ms=0.5", "babble:0x000@0.002-0.003,rate_hz=2000",
                                            "drop:0x201@0.0,probability=0.5")]
     for spec in specs:                                  # both forms: the object and its medium dict

@@ -49,7 +49,9 @@ def test_bench_tool_runs():
     from tools.bench_nlmpc import run_benchmarks
     res = run_benchmarks(duration_s=1.5, slsqp_every=15)
     assert res["nlmpc"]["prediction_horizon"] == 20
-    assert res["nlmpc"]["p99_ms"] > 0 and res["slsqp"]["slsqp_time"]["p50_ms"] > 0
+    nl, sl = res["nlmpc"], res["slsqp"]["slsqp_time"]
+    assert nl["n"] == 150 and sl["n"] == 10               # every step timed; every 15th re-solved
+    assert 0.0 < nl["p50_ms"] <= nl["p99_ms"] <= nl["max_ms"] and 0.0 < sl["p50_ms"] <= sl["max_ms"]
     assert abs(res["slsqp"]["cost_gap_rel_mean"]) < 1e-3        # same problem, same optimum
     assert set(res["chain"]) == {"off", "wosa", "nlmpc", "flc", "smc"}
     assert "r_0_deadbeat_noise_0.0017" in res["wosa_r"]

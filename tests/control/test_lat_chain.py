@@ -96,7 +96,9 @@ def test_closed_loop_dlc_tv_reduces_yaw_rate_mse(controller, tv_off_mse):
     res = simulate_chain(CAL, LateralOptions(controller=controller, tv_enable=True))
     # 0.7, not 0.5: with the bench retune (0.1 s reference filter, k = 12 1/s, lambda = 0.12,
     # docs/lateral-results.md) the passive car's error to the filtered reference is smaller and
-    # the loops are slower; the issue-5 criterion (<= 1/2 of TV off) is checked on the real bench.
+    # the loops are slower. The issue-5 criterion (dlc-high-mu with TV at most 1/2 of the TV-off
+    # yaw-rate MSE) is checked on the real bench: tests/bench/test_scenarios.py
+    # test_torque_vectoring_halves_the_yaw_rate_error_on_the_bench.
     assert res.yaw_rate_mse < 0.7 * tv_off_mse
     assert np.max(np.abs(res.mz_tv_nm)) <= CAL.lateral.mz_max_nm * 1.001
     assert np.max(np.abs(res.vy_est_m_s - res.vy_m_s)) < 0.1

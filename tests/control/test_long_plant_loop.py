@@ -30,13 +30,11 @@ import math
 import numpy as np
 import pytest
 
-pytest.importorskip("plant.sim")
-
-from ecu.control.calibration import load_calibration  # noqa: E402
-from ecu.mcu.control import McuController  # noqa: E402
-from ecu.mcu.state import McuInputs  # noqa: E402
-from ecu.vcu.control import VcuController, VcuOptions  # noqa: E402
-from ecu.vcu.state import AxleFeedback, VcuInputs  # noqa: E402
+from ecu.control.calibration import load_calibration
+from ecu.mcu.control import McuController
+from ecu.mcu.state import McuInputs
+from ecu.vcu.control import VcuController, VcuOptions
+from ecu.vcu.state import AxleFeedback, VcuInputs
 
 RPM = 2.0 * math.pi / 60.0
 

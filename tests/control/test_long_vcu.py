@@ -115,8 +115,10 @@ def test_slip_limit_reduces_the_spinning_axle_only(cal):
     assert out.slip_adj_factor["R"] == 1.0 and not out.slip_ctrl_active
 
 
-def test_with_lateral_chain_if_present(cal):
-    pytest.importorskip("ecu.control.lateral.chain")
+def test_with_the_lateral_chain(cal):
+    """Steering left at 25 m/s with less yaw rate than the reference (5.8): lateral control is
+    Active and asks for a counter-clockwise moment, i.e. F_TV < 0 on both axles (Mz = -(T/2) F_TV)."""
+    from ecu.control.lateral.chain import LAT_STATE_ACTIVE
     vcu = VcuController(cal, VcuOptions())
     assert vcu.lateral is not None
     inp = _inputs(v=25.0)
@@ -124,9 +126,11 @@ def test_with_lateral_chain_if_present(cal):
     inp.ay_m_s2, inp.yaw_rate_rad_s = 3.0, 0.1
     for _ in range(20):
         out = vcu.step(inp)
-    assert out.lat_ctrl_state in (0, 1, 2)
+    assert out.lat_ctrl_state == LAT_STATE_ACTIVE
+    assert out.yaw_rate_ref_rad_s > inp.yaw_rate_rad_s and out.mz_cmd_nm > 0.0
     assert set(out.axle) == {"F", "R"}
-    assert all(isinstance(out.axle[a].tv_force_target_n, float) for a in "FR")
+    for a in "FR":
+        assert out.axle[a].tv_enable and out.axle[a].tv_force_target_n < -100.0
 
 
 def test_fx_factor_does_not_wind_up_at_the_torque_limit(cal):

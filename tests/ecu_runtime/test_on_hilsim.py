@@ -1,5 +1,5 @@
-"""The same runtime on the project's hilsim bus (in-process server, virtual clock), when
-the bus package is present: two clocked runtimes, E2E frames, exact virtual timestamps."""
+"""The same runtime on the project's hilsim bus (in-process server, virtual clock): two
+clocked runtimes, E2E frames, exact virtual timestamps."""
 from __future__ import annotations
 
 import threading
@@ -10,7 +10,7 @@ import pytest
 from hil_sim.core.clock import make_clock
 from ecu.common.runtime import Runtime
 
-server_mod = pytest.importorskip("hil_sim.bus.server")
+from hil_sim.bus import server as server_mod
 
 
 @pytest.fixture

@@ -23,11 +23,14 @@ class FakeVcuController:
 
     ts_s = 0.01
 
-    def __init__(self, mode=1):
+    def __init__(self, mode=1, busy_s=0.0):
         self.inputs = []
         self.mode = mode
+        self.busy_s = busy_s                  # a step that takes at least this long
 
     def step(self, inp):
+        if self.busy_s:
+            time.sleep(self.busy_s)
         self.inputs.append(inp)
         out = VcuOutputs(vcu_mode=self.mode)
         out.axle["F"].trac_force_target_n = 100.0 * len(self.inputs)
@@ -55,7 +58,7 @@ def _frames_by_name(db, bus):
 def test_vcu_process_tasks_and_frames(db, bus_pair, clock):
     a, b = bus_pair
     rt = Runtime("VCU", a, clock, db, handle_signals=False)
-    ctl = FakeVcuController()
+    ctl = FakeVcuController(busy_s=0.002)
     proc = vcu_process.VcuProcess(rt, ctl, grace_s=1.0)
     rt.run(until_s=0.035)
     assert [round(i.t_s, 3) for i in ctl.inputs] == [0.0, 0.01, 0.02, 0.03]
@@ -65,8 +68,11 @@ def test_vcu_process_tasks_and_frames(db, bus_pair, clock):
     assert names[:5] == ["VCU_AxleReq_F", "VCU_AxleReq_R", "VCU_Status", "VCU_Lateral", "VCU_Long"]
     assert proc.last_out.axle["F"].trac_force_target_n == 400.0
     assert rt.mode.mode == "normal"           # within the start-up grace nothing is lost
-    assert rt.step_stats()["vcu_step"]["count"] == 4
-    assert rt.publish_task_stats()["steps"]["vcu_step"]["p99_s"] >= 0.0
+    # the runtime times the controller step: every step took at least its 2 ms of work
+    st = rt.step_stats()["vcu_step"]
+    assert st["count"] == 4
+    assert 0.002 <= st["p50_s"] <= st["p99_s"] <= st["max_s"]
+    assert rt.publish_task_stats()["steps"]["vcu_step"]["count"] == 4
 
 
 def test_vcu_mode_on_bus_is_the_more_severe(db, bus_pair):
@@ -120,6 +126,9 @@ def test_mcu_process_tasks_and_inputs(db, bus_pair, clock):
 
 
 def test_sigterm_in_task_stops_run(db, bus_pair, clock):
+    def before_run(signum, frame):         # a handler the test owns
+        return None
+    prev = {sig: signal.signal(sig, before_run) for sig in (signal.SIGTERM, signal.SIGINT)}
     rt = Runtime("VCU", bus_pair[0], clock, db, handle_signals=True)
     n = []
 
@@ -129,9 +138,15 @@ def test_sigterm_in_task_stops_run(db, bus_pair, clock):
             os.kill(os.getpid(), signal.SIGTERM)
 
     rt.every(0.01, task, name="t")
-    assert rt.run(until_s=10.0) == "signal"
-    assert len(n) == 2
-    assert signal.getsignal(signal.SIGTERM) is signal.SIG_DFL or callable(signal.getsignal(signal.SIGTERM))
+    try:
+        assert rt.run(until_s=10.0) == "signal"
+        assert len(n) == 2
+        # run() put back the handlers it found (not SIG_DFL, not its own)
+        assert signal.getsignal(signal.SIGTERM) is before_run
+        assert signal.getsignal(signal.SIGINT) is before_run
+    finally:
+        for sig, h in prev.items():
+            signal.signal(sig, h)
 
 
 def test_sigterm_interrupts_blocking_wait(db, bus_pair):

@@ -2,13 +2,10 @@
 build, so the VCU process is covered with a stand-in in test_processes.py)."""
 from __future__ import annotations
 
-import pytest
-
 from hil_sim.core.tx import TxLayer
 from ecu.common.runtime import Runtime
-
-control = pytest.importorskip("ecu.mcu.control")
-calibration = pytest.importorskip("ecu.control.calibration")
+from ecu.control import calibration
+from ecu.mcu import control
 
 
 def test_mcu_runs_and_ramps_to_zero_when_request_lost(db, bus_pair, clock):

@@ -32,6 +32,7 @@ def truth_rows(path_scenario: bool = True, lat_dev_peak: float = 1.0, cones=None
             "path_y_ref_m": 0.0 if path_scenario else None,
             "cones_hit": cones, "done": t >= DONE_T,
             "path_end_reached": int(path_scenario and t >= 3.5),
+            "tv_torque_f_nm": 5.0 * math.sin(t), "tv_torque_r_nm": -5.0 * math.sin(t),
         }
         if abs(t - 2.0) < 1e-9:
             r["beta_rad"] = -0.06                     # max |beta| = 0.06 rad

@@ -5,12 +5,11 @@ import threading
 import time
 
 import can
-import pytest
 
 from hil_sim.recording import Recorder, RecorderThread, read_recording
 
-server_mod = pytest.importorskip("hil_sim.bus.server")
-client_mod = pytest.importorskip("hil_sim.bus.client")
+from hil_sim.bus import client as client_mod
+from hil_sim.bus import server as server_mod
 
 
 def test_monitor_bus_to_recording(tmp_path):

@@ -251,7 +251,7 @@ def test_recorder_thread_pumps_everything(tmp_path):
 
 
 def test_messages_validate_against_their_json_schemas(tmp_path):
-    jsonschema = pytest.importorskip("jsonschema")
+    import jsonschema
     p = write_synthetic(tmp_path / "s.mcap", events=[{"t_s": 1.0, "kind": "fault", "spec": "x"},
                                                      {"t_s": 2.0, "kind": "mode", "mode": None}])
     with open(p, "rb") as f:

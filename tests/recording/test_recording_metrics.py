@@ -7,6 +7,7 @@ import pytest
 
 import numpy as np
 
+from hil_sim import scenario
 from hil_sim.metrics import METRIC_NAMES, check_pass, compute_metrics, settled_mask
 from hil_sim.recording import read_recording
 
@@ -125,7 +126,6 @@ def test_check_pass():
 
 
 def test_check_pass_takes_parsed_criteria():
-    scenario = pytest.importorskip("hil_sim.scenario")
     crit = (scenario.Criterion("max_abs_beta_deg", "max_abs_beta_deg", "<=", 5.0),
             scenario.Criterion("completed", "completed", "==", True),
             scenario.Criterion("min_final_speed_kph", "final_speed_kph", ">=", 50.0))

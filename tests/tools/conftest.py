@@ -9,7 +9,7 @@ from pathlib import Path
 import can
 import pytest
 
-from tools_testlib import REPO, hilsim_available
+from tools_testlib import REPO
 
 
 @pytest.fixture
@@ -32,8 +32,6 @@ def hilsim(tmp_path, monkeypatch, channel):
     """A wall-clock hilsim bus server on a unique channel, sockets in a private folder.
 
     Yields (channel, env, server) where env is the environment for subprocesses."""
-    if not hilsim_available():
-        pytest.skip("hil_sim.bus (the hilsim virtual bus) is not in this tree yet")
     from hil_sim.bus.server import BusServer
 
     sock_dir = Path("/tmp") / f"hs-{uuid.uuid4().hex[:8]}"     # short: Unix socket paths <= 107 bytes

@@ -9,13 +9,10 @@ import sys
 import time
 
 import can
-import pytest
 
 from hil_sim.core.dbc import dbc_path
 
-from tools_testlib import REPO, hil_sim_cmd, hilsim_available, run_cli, wait_for_client
-
-pytestmark = pytest.mark.skipif(not hilsim_available(), reason="hil_sim.bus is not in this tree yet")
+from tools_testlib import REPO, hil_sim_cmd, run_cli, wait_for_client
 
 E2E_CMD = "050#00101027E803"          # MCU_F_InvCmd: InvMode Torque, 100 Nm, 1 Nm
 

@@ -10,15 +10,6 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[2]
 
 
-def hilsim_available() -> bool:
-    try:
-        import hil_sim.bus.client  # noqa: F401
-        import hil_sim.bus.server  # noqa: F401
-    except ImportError:
-        return False
-    return True
-
-
 def hil_sim_cmd(*args: str) -> list[str]:
     return [sys.executable, "-m", "hil_sim", *args]
 
