@@ -46,7 +46,7 @@ class Metric:
 
 _M = Metric
 METRICS: tuple[Metric, ...] = (
-    # DESIGN.md's summary.json metrics
+    # docs/design.md §8: summary.json metrics
     _M("max_abs_beta_deg", "deg", "max |beta|",
        "largest |body side slip angle| inside the manoeuvre, samples with |Vx| >= 1 m/s", fmt=".3f"),
     _M("yaw_rate_mse", "(rad/s)^2", "yaw-rate MSE",
@@ -101,7 +101,7 @@ METRICS: tuple[Metric, ...] = (
 
 BY_NAME: dict[str, Metric] = {m.name: m for m in METRICS}
 RUN: tuple[str, ...] = tuple(m.name for m in METRICS if m.source == "run")
-SUMMARY_METRICS: tuple[str, ...] = RUN[:RUN.index("completed")]      # DESIGN.md's ten
+SUMMARY_METRICS: tuple[str, ...] = RUN[:RUN.index("completed")]      # docs/design.md §8's ten
 BOOL_METRICS: tuple[str, ...] = tuple(m.name for m in METRICS if m.source == "run" and m.kind == "bool")
 NUMERIC_METRICS: tuple[str, ...] = tuple(n for n in RUN if n not in BOOL_METRICS)
 

@@ -1,7 +1,7 @@
 """Run metrics from a recording, and the check of a scenario's ``[pass]`` criteria.
 
 Metric names, units and labels: `hil_sim.metric_registry` (``compute_metrics`` returns
-exactly its "run" metrics plus ``completed_reason``). DESIGN.md's (``summary.json``): ``max_abs_beta_deg``,
+exactly its "run" metrics plus ``completed_reason``). docs/design.md §8's (``summary.json``): ``max_abs_beta_deg``,
 ``yaw_rate_mse`` (7.1), ``max_abs_lateral_deviation_m``, ``max_slip_front``,
 ``max_slip_rear``, ``mean_traction_force_n``, ``fx_tracking_rmse_n``,
 ``final_speed_kph``, ``max_abs_ay_g``, ``cones_hit``, and ``completed``; plus
@@ -52,7 +52,7 @@ import numpy as np
 from hil_sim import metric_registry
 
 G_M_S2 = 9.80665
-BETA_LIMIT_DEG = 10.0          # DESIGN.md: completed only with |beta| <= 10 deg
+BETA_LIMIT_DEG = 10.0          # docs/design.md §8: completed only with |beta| <= 10 deg
 PATH_LIMIT_M = 2.5             # ... and never more than 2.5 m off the path
 SLIP_SETTLE_S = 0.5            # slip maxima ignore the first 0.5 s
 BETA_MIN_SPEED_M_S = 1.0       # side slip is undefined at standstill: ignored below this speed
@@ -83,7 +83,7 @@ def settled_mask(t_s: np.ndarray, target: np.ndarray, settle_s: float = STEADY_S
     return out
 
 
-METRIC_NAMES = metric_registry.SUMMARY_METRICS      # DESIGN.md's summary.json metrics
+METRIC_NAMES = metric_registry.SUMMARY_METRICS      # docs/design.md §8: summary.json metrics
 
 
 def _dig(obj: Any, *keys: str) -> Any:

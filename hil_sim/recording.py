@@ -1,7 +1,7 @@
 """Bench recordings: MCAP files written while the bench runs and read back for
 reports, metrics, replay and conversion.
 
-Format (DESIGN.md "Recording"): MCAP, JSON message encoding, one JSON schema
+Format (docs/design.md §9 "Recording"): MCAP, JSON message encoding, one JSON schema
 per channel, small zstd/lz4 chunks. Topics:
 
 - ``/can/<channel>``: every frame as the bus delivered it,

@@ -16,7 +16,7 @@ from pathlib import Path
 from hil_sim import metric_registry
 from hil_sim.core.exitcodes import EXIT_BAD_INPUT, EXIT_FAIL, EXIT_OK
 
-ROWS = metric_registry.view("report")     # the DESIGN.md metrics first, then the extras
+ROWS = metric_registry.view("report")     # the docs/design.md §8 metrics first, then the extras
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:

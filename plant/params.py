@@ -9,7 +9,7 @@ path); this module only adds the derived constants:
 - the Magic-Formula peak abscissa x_pk solving x - E (x - atan x) = tan(pi / (2 C))
   (where sin(C atan(.)) = 1), so the peak slip is x_pk / B;
 - c_ky per axle, solved from 2 c_ky sin(2 atan(Fz_static / (p Fz0))) = C_axle so that the
-  AXLE cornering stiffness at static load equals VEHICLE.md's Cf, Cr exactly.
+  AXLE cornering stiffness at static load equals docs/vehicle.md's Cf, Cr exactly.
 """
 from __future__ import annotations
 

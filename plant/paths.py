@@ -4,7 +4,7 @@ Named paths:
 - ``straight``: the x axis, 2 km.
 - ``dlc-120``: double lane change for 120 km/h: 100 m straight lead-in, a 3.5 m shift to the
   left over 57 m as y = A/2 (1 - cos(pi s / 57)) (peak curvature A pi^2 / (2 L^2) =
-  5.3e-3 1/m -> 0.60 g at 33.3 m/s, VEHICLE.md), 40 m held in the left lane, the same
+  5.3e-3 1/m -> 0.60 g at 33.3 m/s, docs/vehicle.md), 40 m held in the left lane, the same
   transition back, then straight; 12 s at 120 km/h covers the first 400 m. The manoeuvre
   ends (``end_x_m``) 50 m after the return transition.
 - ``iso3888-1``: ISO 3888-1 double lane change: sections 15, 30, 25, 25, 15, 15 m, lane

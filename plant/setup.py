@@ -3,7 +3,7 @@
 These are the plant's own types (typed-config layer, `hil_sim.core.config`); a scenario
 (`hil_sim.scenario.Scenario`) composes them with its ECU options and pass criteria, and
 the bench hands the plant its part as a `PlantSetup` (``python -m plant --setup FILE``).
-The TOML/JSON keys (DESIGN.md "Scenarios"):
+The TOML/JSON keys (docs/design.md §7 "Scenarios"):
 
     duration_s = 12.0              # > 0
     seed = 1                       # sensor noise seed, >= 0

@@ -1,4 +1,4 @@
-"""What the ECUs share (DESIGN.md "ECU runtime"), one job per module:
+"""What the ECUs share (docs/design.md §5 "ECU runtime"), one job per module:
 
 (E2E, the frame codec, the TX layer and the clocks are in the bottom layer
 `hil_sim.core`, shared with the plant and the bench.)

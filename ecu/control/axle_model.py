@@ -24,7 +24,7 @@ where (5.25) prints +(T/2) F_TV. (5.27)-(5.28) print -/+ for L/R; with (2.12)
 as printed that sign breaks the power balance (tau_TV w_TV must equal the
 power into the shafts), so s = +1 flips them; see calibration.toml.
 
-Output map (VEHICLE.md, (4.24)): the motor reaches the tyre only through the
+Output map (docs/vehicle.md, (4.24)): the motor reaches the tyre only through the
 half shafts, so y is the force the shafts transmit,
 
     y_trac = (tau_L + tau_R) / r,   y_TV = (tau_L - tau_R) / r,

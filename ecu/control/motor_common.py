@@ -1,8 +1,8 @@
 """Pieces shared by the traction- and TV-motor controllers of the MCU.
 
 - `TorqueLimiter`: |tau| <= min(T_max, P_max / |omega|, external limit), then a
-  rate limit |d tau / dt| <= rate (VEHICLE.md: torque limited by the
-  power/speed curve; DESIGN.md "Control": motor torque and power limits,
+  rate limit |d tau / dt| <= rate (docs/vehicle.md: torque limited by the
+  power/speed curve; docs/design.md §6 "Control": motor torque and power limits,
   rate limits).
 - `ModeObserver`: steady-state Kalman filter on one shaft mode
   (`ecu.control.axle_model.ModeModel`, Euler-discretised like (3.3)) that

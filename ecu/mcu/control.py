@@ -5,7 +5,7 @@ chapters 4-5: traction-motor WOSA (4.15)-(4.24) (`ecu.control.motor_trac`) on
 the VCU's TracForceTarget, TV-motor WOSA (5.24)-(5.42) (`ecu.control.motor_tv`)
 on TvForceTarget when TvEnable, both with torque, power/speed and rate limits.
 
-Mode logic (DESIGN.md "ECU runtime": an MCU that loses its commands ramps
+Mode logic (docs/design.md §5 "ECU runtime": an MCU that loses its commands ramps
 torque to zero, never steps):
 
 - request invalid (timeout, CRC, counter: ``req_valid`` False) or ReqMode

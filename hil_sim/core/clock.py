@@ -1,4 +1,4 @@
-"""The ECU's only source of time (DESIGN.md "Time").
+"""The ECU's only source of time (docs/design.md §3 "Time").
 
 ECU code never reads the system clock; it gets time from its `Runtime`, which
 gets it from one of these clocks:

@@ -1,6 +1,6 @@
 """AUTOSAR E2E profile 1 (P01) protection for CAN payloads.
 
-Layout used on the bench (DESIGN.md "DBC conventions", E2E header at offset 0):
+Layout used on the bench (docs/design.md §4 "DBC conventions", E2E header at offset 0):
 
 - byte 0: CRC-8 SAE J1850 (polynomial 0x1D) over the data ID and the payload,
 - byte 1, low nibble: alive counter 0..14 (15 is invalid in P01),

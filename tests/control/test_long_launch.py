@@ -3,7 +3,7 @@
 A small two-axle longitudinal plant lives here (not the bench's plant): lumped
 wheels per axle with motor inertia reflected, quasi-static load transfer, a
 Magic-Formula tyre (peak at slip 0.18), the inner torque loop as a 20 ms lag
-and the power limit. The pedal asks about 8000 N (section 4.8.2, VEHICLE.md
+and the power limit. The pedal asks about 8000 N (section 4.8.2, docs/vehicle.md
 `launch-low-mu`). Slip here is the SAE form (R w - Vx)/max(Vx, 1 m/s).
 """
 import math

@@ -1,5 +1,5 @@
 """The DBC is the single source of truth for frames and signals: check the
-conventions of DESIGN.md ("DBC conventions") on the shipped file."""
+conventions of docs/design.md §4 ("DBC conventions") on the shipped file."""
 from __future__ import annotations
 
 import re

@@ -1,16 +1,17 @@
 """The wheel works from a fresh virtual environment, not only from the checkout.
 
 Builds the wheel from a copy of the source tree (so the checkout gets no
-build/ or egg-info droppings and parallel builds do not collide), installs it
-with ``--no-deps`` into a venv that sees this machine's packages and those of the
-virtualenv running the tests (``--system-site-packages`` and a ``.pth`` line: nothing is
-downloaded), and runs the installed
+build/ or egg-info droppings and parallel builds do not collide) with ``pip
+wheel`` and build isolation, as ``pip install`` builds it: the build backend
+comes from ``[build-system] requires``, not from whatever the test's
+environment holds (a fresh ``python3 -m venv`` has setuptools without
+``wheel``, and ``--no-build-isolation`` failed there with "invalid command
+'bdist_wheel'"). It then installs the wheel with ``--no-deps`` into a venv
+that sees this machine's packages and those of the virtualenv running the
+tests (``--system-site-packages`` and a ``.pth`` line) and runs the installed
 ``hil-sim`` from a folder outside the source tree: the console script, the
 shipped DBC and scenarios as package data, the ``can.interface`` entry point
 ``hilsim``, and a dump/send round trip on a bus server started from the venv.
-
-``python -m build --no-isolation`` is not used: it insists on the
-build-system requirement ``setuptools>=68``; pip builds with what is installed.
 """
 from __future__ import annotations
 
@@ -80,8 +81,8 @@ def installed(tmp_path_factory):
     for name in (*CODE_ROOTS, "dbc", "scenarios"):
         shutil.copytree(REPO / name, src / name, ignore=ignore)
     dist = base / "dist"
-    _run([sys.executable, "-m", "pip", "wheel", "--no-deps", "--no-build-isolation", "--no-cache-dir",
-          "-q", "-w", dist, src], cwd=base, env=_clean_env())
+    _run([sys.executable, "-m", "pip", "wheel", "--no-deps", "-q", "-w", dist, src], cwd=base,
+         env=_clean_env(), timeout=600)
     (wheel,) = dist.glob("eawd_hil_sim-*.whl")
     venv = base / "venv"
     _run([sys.executable, "-m", "venv", "--system-site-packages", "--without-pip", venv], env=_clean_env())

@@ -15,7 +15,7 @@ from plant.sim import PlantSim
 def test_dlc120_geometry():
     p = dlc120_path()
     v = 120 / 3.6
-    assert path_curvature_max(p) * v * v / 9.81 == pytest.approx(0.60, abs=0.02)   # VEHICLE.md 0.6 g
+    assert path_curvature_max(p) * v * v / 9.81 == pytest.approx(0.60, abs=0.02)   # docs/vehicle.md 0.6 g
     assert p.y_at_x(100.0) == pytest.approx(0.0) and p.y_at_x(157.0) == pytest.approx(3.5)
     assert p.y_at_x(197.0) == pytest.approx(3.5) and p.y_at_x(254.0) == pytest.approx(0.0, abs=1e-9)
     assert p.length_m >= 12.0 * v
@@ -113,7 +113,7 @@ def test_dlc_high_mu_driver_completes_without_control():
 
 def test_dlc_low_mu_without_tv_loses_control():
     """The same driver on mu 0.5 with the open differential only: the car spins (|beta| > 10
-    deg), as the dissertation's car without torque vectoring (VEHICLE.md)."""
+    deg), as the dissertation's car without torque vectoring (docs/vehicle.md)."""
     sim = PlantSim(load_scenario("dlc-low-mu-tv-off"))
     max_beta = 0.0
     for _ in range(800):

@@ -7,7 +7,7 @@ from plant.model.tyre import cornering_stiffness_n_rad, slip_derivatives, tyre_f
 
 
 def test_axle_cornering_stiffness_matches_vehicle_md_at_static_load(params):
-    # VEHICLE.md: Cf = 100.7 kN/rad, Cr = 100.9 kN/rad per AXLE; slope of Fy at 1e-5 rad
+    # docs/vehicle.md: Cf = 100.7 kN/rad, Cr = 100.9 kN/rad per AXLE; slope of Fy at 1e-5 rad
     tp, bp = params.tyre, params.body
     for fz, cky, c_axle in ((bp.static_load_front_wheel_n, tp.c_ky_front_n_rad, 100700.0),
                             (bp.static_load_rear_wheel_n, tp.c_ky_rear_n_rad, 100900.0)):

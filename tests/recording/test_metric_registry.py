@@ -14,7 +14,7 @@ def test_compute_metrics_returns_exactly_the_registry(synthetic):
     assert set(m) == set(reg.RUN) | {"completed_reason"}
     assert METRIC_NAMES == ("max_abs_beta_deg", "yaw_rate_mse", "max_abs_lateral_deviation_m", "max_slip_front",
                             "max_slip_rear", "mean_traction_force_n", "fx_tracking_rmse_n", "final_speed_kph",
-                            "max_abs_ay_g", "cones_hit")              # DESIGN.md's summary.json metrics
+                            "max_abs_ay_g", "cones_hit")              # docs/design.md §8: summary.json metrics
 
 
 def test_registry_is_consistent():

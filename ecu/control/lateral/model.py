@@ -22,7 +22,7 @@ Against the printed numbers: (5.13)-(5.15) are these ratios with the
 stiffness per *degree* ((Cf+Cr)/m = 2.569, (b Cr - a Cf)/m = 0.2263,
 (b Cr - a Cf)/Jz = 0.0826, (a^2 Cf + b^2 Cr)/Jz = 1.814, Cf/m = 1.284,
 a Cf/Jz = 0.6094), and (5.14)/(6.7) print B = [0 1]^T where the physics gives
-[0 1/Jz]^T (VEHICLE.md). (6.6) prints the Vx-dependence as an extra "column";
+[0 1/Jz]^T (docs/vehicle.md). (6.6) prints the Vx-dependence as an extra "column";
 here f is simply evaluated with the current Vx state. The off-diagonal term
 (b Cr - a Cf) comes out 0.2275 (0.0830) from a, b, Cf/m = 1.284, Cr/m = 1.285;
 the printed 0.2263 (0.0826) is 0.5 % lower (rounding of the printed inputs).

@@ -44,7 +44,7 @@ A solve that used up its iteration budget (``max_iter``, CasADi status
 "Maximum_Iterations_Exceeded") is flagged "late"; with ``late_policy =
 "fallback"`` its result is replaced, with "use" (default) the iterate is used.
 
-No clock: the step reads no time (docs/design.md §4.3). The runtime times the
+No clock: the step reads no time (docs/design.md §3 "Time"). The runtime times the
 whole VCU task; what the controller reports is the SQP iteration count
 (``last_iterations``, on the bus as ``VCU_Lateral.SolveIterCount``) and the status,
 both functions of the inputs alone, so a virtual-clock run repeats bit for bit.
