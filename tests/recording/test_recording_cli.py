@@ -14,6 +14,7 @@ from hil_sim import replay as replay_cmd
 from hil_sim.recording import Recorder, read_recording
 from tools import logconv
 
+from pngcheck import assert_plotted
 from recsynth import write_synthetic
 
 
@@ -28,8 +29,10 @@ def test_report_table_json_and_plots(synthetic, tmp_path, capsys):
     assert _run(report_cmd, [str(synthetic), "--out", str(out)]) == 0
     text = capsys.readouterr().out
     assert "max |beta| [deg]" in text and "3.438" in text and "PASSED" in text
-    pngs = sorted(x.name for x in out.glob("*.png"))
-    assert "lat_yaw_rate.png" in pngs and "long_fx_tracking.png" in pngs
+    pngs = sorted(out.glob("*.png"))
+    assert {"lat_yaw_rate.png", "long_fx_tracking.png"} <= {x.name for x in pngs}
+    for png in pngs:
+        assert_plotted(png, min_width=1000)               # a figure with its data drawn
     assert _run(report_cmd, [str(synthetic), "--out", str(out), "--json", "--no-plots"]) == 0
     rep = json.loads(capsys.readouterr().out)
     assert rep["passed"] is True and rep["metrics"]["yaw_rate_mse"] == pytest.approx(1e-4)
