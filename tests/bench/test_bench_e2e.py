@@ -11,25 +11,21 @@ import signal
 import subprocess
 import sys
 import time
-import uuid
 from pathlib import Path
 
 import numpy as np
 import pytest
+from benchrun import bench as run_bench
+from benchrun import channel as _channel
 
 from hil_sim.recording import read_recording
 
 ROOT = Path(__file__).resolve().parents[2]
 
 
-def _channel() -> str:
-    return "t" + uuid.uuid4().hex[:8]
-
-
-def bench(tmp_path: Path, *args: str, name: str = "run", timeout: float = 240.0):
+def bench(tmp_path: Path, *args: str, name: str = "run"):
     out = tmp_path / name
-    argv = [sys.executable, "-m", "hil_sim", "bench", "--out", str(out), "--quiet", "-c", _channel(), *args]
-    proc = subprocess.run(argv, capture_output=True, text=True, cwd=ROOT, timeout=timeout)
+    proc, _ = run_bench(out, *args)
     return proc, out
 
 
