@@ -29,6 +29,11 @@ Definitions (all from plant ground truth unless said otherwise):
   acts on, without the pedal-step transients that the loop delay makes;
 - ``max_abs_beta_deg`` counts samples with |Vx| >= 1 m/s only (side slip is
   undefined at standstill, e.g. before a launch);
+- ``launch_slip_band``, ``launch_min_slip``, ``launch_traction_mu_share`` (extras): slip
+  regulation of a pedal launch, see `_launch_metrics`;
+- ``friction_drop_slip_recovery_s``, ``friction_drop_peak_slip``,
+  ``friction_rise_traction_recovery_s`` (extras): friction steps under the front axle, see
+  `_friction_step_metrics`;
 - ``cones_hit``: the plant's count, on cone courses only (a path named
   ``iso3888*`` or cones in ``/bench/meta``), else None;
 - ``completed``: the end of the manoeuvre was reached (``done``, or the truth
@@ -58,6 +63,11 @@ SLIP_SETTLE_S = 0.5            # slip maxima ignore the first 0.5 s
 BETA_MIN_SPEED_M_S = 1.0       # side slip is undefined at standstill: ignored below this speed
 CONE_PATHS = ("iso3888",)      # named paths that carry cones (plant/paths.py)
 DURATION_TOL_S = 0.05          # the truth comes every 10 ms; the last sample may fall short
+
+LAUNCH_BAND_AFTER_S = 1.5     # launch_slip_band: from this long after the first pedal press
+FRICTION_STEP = 0.2            # a change of the front wheels' mu by more than this is a friction step
+SLIP_RECOVERED = 0.2           # friction_drop_slip_recovery_s: every wheel back under this slip
+TRACTION_RECOVERED = 0.9       # friction_rise_traction_recovery_s: traction back to this share of FxTarget
 
 STEADY_SETTLE_S = 1.0          # fx_tracking_steady_rmse_n: the target held this long
 STEADY_REL_TOL, STEADY_ABS_TOL_N, STEADY_MIN_TARGET_N = 0.02, 20.0, 100.0
@@ -215,6 +225,86 @@ def _task_p99_ms(events: list[dict], node: str = "VCU") -> float | None:
     return best
 
 
+def _launch_metrics(truth, man: np.ndarray) -> dict:
+    """Slip regulation of a pedal launch (issue 15), from the first pedal press to the last
+    sample with the pedal pressed (inside the manoeuvre):
+
+    - ``launch_slip_band``: max - min of the highest wheel slip from LAUNCH_BAND_AFTER_S after
+      the press on (a limit cycle of the slip control shows as a wide band);
+    - ``launch_min_slip``: the lowest slip of any wheel (a wheel driven backwards by the
+      regulation, e.g. after a deep torque cut);
+    - ``launch_traction_mu_share``: mean true traction / mean sum(mu_w Fz_w) of the wheels, the
+      friction force the road offers (mu m g on a uniform road).
+    None without a pedal press or the columns."""
+    out = {"launch_slip_band": None, "launch_min_slip": None, "launch_traction_mu_share": None}
+    pedal = _col(truth, "pedal_pct")
+    slips = [_col(truth, f"slip_ratio_{w}") for w in ("fl", "fr", "rl", "rr")]
+    if pedal is None or any(c is None for c in slips):
+        return out
+    t = truth.t_s
+    idx = np.flatnonzero((np.nan_to_num(pedal) > 0.0) & man)
+    if not idx.size:
+        return out
+    i0, i1 = int(idx[0]), int(idx[-1])
+    win = np.zeros(len(t), bool)
+    win[i0:i1 + 1] = True
+    s = np.vstack(slips)
+    out["launch_min_slip"] = _f(np.nanmin(s[:, win]))
+    band = win & (t >= t[i0] + LAUNCH_BAND_AFTER_S)
+    if band.any():
+        top = np.nanmax(s[:, band], axis=0)
+        out["launch_slip_band"] = _f(np.nanmax(top) - np.nanmin(top))
+    fx = _col(truth, "fx_total_n")
+    cols = [(_col(truth, f"mu_{w}"), _col(truth, f"fz_{w}_n")) for w in ("fl", "fr", "rl", "rr")]
+    if fx is not None and all(m_ is not None and z is not None for m_, z in cols):
+        offer = sum(m_ * z for m_, z in cols)
+        pressed = (np.nan_to_num(pedal) > 0.0) & man
+        den = float(np.nanmean(offer[pressed]))
+        out["launch_traction_mu_share"] = _f(np.nanmean(fx[pressed]) / den) if den > 0 else None
+    return out
+
+
+def _friction_step_metrics(truth, man: np.ndarray, long_msg) -> dict:
+    """Friction steps under the front axle (issue 15), from the truth's mu of the front wheels:
+
+    - ``friction_drop_slip_recovery_s``: from the first sample where the front wheels' lower mu
+      falls by more than FRICTION_STEP to the last sample of the manoeuvre with any wheel's
+      |slip| above SLIP_RECOVERED (0 when none is), i.e. back under it and staying there;
+      ``friction_drop_peak_slip``: the largest |slip| from the drop on;
+    - ``friction_rise_traction_recovery_s``: from the first rise by more than FRICTION_STEP to
+      the first sample where the true traction reaches TRACTION_RECOVERED x ``VCU_Long.FxTarget``
+      (the driver's request arbitrated against the motors' limits) at or above 300 N.
+    None where the run has no such step."""
+    out = {"friction_drop_slip_recovery_s": None, "friction_drop_peak_slip": None,
+           "friction_rise_traction_recovery_s": None}
+    mus = [_col(truth, f"mu_{w}") for w in ("fl", "fr")]
+    if any(c is None for c in mus):
+        return out
+    t = truth.t_s
+    mu_f = np.minimum(mus[0], mus[1])
+    d = np.diff(mu_f)
+    drops = np.flatnonzero(d < -FRICTION_STEP)
+    rises = np.flatnonzero(d > FRICTION_STEP)
+    slips = [_col(truth, f"slip_ratio_{w}") for w in ("fl", "fr", "rl", "rr")]
+    if drops.size and all(c is not None for c in slips):
+        i0 = int(drops[0]) + 1
+        s = np.max(np.abs(np.vstack(slips)), axis=0)
+        after = np.flatnonzero(man & (np.arange(len(t)) >= i0))
+        if after.size:
+            over = after[s[after] > SLIP_RECOVERED]
+            out["friction_drop_slip_recovery_s"] = float(t[over[-1]] - t[i0]) if over.size else 0.0
+            out["friction_drop_peak_slip"] = float(np.max(s[after]))
+    fx = _col(truth, "fx_total_n")
+    if rises.size and fx is not None and long_msg is not None and long_msg.n and "FxTarget" in long_msg:
+        i0 = int(rises[0]) + 1
+        target = _interp(t, long_msg.t_s, np.asarray(long_msg["FxTarget"], float))
+        ok = np.flatnonzero(man & (np.arange(len(t)) >= i0) & (target >= 300.0)
+                            & (fx >= TRACTION_RECOVERED * target))
+        if ok.size:
+            out["friction_rise_traction_recovery_s"] = float(t[ok[0]] - t[i0])
+    return out
+
+
 def compute_metrics(rec, scenario: Any = None) -> dict:
     """Metrics of one run (see the module docstring). ``scenario``: a Scenario
     object or dict; default: the scenario stored in the recording's /bench/meta."""
@@ -324,6 +414,8 @@ def compute_metrics(rec, scenario: Any = None) -> dict:
             span = float(tl[sel][-1] - tl[sel][0])
             # chattering: total variation of the commanded moment per second [N m/s]
             m["mz_total_variation_per_s"] = float(np.sum(np.abs(np.diff(mz))) / span) if span > 0 else None
+    m.update(_friction_step_metrics(truth, man, long_msg))
+    m.update(_launch_metrics(truth, man))
     m["vcu_step_p99_ms"] = _task_p99_ms(rec.events, "VCU")
     end = _col(truth, "path_end_reached")
     m["path_end_reached"] = bool((np.nan_to_num(end) > 0.5).any()) if on_path and end is not None else None

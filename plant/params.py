@@ -75,6 +75,7 @@ class TyreParams(Config):
     long_slip_damping_time_s: NonNegative
     lat_slip_damping_time_s: NonNegative
     lat_slip_damping_fade_speed_m_s: NonNegative
+    long_relaxation_min_time_s: Positive
     # derived (plant/params.py)
     long_peak_x: float = 0.0       # x_pk of the longitudinal shape (B kappa at the peak)
     lat_peak_x: float = 0.0        # x_pk of the lateral shape

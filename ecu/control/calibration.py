@@ -144,6 +144,19 @@ class SlipCal(Config):
     fast_recovery_share: float = 0.0
     launch_lead_n: float = 0.0            # lead of an axle request over its carried force at standstill (0: off)
     launch_rate_speed_m_s: float = 0.0    # the lead grows to unlimited at this speed
+    # slip target from the friction estimate (ecu.control.friction): s* = share * 3 mu Fz / C_x
+    # (brush-model peak) = share * 1.5 capacity / C_x, clamped; 0: the fixed ``target``
+    target_peak_share: float = 0.0
+    target_min: float = 0.01
+    target_max: float = 0.2
+    relative_error: bool = False          # fuzzy input (s_p - s*) / s* instead of s_p - s*
+    feedforward_error: float = 0.0        # the feed-forward cut acts above this error
+    feedforward_raw: bool = False         # the cut's reference is also the unfiltered carried force
+    spin_down_time_s: float = 0.0         # spin-down term of the cut (0: off)
+    preview: bool = False                 # front-to-rear friction preview (ecu.vcu.control)
+    preview_lead_s: float = 0.0           # ... applied this much earlier than one wheelbase / Vx
+    grip_error: float = -math.inf         # under this error for grip_time_s: more grip than known,
+    grip_time_s: float = 0.0              # the limiter hands the demand back (0: off)
 
 
 class CooFxCal(Config):

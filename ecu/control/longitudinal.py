@@ -43,6 +43,7 @@ import numpy as np
 
 from .axle_model import traction_model
 from .calibration import Calibration
+from .friction import peak_slip_of_capacity
 from .fuzzy import load_table
 from .wosa import LinearWosa
 
@@ -209,6 +210,12 @@ class SlipLimiter:
         self.c = cal.slip
         self.ts_s = cal.tasks.vcu_period_s if ts_s is None else ts_s
         self.table = load_table(cal.slip.table)
+        self.c_x = cal.vehicle.tyre_long_stiffness_n
+        d = cal.drivetrain
+        self.r_w = cal.vehicle.wheel_radius_m
+        # axle inertia at the wheels: two wheels + the traction motor through carrier/sun (4.16)
+        self.j_axle = 2.0 * d.wheel_inertia_kg_m2 + d.trac_motor_inertia_kg_m2 / d.sun_to_carrier ** 2
+        self.vx_m_s = 0.0                                     # set by the VCU each task
         tau = self.c.slip_rate_filter_s
         self._a_rate = 1.0 if tau <= 0.0 else 1.0 - math.exp(-self.ts_s / tau)
         tau = self.c.road_force_filter_s
@@ -224,37 +231,62 @@ class SlipLimiter:
         self.road_force_n = 0.0
         self.capacity_n = 0.0
         self.allowed_n = math.inf
+        self.target = self.c.target
+        self.engaged_once = False
+        self.sliding = False                                  # over target past the feed-forward error
+        self.grip_s = 0.0                                     # time far under target while engaged
 
     @property
     def active(self) -> bool:
         return self.factor < 0.999
 
-    def step(self, slip_max: float, demand_n: float | None = None, road_force_n: float | None = None) -> float:
+    def step(self, slip_max: float, demand_n: float | None = None, road_force_n: float | None = None,
+             target: float | None = None, capacity_n: float | None = None) -> float:
+        """``target``: the slip target of this task (default ``[slip] target``), e.g. from the
+        friction estimate; ``capacity_n``: the axle's force capacity mu Fz from the friction
+        estimate (default: the memory of the largest carried force)."""
         c = self.c
         if self.slip_prev is not None:
             ds = (slip_max - self.slip_prev) / self.ts_s
             self.slip_rate_1_s += self._a_rate * (ds - self.slip_rate_1_s)
         self.slip_prev = slip_max
         self.slip_pred = slip_max + c.prediction_time_s * self.slip_rate_1_s
-        err = self.slip_pred - c.target
+        if target is None:
+            target = c.target
+            if c.target_peak_share > 0.0 and self.capacity_n > 0.0 and self.engaged_once:
+                # friction-based target: the capacity is mu Fz of the axle, so the brush-model
+                # peak slip 3 mu Fz_wheel / C_x is 1.5 capacity / C_x (ecu.control.friction)
+                target = min(max(c.target_peak_share * peak_slip_of_capacity(self.capacity_n, self.c_x),
+                                 c.target_min), c.target_max)
+        self.target = target
+        err = self.slip_pred - self.target
+        if c.relative_error:
+            err /= max(self.target, 1e-3)
         rate = float(self.table(err))
         if c.feedforward_margin > 0.0 and demand_n is not None and road_force_n is not None:
-            return self._step_force(err, rate, abs(demand_n), road_force_n)
+            return self._step_force(err, rate, abs(demand_n), road_force_n, capacity_n)
         self.state = _clamp(self.state + rate * self.ts_s, c.factor_min, 1.0)
         self.factor = _clamp(self.state - c.proportional_gain * max(err, 0.0), c.factor_min, 1.0)
         return self.factor
 
-    def _step_force(self, err: float, rate: float, demand: float, road_force_n: float) -> float:
+    def _step_force(self, err: float, rate: float, demand: float, road_force_n: float,
+                    capacity_n: float | None = None) -> float:
         """Force form with the feed-forward of the road's capacity (see the class docstring)."""
         c = self.c
         self.road_force_n += self._a_road * (max(road_force_n, 0.0) - self.road_force_n)
         road = self.road_force_n
+        # the cut's reference: what the road carries, filtered against the wheel oscillation,
+        # or the latest estimate when that is larger (a rising force: the filter lags it)
+        raw_road = max(road_force_n, 0.0) if c.feedforward_raw else 0.0
+        if capacity_n is not None:                          # from the friction estimate
+            self.capacity_n = capacity_n
         # capacity: the largest force carried recently; while the wheel slips over target the
         # tyre is saturated and carries its limit, so the memory decays towards that (a lower mu)
-        if road >= self.capacity_n:
+        elif road >= self.capacity_n:
             self.capacity_n = road
-        elif err > 0.0:
+        elif err > c.feedforward_error:
             self.capacity_n += (road - self.capacity_n) * min(self.ts_s / c.capacity_decay_s, 1.0)
+        self.sliding = err > c.feedforward_error and self.allowed_n != math.inf
         cap = max(self.capacity_n, c.min_demand_n)
         if demand <= c.min_demand_n:                         # (almost) nothing asked: nothing to limit
             self.allowed_n = math.inf
@@ -265,20 +297,63 @@ class SlipLimiter:
                 self.factor = self.state = 1.0
                 return 1.0
             self.allowed_n = demand                          # engage
+            self.engaged_once = True
+        spin_down = self._spin_down_n()
         if err > 0.0:
-            self.allowed_n = min(self.allowed_n + rate * cap * self.ts_s,
-                                 (c.feedforward_margin - c.proportional_gain * err) * max(road, c.capacity_floor * cap))
+            self.allowed_n += rate * cap * self.ts_s
+            if err > c.feedforward_error:
+                self.allowed_n = min(self.allowed_n, (c.feedforward_margin - c.proportional_gain
+                                                      * (err - c.feedforward_error))
+                                     * max(road, raw_road, c.capacity_floor * cap) - spin_down)
         elif self.allowed_n < c.fast_recovery_share * cap:
             self.allowed_n += max(rate, c.fast_recovery_1_s) * cap * self.ts_s
         else:
             self.allowed_n += rate * cap * self.ts_s
-        self.allowed_n = max(self.allowed_n, c.capacity_floor * cap, c.factor_min * demand)
+        self.allowed_n = max(self.allowed_n, c.capacity_floor * cap - spin_down, c.factor_min * demand)
+        # far under target for ``grip_time_s`` at the force it is allowed: the road has more grip
+        # than the capacity says (a rise in friction): hand the demand back at once (the MCU's
+        # reference filter and torque rate limit shape the rise; if the grip is not there after
+        # all, the wheels spin up and the limiter engages again at the capacity it keeps)
+        self.grip_s = self.grip_s + self.ts_s if err < c.grip_error else 0.0
+        if c.grip_time_s > 0.0 and self.grip_s >= c.grip_time_s - 1e-9:
+            self.grip_s = 0.0
+            self.allowed_n = demand
         if self.allowed_n >= demand and err < 0.0:          # recovered: disengage
             self.allowed_n = math.inf
             self.factor = self.state = 1.0
             return 1.0
         self.factor = self.state = _clamp(self.allowed_n / demand, c.factor_min, 1.0)
         return self.factor
+
+
+    def preview_capacity(self, capacity_n: float) -> None:
+        """The road ahead carries at most ``capacity_n`` (friction preview from the front axle,
+        ecu.vcu.control): lower the capacity memory to it and, when the axle asks more than
+        that, engage at the feed-forward level now instead of after the wheels spin up."""
+        c = self.c
+        if not 0.0 < capacity_n < self.capacity_n:
+            return
+        self.capacity_n = capacity_n
+        self.engaged_once = True
+        limit = c.feedforward_margin * capacity_n
+        if self.allowed_n > limit:
+            self.allowed_n = limit
+
+    def _spin_down_n(self) -> float:
+        """Force below the carried one that brings a wheel spinning past the sliding limit back to
+        the target in ``spin_down_time_s`` (wheel dynamics J dw/dt = T - R F, slip (4.2)):
+        J_axle Vx (s_p - s_ff) / (R^2 T), s_ff = target (1 + ``feedforward_error``) in the
+        relative form. Proportional to the speed: at walking pace a wheel needs almost no force
+        to spin down (a deep cut there sends it backwards through the tyre's relaxation), at
+        68 km/h a slip of 0.4 needs ~1.5 kN for 0.1 s. 0 when ``spin_down_time_s`` is 0."""
+        c = self.c
+        if c.spin_down_time_s <= 0.0:
+            return 0.0
+        s_ff = self.target * (1.0 + c.feedforward_error) if c.relative_error else self.target + c.feedforward_error
+        excess = self.slip_pred - s_ff
+        if excess <= 0.0:
+            return 0.0
+        return self.j_axle * max(self.vx_m_s, 0.0) * excess / (self.r_w ** 2 * c.spin_down_time_s)
 
 
 class CooFx:

@@ -26,6 +26,7 @@ pedal/IMU/steering/wheel speeds invalid), Safe (both axles lost).
 from __future__ import annotations
 
 from ecu.control.calibration import Calibration
+from ecu.control.friction import axle_friction, axle_loads_n
 from ecu.control.longitudinal import (CooFx, CooVx, FrontRearSplit, FxAdjustFactor, PedalMap, SlipLimiter,
                                       VehicleWosa, slip_ratio)
 from ecu.vcu.options import CONTROLLERS, VcuOptions
@@ -73,6 +74,9 @@ class VcuController:
         for obj in (self.pedal, self.vehicle_wosa, self.split, self.coo_vx, *self.coo_fx.values(),
                     *self.fx_adjust.values(), *self.slip.values()):
             obj.reset()
+        self.mu_est = {a: 0.0 for a in AXLES}      # friction estimate per axle (0: not known yet)
+        self.preview = []                           # (task due, mu) for the rear axle
+        self.task_k = 0
         if self.lateral is not None:
             self.lateral.reset()
         self.weight = {a: 1.0 for a in AXLES}       # 1: axle carries its share, 0: handed over
@@ -110,6 +114,23 @@ class VcuController:
             return f
         lead = c.launch_lead_n / max(1.0 - frac, 1e-6)
         return min(f, max(self.last_force_n[axle], max(carried_n, 0.0) + lead))
+
+    def _friction_preview(self, vx_m_s: float, fz_axle: dict) -> None:
+        """Front-to-rear friction preview: while the front wheels slide past their target (a
+        lower friction than the front limiter knew), the rear wheels meet the same road one
+        wheelbase later; at that time the rear limiter's capacity drops to the front's mu
+        times the rear load (``[slip] preview``), so the rear engages before it spins up."""
+        sc = self.cal.slip
+        self.task_k += 1
+        lim_f = self.slip["F"]
+        if sc.preview and lim_f.sliding and vx_m_s > sc.floor_speed_m_s and self.mu_est["F"] > 0.0:
+            wb = self.cal.vehicle.cg_to_front_axle_m + self.cal.vehicle.cg_to_rear_axle_m
+            # due one wheelbase later, less the front's detection lag (``preview_lead_s``)
+            due = self.task_k + max(int((wb / vx_m_s - sc.preview_lead_s) / self.ts_s), 1)
+            self.preview.append((due, self.mu_est["F"]))
+        while self.preview and self.preview[0][0] <= self.task_k:
+            _, mu = self.preview.pop(0)
+            self.slip["R"].preview_capacity(mu * fz_axle["R"])
 
     def step(self, inp: VcuInputs) -> VcuOutputs:
         o, cal = self.options, self.cal
@@ -167,6 +188,7 @@ class VcuController:
             slip_max[a] = s
             fx_f = self.fx_adjust[a].factor if o.fx_adjust else 1.0
             if o.slip_control and fb[a].esc_valid:
+                self.slip[a].vx_m_s = vx
                 slip_factor[a] = self.slip[a].step(s, demand[a] * fx_f, fx_est[a])           # 4.8.2
             else:
                 slip_factor[a] = 1.0
@@ -232,6 +254,11 @@ class VcuController:
         else:
             out.vcu_mode = VCU_NORMAL
         out.axle_avail_f, out.axle_avail_r = avail["F"], avail["R"]
+        fz_axle = dict(zip(AXLES, axle_loads_n(cal, inp.ax_m_s2 if inp.imu_valid else 0.0)))
+        for a in AXLES:               # friction estimate (ecu.control.friction), once a limiter has acted
+            self.mu_est[a] = axle_friction(self.slip[a].capacity_n, fz_axle[a]) if self.slip[a].engaged_once else 0.0
+        if o.slip_control:
+            self._friction_preview(vx, fz_axle)
         out.slip_ctrl_active = o.slip_control and any(self.slip[a].active for a in AXLES)
         out.fx_adj_active = o.fx_adjust and any(abs(self.fx_adjust[a].factor - 1.0) > 1e-3 for a in AXLES)
         out.vx_est_m_s = vx

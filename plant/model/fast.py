@@ -42,10 +42,13 @@ def make_derivative(p):
     inv_xcx = 1.0 / (xpx * cx)
     inv_xcy = 1.0 / (xpy * cy)
     cky_f, cky_r = tp.c_ky_front_n_rad, tp.c_ky_rear_n_rad
-    inv_sx = 1.0 / tp.long_relaxation_length_m
+    sigma_x = tp.long_relaxation_length_m
+    inv_sx = 1.0 / sigma_x
     inv_sy = 1.0 / tp.lat_relaxation_length_m
     v_floor = tp.slip_floor_speed_m_s
     tau_x = tp.long_slip_damping_time_s
+    t_min = tp.long_relaxation_min_time_s
+    xcx = xpx * cx
     tau_y0 = tp.lat_slip_damping_time_s
     inv_v_fade = 1.0 / tp.lat_slip_damping_fade_speed_m_s
 
@@ -77,16 +80,25 @@ def make_derivative(p):
         """slip derivatives and wheel-plane forces of one corner (tyre.py)."""
         speed = vxw if vxw >= 0.0 else -vxw
         vs = speed if speed > v_floor else v_floor
-        dk = (omega * rw - vxw - vs * kappa) * inv_sx
+        drive = omega * rw - vxw - vs * kappa
         da = (-vyw - vs * tana) * inv_sy
         if fz <= 1.0 or mu <= 0.0:
-            return dk, da, 0.0, 0.0
-        fade = 1.0 - speed * inv_v_fade
-        k_eff = kappa + tau_x * dk
-        a_eff = tana + (tau_y0 * fade * da if fade > 0.0 else 0.0)
+            return drive * inv_sx, da, 0.0, 0.0
         dfz = (fz - fz0) * inv_fz0
         d = mu * (1.0 + p_mu * dfz) * fz
         kx = fz * ckx * (1.0 + p_kx * dfz)
+        # sliding limit of the tread deflection (tyre.slip_derivatives)
+        s_pk = xcx * d / kx
+        ak = kappa if kappa >= 0.0 else -kappa
+        if s_pk < ak:
+            sig = sigma_x * s_pk / ak
+            fl = vs * t_min
+            dk = drive / (sig if sig > fl else fl)
+        else:
+            dk = drive * inv_sx
+        fade = 1.0 - speed * inv_v_fade
+        k_eff = kappa + tau_x * drive * inv_sx
+        a_eff = tana + (tau_y0 * fade * da if fade > 0.0 else 0.0)
         ky = cky * sin(2.0 * atan(fz * inv_pky))
         inv_d = 1.0 / d
         uu = k_eff * kx * inv_xcx * inv_d

@@ -21,7 +21,7 @@ from math import atan2, cos, sin
 
 from plant.model.body import body_derivative, resistance_forces, wheel_loads, wheel_velocities
 from plant.model.eawd import eawd_derivative, motor_torque_derivative, motor_torque_limit_nm
-from plant.model.tyre import slip_derivatives, slip_ratio, tyre_forces
+from plant.model.tyre import long_peak_slip, slip_derivatives, slip_ratio, tyre_forces
 
 N_STATE = 32
 X, Y, YAW, VX, VY, R, AX_LT, AY_LT = range(8)
@@ -81,7 +81,8 @@ def _evaluate(s, u, p, want_outputs: bool):
     fxw = [0.0, 0.0, 0.0, 0.0]
     fyw = [0.0, 0.0, 0.0, 0.0]
     for i in range(4):
-        dk, da, k_eff, a_eff = slip_derivatives(s[24 + i], s[28 + i], omega[i], vx_w[i], vy_w[i], tp)
+        dk, da, k_eff, a_eff = slip_derivatives(s[24 + i], s[28 + i], omega[i], vx_w[i], vy_w[i], tp,
+                                                long_peak_slip(fz[i], u[5 + i], tp))
         d[24 + i] = dk
         d[28 + i] = da
         fxw[i], fyw[i] = tyre_forces(k_eff, a_eff, fz[i], u[5 + i], c_ky[i], tp)

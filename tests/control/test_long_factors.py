@@ -87,15 +87,17 @@ def test_fx_factor_rate_is_slow(cal):
 
 
 def test_slip_limiter_factor_form_reduces_fast_and_recovers_slowly(cal):
-    """Without demand/road force (no feed-forward): the dissertation's fuzzy-rate factor."""
+    """Without demand/road force (no feed-forward): the dissertation's fuzzy-rate factor (on the
+    relative slip error (s - s*)/s* of the shipped calibration)."""
     s = SlipLimiter(cal)
     ts = cal.tasks.vcu_period_s
     tgt = cal.slip.target
-    assert s.step(tgt - 0.05) == 1.0 and not s.active    # under target: no intervention
+    assert cal.slip.relative_error
+    assert s.step(0.5 * tgt) == 1.0 and not s.active     # under target: no intervention
     t_down = 0
-    while s.step(tgt + 0.6) > 0.5:
+    while s.step(3.0 * tgt) > 0.5:                        # twice the target over it
         t_down += 1
-    assert s.active and t_down * ts < 0.1                  # halves within 0.1 s when slip is far over target
+    assert s.active and 0 < t_down * ts < 0.2              # halves within 0.2 s when slip is far over target
     for _ in range(5):
         s.step(tgt)                                        # slip rate settles
     held = s.factor
@@ -143,8 +145,9 @@ def test_slip_prediction_acts_before_the_slip_reaches_the_target(cal):
     s = SlipLimiter(cal)
     tgt = cal.slip.target
     ts = cal.tasks.vcu_period_s
-    out = [s.step(x, 4000.0, 2000.0) for x in (0.0, 0.0, 0.02, 0.04, 0.06, 0.08)]   # rising 2/s
-    assert 0.08 < tgt and out[-1] < 1.0 and s.slip_pred > tgt
+    ramp = [0.0, 0.0, 0.2 * tgt, 0.4 * tgt, 0.6 * tgt, 0.8 * tgt]                   # rising to 0.8 s*
+    out = [s.step(x, 4000.0, 2000.0) for x in ramp]
+    assert out[-1] < 1.0 and s.slip_pred > tgt
     assert cal.slip.prediction_time_s > 2 * ts
 
 
