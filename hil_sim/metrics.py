@@ -421,8 +421,10 @@ def compute_metrics(rec, scenario: Any = None) -> dict:
     m["path_end_reached"] = bool((np.nan_to_num(end) > 0.5).any()) if on_path and end is not None else None
 
     # completed
-    m["sim_time_s"] = float(t[-1])          # bus time starts at 0 on both clocks
-    reached = done_reached or (info.duration_s is not None and float(t[-1]) >= info.duration_s - DURATION_TOL_S)
+    # simulated time: the truth runs from plant time 0 (bus time 0 on the virtual clock; on the
+    # wall clock its records carry bus time, and the plant started after the bus server)
+    m["sim_time_s"] = float(t[-1] - t[0])
+    reached = done_reached or (info.duration_s is not None and m["sim_time_s"] >= info.duration_s - DURATION_TOL_S)
     reasons = []
     if not reached:
         reasons.append("end of manoeuvre not reached" + (

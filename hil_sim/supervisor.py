@@ -245,10 +245,38 @@ class Bench:
         self._start_recorder()
         if timed:
             self._start_fault_timer(timed)      # joins the barrier before the first tick
-        for name in PARTICIPANTS:
+        # Wall clock: the ECUs first, the plant once they are on the bus. The plant starts its
+        # manoeuvre (time 0) when it starts; under load a Python ECU takes seconds to import,
+        # so started together the pedal was pressed before the VCU ran (virtual clock: the
+        # barrier starts everybody at tick 0, the order does not matter).
+        order = PARTICIPANTS[1:] + PARTICIPANTS[:1] if self._wall_start_gate() else PARTICIPANTS
+        for name in order:
+            if name == "plant" and order[-1] == "plant":
+                self._wait_ecus_on_bus()
             child = Child(name, self._child_argv(name), self.logs / f"{name}.log")
             self.children[name] = child
             child.start(env)
+
+    def _wall_start_gate(self) -> bool:
+        return self.cfg.clock == "wall" and self.cfg.interface == "hilsim"
+
+    def _wait_ecus_on_bus(self, timeout_s: float = 60.0) -> None:
+        """Wall clock: wait until the VCU and both MCUs are clients of the bus server."""
+        from hil_sim.bus.control import Control
+
+        want = {NODE_OF[n] for n in PARTICIPANTS if n != "plant"}
+        deadline = time.monotonic() + timeout_s
+        with Control(self.cfg.channel) as ctl:
+            while time.monotonic() < deadline:
+                nodes = {c.get("node") for c in ctl.stats()["clients"]}
+                if want <= nodes:
+                    return
+                for name, child in self.children.items():
+                    if not child.alive():
+                        raise BenchFailure(f"process '{name}' exited at start (code {child.proc.returncode}); "
+                                           f"last log lines:\n" + child.tail())
+                time.sleep(0.05)
+        raise BenchFailure(f"the ECUs did not join the bus within {timeout_s:g} s")
 
     def _timed_process_faults(self) -> list:
         """Process faults the virtual clock applies at their exact time (`ProcessFaultTimer`)."""
@@ -356,6 +384,7 @@ class Bench:
     # ---------------------------------------------------------------- watch
     def _supervise(self) -> None:
         from hil_sim.progress import Progress
+        from hil_sim.recording import TOPIC_TRUTH
 
         duration = self.cfg.scenario.duration_s
         deadline = time.monotonic() + self.cfg.timeout_s
@@ -368,7 +397,10 @@ class Bench:
                       enabled=not self.cfg.quiet) as progress:
             while not self.stop_event.is_set():
                 self.sim_time_s = self.rec_thread.sim_time_s
-                if self.t_run_start is None and self.sim_time_s > 0.0:
+                # the run starts with the plant's first truth record (its time 0): on the wall
+                # clock the bus time runs from the server's start, so the first nonzero bus time
+                # (the recorder's own connection event) counted the plant's start-up as run time
+                if self.t_run_start is None and self.rec_thread.side.get(TOPIC_TRUTH, 0) > 0:
                     self.t_run_start = time.monotonic() - 0.05   # polled every 50 ms
                 progress.update(self.sim_time_s)
                 while self.injected:

@@ -205,7 +205,15 @@ class PlantProcess:
     def publish_truth(self, done: bool = False) -> None:
         if not self.has_side:
             return
-        self.bus.publish_side(self.truth_topic, self.sim.truth(done=done),
+        rec = self.sim.truth(done=done)
+        if self.clock.kind == "wall":
+            # on the recording's time line: the server stamps the record with bus time, as it
+            # stamps the frames (virtual clock: plant time is bus time); plant time 0 is when
+            # the plant started, seconds after the bus server: the manoeuvre time goes to
+            # "plant_t_s" and the reader takes the stamp (t_s null)
+            rec["plant_t_s"] = rec["t_s"]
+            rec["t_s"] = None
+        self.bus.publish_side(self.truth_topic, rec,
                               t_s=self.sim.t_s + self.t0 if self.clock.kind == "virtual" else None)
         self.truth_records += 1
 

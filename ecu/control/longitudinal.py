@@ -311,13 +311,19 @@ class SlipLimiter:
             self.allowed_n += rate * cap * self.ts_s
         self.allowed_n = max(self.allowed_n, c.capacity_floor * cap - spin_down, c.factor_min * demand)
         # far under target for ``grip_time_s`` at the force it is allowed: the road has more grip
-        # than the capacity says (a rise in friction): hand the demand back at once (the MCU's
-        # reference filter and torque rate limit shape the rise; if the grip is not there after
-        # all, the wheels spin up and the limiter engages again at the capacity it keeps)
+        # than the capacity says (a rise in friction): raise the allowed force at grip_rate_1_s
+        # of the capacity per second while that lasts (the capacity follows the carried force,
+        # so the rise is exponential: ice -> asphalt in ~0.3 s). Not a hand-back of the whole
+        # demand: a slip read low for a while (Vx estimate drift under sensor bias) would then
+        # spin the wheels up; at this rate the slip is back over the grip error within a loop
+        # delay before the excess force is large.
         self.grip_s = self.grip_s + self.ts_s if err < c.grip_error else 0.0
         if c.grip_time_s > 0.0 and self.grip_s >= c.grip_time_s - 1e-9:
-            self.grip_s = 0.0
-            self.allowed_n = demand
+            if c.grip_rate_1_s > 0.0:
+                self.allowed_n += c.grip_rate_1_s * cap * self.ts_s
+            else:                                            # 0: hand the demand back at once
+                self.grip_s = 0.0
+                self.allowed_n = demand
         if self.allowed_n >= demand and err < 0.0:          # recovered: disengage
             self.allowed_n = math.inf
             self.factor = self.state = 1.0

@@ -135,7 +135,10 @@ def test_slip_limiter_feeds_forward_the_road_force_and_never_starves(cal):
     while s.step(0.02, demand, f * demand) * demand < 0.9 * road and n < 100:
         f = s.factor
         n += 1
-    assert n * ts < 0.4                                    # fast recovery towards the capacity
+    # fast recovery towards the capacity; the 50 % dip while sliding far over target is learnt
+    # as a lower friction (capacity_decay_s, the friction-drop reaction), so it takes longer
+    # than before (0.4 s) to climb back to the old level
+    assert n * ts < 0.6
     for _ in range(2000):                                  # grip all along: disengages
         s.step(0.0, demand, s.factor * demand)
     assert s.factor == 1.0 and not s.active

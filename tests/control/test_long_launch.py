@@ -151,8 +151,9 @@ def launch_full_chain(cal, mu, pedal, t_end_s, dt=5e-5):
 @pytest.mark.slow
 def test_low_mu_launch_full_chain_with_mcus(cal):
     # this module's tyre peaks at slip 0.18 (the bench plant's at 0.04 on mu 0.3): the target
-    # slip is a calibration of the tyre, here the dissertation's 0.2
-    cal = replace(cal, slip=replace(cal.slip, target=0.2))
+    # slip is a calibration of the tyre, here the dissertation's 0.2, fixed (the friction-based
+    # target assumes the ECU's slip stiffness [vehicle] tyre_long_stiffness_n, 3x this tyre's)
+    cal = replace(cal, slip=replace(cal.slip, target=0.2, target_peak_share=0.0, feedforward_error=0.25))
     log = launch_full_chain(cal, 0.3, lambda t: 66.0, 2.0)
     t = log[:, 0]
     late = t >= 0.5

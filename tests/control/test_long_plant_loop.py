@@ -207,13 +207,15 @@ def test_first_slip_limiter_passes_ideal_but_fails_with_bus_timing():
 
     cal = load_calibration()
     old = replace(
-        cal, slip=replace(cal.slip, target=0.2, proportional_gain=4.0, prediction_time_s=0.0,
-                                      feedforward_margin=0.0, launch_lead_n=0.0),
+        cal, slip=replace(cal.slip, table="slip_limit", relative_error=False, target_peak_share=0.0,
+                          target=0.2, proportional_gain=4.0, prediction_time_s=0.0,
+                          feedforward_margin=0.0, launch_lead_n=0.0),
         coo_vx=replace(cal.coo_vx, wheel_correction_max_slip=0.05),
         mcu_trac=replace(cal.mcu_trac, reference_time_constant_decrease_s=-1.0))
     ideal = low_mu_figures(run_scenario("launch-low-mu", 6.5, bus=False, cal=old), old)
     bus = low_mu_figures(run_scenario("launch-low-mu", 6.5, bus=True, cal=old), old)
-    assert max(ideal[:2]) <= 0.3 and max(bus[:2]) > 0.5
+    # (bench plant with the tread deflection saturated: 0.47 with the bench timing, it was 1.0)
+    assert max(ideal[:2]) <= 0.3 and max(bus[:2]) > 0.4
 
 
 @pytest.mark.slow
