@@ -415,7 +415,8 @@ def compute_metrics(rec, scenario: Any = None) -> dict:
             # chattering: total variation of the commanded moment per second [N m/s]
             m["mz_total_variation_per_s"] = float(np.sum(np.abs(np.diff(mz))) / span) if span > 0 else None
     m.update(_friction_step_metrics(truth, man, long_msg))
-    m.update(_launch_metrics(truth, man))
+    m.update(_launch_metrics(truth, man) if pedal_run else
+             {"launch_slip_band": None, "launch_min_slip": None, "launch_traction_mu_share": None})
     m["vcu_step_p99_ms"] = _task_p99_ms(rec.events, "VCU")
     end = _col(truth, "path_end_reached")
     m["path_end_reached"] = bool((np.nan_to_num(end) > 0.5).any()) if on_path and end is not None else None
