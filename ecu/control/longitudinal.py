@@ -340,6 +340,7 @@ class SlipLimiter:
         if not 0.0 < capacity_n < self.capacity_n:
             return
         self.capacity_n = capacity_n
+        self.road_force_n = min(self.road_force_n, capacity_n)   # the memory grows back only with the road
         self.engaged_once = True
         limit = c.feedforward_margin * capacity_n
         if self.allowed_n > limit:

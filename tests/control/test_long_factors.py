@@ -172,3 +172,46 @@ def test_pedal_map_and_invalid_ramp(cal):
         steps.append(prev - p.step(80.0, False))
         prev = p.target_n
     assert max(steps) <= cal.pedal.invalid_ramp_n_s * ts + 1e-9 and p.target_n == 0.0
+
+
+def test_slip_target_follows_the_friction_estimate(cal):
+    """Issue 15: once the limiter has acted, its target is 0.65 x the brush peak slip of the
+    capacity it learnt (1.5 capacity / C_x), ~0.034 for an axle on ice carrying 2000 N."""
+    from ecu.control.friction import peak_slip_of_capacity
+
+    s = SlipLimiter(cal)
+    c = cal.slip
+    assert s.step(0.0, 4000.0, 2000.0) == 1.0 and s.target == pytest.approx(c.target)
+    for _ in range(30):
+        s.step(0.6, 4000.0, 2000.0)                          # spinning: engages, learns ~2000 N
+    assert s.engaged_once and s.capacity_n == pytest.approx(2000.0, rel=0.05)
+    s.step(0.02, 4000.0, 2000.0)
+    expect = c.target_peak_share * peak_slip_of_capacity(s.capacity_n, cal.vehicle.tyre_long_stiffness_n)
+    assert s.target == pytest.approx(expect, rel=1e-3) and 0.025 < s.target < 0.04
+
+
+def test_spin_down_cut_grows_with_speed(cal):
+    """Far over target the cut goes below the carried force by J Vx (s - s_ff) / (R^2 T): deep
+    at 68 km/h, almost nothing at walking pace."""
+    cut, cap = {}, {}
+    for v in (0.5, 19.0):
+        s = SlipLimiter(cal)
+        s.vx_m_s = v
+        for _ in range(5):
+            s.step(0.01, 6000.0, 3000.0)
+        s.step(0.4, 6000.0, 3000.0)
+        cut[v], cap[v] = s.factor * 6000.0, s.capacity_n
+    assert cut[19.0] < cut[0.5] - 1000.0
+    assert cut[0.5] >= 0.9 * cap[0.5]                       # at walking pace: hardly below the floor
+
+
+def test_preview_engages_before_the_wheels_spin(cal):
+    """Front-to-rear preview: a lower capacity from the road ahead caps the allowed force at
+    once, without any slip."""
+    s = SlipLimiter(cal)
+    for _ in range(20):
+        s.step(0.01, 5000.0, 5000.0)
+    assert not s.active and s.capacity_n > 4000.0
+    s.preview_capacity(1500.0)
+    f = s.step(0.01, 5000.0, 1500.0)                       # on the new road the axle carries 1500 N
+    assert s.active and f * 5000.0 <= 1500.0 * 1.02

@@ -70,3 +70,30 @@ def test_transient_slip_finite_at_standstill_and_steady_state(params):
         k_ss = (w * tp.radius_m - v) / max(v, tp.slip_floor_speed_m_s)
         dk, _, k_eff, _ = slip_derivatives(k_ss, 0.0, w, v, 0.0, tp)
         assert dk == pytest.approx(0.0, abs=1e-9) and k_eff == pytest.approx(k_ss)
+
+
+def test_tread_deflection_saturates_at_the_sliding_limit(params):
+    """Issue 15: past the peak slip the relaxation length shrinks so that the deflection
+    sigma_eff * kappa stays at sigma_x * s_pk; the steady state (the force-slip curve) and the
+    range below the peak are unchanged."""
+    from plant.model.tyre import long_peak_slip
+
+    tp = params.tyre
+    fz, mu = 3300.0, 0.3
+    pk = long_peak_slip(fz, mu, tp)
+    assert pk == pytest.approx(0.040, abs=0.002)           # the documented 0.040 on mu 0.3
+    v = 1.0                                                 # walking pace: the floor speed
+    for kappa in (0.5 * pk, 0.9 * pk):                     # below the limit: the plain relaxation
+        w = (v + 0.5) / tp.radius_m
+        dk, _, _, _ = slip_derivatives(kappa, 0.0, w, v, 0.0, tp, pk)
+        assert dk == pytest.approx((w * tp.radius_m - v - v * kappa) / tp.long_relaxation_length_m)
+    kappa = 0.5                                             # spinning at 12.5 x the peak slip
+    w = (v + 0.2) / tp.radius_m                             # the wheel slowed to slip 0.2
+    dk, _, _, _ = slip_derivatives(kappa, 0.0, w, v, 0.0, tp, pk)
+    dk_free = (w * tp.radius_m - v - v * kappa) / tp.long_relaxation_length_m
+    sigma_eff = tp.long_relaxation_length_m * (w * tp.radius_m - v - v * kappa) / dk / tp.long_relaxation_length_m
+    assert dk < 0.0 and abs(dk) > 5.0 * abs(dk_free)        # the stored "deflection" follows the slip back
+    assert sigma_eff * kappa <= max(tp.long_relaxation_length_m * pk, v * tp.long_relaxation_min_time_s * kappa) + 1e-9
+    w = (v + v * kappa) / tp.radius_m                       # steady state at the high slip: unchanged
+    dk, _, k_eff, _ = slip_derivatives(kappa, 0.0, w, v, 0.0, tp, pk)
+    assert dk == pytest.approx(0.0, abs=1e-9) and k_eff == pytest.approx(kappa)
