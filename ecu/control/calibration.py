@@ -155,7 +155,7 @@ class SlipCal(Config):
     spin_down_time_s: float = 0.0         # spin-down term of the cut (0: off)
     preview: bool = False                 # front-to-rear friction preview (ecu.vcu.control)
     preview_lead_s: float = 0.0           # ... applied this much earlier than one wheelbase / Vx
-    grip_error: float = -math.inf         # under this error for grip_time_s: more grip than known,
+    grip_error: float = -1e9              # under this error for grip_time_s: more grip than known,
     grip_time_s: float = 0.0              # the limiter raises the allowed force fast (0: off)
     grip_rate_1_s: float = 0.0            # ... at this rate per capacity
 
