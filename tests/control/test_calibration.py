@@ -49,7 +49,7 @@ def test_unknown_key_missing_key_and_type(tmp_path):
     ("mass_kg = 1371.0", "mass_kg = nan", "vehicle.mass_kg: expected a number > 0, got nan"),      # NaN
     ("mass_kg = 1371.0", "mass_kg = inf", "vehicle.mass_kg: expected a number > 0, got inf"),      # inf
     ("mass_kg = 1371.0", "mass_kg = -5.0", "vehicle.mass_kg: expected a number > 0, got -5.0"),    # range
-    ("target = 0.1", "target = 1.5", "slip.target: expected a number in [0, 1], got 1.5"),          # range
+    ("target = 0.05", "target = 1.5", "slip.target: expected a number in [0, 1], got 1.5"),          # range
     ("substeps = 4", "substeps = 0", "coo_fx.substeps: expected an integer >= 1, got 0"),          # range
     ("substeps = 4", "substeps = 4.0", "coo_fx.substeps: expected an integer >= 1, got 4.0"),      # type
     ("freeze_when_slip_limited = true", "freeze_when_slip_limited = 1",
