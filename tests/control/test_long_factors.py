@@ -87,15 +87,17 @@ def test_fx_factor_rate_is_slow(cal):
 
 
 def test_slip_limiter_factor_form_reduces_fast_and_recovers_slowly(cal):
-    """Without demand/road force (no feed-forward): the dissertation's fuzzy-rate factor."""
+    """Without demand/road force (no feed-forward): the dissertation's fuzzy-rate factor (on the
+    relative slip error (s - s*)/s* of the shipped calibration)."""
     s = SlipLimiter(cal)
     ts = cal.tasks.vcu_period_s
     tgt = cal.slip.target
-    assert s.step(tgt - 0.05) == 1.0 and not s.active    # under target: no intervention
+    assert cal.slip.relative_error
+    assert s.step(0.5 * tgt) == 1.0 and not s.active     # under target: no intervention
     t_down = 0
-    while s.step(tgt + 0.6) > 0.5:
+    while s.step(3.0 * tgt) > 0.5:                        # twice the target over it
         t_down += 1
-    assert s.active and t_down * ts < 0.1                  # halves within 0.1 s when slip is far over target
+    assert s.active and 0 < t_down * ts < 0.2              # halves within 0.2 s when slip is far over target
     for _ in range(5):
         s.step(tgt)                                        # slip rate settles
     held = s.factor
@@ -133,7 +135,10 @@ def test_slip_limiter_feeds_forward_the_road_force_and_never_starves(cal):
     while s.step(0.02, demand, f * demand) * demand < 0.9 * road and n < 100:
         f = s.factor
         n += 1
-    assert n * ts < 0.4                                    # fast recovery towards the capacity
+    # fast recovery towards the capacity; the 50 % dip while sliding far over target is learnt
+    # as a lower friction (capacity_decay_s, the friction-drop reaction), so it takes longer
+    # than before (0.4 s) to climb back to the old level
+    assert n * ts < 0.6
     for _ in range(2000):                                  # grip all along: disengages
         s.step(0.0, demand, s.factor * demand)
     assert s.factor == 1.0 and not s.active
@@ -143,8 +148,9 @@ def test_slip_prediction_acts_before_the_slip_reaches_the_target(cal):
     s = SlipLimiter(cal)
     tgt = cal.slip.target
     ts = cal.tasks.vcu_period_s
-    out = [s.step(x, 4000.0, 2000.0) for x in (0.0, 0.0, 0.02, 0.04, 0.06, 0.08)]   # rising 2/s
-    assert 0.08 < tgt and out[-1] < 1.0 and s.slip_pred > tgt
+    ramp = [0.0, 0.0, 0.2 * tgt, 0.4 * tgt, 0.6 * tgt, 0.8 * tgt]                   # rising to 0.8 s*
+    out = [s.step(x, 4000.0, 2000.0) for x in ramp]
+    assert out[-1] < 1.0 and s.slip_pred > tgt
     assert cal.slip.prediction_time_s > 2 * ts
 
 
@@ -166,3 +172,46 @@ def test_pedal_map_and_invalid_ramp(cal):
         steps.append(prev - p.step(80.0, False))
         prev = p.target_n
     assert max(steps) <= cal.pedal.invalid_ramp_n_s * ts + 1e-9 and p.target_n == 0.0
+
+
+def test_slip_target_follows_the_friction_estimate(cal):
+    """Issue 15: once the limiter has acted, its target is 0.65 x the brush peak slip of the
+    capacity it learnt (1.5 capacity / C_x), ~0.034 for an axle on ice carrying 2000 N."""
+    from ecu.control.friction import peak_slip_of_capacity
+
+    s = SlipLimiter(cal)
+    c = cal.slip
+    assert s.step(0.0, 4000.0, 2000.0) == 1.0 and s.target == pytest.approx(c.target)
+    for _ in range(30):
+        s.step(0.6, 4000.0, 2000.0)                          # spinning: engages, learns ~2000 N
+    assert s.engaged_once and s.capacity_n == pytest.approx(2000.0, rel=0.05)
+    s.step(0.02, 4000.0, 2000.0)
+    expect = c.target_peak_share * peak_slip_of_capacity(s.capacity_n, cal.vehicle.tyre_long_stiffness_n)
+    assert s.target == pytest.approx(expect, rel=1e-3) and 0.025 < s.target < 0.04
+
+
+def test_spin_down_cut_grows_with_speed(cal):
+    """Far over target the cut goes below the carried force by J Vx (s - s_ff) / (R^2 T): deep
+    at 68 km/h, almost nothing at walking pace."""
+    cut, cap = {}, {}
+    for v in (0.5, 19.0):
+        s = SlipLimiter(cal)
+        s.vx_m_s = v
+        for _ in range(5):
+            s.step(0.01, 6000.0, 3000.0)
+        s.step(0.4, 6000.0, 3000.0)
+        cut[v], cap[v] = s.factor * 6000.0, s.capacity_n
+    assert cut[19.0] < cut[0.5] - 1000.0
+    assert cut[0.5] >= 0.9 * cap[0.5]                       # at walking pace: hardly below the floor
+
+
+def test_preview_engages_before_the_wheels_spin(cal):
+    """Front-to-rear preview: a lower capacity from the road ahead caps the allowed force at
+    once, without any slip."""
+    s = SlipLimiter(cal)
+    for _ in range(20):
+        s.step(0.01, 5000.0, 5000.0)
+    assert not s.active and s.capacity_n > 4000.0
+    s.preview_capacity(1500.0)
+    f = s.step(0.01, 5000.0, 1500.0)                       # on the new road the axle carries 1500 N
+    assert s.active and f * 5000.0 <= 1500.0 * 1.02
