@@ -14,8 +14,8 @@ REQUIRED_NODES = {"VCU", "MCU_F", "MCU_R", "IMU", "ESC", "SAS", "APP", "INV_F", 
 SAFETY_RELEVANT = ("MCU_F_InvCmd", "MCU_R_InvCmd", "VCU_AxleReq_F", "VCU_AxleReq_R", "IMU_Data",
                    "ESC_WheelSpeeds_F", "ESC_WheelSpeeds_R", "SAS_Data")
 ECU_NODES = {"VCU", "MCU_F", "MCU_R"}
-# dimensionless physical quantities: shares, factors, ratios, counts (no unit needed)
-DIMENSIONLESS = re.compile(r"(Share|Factor[FR]?|Ratio|Count|Slip\w*)$")
+# dimensionless physical quantities: shares, factors, ratios, counts, raw ISO-TP bytes (no unit needed)
+DIMENSIONLESS = re.compile(r"(Share|Factor[FR]?|Ratio|Count|Slip\w*|IsoTpData)$")
 # plant ground truth must never be on the ECU bus
 TRUTH_TOKENS = ("vx", "vy", "beta", "sideslip", "slipratio", "slipangle", "tireforce",
                 "tyreforce", "truth", "positionx", "positiony", "posx", "posy", "mu")
@@ -76,11 +76,32 @@ def test_nodes(db):
 
 
 def test_every_message_has_a_known_sender_and_a_cycle_time(db):
+    """Cyclic messages have a GenMsgCycleTime; event messages (the diagnostic ones) have none."""
     nodes = {n.name for n in db.nodes}
     for m in db.messages:
         assert m.senders, f"{m.name}: no sender"
         assert set(m.senders) <= nodes, f"{m.name}: unknown sender {m.senders}"
-        assert m.cycle_time and m.cycle_time > 0, f"{m.name}: GenMsgCycleTime missing or 0"
+        if m.send_type == "Event":
+            assert not m.cycle_time, f"{m.name}: an event message with a GenMsgCycleTime"
+        else:
+            assert m.cycle_time and m.cycle_time > 0, f"{m.name}: GenMsgCycleTime missing or 0"
+
+
+# diagnostic addressing (ISO 15765-4 11-bit): (request, response) per ECU, and the functional request
+DIAG_PAIRS = {"VCU": (0x7E0, 0x7E8), "MCU_F": (0x7E1, 0x7E9), "MCU_R": (0x7E2, 0x7EA)}
+FUNCTIONAL_ID = 0x7DF
+
+
+def test_diagnostic_messages_are_event_messages_of_the_tester_and_the_ecus(db):
+    event = [m for m in db.messages if m.send_type == "Event"]
+    assert {m.frame_id for m in event} == {FUNCTIONAL_ID} | {i for pair in DIAG_PAIRS.values() for i in pair}
+    for node, (req, resp) in DIAG_PAIRS.items():
+        rq, rs = db.get_message_by_frame_id(req), db.get_message_by_frame_id(resp)
+        assert rq.senders == ["TESTER"] and rs.senders == [node], (rq.name, rs.name)
+        assert rq.length == rs.length == 8 and not rq.cycle_time and not rs.cycle_time
+        assert node in rq.signals[0].receivers and "TESTER" in rs.signals[0].receivers
+    f = db.get_message_by_frame_id(FUNCTIONAL_ID)
+    assert f.senders == ["TESTER"] and set(f.signals[0].receivers) == set(DIAG_PAIRS)
 
 
 def test_unique_ids_and_names(db):
@@ -173,6 +194,21 @@ def test_nominal_bus_load_at_500k_is_at_most_50_percent(db):
     for name, key, dlc, cycle, bits, bps in load.rows:
         print(f"  {key[0]:03X} {name:<18} {dlc} B {cycle:>4} ms {bits:>3} bit {bps:>8.0f} bit/s")
     assert load.load <= 0.50
+
+
+def test_bus_load_with_a_tester_polling_every_100_ms_is_at_most_50_percent(db):
+    """Cyclic load plus a tester polling each ECU every 100 ms with a multi-frame exchange:
+    request (first frame + 1 consecutive frame), flow control both ways and a response of
+    6 frames (ReadDataByIdentifier of several DIDs), all 8-byte frames, worst-case stuffing."""
+    from hil_sim.bus.timing import worst_case_bits
+
+    cyclic = nominal_bus_load(db, 500_000)
+    frames_per_poll = 2 + 1 + 6 + 1
+    diag_bps = len(DIAG_PAIRS) * frames_per_poll * worst_case_bits(8, False) / 0.100
+    total = cyclic.load + diag_bps / 500_000
+    print(f"\nbus load with a tester polling every 100 ms: {total * 100:.1f} % "
+          f"(cyclic {cyclic.load * 100:.1f} % + diagnostics {diag_bps / 5000:.1f} %)")
+    assert total <= 0.50
 
 
 def test_no_ground_truth_on_the_bus(db):
