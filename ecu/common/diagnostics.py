@@ -76,3 +76,5 @@ class RxDiagnostics:
                     self.faulty.add(d.message)
             for reason, (messages, level) in self.groups.items():
                 mode.request(reason, level, all(m in self.faulty for m in messages), now_s)
+        if not in_grace and dtc.untested:      # every monitor has a result now (ISO 14229 TNC bits)
+            dtc.tests_completed([c for d in self.table for c in (d.lost_code, d.invalid_code)], now_s)

@@ -44,9 +44,23 @@ def add_common_arguments(parser: argparse.ArgumentParser) -> None:
                         help="stop at this time [s] (default: run until SIGTERM or bus loss)")
     parser.add_argument("--rx-timeout-cycles", type=float, default=3.0, metavar="K",
                         help="RX timeout in cycle times (default: %(default)s)")
+    parser.add_argument("--nvm", metavar="FILE", default=None,
+                        help="non-volatile memory file (fault memory, written calibration values); "
+                             "default: $HILSIM_RUN_DIR/nvm/<node>.json, else memory only")
     parser.add_argument("--log-level", default="INFO",
                         choices=("DEBUG", "INFO", "WARNING", "ERROR"),
                         help="log level (default: %(default)s)")
+
+
+def open_nvm(args: argparse.Namespace, node: str):
+    """The ECU's `NvmStore` (``--nvm``, else the run folder's, else memory only)."""
+    from ecu.common.nvm import NvmStore, default_path
+
+    path = getattr(args, "nvm", None) or default_path(node)
+    try:
+        return NvmStore(path, node)
+    except OSError as exc:
+        raise EcuInputError(f"--nvm {path}: cannot open ({exc.strerror or exc})") from None
 
 
 def setup_logging(node: str, level: str) -> None:
@@ -70,28 +84,39 @@ def run_ecu(args: argparse.Namespace, node: str, prog: str,
             clock = make_clock(args.clock, bus)
         except ValueError as exc:
             raise CommandError(str(exc)) from None
-        rt = Runtime(node, bus, clock, db, rx_timeout_factor=args.rx_timeout_cycles)
-        setup(rt)
-        # receive only the supervised messages (hilsim filters in the server, socketcan in
-        # the kernel): the ECU parses a fraction of the bus instead of every frame
-        filters = rt.rx.can_filters()
-        if filters and hasattr(bus, "set_filters"):
+        resets = 0
+        while True:
+            # one pass per power cycle: a UDS ECUReset ends the runtime with "ecu_reset" and the
+            # ECU is built anew on the same bus and clock (its NVM store outlives the runtime)
+            rt = Runtime(node, bus, clock, db, rx_timeout_factor=args.rx_timeout_cycles)
+            setup(rt)
+            # receive only the supervised messages and the diagnostic requests (hilsim filters
+            # in the server, socketcan in the kernel): the ECU parses a fraction of the bus
+            filters = rt.can_filters()
+            if filters and hasattr(bus, "set_filters"):
+                try:
+                    bus.set_filters(filters)
+                except can.CanError as exc:          # a backend without filters: software filtering
+                    log.warning("%s: receive filters not applied (%s)", node, exc)
+            log.info("%s up on %s:%s, clock %s%s", node, args.interface, args.channel, clock.kind,
+                     f" (after ECU reset {resets})" if resets else "")
+            rt.event("process_start", clock=clock.kind, interface=args.interface, channel=args.channel,
+                     **({"ecu_resets": resets} if resets else {}))
             try:
-                bus.set_filters(filters)
-            except can.CanError as exc:          # a backend without filters: software filtering
-                log.warning("%s: receive filters not applied (%s)", node, exc)
-        log.info("%s up on %s:%s, clock %s", node, args.interface, args.channel, clock.kind)
-        rt.event("process_start", clock=clock.kind, interface=args.interface, channel=args.channel)
-        try:
-            reason = rt.run(until_s=args.until)
-        except Exception as exc:  # noqa: BLE001 - a bug in a task: traceback, event, exit 3
-            log.exception("%s: task failed at t=%.3f s", node, clock.now_s())
-            try:
-                rt.publish_task_stats()
-                rt.event("process_error", error=f"{type(exc).__name__}: {exc}")
-            except Exception:  # noqa: BLE001
-                pass
-            return EXIT_ERROR
+                reason = rt.run(until_s=args.until)
+            except Exception as exc:  # noqa: BLE001 - a bug in a task: traceback, event, exit 3
+                log.exception("%s: task failed at t=%.3f s", node, clock.now_s())
+                try:
+                    rt.publish_task_stats()
+                    rt.event("process_error", error=f"{type(exc).__name__}: {exc}")
+                except Exception:  # noqa: BLE001
+                    pass
+                return EXIT_ERROR
+            if reason != "ecu_reset":
+                break
+            resets += 1
+            log.info("%s: ECU reset at t=%.3f s (UDS ECUReset): power cycle", node, clock.now_s())
+            _log_stats(node, rt)
         if reason == "bus_lost":
             log.warning("%s: bus went away at t=%.3f s (%s); exiting", node, clock.now_s(),
                         rt.bus_lost_error)

@@ -120,6 +120,13 @@ class Task:
         }
 
 
+class _SilentBus:
+    """What the TX layer sends to while CommunicationControl disabled transmission."""
+
+    def send(self, msg, timeout=None) -> None:
+        pass
+
+
 class _Interrupted(Exception):
     """Raised from the signal handler to leave a blocking wait."""
 
@@ -158,6 +165,9 @@ class Runtime:
         self._side_failed = False
         self.bus_lost_error: str | None = None
         self._measures: dict[str, array] = {}
+        self._hooks: dict[int, Callable] = {}     # 11-bit ID -> fn(msg, t_s): frames outside RX supervision
+        self.rx_on = True                          # CommunicationControl: normal frames received
+        self._tx_bus = None                        # CommunicationControl: the real bus while TX is off
 
     # -- configuration ---------------------------------------------------------------
 
@@ -170,6 +180,32 @@ class Runtime:
             raise ValueError(f"task name {task.name!r} used twice")
         self._tasks.append(task)
         return task
+
+    def listen(self, frame_id: int, fn: Callable[[can.Message, float], None]) -> None:
+        """Hand frames of the 11-bit ``frame_id`` to ``fn(msg, t_s)`` instead of RX supervision
+        (the diagnostic requests)."""
+        self._hooks[int(frame_id)] = fn
+
+    def can_filters(self) -> list[dict]:
+        """Receive filters: the supervised messages and the `listen` IDs."""
+        return self.rx.can_filters() + [{"can_id": i, "can_mask": 0x7FF, "extended": False}
+                                        for i in sorted(self._hooks)]
+
+    def set_communication(self, rx_on: bool, tx_on: bool) -> None:
+        """CommunicationControl: stop/resume receiving (RX supervision sees nothing) and sending
+        the normal messages. `listen` frames and what their handlers send are not affected."""
+        self.rx_on = bool(rx_on)
+        if not tx_on and self._tx_bus is None:
+            self._tx_bus, self.tx._bus = self.tx._bus, _SilentBus()
+        elif tx_on and self._tx_bus is not None:
+            self.tx._bus, self._tx_bus = self._tx_bus, None
+
+    def _dispatch(self, msg: can.Message, t_s: float) -> None:
+        hook = self._hooks.get(msg.arbitration_id)
+        if hook is not None and not msg.is_extended_id:
+            hook(msg, t_s)
+        elif self.rx_on:
+            self.rx.on_frame(msg, t_s)
 
     @property
     def tasks(self) -> list[Task]:
@@ -292,6 +328,7 @@ class Runtime:
 
     def _wait_receiving(self, t_s: float) -> None:
         clock, rx = self.clock, self.rx
+        hooks = self._hooks or not self.rx_on
         while self._stop_reason is None:
             remaining = t_s - clock.now_s()
             if remaining <= 0.0:
@@ -299,7 +336,10 @@ class Runtime:
             msg = self._recv(remaining)
             if msg is not None:
                 self.frames_rx += 1
-                rx.on_frame(msg, clock.frame_time(msg))
+                if hooks:
+                    self._dispatch(msg, clock.frame_time(msg))
+                else:
+                    rx.on_frame(msg, clock.frame_time(msg))
 
     def _recv(self, timeout: float):
         try:
@@ -309,12 +349,16 @@ class Runtime:
 
     def _drain(self) -> None:
         clock, rx = self.clock, self.rx
+        hooks = self._hooks or not self.rx_on
         for _ in range(MAX_DRAIN):
             msg = self._recv(0.0)
             if msg is None:
                 return
             self.frames_rx += 1
-            rx.on_frame(msg, clock.frame_time(msg))
+            if hooks:
+                self._dispatch(msg, clock.frame_time(msg))
+            else:
+                rx.on_frame(msg, clock.frame_time(msg))
 
     def _run_task(self, task: Task, wall: bool) -> None:
         release_ns = task.next_ns

@@ -12,7 +12,7 @@ from __future__ import annotations
 import argparse
 import logging
 
-from ecu.common.process import EcuInputError, add_common_arguments, run_ecu, setup_logging
+from ecu.common.process import EcuInputError, add_common_arguments, open_nvm, run_ecu, setup_logging
 from hil_sim.core.process import run_main
 from ecu.common.wiring import EcuWiring
 from ecu.mcu.io import McuInputSide, McuOutputSide, axle_letter, tx_messages
@@ -51,13 +51,17 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-def build_controller(args: argparse.Namespace):
-    """Calibration -> `McuController` for the axle; bad input raises `EcuInputError`."""
+def build_controller(args: argparse.Namespace, nvm=None):
+    """Calibration (with the values written over UDS, kept in ``nvm``) -> `McuController` for
+    the axle; bad input raises `EcuInputError`."""
+    from ecu.common.uds.node import apply_calibration_overrides
     from ecu.control.calibration import load_calibration
     from ecu.mcu.control import McuController
 
     try:
         cal = load_calibration(args.calibration)
+        if nvm is not None:
+            cal = apply_calibration_overrides(cal, nvm.get("calibration"))
         return McuController(cal, axle_letter(args.axle))
     except (ValueError, KeyError) as exc:
         raise EcuInputError(str(exc).splitlines()[0]) from None
@@ -69,7 +73,16 @@ def main(argv: list[str] | None = None) -> int:
     setup_logging(node, args.log_level)
 
     def body() -> int:
-        controller = build_controller(args)       # EcuInputError: one line, exit 2
-        return run_ecu(args, node, PROG, lambda rt: McuProcess(rt, controller, args.axle))
+        nvm = open_nvm(args, node)                 # EcuInputError: one line, exit 2
+        built = [build_controller(args, nvm)]
+
+        def setup(rt) -> None:
+            from ecu.common.uds.node import attach_uds
+
+            controller = built.pop() if built else build_controller(args, nvm)   # after an ECU reset
+            attach_uds(rt, McuProcess(rt, controller, args.axle), calibration=getattr(controller, "cal", None),
+                       nvm=nvm)
+
+        return run_ecu(args, node, PROG, setup)
 
     return run_main(PROG, body)

@@ -16,7 +16,7 @@ import json
 import logging
 from pathlib import Path
 
-from ecu.common.process import EcuInputError, add_common_arguments, run_ecu, setup_logging
+from ecu.common.process import EcuInputError, add_common_arguments, open_nvm, run_ecu, setup_logging
 from ecu.common.wiring import EcuWiring
 from ecu.vcu.io import AXLE_REQ, VcuInputSide, VcuOutputSide
 from ecu.vcu.options import CONTROLLERS, VcuOptions
@@ -91,14 +91,18 @@ def options_from_args(args: argparse.Namespace) -> VcuOptions:
         raise EcuInputError(str(exc)) from None
 
 
-def build_controller(args: argparse.Namespace):
-    """Calibration + options -> `VcuController`; bad input raises `EcuInputError`."""
+def build_controller(args: argparse.Namespace, nvm=None):
+    """Calibration (with the values written over UDS, kept in ``nvm``) + options ->
+    `VcuController`; bad input raises `EcuInputError`."""
+    from ecu.common.uds.node import apply_calibration_overrides
     from ecu.control.calibration import load_calibration
     from ecu.vcu.control import VcuController
 
     options = options_from_args(args)
     try:
         cal = load_calibration(args.calibration)
+        if nvm is not None:
+            cal = apply_calibration_overrides(cal, nvm.get("calibration"))
         return VcuController(cal, options)
     except (ValueError, KeyError) as exc:
         raise EcuInputError(str(exc).splitlines()[0]) from None
@@ -109,7 +113,16 @@ def main(argv: list[str] | None = None) -> int:
     setup_logging(NODE, args.log_level)
 
     def body() -> int:
-        controller = build_controller(args)       # EcuInputError: one line, exit 2
-        return run_ecu(args, NODE, PROG, lambda rt: VcuProcess(rt, controller))
+        nvm = open_nvm(args, NODE)                 # EcuInputError: one line, exit 2
+        built = [build_controller(args, nvm)]
+
+        def setup(rt) -> None:
+            from ecu.common.uds.node import attach_uds
+
+            controller = built.pop() if built else build_controller(args, nvm)   # after an ECU reset
+            attach_uds(rt, VcuProcess(rt, controller), calibration=getattr(controller, "cal", None),
+                       nvm=nvm)
+
+        return run_ecu(args, NODE, PROG, setup)
 
     return run_main(PROG, body)

@@ -165,8 +165,8 @@ def test_sigterm_interrupts_blocking_wait(db, bus_pair):
 
 
 def _patch_controllers(monkeypatch):
-    monkeypatch.setattr(vcu_process, "build_controller", lambda args: FakeVcuController())
-    monkeypatch.setattr(mcu_process, "build_controller", lambda args: FakeMcuController())
+    monkeypatch.setattr(vcu_process, "build_controller", lambda args, nvm=None: FakeVcuController())
+    monkeypatch.setattr(mcu_process, "build_controller", lambda args, nvm=None: FakeMcuController())
 
 
 def test_main_wall_clock_on_virtual_interface(monkeypatch, capsys):
@@ -263,7 +263,7 @@ def test_vcu_options_precedence(tmp_path):
 
 
 def test_sigterm_during_startup_exits_4(monkeypatch, capsys):
-    def slow_build(args):
+    def slow_build(args, nvm=None):
         os.kill(os.getpid(), signal.SIGTERM)      # e.g. the bench stops while fuzzy tables build
         time.sleep(5.0)
         return FakeVcuController()
