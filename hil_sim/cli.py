@@ -23,6 +23,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "convert": ("tools.logconv", "convert recordings and logs (MCAP, candump -L, BLF, ASC)"),
     "replay": ("hil_sim.replay", "put a recording back on a bus, or replay one ECU against it"),
     "inject": ("hil_sim.inject", "change faults on a running bench"),
+    "diag": ("tools.diag", "UDS tester: read/clear DTCs, read DIDs, sessions, ECU reset, scan"),
     "report": ("hil_sim.report", "plots and metrics from a recording"),
     "compare": ("hil_sim.compare", "run controllers x scenarios and compare them"),
     "scenarios": ("hil_sim.scenario_cli", "list the shipped scenarios or check a scenario file"),

@@ -16,6 +16,7 @@ a flow control with status overflow.
 """
 from __future__ import annotations
 
+import logging
 from collections import deque
 from typing import Callable
 
@@ -24,6 +25,8 @@ import isotp
 from isotp.tools import Timer
 
 _MAX_PASSES = 16        # process() passes per task run: rx -> flow control -> rx ...
+# can-isotp logs every dropped frame as a warning; they are counted in IsoTpLink.errors instead
+logging.getLogger("ecu.isotp").setLevel(logging.ERROR)
 
 
 class _ClockTimer(Timer):
@@ -76,7 +79,7 @@ class IsoTpLink:
         params = {"stmin": 0, "blocksize": 0, "tx_padding": padding, "tx_data_length": 8,
                   "tx_data_min_length": 8, "max_frame_size": int(max_request_bytes),
                   "rx_flowcontrol_timeout": int(n_bs_ms), "rx_consecutive_frame_timeout": int(n_cr_ms),
-                  "wait_func": lambda s: None}
+                  "wait_func": lambda s: None, "logger_name": "ecu.isotp"}
         self.stack = _ClockedTransport(self._rxfn, self._txfn, address, error_handler=self._on_error,
                                        params=params, now_s=now_s)
 
