@@ -22,6 +22,7 @@ has stopped or an ECU that does not answer raises `NoResponse` after
 """
 from __future__ import annotations
 
+import logging
 import time
 
 import can
@@ -40,8 +41,16 @@ FAILED_MASK = 0x2F        # testFailed | ThisOperationCycle | pending | confirme
 PADDING = 0xAA
 
 
+# udsoncan logs every timeout and negative response as an error; the tester raises instead
+# (a NullHandler keeps logging's last-resort handler from printing them on stderr)
+for _name in ("UdsClient", "Connection", "isotp"):
+    logging.getLogger(_name).addHandler(logging.NullHandler())
+
+
 class TesterError(Exception):
     """A diagnostic request failed (one-line message)."""
+
+    __test__ = False          # not a pytest test class
 
 
 class NoResponse(TesterError):
@@ -94,6 +103,8 @@ def open_bus(interface: str = "hilsim", channel: str = "eawd0", **kwargs) -> can
 class Tester:
     """udsoncan client of one ECU. ``bus``: an open python-can bus (shared, not closed here),
     else one is opened on ``interface``/``channel`` and closed by `close`."""
+
+    __test__ = False          # not a pytest test class
 
     def __init__(self, ecu: str, *, interface: str = "hilsim", channel: str = "eawd0", bus=None,
                  timeout_s: float = 1.0, tables=None, db=None, bus_kwargs: dict | None = None) -> None:

@@ -108,10 +108,20 @@ def bench(tmp_path_factory):
     try:
         _wait_for_traffic(CH, proc)
         _wait_until(u0100_over_at_mcu_f, 120.0, "U0100 at MCU_F after the drop", proc)
+        # the restart at 3.0 s holds the virtual clock until the new MCU_R has joined: wait for it
+        log = out / "logs" / "mcu-rear.log"
+        _wait_until(lambda: log.read_text().count("MCU_R up on") == 2, 120.0, "MCU_R restarted", proc)
+        _wait_until(lambda: _answers("mcu-rear"), 60.0, "MCU_R answering after its restart", proc)
         yield {"out": out, "proc": proc}
     finally:
         log = _stop(proc)
         (out / "bench-stdout.txt").write_text(log)
+
+
+def _answers(ecu: str, channel: str = CH) -> bool:
+    with Tester(ecu, channel=channel, timeout_s=2.0) as t:
+        t.tester_present()
+        return True
 
 
 def _udsoncan_client(bus, req_id, resp_id) -> Client:
