@@ -32,16 +32,15 @@ def _bench(out: Path, channel: str, args, poll: bool) -> tuple[dict, int]:
     polls = [0]
     stop = threading.Event()
     if poll:
-        threading.Thread(target=_poller, args=(channel, stop, polls), daemon=True).start()
+        threading.Thread(target=_poller, args=(channel, stop, polls, args.duration - 1.5), daemon=True).start()
     proc.wait()
     stop.set()
     return json.loads((out / "summary.json").read_text()), polls[0]
 
 
-def _poller(channel: str, stop: threading.Event, polls: list) -> None:
+def _poller(channel: str, stop: threading.Event, polls: list, poll_s: float) -> None:
+    """One thread per ECU, each polling its ECU every 100 ms until ``poll_s`` after the clock runs."""
     import can
-
-    from tools.uds_tester import Tester, TesterError
 
     while not stop.is_set():                  # wait for the clock to run (listen only)
         try:
@@ -53,30 +52,36 @@ def _poller(channel: str, stop: threading.Event, polls: list) -> None:
                 bus.shutdown()
         except can.CanError:
             time.sleep(0.2)
-    testers = {}
+    t_end = time.monotonic() + poll_s         # stop before the bench ends (paced: wall ~ simulation time)
+    threads = [threading.Thread(target=_poll_one, args=(channel, ecu, stop, polls, t_end), daemon=True)
+               for ecu in LIVE]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+
+
+def _poll_one(channel: str, ecu: str, stop: threading.Event, polls: list, t_end: float) -> None:
+    from tools.uds_tester import Tester, TesterError
+
     try:
-        for ecu in LIVE:
-            testers[ecu] = Tester(ecu, channel=channel, timeout_s=1.0)
-        k = 0
-        t_next = time.monotonic()
-        while not stop.is_set():
-            ecu = list(LIVE)[k % 3]
-            try:
-                if (k // 3) % 2 == 0:
-                    testers[ecu].read_dids(LIVE[ecu])
-                else:
-                    testers[ecu].read_dtcs(details=False)
-                polls[0] += 1
-            except TesterError:
-                pass
-            k += 1
-            t_next += 0.100 / 3               # each ECU every 100 ms
-            time.sleep(max(0.0, t_next - time.monotonic()))
+        with Tester(ecu, channel=channel, timeout_s=1.0) as tester:
+            k = 0
+            t_next = time.monotonic()
+            while not stop.is_set() and time.monotonic() < t_end:
+                try:
+                    if k % 2 == 0:
+                        tester.read_dids(LIVE[ecu])
+                    else:
+                        tester.read_dtcs(details=False)
+                    polls[0] += 1
+                except TesterError:
+                    pass
+                k += 1
+                t_next += 0.100
+                time.sleep(max(0.0, t_next - time.monotonic()))
     except TesterError:
         pass
-    finally:
-        for t in testers.values():
-            t.close()
 
 
 def main(argv=None) -> int:
