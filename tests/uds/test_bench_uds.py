@@ -177,7 +177,10 @@ def test_fault_memory_survives_a_process_restart(bench):
     log = (bench["out"] / "logs" / "mcu-rear.log").read_text()
     assert log.count("--- start:") == 2, "the restart fault did not restart MCU_R"
     with Tester("mcu-rear", channel=CH, timeout_s=2.0) as t:
-        row = next(r for r in t.read_dtcs() if r["code"] == "U0100")
+        def tested_this_cycle():          # the new process's monitors have run (after its grace)
+            rows = [r for r in t.read_dtcs() if r["code"] == "U0100"]
+            return rows[0] if rows and not rows[0]["status"] & 0x40 else None
+        row = _wait_until(tested_this_cycle, 60.0, "U0100 tested in MCU_R's new cycle", bench["proc"])
     # failed in the first process's operation cycle (1.0-1.3 s), kept through the restart
     assert row["occurrences"] == 1 and 1.0 <= row["first_s"] <= 1.1
     assert row["status"] == 0x2C              # pending, confirmed, failed since clear; not this cycle
