@@ -19,9 +19,9 @@ import argparse
 import json
 import sys
 
-from hil_sim.busargs import add_bus_arguments, parse_bus_kwargs
+from hil_sim.core.busargs import add_bus_arguments, parse_bus_kwargs
+from hil_sim.core.exitcodes import EXIT_BAD_INPUT, EXIT_FAIL, EXIT_OK
 
-EXIT_OK, EXIT_FAIL, EXIT_BAD_INPUT = 0, 1, 2
 ACTIONS = ("read-dtc", "clear-dtc", "read-did", "snapshot", "session", "reset", "scan", "raw")
 
 

@@ -108,7 +108,7 @@ class Tester:
 
     def __init__(self, ecu: str, *, interface: str = "hilsim", channel: str = "eawd0", bus=None,
                  timeout_s: float = 1.0, tables=None, db=None, bus_kwargs: dict | None = None) -> None:
-        from hil_sim.resources import load_dbc
+        from hil_sim.core.dbc import load_dbc
 
         self.node = ecu_node(ecu)
         self.tables = tables if tables is not None else load_uds_tables()
@@ -278,7 +278,7 @@ def scan(*, interface: str = "hilsim", channel: str = "eawd0", bus=None, timeout
          db=None) -> list[dict]:
     """Functional TesterPresent (0x7DF): the ECUs that answer within ``timeout_s``, each as
     {"node", "request_id", "response_id"}."""
-    from hil_sim.resources import load_dbc
+    from hil_sim.core.dbc import load_dbc
 
     db = db if db is not None else load_dbc()
     func = db.get_message_by_name("UDS_Func_Req").frame_id

@@ -9,14 +9,13 @@ import zlib
 
 import pytest
 
-from ecu.common.clock import WallClock
 from ecu.common.nvm import NvmStore
 from ecu.common.runtime import Runtime
 from ecu.common.uds.node import UdsNode
 from ecu.common.uds.transport import IsoTpLink
 from ecu.mcu.state import McuInputs, McuOutputs
 from ecu.vcu.state import VcuOutputs
-from hil_sim.resources import load_dbc
+from hil_sim.core.dbc import load_dbc
 
 REQUESTS_PER_ECU = 10_000
 SIDS = (0x10, 0x11, 0x14, 0x19, 0x22, 0x27, 0x28, 0x2E, 0x31, 0x3E, 0x85, 0xBA, 0x00, 0xFF)

@@ -11,7 +11,7 @@ from ecu.common.runtime import Runtime
 from ecu.common.uds.node import UdsNode, calibration_hash
 from ecu.common.uds.transport import IsoTpLink
 from ecu.mcu.process import McuProcess, build_controller
-from hil_sim.resources import load_dbc
+from hil_sim.core.dbc import load_dbc
 
 sys.path.insert(0, str(Path(__file__).parent))
 from test_fuzz import FakeClock, Wire, _exchange  # noqa: E402
