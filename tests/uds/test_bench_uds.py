@@ -11,9 +11,11 @@ from __future__ import annotations
 import json
 import os
 import random
+import shutil
 import signal
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -228,9 +230,8 @@ def test_scan_finds_every_ecu_and_bus_fuzz_leaves_them_running(bench, capsys):
 def test_no_answer_is_one_line_and_exit_2(tmp_path, monkeypatch, capsys):
     from hil_sim.bus.server import BusServer
 
-    d = Path(os.environ.get("HILSIM_SOCKET_DIR", "/tmp")) / f"tud-{os.getpid()}"
-    d.mkdir(exist_ok=True)
-    monkeypatch.setenv("HILSIM_SOCKET_DIR", str(d))
+    d = tempfile.mkdtemp(prefix="tud", dir="/tmp")          # short Unix socket paths
+    monkeypatch.setenv("HILSIM_SOCKET_DIR", d)
     server = BusServer(channel="lonely", clock="wall").start_thread()
     try:
         t0 = time.monotonic()
@@ -241,6 +242,7 @@ def test_no_answer_is_one_line_and_exit_2(tmp_path, monkeypatch, capsys):
         assert len(err) == 2 and "did not answer" in err[0] and "no ECU answered" in err[1]
     finally:
         server.stop()
+        shutil.rmtree(d, ignore_errors=True)
     assert main(["diag", "-c", "nobody", "--ecu", "vcu", "read-dtc"]) == 2
     assert "no hilsim bus server" in capsys.readouterr().err
     assert main(["diag", "--ecu", "vcu", "read-did", "XYZ"]) == 2
