@@ -29,10 +29,13 @@ import json
 import logging
 
 import can
+import msgspec
 
 from ecu.common.uds.server import UdsServer
 from ecu.common.uds.tables import load_uds_tables
 from ecu.common.uds.transport import IsoTpLink
+from hil_sim.core.config import replace as config_replace
+from hil_sim.core.config import to_builtins
 
 log = logging.getLogger("ecu.uds")
 RESET_REASON = "ecu_reset"
@@ -48,9 +51,28 @@ def software_version() -> str:
         return "0.0.0+src"
 
 
+def _is_struct(obj) -> bool:
+    return isinstance(obj, msgspec.Struct)
+
+
+def _field_names(obj) -> set[str]:
+    if _is_struct(obj):
+        return set(obj.__struct_fields__)
+    return {f.name for f in dataclasses.fields(obj)} if dataclasses.is_dataclass(obj) else set()
+
+
+def _replace(obj, **changes):
+    return config_replace(obj, **changes) if _is_struct(obj) else dataclasses.replace(obj, **changes)
+
+
 def calibration_hash(calibration) -> bytes:
     """SHA-256 of the calibration's values (canonical JSON; the file path left out)."""
-    d = dataclasses.asdict(calibration) if dataclasses.is_dataclass(calibration) else dict(calibration or {})
+    if _is_struct(calibration):
+        d = to_builtins(calibration)
+    elif dataclasses.is_dataclass(calibration):
+        d = dataclasses.asdict(calibration)
+    else:
+        d = dict(calibration or {})
     d.pop("source", None)
     return hashlib.sha256(json.dumps(d, sort_keys=True, default=str).encode()).digest()
 
@@ -66,14 +88,14 @@ def apply_calibration_overrides(calibration, overrides: dict | None):
     """The calibration with the 0x2E-written values (``{"pedal.max_force_n": 9000.0}``)."""
     for path, value in sorted((overrides or {}).items()):
         section, _, name = path.partition(".")
-        try:
-            sub = getattr(calibration, section)
-            if not dataclasses.is_dataclass(sub) or name not in {f.name for f in dataclasses.fields(sub)}:
-                raise AttributeError(name)
-        except AttributeError:
+        sub = getattr(calibration, section, None)
+        if sub is None or name not in _field_names(sub):
             log.warning("NVM calibration value %s is not in the calibration; ignored", path)
             continue
-        calibration = dataclasses.replace(calibration, **{section: dataclasses.replace(sub, **{name: value})})
+        try:
+            calibration = _replace(calibration, **{section: _replace(sub, **{name: value})})
+        except (ValueError, TypeError) as exc:       # the config's own range checks refuse it
+            log.warning("NVM calibration value %s = %r refused (%s); ignored", path, value, exc)
     return calibration
 
 
