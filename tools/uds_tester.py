@@ -22,7 +22,9 @@ has stopped or an ECU that does not answer raises `NoResponse` after
 """
 from __future__ import annotations
 
+import itertools
 import logging
+import os
 import time
 
 import can
@@ -93,10 +95,14 @@ class _Codec(udsoncan.DidCodec):
         return self.spec.size
 
 
+_INSTANCES = itertools.count(1)
+
+
 def open_bus(interface: str = "hilsim", channel: str = "eawd0", **kwargs) -> can.BusABC:
-    """A python-can bus for the tester (hilsim: a plain, non-clocked client named TESTER)."""
+    """A python-can bus for the tester (hilsim: a plain, non-clocked client; node names are
+    unique on a channel, so each tester is TESTER-<pid>-<n>)."""
     if interface == "hilsim":
-        kwargs.setdefault("node", "TESTER")
+        kwargs.setdefault("node", f"TESTER-{os.getpid()}-{next(_INSTANCES)}")
     return can.Bus(interface=interface, channel=channel, **kwargs)
 
 
