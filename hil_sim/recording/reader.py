@@ -1,0 +1,346 @@
+"""Reading a bench recording back into column arrays (`Recording`), for reports,
+metrics, replay and conversion.
+
+A finished file is read with the official reader, chunk CRCs validated
+(``mcap.reader.make_reader(..., validate_crcs=True)``). A file without footer (the
+writer died) is refused with a one-line error unless ``allow_truncated=True``; it is
+then read by the salvage scan (`hil_sim.recording.salvage`), every chunk that
+validates.
+"""
+from __future__ import annotations
+
+import heapq
+import json
+import os
+import struct
+from collections import defaultdict
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Iterable, Iterator, Mapping
+
+import numpy as np
+
+from hil_sim.recording.salvage import salvage
+from hil_sim.recording.schema import (BENCH_METADATA, DEFAULT_CHANNEL, RECORDER_METADATA, TOPIC_EVENTS,
+                                      TOPIC_META, TOPIC_TRUTH, RecordingError, can_topic, one_line)
+
+
+class Table(Mapping):
+    """Column arrays of one topic: ``t_s`` (seconds) plus one array per field."""
+
+    def __init__(self, name: str, columns: dict[str, np.ndarray]):
+        self.name = name
+        self._cols = columns
+
+    def __getitem__(self, key: str) -> np.ndarray:
+        try:
+            return self._cols[key]
+        except KeyError:
+            raise KeyError(f"{self.name}: no field {key!r}") from None
+
+    def __iter__(self):
+        return iter(self._cols)
+
+    def __len__(self) -> int:            # number of fields
+        return len(self._cols)
+
+    @property
+    def t_s(self) -> np.ndarray:
+        return self._cols["t_s"]
+
+    @property
+    def n(self) -> int:                  # number of samples
+        return int(self._cols["t_s"].size) if "t_s" in self._cols else 0
+
+    @property
+    def fields(self) -> list[str]:
+        return [k for k in self._cols if k != "t_s"]
+
+    def has(self, key: str) -> bool:
+        return key in self._cols and self._cols[key].size > 0
+
+    def __repr__(self) -> str:
+        return f"Table({self.name!r}, n={self.n}, fields={len(self._cols) - 1})"
+
+
+@dataclass
+class Frames:
+    """Raw frames in delivery order."""
+
+    t_s: np.ndarray
+    id: np.ndarray
+    extended: np.ndarray
+    dlc: np.ndarray
+    data: list[bytes]
+    sender: np.ndarray
+    error_frame: np.ndarray
+    remote_frame: np.ndarray
+    fd: np.ndarray
+
+    def __len__(self) -> int:
+        return int(self.t_s.size)
+
+    def messages(self, channel: str | None = None) -> Iterator:
+        """The frames as ``can.Message`` objects (timestamps as recorded)."""
+        import can
+        for i in range(len(self)):
+            yield can.Message(timestamp=float(self.t_s[i]), arbitration_id=int(self.id[i]),
+                              is_extended_id=bool(self.extended[i]), dlc=int(self.dlc[i]),
+                              data=self.data[i], is_error_frame=bool(self.error_frame[i]),
+                              is_remote_frame=bool(self.remote_frame[i]), is_fd=bool(self.fd[i]),
+                              channel=channel, check=False)
+
+
+@dataclass
+class Recording:
+    path: Path
+    channel: str
+    frames: Frames
+    messages: dict[str, Table]
+    truth: Table
+    events: list[dict]
+    meta: dict
+    topics: dict[str, int]
+    side: dict[str, list[dict]] = field(default_factory=dict)   # other side-channel topics
+    recorder_stats: dict = field(default_factory=dict)
+    truncated: bool = False            # read with allow_truncated from a file without footer
+    truncation_reason: str = ""
+
+    def message(self, name: str) -> Table:
+        try:
+            return self.messages[name]
+        except KeyError:
+            raise RecordingError(f"{self.path}: no {name} messages recorded") from None
+
+    def has_message(self, name: str) -> bool:
+        return name in self.messages and self.messages[name].n > 0
+
+    @property
+    def has_truth(self) -> bool:
+        return self.truth.n > 0
+
+    @property
+    def scenario(self) -> dict | None:
+        s = self.meta.get("scenario")
+        return s if isinstance(s, dict) else None
+
+    @property
+    def scenario_name(self) -> str:
+        s = self.scenario or {}
+        return str(self.meta.get("scenario_name") or s.get("name") or self.path.stem)
+
+    @property
+    def controller(self) -> str:
+        c = self.meta.get("controller")
+        if not c:
+            c = ((self.scenario or {}).get("ecu") or {}).get("controller")
+        return str(c or "?")
+
+    @property
+    def sim_time_s(self) -> float:
+        """Bus time of the last truth sample (else the last frame); 0 when empty."""
+        if self.truth.n:
+            return float(self.truth.t_s[-1])
+        if len(self.frames):
+            return float(self.frames.t_s[-1])
+        return 0.0
+
+    @property
+    def duration_s(self) -> float:
+        ts = [a for a in (self.truth.t_s if self.truth.n else None,
+                          self.frames.t_s if len(self.frames) else None) if a is not None]
+        if not ts:
+            return 0.0
+        return float(max(a[-1] for a in ts) - min(a[0] for a in ts))
+
+    def iter_decoded(self, names: Iterable[str] | None = None) -> Iterator[tuple[float, str, dict]]:
+        """Decoded messages merged in time order: ``(t_s, name, {signal: value})``.
+        Stable for equal times (message order by name)."""
+        wanted = sorted(self.messages if names is None else [n for n in names if n in self.messages])
+        def rows(name: str):
+            tab = self.messages[name]
+            cols = [(k, v) for k, v in tab.items() if k != "t_s"]
+            for i in range(tab.n):
+                yield float(tab.t_s[i]), name, {k: v[i].item() if hasattr(v[i], "item") else v[i]
+                                                 for k, v in cols}
+        yield from heapq.merge(*(rows(n) for n in wanted), key=lambda r: r[0])
+
+
+def _column(values: list) -> np.ndarray:
+    if values and all(isinstance(v, bool) for v in values):
+        return np.asarray(values, dtype=bool)
+    try:
+        return np.asarray(values, dtype=float)
+    except (TypeError, ValueError):
+        return np.asarray(values, dtype=object)
+
+
+def _table(name: str, rows: list[dict], times: list[float]) -> Table:
+    keys: dict[str, None] = {}
+    for r in rows:
+        for k in r:
+            keys.setdefault(k, None)
+    cols: dict[str, np.ndarray] = {"t_s": np.asarray(times, dtype=float)}
+    for k in keys:
+        if k in ("t_s", "timestamp"):
+            continue
+        cols[k] = _column([r.get(k) for r in rows])
+    return Table(name, cols)
+
+
+def _empty_frames() -> Frames:
+    e = np.zeros(0)
+    return Frames(e.astype(float), e.astype(np.int64), e.astype(bool), e.astype(np.int64), [],
+                  e.astype(object), e.astype(bool), e.astype(bool), e.astype(bool))
+
+def _iter_salvaged(path: Path) -> tuple[list, str, list]:
+    """``(schema, channel, message)`` in log-time order, the reason the scan gives and
+    the metadata records of a file read by the salvage scan."""
+    with open(path, "rb") as f:
+        got = salvage(f.read())
+    schemas, channels = got.schemas, got.channels
+    msgs = [(schemas.get(channels[m.channel_id].schema_id), channels[m.channel_id], m)
+            for m in got.messages if m.channel_id in channels]
+    msgs.sort(key=lambda x: x[2].log_time)
+    return msgs, got.reason, got.metadata
+
+
+def read_recording(path: str | os.PathLike, *, require_truth: bool = True,
+                   allow_truncated: bool = False, channel: str | None = None) -> Recording:
+    """Read a bench recording into column arrays.
+
+    Raises ``RecordingError`` (one line naming the file) for a missing file, a file
+    that is not MCAP, a truncated file (unless ``allow_truncated``), a CRC error, or
+    (with ``require_truth``) a recording without ``/plant/truth``."""
+    from mcap.exceptions import InvalidMagic, McapError
+    from mcap.reader import make_reader
+    from mcap.stream_reader import CRCValidationError
+
+    p = Path(path)
+    if not p.is_file():
+        raise RecordingError(f"{p}: no such file")
+    truncated, reason = False, ""
+    metadata: list = []
+    try:
+        with open(p, "rb") as f:
+            try:
+                reader = make_reader(f, validate_crcs=True)
+            except (InvalidMagic, struct.error, McapError, EOFError):
+                raise RecordingError(f"{p}: not an MCAP file") from None
+            try:
+                summary = reader.get_summary()
+            except Exception:  # noqa: BLE001 - no valid footer at the end: truncated
+                summary = None
+                truncated = True
+            if not truncated and summary is not None:
+                msgs = list(reader.iter_messages(log_time_order=True))
+                metadata = list(reader.iter_metadata())
+    except CRCValidationError as exc:
+        raise RecordingError(f"{p}: corrupt MCAP chunk ({one_line(exc)}); "
+                             f"recover the intact chunks with 'hil-sim convert --repair {p} OUT.mcap'") from None
+    except RecordingError:
+        raise
+    except Exception as exc:  # noqa: BLE001 - any decoder/decompressor failure of a bad file
+        raise RecordingError(f"{p}: unreadable MCAP ({type(exc).__name__}: {one_line(exc)})") from None
+    if not truncated and summary is None:
+        # a finished file without summary section (another writer): read it linearly
+        msgs, reason, metadata = _iter_salvaged(p)
+        if reason:
+            raise RecordingError(f"{p}: unreadable MCAP ({reason})")
+    if truncated:
+        if not allow_truncated:
+            raise RecordingError(f"{p}: truncated MCAP (no footer: the recorder did not finish); "
+                                 f"recover the complete chunks with 'hil-sim convert --repair {p} OUT.mcap'")
+        msgs, reason, metadata = _iter_salvaged(p)
+    return _assemble(p, msgs, metadata, require_truth=require_truth, channel=channel,
+                     truncated=truncated, reason=reason)
+
+
+def _assemble(p: Path, msgs: list, metadata: list, *, require_truth: bool, channel: str | None,
+              truncated: bool, reason: str) -> Recording:
+    topics: dict[str, int] = defaultdict(int)
+    for _s, ch, _m in msgs:
+        topics[ch.topic] += 1
+    if channel is None:
+        can_topics = [t for t in topics if t.startswith("/can/")]
+        channel = can_topics[0][5:] if can_topics else DEFAULT_CHANNEL
+    frame_topic, prefix = can_topic(channel), f"/{channel}/"
+
+    f_t, f_id, f_ext, f_dlc, f_data, f_snd, f_err, f_rtr, f_fd = ([] for _ in range(9))
+    msg_rows: dict[str, list[dict]] = defaultdict(list)
+    msg_times: dict[str, list[float]] = defaultdict(list)
+    truth_rows: list[dict] = []
+    truth_times: list[float] = []
+    events: list[dict] = []
+    meta: dict = {}
+    side: dict[str, list[dict]] = defaultdict(list)
+    loads = json.loads
+    for _schema, ch, m in msgs:
+        topic = ch.topic
+        if ch.message_encoding != "json":
+            continue
+        try:
+            body = loads(m.data)
+        except ValueError:
+            raise RecordingError(f"{p}: message on {topic} at {m.log_time / 1e9:.6f} s is not JSON") from None
+        t_log = m.log_time / 1e9
+        if topic == frame_topic:
+            f_t.append(float(body.get("timestamp", t_log)))
+            f_id.append(int(body["id"]))
+            f_ext.append(bool(body.get("extended", False)))
+            data = bytes.fromhex(body.get("data", ""))
+            f_dlc.append(int(body.get("dlc", len(data))))
+            f_data.append(data)
+            f_snd.append(str(body.get("sender", "")))
+            f_err.append(bool(body.get("error_frame", False)))
+            f_rtr.append(bool(body.get("remote_frame", False)))
+            f_fd.append(bool(body.get("fd", False)))
+        elif topic.startswith(prefix):
+            name = topic[len(prefix):]
+            msg_rows[name].append(body)
+            msg_times[name].append(float(body.get("timestamp", t_log)))
+        elif topic == TOPIC_TRUTH:
+            truth_rows.append(body)
+            t = body.get("t_s")
+            truth_times.append(float(t) if isinstance(t, (int, float)) else t_log)
+        elif topic == TOPIC_EVENTS:
+            body.setdefault("t_s", t_log)
+            events.append(body)
+        elif topic == TOPIC_META:
+            if isinstance(body, dict):
+                meta.update(body)
+        elif topic.startswith("/can/"):
+            continue   # another channel's frames: read with channel=...
+        else:
+            if isinstance(body, dict):
+                body.setdefault("t_s", t_log)
+            side[topic].append(body)
+
+    if require_truth and not truth_rows:
+        raise RecordingError(f"{p}: no {TOPIC_TRUTH} records (not a bench run, or the plant never published)")
+
+    if f_t:
+        frames = Frames(np.asarray(f_t, float), np.asarray(f_id, np.int64), np.asarray(f_ext, bool),
+                        np.asarray(f_dlc, np.int64), f_data, np.asarray(f_snd, dtype=object),
+                        np.asarray(f_err, bool), np.asarray(f_rtr, bool), np.asarray(f_fd, bool))
+    else:
+        frames = _empty_frames()
+    messages = {name: _table(name, rows, msg_times[name]) for name, rows in msg_rows.items()}
+    truth = _table(TOPIC_TRUTH, truth_rows, truth_times)
+    stats: dict = {}
+    for md in metadata:
+        if md.name == RECORDER_METADATA:
+            for k, v in md.metadata.items():
+                try:
+                    stats[k] = json.loads(v)
+                except ValueError:
+                    stats[k] = v
+        elif md.name == BENCH_METADATA and not meta:
+            for k, v in md.metadata.items():
+                try:
+                    meta[k] = json.loads(v)
+                except ValueError:
+                    meta[k] = v
+    return Recording(path=p, channel=channel, frames=frames, messages=messages, truth=truth,
+                     events=events, meta=meta, topics=dict(topics), side=dict(side),
+                     recorder_stats=stats, truncated=truncated, truncation_reason=reason)

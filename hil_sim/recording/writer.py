@@ -1,0 +1,264 @@
+"""Writing one bench recording (MCAP, JSON messages, small zstd/lz4 chunks).
+
+Crash safety: the writer goes straight to the file descriptor (no user-space
+buffer), and a chunk is closed when it reaches ``chunk_size`` or after
+``flush_interval_s`` of wall time, so a writer killed with SIGKILL loses at
+most the open chunk.
+"""
+from __future__ import annotations
+
+import json
+import math
+import os
+import threading
+import time
+from collections import defaultdict
+from pathlib import Path
+from typing import Any, Mapping
+
+from hil_sim.recording.decoding import DbcMessage, FrameDecoder
+from hil_sim.recording.schema import (BENCH_METADATA, DEFAULT_CHANNEL, DEFAULT_CHUNK_SIZE, FRAME_SCHEMA,
+                                      FRAME_SCHEMA_NAME, META_SCHEMA, META_SCHEMA_NAME, PROFILE,
+                                      RECORDER_METADATA, TOPIC_META, FrameJson, can_topic, dumps,
+                                      message_schema, side_schema)
+
+
+class _DirectFile:
+    """Unbuffered file for the MCAP writer: every record batch the writer emits
+    (a finished chunk and its indexes) goes to the kernel at once, so a killed
+    process leaves every finished chunk on disk."""
+
+    def __init__(self, path: Path):
+        self._fd = os.open(str(path), os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
+        self._pos = 0
+
+    def write(self, data) -> int:
+        view = memoryview(data)
+        total = len(view)
+        while view:
+            n = os.write(self._fd, view)
+            view = view[n:]
+        self._pos += total
+        return total
+
+    def tell(self) -> int:
+        return self._pos
+
+    def flush(self) -> None:
+        pass
+
+    def fsync(self) -> None:
+        os.fsync(self._fd)
+
+    def close(self) -> None:
+        if self._fd >= 0:
+            os.close(self._fd)
+            self._fd = -1
+
+
+class Recorder:
+    """Writes one bench recording.
+
+    ``db``: cantools database for the decoded topics (default: the shipped DBC;
+    ``None`` with ``decode=False`` writes raw frames only; ``decode="deferred"``
+    writes the decoded topics at close(), off the hot path). Safe to call from
+    several threads. ``close()`` is idempotent; the recorder is also a context
+    manager."""
+
+    def __init__(self, path: str | os.PathLike, db: Any = None, channel: str = DEFAULT_CHANNEL, *,
+                 chunk_size: int = DEFAULT_CHUNK_SIZE, compression: str = "zstd",
+                 flush_interval_s: float = 1.0, decode: bool | str = True):
+        from mcap.writer import CompressionType, Writer
+
+        comp = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4,
+                "none": CompressionType.NONE, "": CompressionType.NONE}.get(str(compression).lower())
+        if comp is None:
+            raise ValueError(f"compression {compression!r}: expected zstd, lz4 or none")
+        self.path = Path(path)
+        self.channel = channel
+        self._lock = threading.RLock()
+        self._flush_interval_s = float(flush_interval_s)
+        self._last_flush = time.monotonic()
+        self._closed = False
+        self._dirty = False
+        self._last_log_ns = 0
+        self.frames = 0
+        self.decoded = 0
+        self.error_frames = 0
+        self.side_records: dict[str, int] = defaultdict(int)
+
+        if decode and db is None:
+            from hil_sim.core.dbc import load_dbc
+            db = load_dbc()
+        self._db = db if decode else None
+        # decode="deferred": during the run only raw frames (and side records) are written,
+        # the decoded topics are added from them at close(); a crash keeps every raw frame
+        # (`hil-sim convert --repair --decode` rebuilds the decoded topics)
+        self._deferred: list | None = [] if decode == "deferred" else None
+        self._file = _DirectFile(self.path)
+        self._writer = Writer(self._file, chunk_size=int(chunk_size), compression=comp)
+        self._writer.start(profile=PROFILE, library="eawd-hil-sim recorder")
+        self._topics: dict[str, int] = {}
+        self._frame_channel = self._channel_for(can_topic(channel), FRAME_SCHEMA_NAME, FRAME_SCHEMA)
+        self._frame_json = FrameJson()
+        self._decoder = FrameDecoder(self._db, channel) if self._db is not None else None
+
+    @property
+    def decode_errors(self) -> int:
+        return self._decoder.decode_errors if self._decoder else 0
+
+    @property
+    def unknown_ids(self) -> int:
+        return self._decoder.unknown_ids if self._decoder else 0
+
+    # -- channels ---------------------------------------------------------------------
+    def _channel_for(self, topic: str, schema_name: str, schema: bytes) -> int:
+        cid = self._topics.get(topic)
+        if cid is None:
+            sid = self._writer.register_schema(name=schema_name, encoding="jsonschema", data=schema)
+            cid = self._writer.register_channel(topic=topic, message_encoding="json", schema_id=sid)
+            self._topics[topic] = cid
+        return cid
+
+    def _message_channel(self, entry: DbcMessage) -> int:
+        if not entry.channel_id:
+            name, schema = message_schema(entry.message, entry.e2e_data_id)
+            entry.channel_id = self._channel_for(entry.topic, name, schema)
+        return entry.channel_id
+
+    def _side_channel(self, topic: str, payload: Mapping) -> int:
+        cid = self._topics.get(topic)
+        if cid is None:
+            cid = self._channel_for(topic, *side_schema(topic, payload))
+        return cid
+
+    # -- writing ----------------------------------------------------------------------
+    def _add(self, channel_id: int, log_ns: int, data: bytes) -> None:
+        self._writer.add_message(channel_id=channel_id, log_time=log_ns, data=data,
+                                 publish_time=log_ns)
+        self._dirty = True
+        if log_ns > self._last_log_ns:
+            self._last_log_ns = log_ns
+        self._flush_if_due()
+
+    def _flush_if_due(self) -> None:
+        now = time.monotonic()
+        if self._dirty and now - self._last_flush >= self._flush_interval_s:
+            self._writer.flush()
+            self._dirty = False
+            self._last_flush = now
+
+    def maybe_flush(self) -> None:
+        """Close the open chunk if it is older than ``flush_interval_s`` (for an idle
+        bus: the pump calls this while it waits)."""
+        with self._lock:
+            if not self._closed:
+                self._flush_if_due()
+
+    @staticmethod
+    def _ns(t_s: float) -> int:
+        if t_s is None or not math.isfinite(t_s) or t_s < 0:
+            return 0
+        return int(round(t_s * 1e9))
+
+    def write_frame(self, msg, sender: str = "") -> None:
+        """Record one delivered frame (raw, and decoded when the DBC knows it).
+        Never raises for a frame that does not decode; those are counted."""
+        with self._lock:
+            if self._closed:
+                return
+            data = bytes(msg.data or b"")
+            t = float(msg.timestamp or 0.0)
+            log_ns = self._ns(t)
+            # the record {"timestamp", "id", "extended", "dlc", "data", "sender", "error_frame",
+            # "remote_frame", "fd"} as dumps writes it
+            self._add(self._frame_channel, log_ns, self._frame_json(
+                t, int(msg.arbitration_id), bool(msg.is_extended_id), int(msg.dlc), data.hex(),
+                str(sender or ""), bool(msg.is_error_frame), bool(msg.is_remote_frame),
+                bool(msg.is_fd)))
+            self.frames += 1
+            if msg.is_error_frame:
+                self.error_frames += 1
+                return
+            if msg.is_remote_frame or self._decoder is None:
+                return
+            if self._deferred is not None:
+                self._deferred.append((t, log_ns, int(msg.arbitration_id), bool(msg.is_extended_id), data))
+                return
+            self._write_decoded(t, log_ns, int(msg.arbitration_id), bool(msg.is_extended_id), data)
+
+    def _write_decoded(self, t: float, log_ns: int, can_id: int, extended: bool, data: bytes) -> None:
+        decoded = self._decoder.decode(t, can_id, extended, data)
+        if decoded is None:
+            return
+        entry, row = decoded
+        self._add(self._message_channel(entry), log_ns, dumps(row))
+        self.decoded += 1
+
+    def write_side(self, topic: str, t_s: float, payload: Mapping) -> None:
+        """Record one side-channel record (``/plant/truth``, ``/events``, ...)."""
+        with self._lock:
+            if self._closed:
+                return
+            if not topic.startswith("/"):
+                topic = "/" + topic
+            body = dict(payload) if isinstance(payload, Mapping) else {"value": payload}
+            body.setdefault("t_s", t_s)
+            self._add(self._side_channel(topic, body), self._ns(t_s), dumps(body))
+            self.side_records[topic] += 1
+
+    def write_meta(self, meta: Mapping, t_s: float | None = None) -> None:
+        """Record bench metadata (scenario, calibration, versions, command line).
+        Written as a ``/bench/meta`` message and mirrored as an MCAP metadata record;
+        several calls merge (later keys win) when read back."""
+        with self._lock:
+            if self._closed:
+                return
+            body = dict(meta)
+            log_ns = self._ns(t_s) if t_s is not None else self._last_log_ns
+            cid = self._channel_for(TOPIC_META, META_SCHEMA_NAME, META_SCHEMA)
+            self._add(cid, log_ns, dumps(body))
+            self._writer.add_metadata(BENCH_METADATA, {str(k): dumps(v).decode() for k, v in body.items()})
+
+    def flush(self) -> None:
+        """Close the open chunk now (it is on disk when this returns)."""
+        with self._lock:
+            if not self._closed:
+                self._writer.flush()
+                self._dirty = False
+                self._last_flush = time.monotonic()
+
+    @property
+    def stats(self) -> dict:
+        error_ids = self._decoder.error_ids if self._decoder else {}
+        return {"frames": self.frames, "decoded": self.decoded, "decode_errors": self.decode_errors,
+                "error_frames": self.error_frames, "unknown_ids": self.unknown_ids,
+                "side_records": dict(self.side_records),
+                "decode_error_ids": {f"0x{k:X}": v for k, v in error_ids.items()}}
+
+    def close(self) -> None:
+        """Write the summary and footer; idempotent."""
+        with self._lock:
+            if self._closed:
+                return
+            self._closed = True
+            try:
+                if self._deferred:
+                    deferred, self._deferred = self._deferred, None
+                    for item in deferred:
+                        self._write_decoded(*item)
+                self._writer.add_metadata(RECORDER_METADATA, {k: json.dumps(v) for k, v in self.stats.items()})
+                self._writer.finish()
+                self._file.fsync()
+            finally:
+                self._file.close()
+
+    @property
+    def closed(self) -> bool:
+        return self._closed
+
+    def __enter__(self) -> "Recorder":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
