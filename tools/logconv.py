@@ -5,8 +5,9 @@
 - a log python-can reads (``.log``, ``.asc``, ``.blf``, ``.csv``, ``.trc``) ->
   MCAP with the raw ``/can/<channel>`` topic (``--decode`` adds the decoded
   ``/<channel>/<Message>`` topics from the DBC), or -> another log format;
-- ``--repair IN OUT``: a recording whose writer died (no footer) -> a finished
-  MCAP holding every complete, CRC-valid chunk.
+- ``--repair IN OUT``: a damaged recording (its writer died, so it has no footer,
+  or a chunk is corrupt) -> a finished MCAP holding every chunk that validates,
+  before and after a bad one; says how many chunks and messages were lost.
 
 Exit status: 0 done, 2 bad input (one line on stderr).
 """
@@ -25,7 +26,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("input", metavar="IN", help="recording (.mcap) or log (.log, .asc, .blf, .csv, .trc)")
     p.add_argument("output", metavar="OUT", help="output file; its suffix picks the format")
     p.add_argument("--repair", action="store_true",
-                   help="recover a truncated MCAP: copy its complete chunks into a finished file OUT")
+                   help="recover a truncated or corrupt MCAP: copy every chunk that validates into a finished file OUT")
     p.add_argument("--channel", default=None,
                    help="channel name: which /can/<channel> of an MCAP input, the channel written into "
                         "a log, or the /can/<channel> topic of an MCAP output; None: from the input, else eawd0")
@@ -106,7 +107,7 @@ def run(args: argparse.Namespace) -> int:
         except RecordingError as exc:
             print(f"hil-sim convert: {exc}", file=sys.stderr)
             return EXIT_BAD_INPUT
-        print(f"{dst}: {res.messages} messages on {res.channels} channels recovered"
+        print(f"{dst}: {res.messages} messages on {res.channels} channels recovered, {res.lost}"
               + (f" ({res.reason})" if res.reason else " (the input was complete)"))
         return EXIT_OK
     try:

@@ -50,3 +50,39 @@ def test_bad_recording_is_one_line_exit_2(tmp_path):
     proc = replay(bad, "--ecu", "vcu")
     assert proc.returncode == 2
     assert len(proc.stderr.strip().splitlines()) == 1 and "x.mcap" in proc.stderr
+
+
+def test_repair_of_a_real_recording_loses_only_the_corrupt_chunk(recording, tmp_path):
+    """`hil-sim convert --repair` on a bench recording with one corrupt chunk in the middle:
+    every other chunk, before and after it, is in the repaired file, and the command says
+    how many chunks and messages were lost."""
+    from io import BytesIO
+
+    from mcap.data_stream import ReadDataStream
+    from mcap.reader import make_reader
+    from mcap.records import Chunk, Message
+    from mcap.stream_reader import breakup_chunk
+
+    def messages(path):
+        with open(path, "rb") as f:
+            return {(ch.topic, m.log_time, m.data) for _s, ch, m in make_reader(f, validate_crcs=True).iter_messages()}
+
+    raw = bytearray(recording.read_bytes())
+    with open(recording, "rb") as f:
+        summary = make_reader(f).get_summary()
+    chunks = sorted(summary.chunk_indexes, key=lambda c: c.chunk_start_offset)
+    assert len(chunks) >= 3
+    bad_ci = chunks[len(chunks) // 2]
+    body = bytes(raw[bad_ci.chunk_start_offset + 9:bad_ci.chunk_start_offset + bad_ci.chunk_length])
+    lost = {(summary.channels[r.channel_id].topic, r.log_time, r.data)
+            for r in breakup_chunk(Chunk.read(ReadDataStream(BytesIO(body))), validate_crc=True)
+            if isinstance(r, Message)}
+    at = bad_ci.chunk_start_offset + bad_ci.chunk_length // 2
+    raw[at:at + 16] = bytes(b ^ 0xFF for b in raw[at:at + 16])
+    bad, fixed = tmp_path / "bad.mcap", tmp_path / "fixed.mcap"
+    bad.write_bytes(bytes(raw))
+    proc = subprocess.run([sys.executable, "-m", "hil_sim", "convert", "--repair", str(bad), str(fixed)],
+                          capture_output=True, text=True, cwd=ROOT, timeout=240)
+    assert proc.returncode == 0, proc.stderr
+    assert f"1 of {len(chunks)} chunks lost, {len(lost)} messages" in proc.stdout
+    assert messages(fixed) == messages(recording) - lost

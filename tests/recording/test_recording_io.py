@@ -264,3 +264,136 @@ def test_messages_validate_against_their_json_schemas(tmp_path):
             validators[channel.id].validate(json.loads(message.data))
             n += 1
     assert n > 1000 and len(validators) >= 5
+
+
+# --------------------------------------------------------------------------- repair of a corrupt chunk
+
+def _chunk_table(path):
+    """Per chunk of a finished file: (record offset, record length, its messages as
+    (topic, log_time, data)), read with the mcap library's own record parsers."""
+    from io import BytesIO
+
+    from mcap.data_stream import ReadDataStream
+    from mcap.records import Chunk, Message
+    from mcap.stream_reader import breakup_chunk
+
+    raw = path.read_bytes()
+    with open(path, "rb") as f:
+        summary = make_reader(f).get_summary()
+    out = []
+    for ci in sorted(summary.chunk_indexes, key=lambda c: c.chunk_start_offset):
+        body = raw[ci.chunk_start_offset + 9:ci.chunk_start_offset + ci.chunk_length]
+        chunk = Chunk.read(ReadDataStream(BytesIO(body)))
+        msgs = {(summary.channels[r.channel_id].topic, r.log_time, r.data)
+                for r in breakup_chunk(chunk, validate_crc=True) if isinstance(r, Message)}
+        out.append((ci.chunk_start_offset, ci.chunk_length, msgs))
+    return out
+
+
+def _all_messages(path):
+    with open(path, "rb") as f:
+        return {(ch.topic, m.log_time, m.data) for _s, ch, m in make_reader(f, validate_crcs=True).iter_messages()}
+
+
+@pytest.fixture
+def many_chunks(tmp_path):
+    """A recording as the bench writes it (real DBC frames, decoded topics, truth,
+    metadata) in a hundred small chunks."""
+    db = load_dbc()
+    p = tmp_path / "many.mcap"
+    imu = db.get_message_by_name("IMU_Data")
+    with Recorder(p, db, "eawd0", chunk_size=4096, decode="deferred") as rec:
+        rec.write_meta({"scenario": {"name": "x"}}, t_s=0.0)
+        for k in range(1500):
+            t = k * 0.002
+            d = bytearray(imu.encode({"CRC": 0, "AliveCounter": k % 15, "ImuStatus": 0, "Ax": 0.01 * (k % 90),
+                                      "Ay": -0.3, "YawRate": 0.1234}))
+            e2e_p01_protect(d, 128, length=len(d), increment_counter=False)
+            rec.write_frame(can.Message(timestamp=t, arbitration_id=imu.frame_id, data=bytes(d),
+                                        is_extended_id=False), "IMU")
+            if k % 5 == 0:
+                rec.write_side("/plant/truth", t, {"t_s": t, "vx_m_s": 0.01 * k})
+    chunks = _chunk_table(p)
+    assert len(chunks) >= 10
+    return p, chunks
+
+
+def _corrupt(src, dst, at, data):
+    raw = bytearray(src.read_bytes())
+    raw[at:at + len(data)] = data
+    dst.write_bytes(bytes(raw))
+
+
+def test_repair_keeps_the_chunks_after_a_corrupt_one(many_chunks, tmp_path):
+    src, chunks = many_chunks
+    k = len(chunks) // 2
+    offset, length, lost = chunks[k]
+    bad = tmp_path / "bad.mcap"
+    _corrupt(src, bad, offset + length // 2, b"\xA5" * 16)      # inside the compressed data
+    with pytest.raises(RecordingError, match="corrupt MCAP chunk.*--repair"):
+        read_recording(bad)
+    fixed = tmp_path / "fixed.mcap"
+    res = repair_recording(bad, fixed)
+    assert (res.chunks, res.chunks_lost) == (len(chunks) - 1, 1)
+    assert res.messages_lost == len(lost) and res.messages_lost_known
+    assert f"chunk {k + 1} " in res.reason and "1 of" in res.reason
+    got = _all_messages(fixed)                     # a finished file, every CRC valid
+    assert got == _all_messages(src) - lost        # only the corrupt chunk's messages are missing
+    assert res.messages == len(got)
+    for _off, _len, msgs in chunks[k + 1:]:        # every chunk after the bad one survives
+        assert msgs <= got
+    r = read_recording(fixed)
+    assert r.frames.t_s[-1] == pytest.approx(1499 * 0.002) and r.truth.n > 0
+    assert r.meta["scenario"] == {"name": "x"}     # the metadata records too
+
+
+def test_repair_resyncs_after_a_garbled_chunk_length(many_chunks, tmp_path):
+    src, chunks = many_chunks
+    k = len(chunks) // 3
+    offset, _length, lost = chunks[k]
+    bad = tmp_path / "bad.mcap"
+    _corrupt(src, bad, offset + 1, (2 ** 62).to_bytes(8, "little"))   # the record's length field
+    res = repair_recording(bad, tmp_path / "fixed.mcap")
+    assert res.chunks_lost == 1 and res.messages_lost == len(lost) and res.messages_lost_known
+    assert _all_messages(tmp_path / "fixed.mcap") == _all_messages(src) - lost
+
+
+def test_repair_of_a_truncated_file_with_a_corrupt_chunk_counts_from_the_indexes(many_chunks, tmp_path):
+    """No footer, no summary: the lost chunk's message indexes give its count, and the
+    chunks between it and the cut survive."""
+    src, chunks = many_chunks
+    k = 2
+    offset, length, lost = chunks[k]
+    cut_at = chunks[-3][0] + chunks[-3][1] // 2                   # in the middle of a later chunk
+    bad = tmp_path / "bad.mcap"
+    _corrupt(src, bad, offset + length // 2, b"\x00" * 16)
+    bad.write_bytes(bad.read_bytes()[:cut_at])
+    res = repair_recording(bad, tmp_path / "fixed.mcap")
+    assert res.chunks == len(chunks) - 3 - 1 and res.chunks_lost == 1          # cut: the last 3; lost: 1
+    assert res.messages_lost == len(lost) and res.messages_lost_known
+    assert "no footer" in res.reason
+    got = _all_messages(tmp_path / "fixed.mcap")
+    for _off, _len, msgs in chunks[k + 1:-3]:
+        assert msgs <= got
+    assert not lost & got
+    part = read_recording(bad, allow_truncated=True)              # the reader takes the same chunks
+    assert part.truncated and "1 of" in part.truncation_reason
+    assert len(part.frames) == sum(1 for t, _lt, _d in got if t == "/can/eawd0")
+
+
+def test_convert_repair_says_how_much_was_lost(many_chunks, tmp_path, capsys):
+    import argparse
+
+    from tools import logconv
+
+    src, chunks = many_chunks
+    offset, length, lost = chunks[len(chunks) // 2]
+    bad = tmp_path / "bad.mcap"
+    _corrupt(src, bad, offset + length // 2, b"\xA5" * 16)
+    p = argparse.ArgumentParser()
+    logconv.add_arguments(p)
+    assert logconv.run(p.parse_args(["--repair", str(bad), str(tmp_path / "o.mcap")])) == 0
+    out = capsys.readouterr().out
+    assert f"1 of {len(chunks)} chunks lost, {len(lost)} messages" in out
+    assert logconv.run(p.parse_args(["--repair", str(src), str(tmp_path / "p.mcap")])) == 0
+    assert "nothing lost" in capsys.readouterr().out
