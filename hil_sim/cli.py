@@ -15,7 +15,7 @@ from hil_sim.core.process import run_main
 
 # name -> (module, one-line help)
 COMMANDS: dict[str, tuple[str, str]] = {
-    "bench": ("hil_sim.bench", "launch the bench (bus, plant, VCU, 2 MCUs) on a scenario"),
+    "bench": ("hil_sim.bench.command", "launch the bench (bus, plant, VCU, 2 MCUs) on a scenario"),
     "bus": ("hil_sim.bus.cli", "run a standalone virtual CAN bus server"),
     "dump": ("tools.dump", "candump-style monitor with DBC decoding"),
     "send": ("tools.send", "cansend-style: send one frame"),

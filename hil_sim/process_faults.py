@@ -63,7 +63,7 @@ class ProcessFaultTimer(threading.Thread):
     ``apply`` raised; ``bus_error``: the bus went away first (the bench stopped early).
 
     After the last fault the thread leaves the barrier but lives on until `release()`: a
-    process restarted from it gets PR_SET_PDEATHSIG (hil_sim/supervisor.py), which Linux ties
+    process restarted from it gets PR_SET_PDEATHSIG (hil_sim/bench/launch.py), which Linux ties
     to the thread that started it, so this thread must outlive the restarted process."""
 
     def __init__(self, faults: Iterable, bus_factory: Callable[[], object],

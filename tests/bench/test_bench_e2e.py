@@ -227,7 +227,7 @@ def test_sigterm_stops_everything_and_finalises_the_recording(tmp_path):
 
 
 def test_sigterm_with_a_process_fault_pending_applies_nothing_more(tmp_path):
-    """Stopping cancels the fault timer first (hil_sim/supervisor.py `_stop_all`), so a
+    """Stopping cancels the fault timer first (hil_sim/bench/launch.py `Launch.stop`), so a
     pending fault (a restart at 25 s) is never applied while the bench shuts down."""
     _, out, _ = _sigterm_a_running_bench(tmp_path, "pending", "--fault", "restart:vcu@25.0")
     rec = read_recording(out / "recording.mcap")

@@ -3,10 +3,13 @@
 Starts the virtual bus server (for ``-i hilsim``), the recorder (in this
 process, as a lossless monitor client), the plant, the VCU and both MCUs as
 separate OS processes, shows progress, and at the end writes
-``summary.json``, PNG plots and ``recording.mcap`` into ``--out``.
+``summary.json``, PNG plots and ``recording.mcap`` into ``--out``
+(`hil_sim.bench.launch`, `hil_sim.bench.supervise`, `hil_sim.bench.summary`).
+This module: the arguments and the run configuration made from them.
 
 Exit status: 0 the scenario's ``[pass]`` criteria hold, 1 they fail,
-2 bad input (scenario, fault spec, arguments), 3 the bench itself failed.
+2 bad input (scenario, fault spec, arguments), 3 the bench itself failed, 4 stopped by
+SIGINT/SIGTERM (`hil_sim.core.exitcodes`).
 """
 from __future__ import annotations
 
@@ -77,7 +80,7 @@ def run(args: argparse.Namespace) -> int:
     except BenchInputError as exc:
         print(f"hil-sim bench: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
-    from hil_sim.supervisor import Bench
+    from hil_sim.bench.supervise import Bench
 
     bench = Bench(cfg)
     return bench.run()

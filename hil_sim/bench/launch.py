@@ -1,0 +1,326 @@
+"""Launching the bench and taking it down again: the bus server (hilsim only), the
+recorder (in this process, a lossless monitor client), the virtual-clock process-fault
+timer, and the plant, VCU and MCU processes, each with its log file in ``<out>/logs``.
+"""
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable
+
+from hil_sim.core.config import to_builtins
+from plant.setup import write_setup
+
+PARTICIPANTS = ("plant", "vcu", "mcu-front", "mcu-rear")
+END_MARGIN_S = 0.05   # the virtual clock stops here after the manoeuvre: a deterministic trace end
+PARTICIPANT_TIMEOUT_S = 45.0     # the server's per-tick limit while a restart fault is pending (default 10)
+PLANT_SETUP_FILE = "plant_setup.json"   # the plant's part of the scenario, in the run folder
+NODE_OF = {"plant": "PLANT", "vcu": "VCU", "mcu-front": "MCU_F", "mcu-rear": "MCU_R"}
+ROOT = Path(__file__).resolve().parents[2]      # the folder holding the hil_sim, ecu and plant packages
+
+
+class BenchFailure(RuntimeError):
+    """The bench itself failed (a process died, the bus went away, a timeout)."""
+
+
+def _die_with_parent() -> None:
+    """Child side of fork (Linux): get SIGTERM when the bench process dies, even by SIGKILL,
+    so that no bus server or ECU outlives a bench that was killed."""
+    try:
+        import ctypes
+
+        libc = ctypes.CDLL("libc.so.6", use_errno=True)
+        libc.prctl(1, signal.SIGTERM, 0, 0, 0)      # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        pass
+
+
+@dataclass
+class Child:
+    name: str
+    argv: list
+    log_path: Path
+    proc: subprocess.Popen | None = None
+    log_file: object = None
+    expected_exit: bool = False
+    restarting: bool = False        # a restart fault is between kill and the new process
+    restarts: int = 0
+
+    def start(self, env: dict) -> None:
+        prof_dir = env.get("HILSIM_PROFILE_DIR")    # developer aid: cProfile every child
+        if prof_dir and self.argv[1] == "-m" and "cProfile" not in self.argv:
+            self.argv = self.argv[:1] + ["-m", "cProfile", "-o", str(Path(prof_dir) / f"{self.name}.prof"), "-m"] + \
+                self.argv[2:]
+        self.log_file = open(self.log_path, "ab", buffering=0)
+        self.log_file.write(f"--- start: {' '.join(self.argv)}\n".encode())
+        self.proc = subprocess.Popen(self.argv, stdout=self.log_file, stderr=subprocess.STDOUT,
+                                     stdin=subprocess.DEVNULL, env=env, start_new_session=True,
+                                     preexec_fn=_die_with_parent)
+
+    def alive(self) -> bool:
+        return self.proc is not None and self.proc.poll() is None
+
+    def signal(self, sig) -> None:
+        if self.alive():
+            try:
+                os.kill(self.proc.pid, sig)
+            except ProcessLookupError:
+                pass
+
+    def stop(self, timeout_s: float = 1.0) -> None:
+        if self.proc is None:
+            return
+        if self.alive():
+            self.signal(signal.SIGCONT)
+            self.signal(signal.SIGTERM)
+            try:
+                self.proc.wait(timeout_s)
+            except subprocess.TimeoutExpired:
+                self.signal(signal.SIGKILL)
+                self.proc.wait(1.0)
+        if self.log_file:
+            self.log_file.close()
+            self.log_file = None
+
+    def tail(self, n: int = 8) -> str:
+        try:
+            lines = self.log_path.read_text(errors="replace").splitlines()
+        except OSError:
+            return ""
+        return "\n".join("    " + ln for ln in lines[-n:])
+
+
+class Launch:
+    """What one bench run starts, in order (`start`), and stops again (`stop`)."""
+
+    def __init__(self, cfg):
+        self.cfg = cfg
+        self.out = Path(cfg.out_dir)
+        self.logs = self.out / "logs"
+        self.children: dict[str, Child] = {}
+        self.server: Child | None = None
+        self.recorder = None
+        self.rec_bus = None
+        self.rec_stop = threading.Event()
+        self.rec_thread = None
+        self.fault_timer = None                    # virtual clock: kill/restart at their exact time
+
+    # ------------------------------------------------------------------ argv
+    def env(self) -> dict:
+        env = dict(os.environ)
+        root = str(ROOT)
+        env["PYTHONPATH"] = root + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
+        env.setdefault("PYTHONUNBUFFERED", "1")
+        env["HILSIM_RUN_DIR"] = str(self.out)
+        return env
+
+    def _bus_argv(self) -> list:
+        argv = ["-i", self.cfg.interface, "-c", self.cfg.channel]
+        if self.cfg.interface != "hilsim":
+            argv += ["--bitrate", str(self.cfg.bitrate)]
+        for item in self.cfg.bus_args:
+            argv += ["--bus-arg", item]
+        return argv
+
+    def child_argv(self, name: str) -> list:
+        cfg, sc = self.cfg, self.cfg.scenario
+        py = [sys.executable, "-m"]
+        common = self._bus_argv() + ["--clock", cfg.clock]
+        if name == "plant":          # the plant's part of the scenario, written by write_plant_setup()
+            argv = py + ["plant", "--setup", str(self.out / PLANT_SETUP_FILE)] + common
+            for f in cfg.faults:
+                if f.domain == "plant":
+                    argv += ["--fault", f.text or f.format()]
+            return argv
+        if name == "vcu":            # the scenario's [ecu] table, whole
+            return py + ["ecu.vcu"] + common + ["--scenario-ecu", json.dumps(to_builtins(sc.ecu))]
+        axle = "front" if name == "mcu-front" else "rear"
+        return py + ["ecu.mcu", "--axle", axle] + common
+
+    def write_plant_setup(self) -> None:
+        """The plant's part of the scenario into the run folder (the plant process reads it)."""
+        write_setup(self.cfg.scenario.plant_setup(), self.out / PLANT_SETUP_FILE)
+
+    def timed_process_faults(self) -> list:
+        """Process faults the virtual clock applies at their exact time (`ProcessFaultTimer`)."""
+        if self.cfg.clock != "virtual" or self.cfg.interface != "hilsim":
+            return []
+        return [f for f in self.cfg.faults if f.domain == "process"]
+
+    # ----------------------------------------------------------------- start
+    def start(self, apply_fault: Callable, on_side: Callable) -> None:
+        """Server (with its medium faults), recorder, fault timer, then the participants.
+        ``apply_fault(fault, phase, t_s)``: what the fault timer calls; ``on_side(topic,
+        t_s, payload)``: every side-channel record the recorder sees."""
+        env = self.env()
+        cfg = self.cfg
+        timed = self.timed_process_faults()      # empty unless virtual clock on hilsim
+        if cfg.interface == "hilsim":
+            from hil_sim.bus.paths import socket_path_for
+
+            sock = socket_path_for(cfg.channel)
+            if self._server_answers():
+                raise BenchFailure(f"channel {cfg.channel!r} is in use: a hilsim bus server (another bench?) "
+                                   f"is already running on it; choose another with -c")
+            argv = [sys.executable, "-m", "hil_sim", "bus", "-c", cfg.channel,
+                    "--bitrate", str(cfg.bitrate), "--clock", cfg.clock,
+                    "--expect-participants", str(len(PARTICIPANTS) + (1 if timed else 0)),
+                    "--end", repr(cfg.scenario.duration_s + END_MARGIN_S)]
+            if any(f.kind == "restart" for f in timed):    # the timer holds a tick while the process boots
+                argv += ["--participant-timeout", repr(PARTICIPANT_TIMEOUT_S)]
+            if cfg.pace:
+                argv += ["--pace", str(cfg.pace)]
+            self.server = Child("bus", argv, self.logs / "bus.log")
+            self.server.start(env)
+            self._wait_for_socket(sock)
+            medium = [f.to_medium() for f in cfg.faults if f.domain == "medium"]
+            if medium:
+                from hil_sim.bus.control import Control
+
+                with Control(cfg.channel) as ctl:
+                    ctl.set_faults(medium)
+        self._start_recorder(on_side)
+        if timed:
+            self._start_fault_timer(timed, apply_fault)      # joins the barrier before the first tick
+        for name in PARTICIPANTS:
+            child = Child(name, self.child_argv(name), self.logs / f"{name}.log")
+            self.children[name] = child
+            child.start(env)
+
+    def _start_fault_timer(self, faults: list, apply_fault: Callable) -> None:
+        import can
+
+        from hil_sim.process_faults import ProcessFaultError, ProcessFaultTimer, task_slot_s
+        from hil_sim.core.dbc import load_dbc
+
+        def bus_factory():
+            # a clocked participant that receives no frames (one filter on an ID nobody sends)
+            return can.Bus(interface="hilsim", channel=self.cfg.channel, node="FAULTS", clocked=True,
+                           can_filters=[{"can_id": 0x7FF, "can_mask": 0x7FF, "extended": False}])
+
+        try:
+            self.fault_timer = ProcessFaultTimer(faults, bus_factory, apply_fault,
+                                                 slot_s=task_slot_s(load_dbc()))
+        except ProcessFaultError as exc:
+            raise BenchFailure(str(exc)) from None
+        self.fault_timer.start()
+
+    def _server_answers(self) -> bool:
+        import can
+
+        try:
+            can.Bus(interface="hilsim", channel=self.cfg.channel, node="BENCH-PROBE",
+                    connect_timeout_s=0.2).shutdown()
+            return True
+        except can.CanError:
+            return False
+
+    def _wait_for_socket(self, sock: Path, timeout_s: float = 10.0) -> None:
+        import can
+
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            if not self.server.alive():
+                raise BenchFailure(f"the bus server exited at start (code {self.server.proc.returncode}):\n"
+                                   + self.server.tail())
+            if Path(sock).exists():
+                try:
+                    bus = can.Bus(interface="hilsim", channel=self.cfg.channel, node="BENCH-PROBE")
+                    bus.shutdown()
+                    return
+                except can.CanError:
+                    pass
+            time.sleep(0.02)
+        raise BenchFailure(f"the bus server did not come up on channel {self.cfg.channel!r} within {timeout_s:g} s")
+
+    def _start_recorder(self, on_side: Callable) -> None:
+        import can
+
+        from hil_sim.recording import Recorder, RecorderThread
+        from hil_sim.core.dbc import load_dbc
+
+        self.recorder = Recorder(self.out / "recording.mcap", load_dbc(), channel=self.cfg.channel, decode="deferred")
+        self.recorder.write_meta(self.meta())
+        kwargs = {}
+        if self.cfg.interface == "hilsim":
+            kwargs = dict(node="RECORDER", monitor=True, lossless=True)
+        from hil_sim.core.busargs import parse_bus_kwargs
+
+        kwargs.update(parse_bus_kwargs(self.cfg.bus_args))
+        if self.cfg.interface != "hilsim":
+            kwargs.setdefault("bitrate", self.cfg.bitrate)
+        self.rec_bus = can.Bus(interface=self.cfg.interface, channel=self.cfg.channel, **kwargs)
+        self.rec_thread = RecorderThread(self.rec_bus, self.recorder, self.rec_stop)
+        self.rec_thread.on_side = on_side
+        self.rec_thread.start()
+
+    def meta(self) -> dict:
+        """The ``/bench/meta`` record: scenario, calibration, versions, command line."""
+        import platform
+
+        versions = {"python": platform.python_version()}
+        for mod in ("can", "cantools", "numpy", "scipy", "mcap", "casadi", "skfuzzy"):
+            try:
+                versions[mod] = __import__(mod).__version__
+            except Exception:  # noqa: BLE001 - version probing only
+                pass
+        try:
+            from importlib.metadata import version
+
+            versions["eawd-hil-sim"] = version("eawd-hil-sim")
+        except Exception:  # noqa: BLE001
+            pass
+        cal_path = ROOT / "ecu" / "data" / "calibration.toml"
+        return {
+            "scenario": self.cfg.scenario.to_dict(),
+            "scenario_file": str(self.cfg.scenario_path),
+            "controller": self.cfg.controller,
+            "clock": self.cfg.clock,
+            "pace": self.cfg.pace,
+            "interface": self.cfg.interface,
+            "channel": self.cfg.channel,
+            "faults": [f.to_dict() for f in self.cfg.faults],
+            "calibration": cal_path.read_text() if cal_path.exists() else None,
+            "versions": versions,
+            "command": sys.argv,
+        }
+
+    # ------------------------------------------------------------------ stop
+    def stop(self) -> None:
+        """The fault timer first (no fault may fire while the bench stops: with the ECUs gone
+        it would be the only participant left and the clock would race to its faults),
+        then the ECUs (the plant has normally exited), the server, the recorder."""
+        if self.fault_timer is not None:
+            self.fault_timer.cancel()
+        for child in self.children.values():
+            child.signal(signal.SIGTERM)
+            child.signal(signal.SIGCONT)
+        t_end = time.monotonic() + 1.0
+        for child in self.children.values():
+            if child.proc is not None:
+                try:
+                    child.proc.wait(max(0.05, t_end - time.monotonic()))
+                except subprocess.TimeoutExpired:
+                    child.signal(signal.SIGKILL)
+            child.stop(0.2)
+        if self.fault_timer is not None:
+            self.fault_timer.release()          # the processes it restarted are gone
+        if self.rec_thread is not None:
+            self.rec_thread.drain(timeout_s=0.5)
+            self.rec_stop.set()
+            self.rec_thread.join(1.0)
+            try:
+                self.rec_bus.shutdown()
+            except Exception:  # noqa: BLE001 - shutting down anyway
+                pass
+        if self.server is not None:
+            self.server.stop(0.5)
+        if self.recorder is not None:
+            self.recorder.close()

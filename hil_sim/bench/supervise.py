@@ -1,0 +1,245 @@
+"""Supervising one bench run: start it (`hil_sim.bench.launch`), watch it, stop it, score it.
+
+A process that dies unexpectedly stops the bench with a message naming it and its
+last log lines; a wall-clock timeout does too; Ctrl-C / SIGTERM stop everything
+within 2 s and still finalise the recording. Process faults (kill, pause, restart)
+are applied here: on the virtual clock kill/restart from the command line at their
+exact time by a clocked participant (`hil_sim.process_faults`), else (wall clock, or
+`hil-sim inject` at run time) when the watch loop sees their time pass.
+"""
+from __future__ import annotations
+
+import json
+import math
+import signal
+import subprocess
+import sys
+import threading
+import time
+
+from hil_sim.bench.launch import NODE_OF, BenchFailure, Child, Launch
+from hil_sim.bench.summary import write_summary
+from hil_sim.core.exitcodes import EXIT_ERROR, EXIT_FAIL, EXIT_OK, EXIT_STOPPED
+from hil_sim.core.jsonsafe import json_default
+
+RESTART_JOIN_TIMEOUT_S = 30.0    # a restarted participant must rejoin the virtual clock within this
+WATCH_PERIOD_S = 0.05            # how often the watch loop looks
+
+
+class Bench:
+    """One scenario on the bench: ``Bench(cfg).run()`` returns the exit status."""
+
+    def __init__(self, cfg):
+        self.cfg = cfg
+        self.launch = Launch(cfg)
+        self.out = self.launch.out
+        self.stop_event = threading.Event()
+        self.stop_reason: str | None = None
+        self.stopping = False                      # the bench stops: process faults no longer apply
+        self.sim_time_s = 0.0
+        self.injected: list = []                   # process faults from `hil-sim inject`, for the watch loop
+        self.t_run_start: float | None = None      # wall time of the first simulated tick
+        self.t_run_end: float | None = None
+
+    # -------------------------------------------------------------------- run
+    def run(self) -> int:
+        from hil_sim.report_console import print_summary
+
+        self.out.mkdir(parents=True, exist_ok=True)
+        self.launch.logs.mkdir(exist_ok=True)
+        (self.out / "scenario.json").write_text(json.dumps(self.cfg.scenario.to_dict(), indent=2,
+                                                           default=json_default) + "\n")
+        self.launch.write_plant_setup()
+        old_handlers = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
+        for s in old_handlers:
+            signal.signal(s, self._on_signal)
+        t_wall0 = time.monotonic()
+        import resource
+
+        ru0 = resource.getrusage(resource.RUSAGE_CHILDREN)
+        cpu0 = time.process_time()
+        failure = None
+        try:
+            self.launch.start(self._apply_process_fault, self._on_side)
+            self._watch()
+        except BenchFailure as exc:
+            failure = str(exc)
+        except KeyboardInterrupt:
+            self.stop_reason = self.stop_reason or "interrupted"
+        finally:
+            wall = time.monotonic() - t_wall0
+            self._stop_all()
+            for s, h in old_handlers.items():
+                signal.signal(s, h)
+        run_wall = None
+        if self.t_run_start is not None:
+            run_wall = (self.t_run_end or time.monotonic()) - self.t_run_start
+        ru1 = resource.getrusage(resource.RUSAGE_CHILDREN)
+        summary = write_summary(
+            self.cfg, self.out, wall_s=wall, run_wall_s=run_wall, failure=failure, stop_reason=self.stop_reason,
+            cpu_processes_s=(ru1.ru_utime - ru0.ru_utime) + (ru1.ru_stime - ru0.ru_stime),
+            cpu_recorder_s=time.process_time() - cpu0)       # recorder thread + supervision
+        print_summary(summary, quiet=self.cfg.quiet)
+        if failure:
+            print(f"hil-sim bench: {failure}", file=sys.stderr)
+            return EXIT_ERROR
+        if self.stop_reason:
+            print(f"hil-sim bench: stopped ({self.stop_reason}); recording finalised in {self.out}",
+                  file=sys.stderr)
+            return EXIT_STOPPED
+        return EXIT_OK if summary.get("passed") else EXIT_FAIL
+
+    def _on_signal(self, signum, frame) -> None:
+        self.stop_reason = f"signal {signal.Signals(signum).name}"
+        self.stop_event.set()
+
+    def _stop_all(self) -> None:
+        self.stopping = True          # first: no process fault applies while the bench stops
+        self.launch.stop()
+
+    # ------------------------------------------------------------------ watch
+    def _watch(self) -> None:
+        from hil_sim.progress import Progress
+
+        launch = self.launch
+        duration = self.cfg.scenario.duration_s
+        deadline = time.monotonic() + self.cfg.timeout_s
+        process_faults = [] if launch.fault_timer is not None else \
+            sorted((f for f in self.cfg.faults if f.domain == "process"), key=lambda f: f.start_s)
+        pending = [(f.start_s, "start", f) for f in process_faults]
+        pending += [(f.end_s, "end", f) for f in process_faults if f.kind == "pause" and not math.isinf(f.end_s)]
+        pending.sort(key=lambda item: item[0])
+        with Progress(duration, label=f"{self.cfg.scenario.name} [{self.cfg.controller}]",
+                      enabled=not self.cfg.quiet) as progress:
+            while not self.stop_event.is_set():
+                self.sim_time_s = launch.rec_thread.sim_time_s
+                if self.t_run_start is None and self.sim_time_s > 0.0:
+                    self.t_run_start = time.monotonic() - WATCH_PERIOD_S
+                progress.update(self.sim_time_s)
+                while self.injected:
+                    f = self.injected.pop(0)
+                    pending.append((f.start_s, "start", f))
+                    if f.kind == "pause" and not math.isinf(f.end_s):
+                        pending.append((f.end_s, "end", f))
+                    pending.sort(key=lambda item: item[0])
+                while pending and self.sim_time_s >= pending[0][0]:
+                    _, phase, fault = pending.pop(0)
+                    self._apply_process_fault(fault, phase)
+                plant = launch.children["plant"]
+                if not plant.alive() and not plant.restarting:
+                    code = plant.proc.returncode
+                    if code == 0:
+                        self.t_run_end = time.monotonic()
+                        break  # manoeuvre finished
+                    if plant.expected_exit:
+                        raise BenchFailure(f"process 'plant' was killed by a fault at t = {self.sim_time_s:.2f} s: "
+                                           f"the manoeuvre cannot finish")
+                    raise BenchFailure(f"process 'plant' died unexpectedly (exit {code}); last log lines:\n"
+                                       + plant.tail())
+                for name, child in launch.children.items():
+                    if name != "plant" and not child.alive() and not child.expected_exit:
+                        raise BenchFailure(f"process '{name}' died unexpectedly (exit {child.proc.returncode}) at "
+                                           f"t = {self.sim_time_s:.2f} s; last log lines:\n" + child.tail())
+                if launch.server is not None and not launch.server.alive():
+                    raise BenchFailure("the bus server died unexpectedly; last log lines:\n" + launch.server.tail())
+                if launch.rec_thread.error:
+                    raise BenchFailure(f"the recorder failed: {launch.rec_thread.error}")
+                if launch.fault_timer is not None and launch.fault_timer.error:
+                    raise BenchFailure(f"a process fault failed: {launch.fault_timer.error}")
+                if time.monotonic() > deadline:
+                    raise BenchFailure(f"timeout: the run did not finish within {self.cfg.timeout_s:g} s wall time "
+                                       f"(simulation reached {self.sim_time_s:.2f} s of {duration:g} s)")
+                time.sleep(WATCH_PERIOD_S)
+            progress.update(launch.rec_thread.sim_time_s)
+        self._check_fault_timer(duration)
+
+    def _check_fault_timer(self, duration_s: float) -> None:
+        """After a completed run: every timed process fault inside the run was applied."""
+        timer = self.launch.fault_timer
+        if timer is None or self.stop_reason:
+            return
+        if timer.error:
+            raise BenchFailure(f"a process fault failed: {timer.error}")
+        due = [f for f in timer.faults if f.start_s <= duration_s]
+        if len(timer.applied) < len(due):
+            missed = ", ".join(f.format() for f in due[len(timer.applied):])
+            why = f" ({timer.bus_error})" if timer.bus_error else ""
+            raise BenchFailure(f"process fault(s) not applied: {missed}{why}")
+
+    # ----------------------------------------------------------- process faults
+    def _on_side(self, topic: str, t_s, payload) -> None:
+        """Recorder thread: process faults that `hil-sim inject` published on ``/faults``."""
+        if topic != "/faults" or not isinstance(payload, dict):
+            return
+        from hil_sim.core.faults import FaultSpec
+        from hil_sim.process_faults import ProcessFaultError, check_virtual_clock_faults
+
+        for item in payload.get("faults", []):
+            try:
+                spec = FaultSpec.from_dict(item)
+            except (KeyError, TypeError, ValueError):
+                continue
+            if spec.domain != "process":
+                continue
+            if self.cfg.clock == "virtual":
+                try:
+                    check_virtual_clock_faults([spec])
+                except ProcessFaultError as exc:     # a pause would hold the virtual clock
+                    self.launch.recorder.write_side("/events", t_s, {"kind": "fault_rejected",
+                                                                     "fault": spec.to_dict(),
+                                                                     "reason": str(exc), "t_s": t_s})
+                    continue
+            self.injected.append(spec)
+
+    def _apply_process_fault(self, fault, phase: str, t_s: float | None = None) -> None:
+        """Apply a process fault now; ``t_s``: its simulation time when known exactly (the
+        virtual-clock timer), else the time the watch loop saw. Returns when a killed
+        process has exited."""
+        launch = self.launch
+        child = launch.children.get(fault.target)
+        if child is None or self.stopping:
+            return
+        t_s = self.sim_time_s if t_s is None else t_s
+        event = {"kind": "fault", "fault": fault.to_dict(), "phase": phase, "t_s": t_s}
+        if fault.kind == "kill":
+            child.expected_exit = True
+            child.signal(signal.SIGKILL)
+            try:
+                child.proc.wait(2.0)
+            except subprocess.TimeoutExpired:
+                pass
+        elif fault.kind == "pause":
+            child.signal(signal.SIGSTOP if phase == "start" else signal.SIGCONT)
+        elif fault.kind == "restart":
+            child.expected_exit = child.restarting = True
+            child.signal(signal.SIGKILL)
+            try:
+                child.proc.wait(2.0)
+            except subprocess.TimeoutExpired:
+                pass
+            child.restarts += 1
+            child.log_file.close()
+            child.start(launch.env())
+            child.expected_exit = child.restarting = False   # only now: the watch loop must not see the old one die
+            if launch.fault_timer is not None and threading.current_thread() is launch.fault_timer:
+                self._wait_clocked(child)       # hold the barrier until the new process has joined
+        launch.recorder.write_side("/events", t_s, event)
+
+    def _wait_clocked(self, child: Child, timeout_s: float = RESTART_JOIN_TIMEOUT_S) -> None:
+        """Virtual clock: wait until a (re)started participant is a clocked client of the server,
+        so that the barrier waits for its first tick instead of running on while it boots.
+        The timer holds its tick meanwhile: the server's participant timeout must be longer."""
+        from hil_sim.bus.control import Control
+
+        node = NODE_OF[child.name]
+        deadline = time.monotonic() + timeout_s
+        with Control(self.cfg.channel) as ctl:
+            while time.monotonic() < deadline:
+                pid = child.proc.pid
+                if any(c.get("pid") == pid and c.get("clocked") for c in ctl.stats()["clients"]):
+                    return
+                if not child.alive():
+                    raise BenchFailure(f"process '{child.name}' ({node}) exited while restarting; last log lines:\n"
+                                       + child.tail())
+                time.sleep(0.02)
+        raise BenchFailure(f"process '{child.name}' ({node}) did not rejoin the bus within {timeout_s:g} s")
