@@ -52,7 +52,7 @@ def bench_end_to_end(scenario: str = "launch-low-mu") -> dict:
 def measured_bus_load(recording: Path, t_start: float, t_end: float) -> dict:
     """Bus load of a recorded run over [t_start, t_end), as `hil-sim stats --file` computes it."""
     from hil_sim.replay import load_frames
-    from tools.stats import Frame, compute_stats
+    from hil_sim.bus.load import Frame, compute_stats
 
     frames = [Frame.from_message(rf.msg, rf.t_s) for rf in load_frames(recording)]
     rep = compute_stats(frames, 500_000, None, t_start=t_start, t_end=t_end)

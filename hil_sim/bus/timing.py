@@ -210,11 +210,22 @@ def frame_bits(arbitration_id: int, is_extended: bool, dlc: int, data: bytes = b
     return exact_frame_bits(int(arbitration_id), bool(is_extended), int(dlc), bytes(data), bool(is_remote))
 
 
-def message_bits(msg, worst_case: bool = False) -> int:
-    """:func:`frame_bits` for a ``can.Message`` (error and FD frames included)."""
-    if msg.is_error_frame:
+def bits_on_wire(arbitration_id: int, is_extended: bool, dlc: int, data: bytes = b"", *,
+                 is_remote: bool = False, is_error: bool = False, is_fd: bool = False,
+                 worst_case: bool = False) -> int:
+    """Length on the wire, in bits, of one frame of any kind, the 3 IFS bits included:
+    an error frame, a CAN FD frame (approximate, see the module docstring) or a classic
+    frame (:func:`frame_bits`)."""
+    if is_error:
         return ERROR_FRAME_WORST_BITS if worst_case else ERROR_FRAME_BITS
-    if msg.is_fd:
-        return fd_frame_bits(msg.is_extended_id, len(msg.data))
-    return frame_bits(msg.arbitration_id, msg.is_extended_id, msg.dlc, bytes(msg.data),
-                      msg.is_remote_frame, worst_case)
+    if is_fd:
+        return fd_frame_bits(is_extended, len(data))
+    return frame_bits(arbitration_id, is_extended, dlc, data, is_remote, worst_case)
+
+
+def message_bits(msg, worst_case: bool = False) -> int:
+    """:func:`bits_on_wire` of a ``can.Message``."""
+    return bits_on_wire(msg.arbitration_id, msg.is_extended_id, msg.dlc, bytes(msg.data),
+                        is_remote=msg.is_remote_frame, is_error=msg.is_error_frame, is_fd=msg.is_fd,
+                        worst_case=worst_case)
+

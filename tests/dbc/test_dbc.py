@@ -7,8 +7,8 @@ import re
 import cantools
 import pytest
 
+from hil_sim.bus.load import nominal_bus_load
 from hil_sim.core.dbc import dbc_path, e2e_data_id, load_dbc
-from tools.stats import nominal_bus_load
 
 REQUIRED_NODES = {"VCU", "MCU_F", "MCU_R", "IMU", "ESC", "SAS", "APP", "INV_F", "INV_R"}
 SAFETY_RELEVANT = ("MCU_F_InvCmd", "MCU_R_InvCmd", "VCU_AxleReq_F", "VCU_AxleReq_R", "IMU_Data",

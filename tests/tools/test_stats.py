@@ -1,5 +1,5 @@
-"""`hil-sim stats`: the pure computation on synthetic frame lists, and the
-monitor loop on a scripted bus."""
+"""`hil-sim stats`: the bus-load library (hil_sim.bus.load) on synthetic frame
+lists, and the command's monitor loop on a scripted bus."""
 from __future__ import annotations
 
 import io
@@ -9,18 +9,10 @@ import pytest
 from rich.console import Console
 
 from hil_sim.bus import timing
+from hil_sim.bus.load import Frame, StatsAccumulator, compute_stats, cycle_table, frame_bits, nominal_bus_load
 from hil_sim.cli import main
 from hil_sim.core.dbc import load_dbc
-from tools.stats import (
-    Frame,
-    StatsAccumulator,
-    compute_stats,
-    cycle_table,
-    frame_bits,
-    load_bar,
-    monitor,
-    nominal_bus_load,
-)
+from tools.stats import load_bar, monitor
 
 BITRATE = 500_000
 
