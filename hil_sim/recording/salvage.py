@@ -35,6 +35,7 @@ _RECORD_HEAD = 9                 # opcode (1) + length (8)
 _FOOTER_BODY = 20                # summary start (8) + summary offset start (8) + summary CRC (4)
 _CHUNK_FIXED = 8 + 8 + 8 + 4 + 4 + 8   # start/end time, sizes, CRC, compression length, data length
 _COMPRESSIONS = (b"", b"zstd", b"lz4")
+_OP_FOOTER, _OP_MESSAGE, _OP_CHUNK = 0x02, 0x05, 0x06      # MCAP record opcodes
 
 
 class NotMcap(ValueError):
@@ -73,24 +74,26 @@ class Salvage:
         return "; ".join(parts)
 
 
+_KINDS: dict = {}
+
+
 def _parse(opcode: int, body: bytes):
     """The mcap record of one record body (None for record kinds the scan skips)."""
-    from mcap.data_stream import ReadDataStream
-    from mcap.opcode import Opcode
     from mcap import records as R
+    from mcap.data_stream import ReadDataStream
 
+    if not _KINDS:
+        from mcap.opcode import Opcode
+
+        _KINDS.update({Opcode.SCHEMA: R.Schema, Opcode.CHANNEL: R.Channel, Opcode.CHUNK: R.Chunk,
+                       Opcode.MESSAGE_INDEX: R.MessageIndex, Opcode.METADATA: R.Metadata,
+                       Opcode.ATTACHMENT: R.Attachment, Opcode.STATISTICS: R.Statistics,
+                       Opcode.FOOTER: R.Footer})
     stream = ReadDataStream(BytesIO(body))
-    kinds = {Opcode.SCHEMA: R.Schema, Opcode.CHANNEL: R.Channel, Opcode.CHUNK: R.Chunk,
-             Opcode.MESSAGE_INDEX: R.MessageIndex, Opcode.METADATA: R.Metadata,
-             Opcode.ATTACHMENT: R.Attachment, Opcode.STATISTICS: R.Statistics,
-             Opcode.FOOTER: R.Footer}
-    if opcode == Opcode.MESSAGE:
+    if opcode == _OP_MESSAGE:                 # a message outside a chunk: its data runs to the end of the record
         return R.Message.read(stream, len(body))
-    kind = kinds.get(opcode)
-    record = kind.read(stream) if kind is not None else None
-    if stream.count > len(body):       # pragma: no cover - read() raises first
-        raise ValueError("record body overrun")
-    return record
+    kind = _KINDS.get(opcode)
+    return kind.read(stream) if kind is not None else None
 
 
 def _chunk_records(chunk) -> list:
@@ -114,7 +117,7 @@ def _framed_chunk(buf, i: int):
         return None
     body_at = i + _RECORD_HEAD
     comp_len = _U32.unpack_from(buf, body_at + 28)[0]
-    if comp_len > 8 or bytes(buf[body_at + 32:body_at + 32 + comp_len]) not in _COMPRESSIONS:
+    if comp_len > 8 or _CHUNK_FIXED + comp_len > length or bytes(buf[body_at + 32:body_at + 32 + comp_len]) not in _COMPRESSIONS:
         return None
     data_len = _U64.unpack_from(buf, body_at + 32 + comp_len)[0]
     if _CHUNK_FIXED + comp_len + data_len != length:
@@ -134,7 +137,7 @@ def _resync(buf, start: int):
     """The next chunk at or after ``start`` that validates: ``(offset, chunk, end, records)``."""
     i = start
     while True:
-        i = buf.find(b"\x06", i)
+        i = buf.find(bytes([_OP_CHUNK]), i)
         if i < 0:
             return None
         found = _framed_chunk(buf, i)
@@ -149,7 +152,7 @@ def _footer_summary_start(buf) -> int | None:
     at = n - len(MCAP_MAGIC) - _RECORD_HEAD - _FOOTER_BODY
     if at < len(MCAP_MAGIC) or bytes(buf[n - len(MCAP_MAGIC):]) != MCAP_MAGIC:
         return None
-    if buf[at] != 0x02 or _U64.unpack_from(buf, at + 1)[0] != _FOOTER_BODY:
+    if buf[at] != _OP_FOOTER or _U64.unpack_from(buf, at + 1)[0] != _FOOTER_BODY:
         return None
     start = _U64.unpack_from(buf, at + _RECORD_HEAD)[0]
     return start if len(MCAP_MAGIC) <= start < at else None
@@ -193,7 +196,7 @@ def salvage(buf) -> Salvage:
     def lose_framing(at: int, why: str) -> int | None:
         """The record framing is lost at byte ``at``: where the scan goes on (None: it stops)."""
         nonlocal chunk_no, lost_state, jumped
-        was_chunk = buf[at] == 0x06            # a chunk whose length is garbled
+        was_chunk = buf[at] == _OP_CHUNK            # a chunk whose length is garbled
         found = _resync(buf, at + 1)
         if found is not None and (summary_at is None or found[0] < summary_at):
             offset, _chunk, end, records = found
@@ -235,7 +238,7 @@ def salvage(buf) -> Salvage:
         try:
             record = _parse(opcode, bytes(buf[pos + _RECORD_HEAD:end]))
         except Exception as exc:  # noqa: BLE001 - a record that does not parse
-            if opcode == 0x06:     # a chunk with a garbled header: its length still frames it
+            if opcode == _OP_CHUNK:     # a chunk with a garbled header: its length still frames it
                 chunk_no += 1
                 lose_chunk(f"chunk {chunk_no} unreadable ({type(exc).__name__})")
                 pos = end
