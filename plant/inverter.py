@@ -57,6 +57,7 @@ class Inverter:
         self.tripped = False
         self.valid_frames = 0
         self.bad_frames = 0
+        self.error_run_start_s: float | None = None   # first of the bad frames since the last valid one
 
     # -- inputs ---------------------------------------------------------------------------
     def receive(self, t_s: float, trac_nm: float, tv_nm: float, inv_mode: int, e2e_ok: bool) -> None:
@@ -64,7 +65,10 @@ class Inverter:
         if not e2e_ok:
             self.bad_frames += 1
             self.last_error_s = t_s
+            if self.error_run_start_s is None:
+                self.error_run_start_s = t_s
             return
+        self.error_run_start_s = None
         self.valid_frames += 1
         self.last_valid_s = t_s
         self.mode = inv_mode
@@ -76,6 +80,16 @@ class Inverter:
 
     def trip(self) -> None:
         self.tripped = True
+
+    def command_faults(self) -> dict[str, float | None]:
+        """The inverter's command supervision as DTC conditions: ``{"invalid": t, "lost": t}``
+        with the time each began, None when not present. Invalid: the latest command
+        frames failed the CRC/counter check (from the first one); lost: no valid command for
+        the command timeout."""
+        lost = None
+        if self.fault_code == FAULT_CMD_TIMEOUT and self.last_valid_s is not None:
+            lost = self.last_valid_s + self.timeout_s
+        return {"invalid": self.error_run_start_s, "lost": lost}
 
     # -- 1 ms update ----------------------------------------------------------------------
     def update(self, t_s: float, dt_s: float) -> tuple[float, float]:

@@ -135,6 +135,7 @@ class PlantProcess:
         self.truth_records = 0
         self.has_side = hasattr(bus, "publish_side")
         self.t0 = 0.0                    # clock time of plant time 0 (wall clock: the start)
+        self._inv_dtcs: dict[tuple[str, str], bool] = {}   # (axle, "lost"|"invalid") -> active
 
     # -- frames -------------------------------------------------------------------------------
     def _take(self, msg) -> None:
@@ -191,6 +192,30 @@ class PlantProcess:
             _k, _s, axle, trac, tv, mode, ok = self.pending.pop(0)
             sim.inverters[axle].receive(sim.k * self.h, trac, tv, mode, ok)
         self._fault_events(self.faults.apply(sim, sim.t_s))
+        self._inverter_dtcs()
+
+    def _inverter_dtcs(self) -> None:
+        """The simulated inverters' fault memory: a ``dtc`` event (node INV_x, code from the
+        bench's DTC table) when an inverter's command supervision sees invalid or lost
+        MCU_x_InvCmd frames, at the time that began; cleared when it ends."""
+        from hil_sim.core.dtc_table import dtc_description, node_code
+
+        for axle, inv in self.sim.inverters.items():
+            for what, began in inv.command_faults().items():
+                active = began is not None
+                key = (axle, what)
+                if self._inv_dtcs.get(key, False) == active:
+                    continue
+                self._inv_dtcs[key] = active
+                node = f"INV_{axle}"
+                code = node_code(node, "U04" if what == "invalid" else "U01")
+                t = began if active else self.sim.t_s
+                log.warning("%s DTC %s %s at t=%.3f s", node, code, "active" if active else "cleared", t)
+                if self.has_side:
+                    self.bus.publish_side("/events", {"source": "plant", "node": node, "kind": "dtc", "t_s": t,
+                                                      "code": code, "description": dtc_description(code),
+                                                      "active": active},
+                                          t_s=t + self.t0 if self.clock.kind == "virtual" else None)
 
     def _fault_events(self, changes) -> None:
         """Every plant fault (de)activation is an event in the recording."""

@@ -9,13 +9,17 @@ ECU that starts before its senders does not log spurious faults.
 
 DTC numbering (bench assignment, SAE J2012 layout): ``U01xx`` lost
 communication with the sending module, ``U04xx`` invalid data received from
-it, with the same ``xx``.
+it, with the same ``xx``. Codes and descriptions come from the bench's one DTC
+table (``dbc/eawd_dtc.toml``, `hil_sim.core.dtc_table`; `rx_diag` looks a
+message's code up there).
 """
 from __future__ import annotations
 
 from dataclasses import dataclass
 
+from ecu.common.fault_reactions import rx_dtc_codes
 from ecu.common.rx import NEVER, OK, TIMEOUT
+from hil_sim.core.dtc_table import dtc_description
 
 
 @dataclass(frozen=True)
@@ -24,12 +28,16 @@ class RxDiag:
 
     message: str
     lost_code: str           # e.g. "U0125"
-    module: str              # who sends it, for DTC descriptions
     mode: str = "degraded"   # mode requested while the message is not valid
 
     @property
     def invalid_code(self) -> str:
         return "U04" + self.lost_code[3:]
+
+
+def rx_diag(message: str, node: str, mode: str = "degraded") -> RxDiag:
+    """The `RxDiag` of ``message`` received by ``node``, its code from the DTC table."""
+    return RxDiag(message, rx_dtc_codes(message, node), mode)
 
 
 class RxDiagnostics:
@@ -46,8 +54,8 @@ class RxDiagnostics:
         self._t0: float | None = None
         # per table row: (row, its lost DTC, its invalid DTC); the RxMessage is added on the
         # first update (the messages may be supervised after this constructor)
-        self._dtcs = [(d, rt.dtc.define(d.lost_code, f"lost communication with {d.module} ({d.message})"),
-                       rt.dtc.define(d.invalid_code, f"invalid data received from {d.module} ({d.message})"))
+        self._dtcs = [(d, rt.dtc.define(d.lost_code, dtc_description(d.lost_code)),
+                       rt.dtc.define(d.invalid_code, dtc_description(d.invalid_code)))
                       for d in self.table]
         self._rows: list | None = None
 

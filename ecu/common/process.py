@@ -29,6 +29,7 @@ from hil_sim.core.exitcodes import EXIT_ERROR, EXIT_OK, EXIT_STOPPED
 from hil_sim.core.process import CommandError
 
 log = logging.getLogger("ecu.process")
+MAX_LATENCY_CYCLES = 1.5      # RX data age limit (ecu.common.rx), in cycles of the message
 
 
 class EcuInputError(CommandError):
@@ -88,7 +89,11 @@ def run_ecu(args: argparse.Namespace, node: str, prog: str,
         while True:
             # one pass per power cycle: a UDS ECUReset ends the runtime with "ecu_reset" and the
             # ECU is built anew on the same bus and clock (its NVM store outlives the runtime)
-            rt = Runtime(node, bus, clock, db, rx_timeout_factor=args.rx_timeout_cycles)
+            # CRC/counter errors count from the first bad frame (issue 11: within 1 frame); frames
+            # later than 1.5 cycles on their counter's schedule are stale (virtual clock: senders
+            # keep their schedule exactly; on the wall clock an overloaded sender skips releases)
+            rt = Runtime(node, bus, clock, db, rx_timeout_factor=args.rx_timeout_cycles, rx_error_debounce=1,
+                         rx_max_latency_cycles=MAX_LATENCY_CYCLES if clock.kind == "virtual" else None)
             setup(rt)
             # receive only the supervised messages and the diagnostic requests (hilsim filters
             # in the server, socketcan in the kernel): the ECU parses a fraction of the bus

@@ -136,12 +136,13 @@ class Runtime:
 
     ``node`` is the DBC node name (sender check, events). RX supervision options
     (``rx_timeout_factor``, ``rx_error_debounce``, ``rx_recover_debounce``,
-    ``max_delta_counter``) go to `RxLayer`.
+    ``max_delta_counter``, ``rx_max_latency_cycles``) go to `RxLayer`.
     """
 
     def __init__(self, node: str, bus: can.BusABC, clock: Clock, db, *,
                  rx_timeout_factor: float = 3.0, rx_error_debounce: int = 2,
                  rx_recover_debounce: int = 2, max_delta_counter: int = 2,
+                 rx_max_latency_cycles: float | None = None,
                  check_sender: bool | None = None, handle_signals: bool = True) -> None:
         self.node = node
         self.bus = bus
@@ -149,7 +150,8 @@ class Runtime:
         self.db = db
         self.rx = RxLayer(db, timeout_factor=rx_timeout_factor, error_debounce=rx_error_debounce,
                           recover_debounce=rx_recover_debounce,
-                          max_delta_counter=max_delta_counter, on_change=self._on_rx_change)
+                          max_delta_counter=max_delta_counter, max_latency_cycles=rx_max_latency_cycles,
+                          on_change=self._on_rx_change)
         self.tx = TxLayer(db, bus, node, check_sender=check_sender)
         self.dtc = FaultMemory(on_change=self._on_dtc_change)
         self.mode = ModeManager(on_change=self._on_mode_change)

@@ -7,9 +7,19 @@ physical signal values with ``valid``, ``status`` and ``age_s`` (`RxMessage`).
 Signals keep their last good value while invalid. A malformed frame (wrong
 length, bad CRC, remote/error frame) never raises: it is counted and flagged.
 
-Statuses: ``ok``, ``never`` (nothing usable received yet), ``timeout``,
-``crc`` (integrity: bad CRC or malformed frame), ``sequence`` (counter jumped
-further than allowed), ``repeated`` (counter frozen).
+Statuses: ``ok``, ``never`` (nothing usable received yet), ``timeout`` (no
+usable frame for k cycles, or frames that arrive too late: see below), ``crc``
+(integrity: bad CRC or malformed frame), ``sequence`` (counter jumped further
+than allowed), ``repeated`` (counter frozen).
+
+Data age (``max_latency_cycles``): a receiver that counts a message's counter
+steps knows when each frame was due: the n-th counter step after an anchor
+frame was sent n cycle times after it. ``latency_s`` is how much later than
+the earliest-seen delivery of that schedule a frame arrived; a frame later
+than ``max_latency_cycles`` cycles is stale (a delayed message is a lost one)
+and makes the message ``timeout`` until frames arrive in time again. The
+anchor is reset when the counter cannot tell (first frame, a sequence error,
+or a silence of 16 cycles or more: a 4-bit counter wraps).
 
 Payloads are unpacked with `hil_sim.core.codec.FrameCodec`; the TX side is
 `hil_sim.core.tx.TxLayer`.
@@ -37,7 +47,8 @@ class RxMessage:
     __slots__ = ("name", "frame_id", "extended", "length", "cycle_s", "timeout_s",
                  "signals", "valid", "status", "age_s", "last_rx_s", "rx_count",
                  "errors", "lost_frames", "last_e2e", "_message", "_codec", "_checker", "_seq",
-                 "_bad_run", "_good_run", "_bad_kind", "_ever")
+                 "_bad_run", "_good_run", "_bad_kind", "_ever", "latency_s", "_anchor_s",
+                 "_steps", "_late_base_s", "_resync", "_arrival_s")
 
     def __init__(self, message, timeout_s: float | None, max_delta_counter: int) -> None:
         self._message = message
@@ -54,7 +65,7 @@ class RxMessage:
         self.age_s = math.inf
         self.last_rx_s: float | None = None   # time of the last usable frame
         self.rx_count = 0                     # usable frames
-        self.errors = {"crc": 0, "dlc": 0, "sequence": 0, "repeated": 0}
+        self.errors = {"crc": 0, "dlc": 0, "sequence": 0, "repeated": 0, "late": 0}
         self.lost_frames = 0
         self.last_e2e: E2eStatus | None = None
         data_id = e2e_data_id(message)
@@ -66,6 +77,30 @@ class RxMessage:
         self._good_run = 0
         self._bad_kind = None
         self._ever = False
+        self.latency_s = 0.0                  # delivery later than the counter's schedule [s]
+        self._anchor_s: float | None = None   # delivery time of the anchor frame
+        self._steps = 0                       # counter steps since the anchor
+        self._late_base_s = 0.0               # earliest delivery seen, relative to the schedule
+        self._resync = False                  # a sequence error since the last usable frame
+        self._arrival_s: float | None = None  # delivery of the last frame in sequence (late or not)
+
+    def _age_step(self, step: int | None, t_s: float) -> float:
+        """Advance the counter schedule by ``step`` counter steps (None: re-anchor here);
+        returns the frame's latency [s] against the earliest delivery of the schedule."""
+        cyc = self.cycle_s
+        last, self._arrival_s = self._arrival_s, t_s
+        if (step is None or self._anchor_s is None or self._resync or not cyc
+                or (last is not None and t_s - last >= 16 * cyc)):
+            self._anchor_s, self._steps, self._late_base_s = t_s, 0, 0.0
+            self._resync = False
+            self.latency_s = 0.0
+            return 0.0
+        self._steps += step
+        late = t_s - self._anchor_s - self._steps * cyc
+        if late < self._late_base_s:
+            self._late_base_s = late
+        self.latency_s = late - self._late_base_s
+        return self.latency_s
 
     @property
     def e2e(self) -> bool:
@@ -94,6 +129,7 @@ class RxLayer:
 
     def __init__(self, db, *, timeout_factor: float = 3.0, error_debounce: int = 2,
                  recover_debounce: int = 2, max_delta_counter: int = 2,
+                 max_latency_cycles: float | None = None,
                  on_change: StatusCallback | None = None) -> None:
         if error_debounce < 1 or recover_debounce < 1:
             raise ValueError("debounce counts must be >= 1")
@@ -102,6 +138,7 @@ class RxLayer:
         self.error_debounce = error_debounce
         self.recover_debounce = recover_debounce
         self.max_delta_counter = max_delta_counter
+        self.max_latency_cycles = max_latency_cycles
         self.on_change = on_change
         self._by_name: dict[str, RxMessage] = {}
         self._by_id: dict[int, RxMessage] = {}
@@ -173,9 +210,12 @@ class RxLayer:
             self._bad(rm, CRC, t_s)
             return rm
         checker = rm._checker
+        step = None
         if checker is not None:
             st = checker.check(data)
             rm.last_e2e = st
+            if st is E2eStatus.WRONG_SEQUENCE and rm.status in (TIMEOUT, NEVER):
+                st = E2eStatus.INITIAL      # after a timeout the counter resynchronises: no error
             if not st.data_usable:
                 kind = _E2E_TO_STATUS[st]
                 rm.errors[kind] += 1
@@ -185,6 +225,7 @@ class RxLayer:
                 return rm
             if st is E2eStatus.OK_SOME_LOST:
                 rm.lost_frames += checker.lost
+            step = None if st is E2eStatus.INITIAL else 1 + (checker.lost if st is E2eStatus.OK_SOME_LOST else 0)
         try:
             values = rm._codec.decode(data)
         except Exception:     # noqa: BLE001 - garbage must never take the ECU down
@@ -195,12 +236,21 @@ class RxLayer:
         seq = rm._seq
         if seq is not None:
             st = seq.classify(int(values[STATUS_COUNTER]))
+            if st is E2eStatus.WRONG_SEQUENCE and rm.status in (TIMEOUT, NEVER):
+                st = E2eStatus.INITIAL
             if not st.data_usable:
                 kind = _E2E_TO_STATUS[st]
                 rm.errors[kind] += 1
                 self._bad(rm, kind, t_s)
                 return rm
             rm.lost_frames += seq.lost
+            step = None if st is E2eStatus.INITIAL else 1 + seq.lost
+        if checker is not None or seq is not None:
+            late = rm._age_step(step, t_s)
+            if self.max_latency_cycles is not None and late > self.max_latency_cycles * rm.cycle_s + 1e-9:
+                rm.errors["late"] += 1
+                self._bad(rm, TIMEOUT, t_s)
+                return rm
         rm.signals = values
         rm.last_rx_s = t_s
         rm.age_s = 0.0
@@ -215,6 +265,8 @@ class RxLayer:
         return rm
 
     def _bad(self, rm: RxMessage, kind: str, t_s: float) -> None:
+        if kind == SEQUENCE:
+            rm._resync = True
         rm._good_run = 0
         rm._bad_run += 1
         rm._bad_kind = kind

@@ -217,6 +217,35 @@ class VcuCal(Config):
     axle_handover_time_s: NonNegative
 
 
+class PlausibilityCal(Config):
+    """Sensor plausibility of the VCU (ecu/vcu/plausibility.py)."""
+
+    min_speed_m_s: Positive
+    beta_leak_time_s: Positive
+    beta_kin_limit_rad: Positive
+    stuck_window_s: Positive
+    stuck_band_steps: Positive
+    stuck_yaw_motion_rad_s: Positive
+    stuck_ay_motion_m_s2: Positive
+    stuck_steering_motion_rad: Positive
+    steering_stuck_window_s: Positive
+    steering_stuck_motion_rad_s: Positive
+    rough_samples: Count
+    rough_count: Count
+    rough_yaw_rate_rad_s: Positive
+    rough_ay_m_s2: Positive
+    rough_steering_rad: Positive
+    rough_pedal_pct: Positive
+    rough_wheel_rad_s: Positive
+    wheel_min_rad_s: NonNegative
+    wheel_stuck_motion_rad_s: Positive
+    wheel_low_margin_rad_s: Positive
+    wheel_low_time_s: NonNegative
+    straight_yaw_rate_rad_s: Positive
+    straight_steering_rad: Positive
+    straight_ay_limit_m_s2: Positive
+
+
 class Calibration(Config):
     """One field per TOML section; see the module docstring to add one."""
 
@@ -236,6 +265,7 @@ class Calibration(Config):
     mcu_observer: McuObserverCal
     mcu: McuCal
     vcu: VcuCal
+    plausibility: PlausibilityCal | None = None
     source: str = ""              # file the calibration came from (not a section)
 
     def __post_init__(self):

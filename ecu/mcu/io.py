@@ -12,11 +12,14 @@ from __future__ import annotations
 
 import math
 
-from ecu.common.diagnostics import RxDiag, RxDiagnostics
+from ecu.common.diagnostics import RxDiag, RxDiagnostics, rx_diag
+from ecu.common.fault_reactions import dtc_for_source
+from hil_sim.core.dtc_table import dtc_description
 from ecu.mcu.state import McuInputs, McuOutputs
 
 RPM_TO_RAD_S = 2.0 * math.pi / 60.0
 SENSOR_OK = 0
+INVSTATE_DERATED, INVSTATE_TRIPPED = 2, 4     # DBC INV_x_Fb.InvState
 AXLE_NAMES = {"front": "F", "rear": "R", "F": "F", "R": "R", "f": "F", "r": "R"}
 
 
@@ -39,16 +42,11 @@ def tx_messages(axle: str) -> tuple[str, ...]:
 
 
 def rx_diagnostics(axle: str) -> list[RxDiag]:
+    """The MCU's supervised messages with their DTCs (dbc/eawd_dtc.toml); a lost axle
+    request asks for the safe mode, anything else for degraded."""
     a = axle_letter(axle)
-    side = "front" if a == "F" else "rear"
-    k = 0 if a == "F" else 1
-    return [
-        RxDiag(f"VCU_AxleReq_{a}", "U0100", "vehicle control unit (axle request)", mode="safe"),
-        RxDiag(f"ESC_WheelSpeeds_{a}", f"U012{1 + k}", f"brake control module ({side} wheel speeds)"),
-        RxDiag(f"INV_{a}_Fb", f"U016{k}", f"{side} inverter"),
-        RxDiag(f"INV_{a}_Fb2", f"U016{2 + k}", f"{side} inverter (slow feedback)"),
-        RxDiag("VCU_Status", "U0102", "vehicle control unit (status)"),
-    ]
+    node = f"MCU_{a}"
+    return [rx_diag(m, node, "safe" if m.startswith("VCU_AxleReq") else "degraded") for m in rx_messages(a)]
 
 
 class McuInputSide:
@@ -60,6 +58,9 @@ class McuInputSide:
         names = rx_messages(self.axle)
         self._req, self._esc, self._fb, self._fb2, self._vcu = rt.rx.supervise(names)
         self.diagnostics = RxDiagnostics(rt, rx_diagnostics(self.axle), grace_s=grace_s)
+        # the inverter reports a derate or a trip in INV_x_Fb.InvState: a DTC and degraded
+        self.inverter_dtc = dtc_for_source(f"INV_{self.axle}_Fb.InvState", f"MCU_{self.axle}")
+        rt.dtc.define(self.inverter_dtc, dtc_description(self.inverter_dtc))
 
     def read(self, now_s: float) -> McuInputs:
         """The inputs of one control step at ``now_s`` (also updates DTCs and modes)."""
@@ -87,6 +88,10 @@ class McuInputSide:
         inp.inv_state = int(s["InvState"])
         inp.tv_speed_rad_s = float(self._fb2.signals["TvSpeed"]) * RPM_TO_RAD_S
         inp.inv_valid = self._fb.valid and self._fb2.valid
+        inv_fault = self._fb.valid and inp.inv_state in (INVSTATE_DERATED, INVSTATE_TRIPPED)
+        if self.rt.dtc.is_active(self.inverter_dtc) != inv_fault:
+            self.rt.dtc.set(self.inverter_dtc, inv_fault, now_s)
+            self.rt.mode.request("inverter_fault", "degraded", inv_fault, now_s)
 
         s = self._vcu.signals
         inp.vx_est_m_s = float(s["VxEst"])

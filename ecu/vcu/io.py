@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import math
 
-from ecu.common.diagnostics import RxDiag, RxDiagnostics
+from ecu.common.diagnostics import RxDiagnostics, rx_diag
 from ecu.vcu.state import AXLES, AxleRequest, VcuInputs, VcuOutputs
 
 RPM_TO_RAD_S = 2.0 * math.pi / 60.0
@@ -29,17 +29,7 @@ AXLE_REQ = {a: f"VCU_AxleReq_{a}" for a in AXLES}
 STATUS_MESSAGES = ("VCU_Status", "VCU_Lateral", "VCU_Long")
 TX_MESSAGES = tuple(AXLE_REQ.values()) + STATUS_MESSAGES
 
-RX_DIAGNOSTICS = [
-    RxDiag("APP_Pedal", "U0131", "accelerator pedal sensor"),
-    RxDiag("SAS_Data", "U0126", "steering angle sensor"),
-    RxDiag("IMU_Data", "U0125", "inertial measurement unit"),
-    RxDiag("ESC_WheelSpeeds_F", "U0121", "brake control module (front wheel speeds)"),
-    RxDiag("ESC_WheelSpeeds_R", "U0122", "brake control module (rear wheel speeds)"),
-    RxDiag("INV_F_Fb", "U0160", "front inverter"),
-    RxDiag("INV_R_Fb", "U0161", "rear inverter"),
-    RxDiag("MCU_F_Status", "U0110", "front motor control unit"),
-    RxDiag("MCU_R_Status", "U0111", "rear motor control unit"),
-]
+RX_DIAGNOSTICS = [rx_diag(m, "VCU") for m in RX_MESSAGES]   # codes: dbc/eawd_dtc.toml
 
 # both axles silent (no MCU status or no inverter feedback from either): safe
 RX_GROUPS = {
@@ -48,13 +38,40 @@ RX_GROUPS = {
 }
 
 
-class VcuInputSide:
-    """Supervised VCU inputs -> `VcuInputs`."""
+# sensor -> (its plausibility DTC in dbc/eawd_dtc.toml, what the VCU stops using)
+PLAUSIBILITY_DTCS = {"yaw_rate": "C0196", "ay": "C0186", "steering_wheel_angle": "C0455", "pedal": "P2138",
+                     "wheel_speed_fl": "C0035", "wheel_speed_fr": "C0040", "wheel_speed_rl": "C0045",
+                     "wheel_speed_rr": "C0050"}
 
-    def __init__(self, rt, grace_s: float = 0.3) -> None:
+
+class VcuInputSide:
+    """Supervised VCU inputs -> `VcuInputs`; with a ``cal`` (`Calibration` with a
+    ``[plausibility]`` section) also the sensor plausibility (`ecu.vcu.plausibility`):
+    an implausible sensor is a DTC, a degraded mode and an input the VCU no longer uses
+    (IMU -> lateral control inhibited, steering -> inhibited, a wheel -> its axle's wheel
+    speeds, the pedal -> demand ramps to 0). ``vx_ref_m_s``: the VCU's latest speed
+    estimate, set by the process after each step."""
+
+    def __init__(self, rt, grace_s: float = 0.3, cal=None) -> None:
         self.rt = rt
         self._m = dict(zip(RX_MESSAGES, rt.rx.supervise(RX_MESSAGES)))
         self.diagnostics = RxDiagnostics(rt, RX_DIAGNOSTICS, grace_s=grace_s, groups=RX_GROUPS)
+        self.vx_ref_m_s = 0.0
+        self.plausibility = None
+        if cal is not None and cal.plausibility is not None:
+            from ecu.vcu.plausibility import Plausibility
+            from hil_sim.core.dtc_table import dtc_description
+
+            db = rt.db
+            scale = lambda msg, sig: db.get_message_by_name(msg).get_signal_by_name(sig).scale  # noqa: E731
+            res = {"yaw_rate": scale("IMU_Data", "YawRate"), "ay": scale("IMU_Data", "Ay"),
+                   "steering_wheel_angle": math.radians(scale("SAS_Data", "SteeringWheelAngle")),
+                   "pedal": scale("APP_Pedal", "PedalPosition"),
+                   "wheel": scale("ESC_WheelSpeeds_F", "WheelSpeedL")}
+            self.plausibility = Plausibility(cal.plausibility, cal.vehicle.wheel_radius_m, cal.vehicle.track_m,
+                                             res, cal.tasks.vcu_period_s)
+            for code in PLAUSIBILITY_DTCS.values():
+                rt.dtc.define(code, dtc_description(code))
 
     def read(self, now_s: float) -> VcuInputs:
         """The inputs of one control step at ``now_s`` (also updates DTCs and modes)."""
@@ -99,7 +116,38 @@ class VcuInputSide:
             fb.wheel_speed_l_rad_s = float(s["WheelSpeedL"])
             fb.wheel_speed_r_rad_s = float(s["WheelSpeedR"])
             fb.esc_valid = esc.valid and int(s["EscStatus"]) == SENSOR_OK
+        if self.plausibility is not None:
+            self._plausibility(inp, now_s)
         return inp
+
+    def _plausibility(self, inp: VcuInputs, now_s: float) -> None:
+        from ecu.vcu.plausibility import PlausibilityInputs
+
+        fb = inp.axle
+        p = PlausibilityInputs(
+            t_s=now_s, vx_m_s=self.vx_ref_m_s, yaw_rate_rad_s=inp.yaw_rate_rad_s, ay_m_s2=inp.ay_m_s2,
+            steering_wheel_angle_rad=inp.steering_wheel_angle_rad, pedal_pct=inp.pedal_pct,
+            wheel_rad_s={"fl": fb["F"].wheel_speed_l_rad_s, "fr": fb["F"].wheel_speed_r_rad_s,
+                         "rl": fb["R"].wheel_speed_l_rad_s, "rr": fb["R"].wheel_speed_r_rad_s},
+            axle_torque_nm={a: fb[a].trac_torque_act_nm for a in AXLES},
+            imu_valid=inp.imu_valid, sas_valid=inp.sas_valid, pedal_valid=inp.pedal_valid,
+            esc_valid={a: fb[a].esc_valid for a in AXLES})
+        faults = self.plausibility.step(p)
+        dtc, mode = self.rt.dtc, self.rt.mode
+        for sensor in faults:
+            code = PLAUSIBILITY_DTCS[sensor]
+            if not dtc.is_active(code):
+                dtc.set(code, True, now_s)
+                mode.request(f"plausibility_{sensor}", "degraded", True, now_s)
+        if "yaw_rate" in faults or "ay" in faults:
+            inp.imu_valid = False
+        if "steering_wheel_angle" in faults:
+            inp.sas_valid = False
+        if "pedal" in faults:
+            inp.pedal_valid = False
+        for w, a in (("fl", "F"), ("fr", "F"), ("rl", "R"), ("rr", "R")):
+            if f"wheel_speed_{w}" in faults:
+                fb[a].esc_valid = False
 
 
 def axle_request_signals(req: AxleRequest) -> dict:

@@ -35,10 +35,16 @@ class VcuProcess(EcuWiring):
 
     def __init__(self, rt, controller, *, grace_s: float = 0.3) -> None:
         outputs = VcuOutputSide(rt)
-        super().__init__(rt, controller, VcuInputSide(rt, grace_s=grace_s), outputs,
+        inputs = VcuInputSide(rt, grace_s=grace_s, cal=getattr(controller, "cal", None))
+        super().__init__(rt, controller, inputs, outputs,
                          control_message=AXLE_REQ["F"], status_message="VCU_Status", step_label="vcu_step",
                          mode_field="vcu_mode", send_control=outputs.send_axle_requests,
                          send_status=outputs.send_status, initial_outputs=VcuOutputs(), log=log)
+
+    def control_step(self, now_s: float):
+        out = super().control_step(now_s)
+        self.inputs.vx_ref_m_s = out.vx_est_m_s      # the plausibility's speed for the next task
+        return out
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -133,6 +133,11 @@ class Launch:
         cfg, sc = self.cfg, self.cfg.scenario
         py = [sys.executable, "-m"]
         common = self._bus_argv() + ["--clock", cfg.clock]
+        if name != "plant" and cfg.clock == "virtual":
+            # the run ends for the ECUs at the plant's last step, in the same tick: nobody
+            # outlives the plant and logs its silence as lost communication (a clean run
+            # stores no DTC); on the wall clock the supervisor stops them
+            common += ["--until", repr(cfg.scenario.duration_s)]
         if name == "plant":          # the plant's part of the scenario, written by write_plant_setup()
             argv = py + ["plant", "--setup", str(self.out / PLANT_SETUP_FILE)] + common
             for f in cfg.faults:
@@ -147,6 +152,27 @@ class Launch:
     def write_plant_setup(self) -> None:
         """The plant's part of the scenario into the run folder (the plant process reads it)."""
         write_setup(self.cfg.scenario.plant_setup(), self.out / PLANT_SETUP_FILE)
+
+    def _wait_recorder_caught_up(self, timeout_s: float = 10.0) -> None:
+        """hilsim: wait until the recorder has taken every frame the server delivered to it.
+        The ECUs leave with the plant (``--until``), so nothing else holds the bench open
+        while a loaded recorder thread is still behind the bus."""
+        if self.cfg.interface != "hilsim" or self.server is None or not self.server.alive():
+            return
+        from hil_sim.bus.control import Control
+
+        deadline = time.monotonic() + timeout_s
+        try:
+            with Control(self.cfg.channel, connect_timeout_s=0.5) as ctl:
+                while time.monotonic() < deadline:
+                    st = ctl.stats()
+                    rec = [c for c in st.get("clients", []) if c.get("node") == "RECORDER"]
+                    if not rec or (not st.get("pending_frames") and not rec[0].get("queued")
+                                   and self.rec_thread.frames >= rec[0].get("rx_frames", 0)):
+                        return
+                    time.sleep(0.02)
+        except Exception:  # noqa: BLE001 - best effort; the drain still runs
+            return
 
     def timed_process_faults(self) -> list:
         """Process faults the virtual clock applies at their exact time (`ProcessFaultTimer`)."""
@@ -341,6 +367,7 @@ class Launch:
         if self.fault_timer is not None:
             self.fault_timer.release()          # the processes it restarted are gone
         if self.rec_thread is not None:
+            self._wait_recorder_caught_up()
             self.rec_thread.drain(timeout_s=0.5)
             self.rec_stop.set()
             self.rec_thread.join(1.0)

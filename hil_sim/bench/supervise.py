@@ -142,6 +142,9 @@ class Bench:
                                        + plant.tail())
                 for name, child in launch.children.items():
                     if name != "plant" and not child.alive() and not child.expected_exit:
+                        if child.proc.returncode == 0 and self.cfg.clock == "virtual":
+                            child.expected_exit = True      # reached --until: the run's end
+                            continue
                         raise BenchFailure(f"process '{name}' died unexpectedly (exit {child.proc.returncode}) at "
                                            f"t = {self.sim_time_s:.2f} s; last log lines:\n" + child.tail())
                 if launch.server is not None and not launch.server.alive():

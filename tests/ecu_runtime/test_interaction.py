@@ -39,7 +39,7 @@ def test_round_trip_with_counters_and_crc(db, bus_pair):
     assert imu.signals["Ax"] == pytest.approx(1.234, abs=0.0005)
     assert imu.signals["Ay"] == pytest.approx(-4.5, abs=0.0005)
     assert imu.signals["YawRate"] == pytest.approx(0.3141, abs=0.00005)
-    assert imu.errors == {"crc": 0, "dlc": 0, "sequence": 0, "repeated": 0}
+    assert imu.errors == {"crc": 0, "dlc": 0, "sequence": 0, "repeated": 0, "late": 0}
     assert tx.counts() == {"IMU_Data": 20}
 
 

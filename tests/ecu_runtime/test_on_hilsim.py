@@ -44,5 +44,5 @@ def test_two_clocked_runtimes(db, hilsim):
     assert all(v for _, v, _ in seen[2:])
     assert all(0.0 <= age < 0.010 for _, _, age in seen[2:])   # stamped at delivery, < 1 cycle
     assert pedal.signals["PedalPosition"] == pytest.approx(12.5)
-    assert pedal.errors == {"crc": 0, "dlc": 0, "sequence": 0, "repeated": 0}
+    assert pedal.errors == {"crc": 0, "dlc": 0, "sequence": 0, "repeated": 0, "late": 0}
     assert pedal.rx_count >= 19

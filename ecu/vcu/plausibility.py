@@ -1,0 +1,216 @@
+"""Sensor plausibility of the VCU: each sensor against the car's motion seen by the others.
+
+Pure (no I/O): `Plausibility.step(PlausibilityInputs)` once per 10 ms control task returns
+the sensors found implausible (latched for the run, as a sensor fault is for a driving
+cycle). The checks use only what a real VCU receives (IMU, steering, pedal, wheel speeds,
+inverter torque, its own Vx estimate) and tell sensor faults from physics:
+
+* kinematic side-slip rate (single-track kinematics, small beta):
+  ``beta_dot = Ay / Vx - r`` (the lateral force balance ``Ay = Vx (beta_dot + r)``).
+  ``beta_kin`` integrates it through a leak of time constant ``beta_leak_time_s``:
+  for a real car it stays within the car's side-slip swing, however hard it corners;
+  an offset ``e`` on Ay/Vx or r drives it to ``e * tau``. Beyond ``beta_kin_limit_rad``
+  one of the two is off; the wheel-speed yaw rate ``r_ws = (w_R - w_L) r_w / b``
+  (mean of both axles) says which.
+* stuck: a signal that stays within ``stuck_band_steps`` DBC resolution steps over
+  ``stuck_window_s`` while its physical counterpart moves (Ay/Vx for r, Vx r for Ay,
+  each while the driver also steers, the other three wheels for a wheel, both r and Ay/Vx
+  for the steering wheel).
+* noise: at least ``rough_count`` of the last ``rough_samples`` second differences
+  ``x[k] - 2 x[k-1] + x[k-2]`` beyond what the vehicle's dynamics make (per sensor
+  thresholds): motion is smooth at 10 ms, sensor noise is not.
+* a wheel slower than all three others by more than ``wheel_low_margin_rad_s`` plus the
+  cornering kinematics ``|r| b / r_w`` while its axle drives: under traction a wheel
+  spins faster, never slower (wheel spin and split friction are physics, not faults).
+
+* driving straight (r and the steering wheel near zero for
+  ``stuck_window_s``) Ay must be near zero too: beyond ``straight_ay_limit_m_s2`` the
+  car would slide sideways without yawing, so Ay is off.
+
+Checks that need motion run only above ``min_speed_m_s``. Once a sensor of a group
+(IMU: r and Ay; the four wheel speeds) is found implausible, the group's other checks
+stop: they would compare against the faulty signal.
+"""
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass, field
+
+WHEELS = ("fl", "fr", "rl", "rr")
+SENSORS = ("yaw_rate", "ay", "steering_wheel_angle", "pedal") + tuple(f"wheel_speed_{w}" for w in WHEELS)
+
+
+@dataclass
+class PlausibilityInputs:
+    t_s: float
+    vx_m_s: float                       # the VCU's speed estimate (previous task)
+    yaw_rate_rad_s: float
+    ay_m_s2: float
+    steering_wheel_angle_rad: float
+    pedal_pct: float
+    wheel_rad_s: dict = field(default_factory=dict)       # fl, fr, rl, rr
+    axle_torque_nm: dict = field(default_factory=dict)    # F, R: traction torque reported
+    imu_valid: bool = True
+    sas_valid: bool = True
+    pedal_valid: bool = True
+    esc_valid: dict = field(default_factory=lambda: {"F": True, "R": True})
+
+
+def second_differences(x) -> list[float]:
+    """``x[k] - 2 x[k-1] + x[k-2]`` of a sequence."""
+    x = list(x)
+    return [x[k] - 2.0 * x[k - 1] + x[k - 2] for k in range(2, len(x))]
+
+
+def rough(x, threshold: float, count: int) -> bool:
+    """At least ``count`` second differences of ``x`` beyond ``threshold``."""
+    return sum(1 for d in second_differences(x) if abs(d) > threshold) >= count
+
+
+def span(x) -> float:
+    x = list(x)
+    return max(x) - min(x) if x else 0.0
+
+
+def wheel_speed_yaw_rate(w: dict, wheel_radius_m: float, track_m: float) -> float:
+    """Yaw rate from the left/right wheel speed difference, mean of both axles [rad/s]."""
+    return ((w["fr"] - w["fl"]) + (w["rr"] - w["rl"])) * 0.5 * wheel_radius_m / track_m
+
+
+class Plausibility:
+    """``cal``: `ecu.control.calibration.PlausibilityCal`; ``resolution``: DBC resolution of
+    each sensor signal in SI units (yaw_rate, ay, steering_wheel_angle, pedal, wheel)."""
+
+    def __init__(self, cal, wheel_radius_m: float, track_m: float, resolution: dict, ts_s: float) -> None:
+        self.cal = cal
+        self.r_w = wheel_radius_m
+        self.track = track_m
+        self.res = dict(resolution)
+        self.ts = ts_s
+        self.n_stuck = max(3, int(round(cal.stuck_window_s / ts_s)) + 1)
+        self.n_steer = max(3, int(round(cal.steering_stuck_window_s / ts_s)) + 1)
+        self.n_rough = max(3, cal.rough_samples + 2)
+        n = max(self.n_stuck, self.n_steer, self.n_rough)
+        self.hist = {k: deque(maxlen=n) for k in ("r", "ay", "r_ay", "vx_r", "sw", "pedal", "r_ws",
+                                                  *WHEELS, "others_" + "fl", "others_fr", "others_rl",
+                                                  "others_rr")}
+        self.reset()
+
+    def reset(self) -> None:
+        for h in self.hist.values():
+            h.clear()
+        self.beta_kin_rad = 0.0
+        self.faults: dict[str, float] = {}       # sensor -> detection time [s]
+        self.reasons: dict[str, str] = {}
+        self._low_since: dict[str, float] = {}
+
+    def _flag(self, sensor: str, t_s: float, why: str) -> None:
+        if sensor not in self.faults:
+            self.faults[sensor] = t_s
+            self.reasons[sensor] = why
+
+    def step(self, p: PlausibilityInputs) -> dict[str, float]:
+        """One task; returns every sensor found implausible so far -> its detection time."""
+        c, h, t = self.cal, self.hist, p.t_s
+        moving = p.vx_m_s > c.min_speed_m_s
+        esc_ok = p.esc_valid.get("F", False) and p.esc_valid.get("R", False)
+        imu_ok = p.imu_valid and "yaw_rate" not in self.faults and "ay" not in self.faults
+        esc_ok = esc_ok and not any(f"wheel_speed_{w}" in self.faults for w in WHEELS)
+        if p.imu_valid:
+            h["r"].append(p.yaw_rate_rad_s)
+            h["ay"].append(p.ay_m_s2)
+        if p.sas_valid:
+            h["sw"].append(p.steering_wheel_angle_rad)
+        if p.pedal_valid:
+            h["pedal"].append(p.pedal_pct)
+        if esc_ok:
+            for w in WHEELS:
+                h[w].append(p.wheel_rad_s[w])
+                h["others_" + w].append(sum(p.wheel_rad_s[o] for o in WHEELS if o != w) / 3.0)
+        # -- noise: second differences --------------------------------------------------------
+        for key, sensor, thr in (("r", "yaw_rate", c.rough_yaw_rate_rad_s), ("ay", "ay", c.rough_ay_m_s2),
+                                 ("sw", "steering_wheel_angle", c.rough_steering_rad),
+                                 ("pedal", "pedal", c.rough_pedal_pct)):
+            if key in ("r", "ay") and not imu_ok:
+                continue
+            if len(h[key]) >= self.n_rough and rough(list(h[key])[-self.n_rough:], thr, c.rough_count):
+                self._flag(sensor, t, "noise")
+        if esc_ok:
+            for w in WHEELS:
+                if len(h[w]) >= self.n_rough and rough(list(h[w])[-self.n_rough:], c.rough_wheel_rad_s,
+                                                       c.rough_count):
+                    self._flag(f"wheel_speed_{w}", t, "noise")
+        # -- motion-based checks ---------------------------------------------------------------
+        if not moving or not imu_ok:
+            self.beta_kin_rad = 0.0
+            for k in ("r_ay", "vx_r", "r_ws"):
+                h[k].clear()
+        else:
+            r_ay = p.ay_m_s2 / p.vx_m_s
+            h["r_ay"].append(r_ay)
+            h["vx_r"].append(p.vx_m_s * p.yaw_rate_rad_s)
+            if esc_ok:
+                h["r_ws"].append(wheel_speed_yaw_rate(p.wheel_rad_s, self.r_w, self.track))
+            # kinematic side-slip: beta_dot = Ay/Vx - r, through a leak (tau)
+            tau = c.beta_leak_time_s
+            self.beta_kin_rad += self.ts * ((r_ay - p.yaw_rate_rad_s) - self.beta_kin_rad / tau)
+            if abs(self.beta_kin_rad) > c.beta_kin_limit_rad:
+                self._flag(self._yaw_or_ay(), t, "kinematic side-slip rate")
+            n = self.n_stuck
+            # stuck: the partner signal moves, and the driver steers (an independent witness
+            # that the car's yaw motion changes, not a fault of the partner)
+            if len(h["r_ay"]) >= n and p.sas_valid and len(h["sw"]) >= n \
+                    and span(list(h["sw"])[-n:]) > c.stuck_steering_motion_rad:
+                band_r = c.stuck_band_steps * self.res["yaw_rate"]
+                band_a = c.stuck_band_steps * self.res["ay"]
+                if span(list(h["r"])[-n:]) <= band_r and span(list(h["r_ay"])[-n:]) > c.stuck_yaw_motion_rad_s:
+                    self._flag("yaw_rate", t, "stuck")
+                if span(list(h["ay"])[-n:]) <= band_a and span(list(h["vx_r"])[-n:]) > c.stuck_ay_motion_m_s2:
+                    self._flag("ay", t, "stuck")
+            if (p.sas_valid and len(h["sw"]) >= n and len(h["r_ay"]) >= n
+                    and max(abs(x) for x in list(h["r"])[-n:]) < c.straight_yaw_rate_rad_s
+                    and max(abs(x) for x in list(h["sw"])[-n:]) < c.straight_steering_rad
+                    and min(abs(x) for x in list(h["ay"])[-n:]) > c.straight_ay_limit_m_s2):
+                self._flag("ay", t, "lateral acceleration driving straight")
+            m = self.n_steer
+            if p.sas_valid and len(h["sw"]) >= m and len(h["r_ay"]) >= m:
+                band = c.stuck_band_steps * self.res["steering_wheel_angle"]
+                if (span(list(h["sw"])[-m:]) <= band and span(list(h["r"])[-m:]) > c.steering_stuck_motion_rad_s
+                        and span(list(h["r_ay"])[-m:]) > c.steering_stuck_motion_rad_s):
+                    self._flag("steering_wheel_angle", t, "stuck")
+            if esc_ok:
+                self._wheels(p, t)
+        return dict(self.faults)
+
+    def _yaw_or_ay(self) -> str:
+        """Which IMU signal disagrees with the wheel-speed yaw rate (window means)."""
+        h = self.hist
+        n = min(len(h["r_ws"]), len(h["r"]), len(h["r_ay"]))
+        if n == 0:
+            return "yaw_rate"
+        mean = lambda k: sum(list(h[k])[-n:]) / n       # noqa: E731
+        r_ws = mean("r_ws")
+        return "yaw_rate" if abs(mean("r") - r_ws) >= abs(mean("r_ay") - r_ws) else "ay"
+
+    def _wheels(self, p: PlausibilityInputs, t: float) -> None:
+        c, h = self.cal, self.hist
+        n = self.n_stuck
+        band = c.stuck_band_steps * self.res["wheel"]
+        kin = abs(p.yaw_rate_rad_s) * self.track / self.r_w if p.imu_valid else 0.0
+        for w in WHEELS:
+            if len(h[w]) >= n:
+                mine = list(h[w])[-n:]
+                if (abs(mine[-1]) > c.wheel_min_rad_s and span(mine) <= band
+                        and span(list(h["others_" + w])[-n:]) > c.wheel_stuck_motion_rad_s):
+                    self._flag(f"wheel_speed_{w}", t, "stuck")
+            axle = "F" if w[0] == "f" else "R"
+            driving = p.axle_torque_nm.get(axle, 0.0) >= 0.0
+            others = [p.wheel_rad_s[o] for o in WHEELS if o != w]
+            low = p.wheel_rad_s[w] < min(others) - (c.wheel_low_margin_rad_s + kin)
+            if low and driving:
+                since = self._low_since.setdefault(w, t)
+                if t - since >= c.wheel_low_time_s - 1e-9:
+                    self._flag(f"wheel_speed_{w}", t, "slower than the other wheels")
+            else:
+                self._low_since.pop(w, None)

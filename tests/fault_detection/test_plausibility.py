@@ -1,0 +1,128 @@
+"""Sensor plausibility checks of the VCU against their equations (ecu/vcu/plausibility.py)."""
+import math
+
+import pytest
+
+from ecu.control.calibration import load_calibration
+from ecu.vcu.plausibility import (Plausibility, PlausibilityInputs, rough, second_differences,
+                                  wheel_speed_yaw_rate)
+
+CAL = load_calibration()
+RES = {"yaw_rate": 1e-4, "ay": 1e-3, "steering_wheel_angle": math.radians(0.1), "pedal": 0.1, "wheel": 0.01}
+R_W, TRACK = CAL.vehicle.wheel_radius_m, CAL.vehicle.track_m
+
+
+def checker():
+    return Plausibility(CAL.plausibility, R_W, TRACK, RES, 0.01)
+
+
+def cornering(t, vx=20.0, r_fault=None, ay_bias=0.0, wheel=None):
+    """A car on a sine steer: r = A sin(w t), Ay = Vx r (steady side slip), wheels from
+    Vx and r (b/2 r on each side)."""
+    r = 0.3 * math.sin(2.0 * math.pi * 0.5 * t)
+    sw = math.radians(60.0) * math.sin(2.0 * math.pi * 0.5 * t)
+    w0, dw = vx / R_W, 0.5 * TRACK * r / R_W
+    wheels = {"fl": w0 - dw, "fr": w0 + dw, "rl": w0 - dw, "rr": w0 + dw}
+    if wheel:
+        wheels.update(wheel)
+    return PlausibilityInputs(t_s=t, vx_m_s=vx, yaw_rate_rad_s=r if r_fault is None else r_fault,
+                              ay_m_s2=vx * r + ay_bias, steering_wheel_angle_rad=sw, pedal_pct=20.0,
+                              wheel_rad_s=wheels, axle_torque_nm={"F": 50.0, "R": 50.0})
+
+
+def run(fn, t_end=4.0):
+    p = checker()
+    for k in range(1, int(t_end / 0.01)):
+        p.step(fn(k * 0.01))
+    return p
+
+
+def test_second_differences_and_roughness():
+    assert second_differences([0.0, 1.0, 4.0, 9.0]) == [2.0, 2.0]        # x = k^2: constant 2
+    assert not rough([0.0, 1.0, 2.0, 3.0, 4.0], 0.1, 1)                   # a ramp is smooth
+    assert rough([0.0, 1.0, 0.0, 1.0, 0.0, 1.0], 1.0, 4)                  # alternating: |d2| = 2
+
+
+def test_wheel_speed_yaw_rate_is_the_left_right_difference():
+    r = 0.4
+    w = {"fl": 60.0 - 0.5 * TRACK * r / R_W, "fr": 60.0 + 0.5 * TRACK * r / R_W}
+    w.update(rl=w["fl"], rr=w["fr"])
+    assert wheel_speed_yaw_rate(w, R_W, TRACK) == pytest.approx(r)
+
+
+def test_a_consistent_car_raises_nothing_and_its_kinematic_side_slip_stays_zero():
+    p = run(cornering)
+    assert p.faults == {} and abs(p.beta_kin_rad) < 1e-9
+
+
+def test_yaw_rate_offset_drives_the_kinematic_side_slip_to_e_tau():
+    """beta_kin' = (Ay/Vx - r) - beta_kin / tau: an offset e gives -e tau (1 - exp(-t/tau))."""
+    e, t0 = 0.5, 2.0
+    p = checker()
+    first = None
+    for k in range(1, 400):
+        t = k * 0.01
+        s = cornering(t)
+        if t >= t0:
+            s.yaw_rate_rad_s += e
+        p.step(s)
+        if "yaw_rate" in p.faults and first is None:
+            first = p.faults["yaw_rate"]
+    tau, limit = CAL.plausibility.beta_leak_time_s, CAL.plausibility.beta_kin_limit_rad
+    expected = t0 - tau * math.log(1.0 - limit / (e * tau))
+    assert first == pytest.approx(expected, abs=0.02)
+    assert first - t0 < 0.5 and p.reasons["yaw_rate"] == "kinematic side-slip rate"
+
+
+def test_stuck_yaw_rate_while_cornering_is_found_within_the_window():
+    held = {}
+
+    def fn(t):
+        s = cornering(t)
+        if t >= 2.0:
+            s.yaw_rate_rad_s = held.setdefault("r", s.yaw_rate_rad_s)
+        return s
+
+    p = run(fn)
+    assert set(p.faults) == {"yaw_rate"} and 2.0 < p.faults["yaw_rate"] <= 2.0 + 0.5
+    assert p.reasons["yaw_rate"] == "stuck"
+
+
+def test_stuck_yaw_rate_driving_straight_is_not_a_fault():
+    """A yaw rate stuck at 0 on a straight road is right: nothing to detect."""
+    def fn(t):
+        s = cornering(t)
+        s.yaw_rate_rad_s, s.ay_m_s2, s.steering_wheel_angle_rad = 0.0, 0.0, 0.0
+        s.wheel_rad_s = {w: 60.0 for w in ("fl", "fr", "rl", "rr")}
+        return s
+
+    assert run(fn).faults == {}
+
+
+def test_lateral_acceleration_offset_driving_straight():
+    def fn(t):
+        s = PlausibilityInputs(t_s=t, vx_m_s=30.0, yaw_rate_rad_s=0.0, ay_m_s2=3.0 if t >= 1.0 else 0.0,
+                               steering_wheel_angle_rad=0.0, pedal_pct=20.0,
+                               wheel_rad_s={w: 30.0 / R_W for w in ("fl", "fr", "rl", "rr")},
+                               axle_torque_nm={"F": 50.0, "R": 50.0})
+        return s
+
+    p = run(fn, 2.0)
+    assert set(p.faults) == {"ay"} and 1.0 < p.faults["ay"] <= 1.0 + CAL.plausibility.stuck_window_s + 0.02
+
+
+def test_wheel_spin_and_split_friction_are_not_faults_but_a_slow_wheel_is():
+    """Under traction a wheel may spin faster than the others (here 3x), never slower."""
+    spin = run(lambda t: cornering(t, wheel={"fl": 3.0 * 20.0 / R_W, "rl": 2.0 * 20.0 / R_W}))
+    assert spin.faults == {}
+    slow = run(lambda t: cornering(t, wheel={"rr": 20.0 / R_W - 8.0} if t >= 2.0 else None))
+    assert set(slow.faults) == {"wheel_speed_rr"}
+    assert 2.0 + CAL.plausibility.wheel_low_time_s - 0.02 <= slow.faults["wheel_speed_rr"] <= 2.2
+
+
+def test_noise_is_rough_motion_is_not():
+    import random
+
+    rng = random.Random(1)
+    p = run(lambda t: cornering(t, r_fault=None if t < 2.0 else 0.3 * math.sin(math.pi * t) + rng.gauss(0, 0.05)))
+    assert set(p.faults) == {"yaw_rate"} and p.reasons["yaw_rate"] == "noise" and p.faults["yaw_rate"] < 2.3
