@@ -138,11 +138,12 @@ def test_timeout_after_k_cycles(db):
     assert not imu.valid and imu.status == "timeout"
     assert imu.age_s == pytest.approx(0.071 - last)
     assert imu.signals["Ax"] == pytest.approx(1.234, abs=1e-3)   # last good value kept
-    # recovery: the first frame after the gap is a counter jump (sequence), then two good ones
+    # recovery: after a timeout the counter jump of the first frame resynchronises (no
+    # sequence error), then two good frames (recover_debounce) make it valid
     for t in (0.10, 0.11, 0.12):
         rx.on_frame(_imu_frame(tx), t)
-    assert imu.valid and imu.status == "ok"
-    assert events == [("never", "ok", 0.0), ("ok", "timeout", 0.071), ("timeout", "ok", 0.12)]
+    assert imu.valid and imu.status == "ok" and imu.errors["sequence"] == 0
+    assert events == [("never", "ok", 0.0), ("ok", "timeout", 0.071), ("timeout", "ok", 0.11)]
 
 
 def test_sequence_errors_debounced(db):
