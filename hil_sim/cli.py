@@ -26,6 +26,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "diag": ("tools.diag", "UDS tester: read/clear DTCs, read DIDs, sessions, ECU reset, scan"),
     "report": ("hil_sim.report", "plots and metrics from a recording"),
     "compare": ("hil_sim.compare", "run controllers x scenarios and compare them"),
+    "campaign": ("hil_sim.campaign.command", "run a fault campaign: scenarios x faults as isolated benches"),
     "scenarios": ("hil_sim.scenario_cli", "list the shipped scenarios or check a scenario file"),
 }
 
