@@ -42,12 +42,14 @@ def pytest_addoption(parser) -> None:
 @pytest.fixture
 def hil_bench(tmp_path, request):
     """``hil_bench(scenario, faults=(), duration_s=None, controller=None, seed=None,
-    processes=None, plots=False, **scenario_overrides) -> BenchRun``."""
+    processes=None, plots=False, allow_bench_failure=False, **scenario_overrides) -> BenchRun``.
+    ``allow_bench_failure``: return the run also when the bench stopped with a failure (a
+    process fault that kills the plant)."""
     default_processes = bool(request.config.getoption("--hil-processes", default=False))
     worker = os.environ.get("PYTEST_XDIST_WORKER", "gw")
 
     def _run(scenario, faults=(), duration_s=None, controller=None, seed=None, processes=None,
-             plots=False, **overrides) -> BenchRun:
+             plots=False, allow_bench_failure=False, **overrides) -> BenchRun:
         n = next(_counter)
         out = tmp_path / f"run{n}"
         channel = f"pt-{worker}-{os.getpid()}-{n}-{uuid.uuid4().hex[:6]}"
@@ -58,7 +60,7 @@ def hil_bench(tmp_path, request):
                             plots=plots, **overrides)
         except RunError as exc:
             raise pytest.UsageError(f"hil_bench: {exc}") from None
-        if run.exit_code not in (0, 1):
+        if run.exit_code not in (0, 1) and not allow_bench_failure:
             failure = ""
             try:
                 failure = run.summary.get("failure") or ""

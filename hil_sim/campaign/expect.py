@@ -104,22 +104,13 @@ def first_dtc(run, code: str, node: str, after_s: float):
     return None
 
 
-def _same(value, want) -> bool:
-    if isinstance(want, str):
-        return str(value).strip().lower() == want.strip().lower()
-    try:
-        return math.isclose(float(value), float(want), rel_tol=1e-9, abs_tol=1e-9)
-    except (TypeError, ValueError):
-        return False
-
-
 def first_value_time(run, signal: str, value, after_s: float):
-    """First time at or after ``after_s`` that ``signal`` has ``value`` (None: never)."""
+    """First time at or after ``after_s`` that ``signal`` has ``value`` (a number or a DBC value
+    name; None: never)."""
     t, v = run.signal(signal)
-    for ti, vi in zip(t, v):
-        if ti >= after_s - 1e-9 and _same(vi, value):
-            return float(ti)
-    return None
+    want = run.signal_value(signal, value)
+    hit = np.flatnonzero((t >= after_s - 1e-9) & np.isclose(v.astype(float), want, rtol=0.0, atol=1e-9))
+    return float(t[hit[0]]) if hit.size else None
 
 
 def safe_state_ok(run, state: str) -> tuple[bool, str]:

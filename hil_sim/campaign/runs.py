@@ -191,8 +191,8 @@ class BenchRun:
                 and (node is None or e.get("node") == node)]
 
     def signal(self, name: str) -> tuple[np.ndarray, np.ndarray]:
-        """``(t_s, values)`` of a decoded signal ``"MESSAGE.Signal"`` (DBC value names as
-        strings where the DBC defines them)."""
+        """``(t_s, values)`` of a decoded signal ``"MESSAGE.Signal"`` (physical values; the DBC's
+        value names map to them with `signal_value`)."""
         msg, _, sig = name.partition(".")
         if not sig:
             raise KeyError(f"{name!r}: expected MESSAGE.Signal")
@@ -200,6 +200,25 @@ class BenchRun:
             raise KeyError(f"{name}: no {msg} frames in {self.recording}")
         table = self.rec.message(msg)
         return np.asarray(table.t_s), np.asarray(table[sig])
+
+    def signal_value(self, name: str, value) -> float:
+        """A DBC value name of signal ``name`` (case-insensitive, e.g. "safe") or a number -> the number."""
+        if not isinstance(value, str):
+            return float(value)
+        from hil_sim.core.dbc import load_dbc
+
+        msg, _, sig = name.partition(".")
+        try:
+            choices = load_dbc().get_message_by_name(msg).get_signal_by_name(sig).choices or {}
+        except KeyError:
+            raise KeyError(f"{name}: not a signal of the DBC") from None
+        for num, label in choices.items():
+            if str(label).lower() == value.strip().lower():
+                return float(num)
+        try:
+            return float(value)
+        except ValueError:
+            raise KeyError(f"{name}: no value named {value!r} (DBC: {', '.join(map(str, choices.values()))})") from None
 
     def truth(self, name: str) -> tuple[np.ndarray, np.ndarray]:
         """``(t_s, values)`` of a ``/plant/truth`` field, e.g. ``"beta_rad"``."""

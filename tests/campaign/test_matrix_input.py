@@ -1,0 +1,88 @@
+"""hil-sim campaign: bad matrices exit 2 with one line naming the key; --dry-run lists the runs."""
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from hil_sim.core.dbc import scenarios_dir
+
+SHIPPED = scenarios_dir() / "campaigns" / "fault-matrix.toml"
+KINDS = ("drop", "delay", "corrupt", "freeze", "stale", "babble", "busoff", "kill", "restart", "stuck", "bias",
+         "noise", "derate", "trip")
+
+
+def campaign(*args, cwd=None):
+    return subprocess.run([sys.executable, "-m", "hil_sim", "campaign", *map(str, args)], capture_output=True,
+                          text=True, cwd=cwd, timeout=300)
+
+
+def write(tmp_path: Path, text: str) -> Path:
+    p = tmp_path / "m.toml"
+    p.write_text(text)
+    return p
+
+
+@pytest.mark.parametrize("text, needle", [
+    ('scenarios = ["launch-low-mu"]\nbogus = 1\n[[fault]]\nspec = "drop:APP_Pedal@1"\n', "unknown key 'bogus'"),
+    ('scenarios = ["nope"]\n[[fault]]\nspec = "drop:APP_Pedal@1"\n', "scenarios: nope"),
+    ('scenarios = ["launch-low-mu"]\n[[fault]]\nspec = "drop:NoSuchMessage@1"\n', "fault[0]: spec"),
+    ('scenarios = ["launch-low-mu"]\n[[fault]]\nspec = "drop:APP_Pedal@1"\nwhen = 2\n', "fault[0]: unknown key 'when'"),
+    ('scenarios = []\n[[fault]]\nspec = "drop:APP_Pedal@1"\n', "empty product"),
+    ('scenarios = ["launch-low-mu"]\n', "empty product"),
+    ('scenarios = ["launch-low-mu"]\nseeds = []\nbaseline = true\n', "empty product"),
+    ('scenarios = ["launch-low-mu"]\ncontrollers = ["pid"]\nbaseline = true\n', "controllers: unknown controller 'pid'"),
+    ('scenarios = ["launch-low-mu"]\n[[fault]]\nspec = "drop:APP_Pedal@1"\nexpect = { dtcs = "U0100" }\n',
+     "fault[0]: expect: unknown key 'dtcs'"),
+    ('scenarios = "launch-low-mu"\nbaseline = true\n', "scenarios: expected a list"),
+])
+def test_bad_matrix_exits_2_with_one_line(tmp_path, text, needle):
+    r = campaign(write(tmp_path, text), "--out", tmp_path / "out")
+    assert r.returncode == 2, r.stderr
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and needle in lines[0], r.stderr
+    assert not (tmp_path / "out" / "campaign.csv").exists()
+
+
+def test_dry_run_lists_runs_with_scenario_seed_and_dash(tmp_path):
+    m = write(tmp_path, 'scenarios = ["launch-low-mu", "dlc-low-mu"]\ncontrollers = ["wosa", "smc"]\nbaseline = true\n'
+                        '[[fault]]\nspec = "drop:APP_Pedal@1"\n')
+    r = campaign(m, "--dry-run")
+    assert r.returncode == 0, r.stderr
+    lines = r.stdout.splitlines()
+    assert len(lines) == 2 * 2 * 2
+    assert lines[0] == "launch-low-mu wosa 1 -"            # the scenario's own seed (1)
+    assert lines[3] == "launch-low-mu smc 1 drop:APP_Pedal@1"
+    r = campaign(write(tmp_path, 'scenarios = ["launch-low-mu"]\nseeds = [4, 5]\nbaseline = true\n'), "--dry-run")
+    assert r.stdout.splitlines() == ["launch-low-mu wosa 4 -", "launch-low-mu wosa 5 -"]
+
+
+def test_shipped_matrix_covers_every_kind_on_three_manoeuvres():
+    r = campaign(SHIPPED, "--dry-run")
+    assert r.returncode == 0, r.stderr
+    rows = [ln.split(" ", 3) for ln in r.stdout.splitlines()]
+    faults = {f for *_, f in rows if f != "-"}
+    assert len(faults) >= 25
+    assert {f.split(":")[0] for f in faults} == set(KINDS)
+    assert {s for s, *_ in rows} == {"launch-low-mu", "dlc-low-mu", "iso3888-1"}
+    assert len(rows) == 3 * (len(faults) + 1)
+
+
+def test_every_shipped_fault_has_a_reaction_row():
+    from ecu.common.fault_reactions import match
+    from hil_sim.campaign.matrix import load_matrix
+    from hil_sim.core.faults import FaultSpec
+
+    for job in load_matrix(SHIPPED).jobs:
+        if job.fault:
+            assert match(FaultSpec.parse(job.fault)) is not None, job.fault
+
+
+def test_unreachable_scheduler_exits_2(tmp_path):
+    m = write(tmp_path, 'scenarios = ["launch-low-mu"]\nbaseline = true\n')
+    r = campaign(m, "--out", tmp_path / "o", "--executor", "dask", "--scheduler", "tcp://127.0.0.1:9")
+    assert r.returncode == 2, r.stderr
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and "cannot reach the Dask scheduler" in lines[0], r.stderr
