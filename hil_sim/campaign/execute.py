@@ -1,6 +1,6 @@
 """Run the campaign's jobs: each run in its own fresh process and folder, locally or on Dask.
 
-`run_job` is the unit of work of both executors: it starts one spawned Python process that
+`run_job` is the unit of work of both executors: it starts one fresh Python process that
 runs the bench through the API (`hil_sim.campaign.runs.run_bench`) and evaluates it
 (`hil_sim.campaign.expect.evaluate`), and returns the run's row (a dict). A run whose
 process dies, or whose bench fails, is a row saying so; it never stops the campaign. On Dask
@@ -9,8 +9,9 @@ the same function runs on a worker: the run folder is written there, the row com
 from __future__ import annotations
 
 import json
-import multiprocessing
 import os
+import subprocess
+import sys
 import time
 import traceback
 import uuid
@@ -102,25 +103,28 @@ def _scenario_dict(out: Path) -> dict | None:
 
 
 def run_job(job_d: dict, run_dir: str, processes: bool = False, input_hash: str = "") -> dict:
-    """One run in a fresh spawned process; returns its row (a crash is a row saying so)."""
+    """One run in a fresh Python process; returns its row (a crash is a row saying so)."""
     out = Path(run_dir)
     out.mkdir(parents=True, exist_ok=True)
     (out / RESULT_FILE).unlink(missing_ok=True)
     channel = f"cmp-{uuid.uuid4().hex[:12]}"
-    ctx = multiprocessing.get_context("spawn")
-    p = ctx.Process(target=_child, args=(job_d, str(out), channel, processes), daemon=False)
+    # a fresh interpreter (a subprocess, not multiprocessing: Dask's worker processes are
+    # daemonic and may not fork children of multiprocessing) that calls `_child`
+    code = "import json, sys; from hil_sim.campaign.execute import _child; _child(*json.loads(sys.argv[1]))"
     t0 = time.monotonic()
-    p.start()
-    p.join()
+    with open(out / "campaign-run.log", "wb") as log:
+        p = subprocess.run([sys.executable, "-c", code, json.dumps([job_d, str(out), channel, processes])],
+                           stdin=subprocess.DEVNULL, stdout=log, stderr=subprocess.STDOUT, check=False)
+    exitcode = p.returncode
     try:
         row = json.loads((out / RESULT_FILE).read_text())["row"]
     except (OSError, ValueError, KeyError):
         row = _row_base(Job.from_dict(job_d), out)
-        row.update(status="crashed", passed=False, exit_code=p.exitcode,
-                   why=f"the run's process ended with exit code {p.exitcode} and no result",
+        row.update(status="crashed", passed=False, exit_code=exitcode,
+                   why=f"the run's process ended with exit code {exitcode} and no result",
                    wall_s=round(time.monotonic() - t0, 2))
     row["input_hash"] = input_hash
-    row["finished"] = row.get("status") in ("ok", "bench failed")
+    row["finished"] = row.get("status") == "ok"     # a crash or bench failure runs again on --resume
     (out / RESULT_FILE).write_text(json.dumps({"row": row}, default=str) + "\n")
     return row
 
