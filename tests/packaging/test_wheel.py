@@ -30,7 +30,7 @@ import pytest
 
 REPO = Path(__file__).resolve().parents[2]
 CODE_ROOTS = ("ecu", "plant", "hil_sim", "tools")
-DATA_GLOBS = ("dbc/*.dbc", "scenarios/*.toml", "ecu/data/**/*.toml", "plant/data/**/*.toml")
+DATA_GLOBS = ("dbc/*.dbc", "scenarios/*.toml", "scenarios/campaigns/*.toml", "ecu/data/**/*.toml", "plant/data/**/*.toml")
 # in the wheel, dbc/ and scenarios/ live under hil_sim/ (package-dir mapping)
 WHEEL_NAME = {"dbc": "hil_sim/_dbc", "scenarios": "hil_sim/_scenarios"}
 
@@ -122,6 +122,7 @@ def test_wheel_contents(installed):
         next(n for n in names if n.endswith(".dist-info/entry_points.txt"))).decode()
     assert "hil-sim = hil_sim.cli:main" in entry_points
     assert "hilsim = hil_sim.bus.client:HilSimBus" in entry_points
+    assert "hil_sim = hil_sim.pytest_plugin" in entry_points          # the hil_bench fixture
 
 
 def test_installed_cli_and_resources_outside_the_tree(installed):
