@@ -157,8 +157,9 @@ def connect_dask(scheduler: str | None, jobs: int):
         from distributed import Client, LocalCluster
     except ImportError:
         raise ExecutorError("--executor dask needs dask and distributed: pip install 'eawd-hil-sim[cluster]'") from None
-    # a worker that dies: its runs are retried once (then KilledWorker -> recorded as failed)
-    dask.config.set({"distributed.scheduler.allowed-failures": 1})
+    # a worker that dies: its runs are retried once (then KilledWorker -> recorded as failed);
+    # one run in flight per worker thread, so that a dying worker takes only its own run with it
+    dask.config.set({"distributed.scheduler.allowed-failures": 1, "distributed.scheduler.worker-saturation": 1.0})
     if scheduler:
         if not scheduler.startswith(("tcp://", "tls://", "inproc://", "ws://", "wss://")) or ":" not in scheduler[6:]:
             raise ExecutorError(f"--scheduler {scheduler!r}: expected tcp://HOST:PORT")
@@ -172,12 +173,13 @@ def connect_dask(scheduler: str | None, jobs: int):
     return Client(cluster), cluster
 
 
-def run_dask(tasks: list, client, on_done) -> None:
+def run_dask(tasks: list, client, on_done, fn=None) -> None:
+    """``fn``: the unit of work (default `run_job`, same arguments)."""
     from distributed import as_completed as dask_completed
 
     futs = {}
     for j, d, proc, h in tasks:
-        f = client.submit(run_job, j.to_dict(), str(d), proc, h, key=f"run-{j.key}-{uuid.uuid4().hex[:6]}",
+        f = client.submit(fn or run_job, j.to_dict(), str(d), proc, h, key=f"run-{j.key}-{uuid.uuid4().hex[:6]}",
                           pure=False, retries=1)
         futs[f] = (j, d)
     for fut in dask_completed(list(futs)):

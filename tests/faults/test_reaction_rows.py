@@ -2,9 +2,9 @@
 with the ``hil_bench`` fixture: the expected DTC at its node within the row's limit, the
 signal reactions within their time after the detection, and the row's safe state.
 
-A row's fault starts at FAULT_START_S on a manoeuvre that shows it: a steered one
-(iso3888-1) for a row detectable only when cornering, else the launch on mu 0.3 (the car
-accelerates from standstill: speed changes and it moves). Runs are short: the fault start plus
+A row's fault starts on a manoeuvre that shows it (`_manoeuvre`): the ISO lane change at
+80 km/h for a row detectable when cornering or moving, the launch on mu 0.3 at 2 s (the car
+accelerates) for one detectable on a speed change, else the launch at 1 s. Runs are short: the fault start plus
 the row's detection limit and reaction time plus 0.1 s."""
 from __future__ import annotations
 
@@ -18,27 +18,33 @@ FAULT_START_S = 1.0
 MARGIN_S = 0.1                       # run on after the latest time a row's checks look at
 
 
-def _duration_s(row) -> float:
+def _duration_s(row, start_s: float) -> float:
     """The fault start + the detection limit + the longest reaction time + a margin."""
     react_ms = max((r.within_ms for r in row.reaction), default=0.0)
-    return round(FAULT_START_S + (row.detect_within_ms + react_ms) / 1e3 + MARGIN_S, 3)
+    return round(start_s + (row.detect_within_ms + react_ms) / 1e3 + MARGIN_S, 3)
 
 ROWS = load_reactions()
 
 
-def _manoeuvre(row) -> str:
-    return "iso3888-1" if row.detectable_when == "cornering" else "launch-low-mu"
+def _manoeuvre(row) -> tuple[str, float]:
+    """(scenario, fault start [s]): plausibility needs the motion that contradicts the sensor."""
+    if row.detectable_when in ("cornering", "moving"):
+        return "iso3888-1", FAULT_START_S            # 80 km/h, steering from ~0.7 s
+    if row.detectable_when == "speed_change":
+        return "launch-low-mu", 2.0                  # accelerating, ~5 m/s by then
+    return "launch-low-mu", FAULT_START_S
 
 
 @pytest.mark.slow
 @pytest.mark.parametrize("row", ROWS, ids=[r.id for r in ROWS])
 def test_reaction_row(hil_bench, row):
-    spec_text = row.fault.replace(f"{row.kind}:{row.target}", f"{row.kind}:{row.target}@{FAULT_START_S:g}", 1)
+    scenario, start_s = _manoeuvre(row)
+    spec_text = row.fault.replace(f"{row.kind}:{row.target}", f"{row.kind}:{row.target}@{start_s:g}", 1)
     spec = FaultSpec.parse(spec_text)
-    run = hil_bench(_manoeuvre(row), faults=[spec_text], duration_s=_duration_s(row),
+    run = hil_bench(scenario, faults=[spec_text], duration_s=_duration_s(row, start_s),
                     allow_bench_failure=(row.safe_state == "none"))
     exp = expectation_for(spec)
     assert exp.source == row.id
     assert_reaction(run, spec, exp)
-    if row.safe_state == "none":          # the plant is gone: the run cannot complete
+    if row.kind == "kill" and row.target == "plant":     # the plant is gone: the run cannot complete
         assert not run.summary.get("completed"), "a run without the plant reported completed"
