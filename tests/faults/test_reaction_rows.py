@@ -8,6 +8,8 @@ accelerates) for one detectable on a speed change, else the launch at 1 s. Runs 
 the row's detection limit and reaction time plus 0.1 s."""
 from __future__ import annotations
 
+import os
+
 import pytest
 
 from ecu.common.fault_reactions import load_reactions
@@ -23,7 +25,16 @@ def _duration_s(row, start_s: float) -> float:
     react_ms = max((r.within_ms for r in row.reaction), default=0.0)
     return round(start_s + (row.detect_within_ms + react_ms) / 1e3 + MARGIN_S, 3)
 
-ROWS = load_reactions()
+ALL_ROWS = load_reactions()
+# The default suite runs one row per detection mechanism (timeout, CRC, counter/age, sensor
+# plausibility, inverter status, process loss); HILSIM_FAULT_ROWS=all runs every row of the
+# table (129 bench runs), and `hil-sim campaign scenarios/campaigns/fault-matrix.toml` runs the
+# table's faults on three manoeuvres.
+DEFAULT_ROWS = ("drop-vcu-axlereq-f", "corrupt-mcu-r-invcmd", "delay-esc-wheelspeeds-f",
+                "stale-sas-data", "derate-inv-f", "kill-mcu-rear")
+_WANT = os.environ.get("HILSIM_FAULT_ROWS", "default")
+ROWS = ALL_ROWS if _WANT == "all" else [r for r in ALL_ROWS if r.id in
+                                        (DEFAULT_ROWS if _WANT == "default" else _WANT.split(","))]
 
 
 def _manoeuvre(row) -> tuple[str, float]:
