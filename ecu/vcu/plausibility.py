@@ -24,7 +24,7 @@ inverter torque, its own Vx estimate) and tell sensor faults from physics:
   spins faster, never slower (wheel spin and split friction are physics, not faults).
 
 * driving straight (r and the steering wheel near zero for
-  ``stuck_window_s``) Ay must be near zero too: beyond ``straight_ay_limit_m_s2`` the
+  ``straight_window_s``) Ay must be near zero too: beyond ``straight_ay_limit_m_s2`` the
   car would slide sideways without yawing, so Ay is off.
 
 Checks that need motion run only above ``min_speed_m_s``. Once a sensor of a group
@@ -91,7 +91,8 @@ class Plausibility:
         self.n_stuck = max(3, int(round(cal.stuck_window_s / ts_s)) + 1)
         self.n_steer = max(3, int(round(cal.steering_stuck_window_s / ts_s)) + 1)
         self.n_rough = max(3, cal.rough_samples + 2)
-        n = max(self.n_stuck, self.n_steer, self.n_rough)
+        self.n_straight = max(3, int(round(cal.straight_window_s / ts_s)) + 1)
+        n = max(self.n_stuck, self.n_steer, self.n_rough, self.n_straight)
         self.hist = {k: deque(maxlen=n) for k in ("r", "ay", "r_ay", "vx_r", "sw", "pedal", "r_ws",
                                                   *WHEELS, "others_" + "fl", "others_fr", "others_rl",
                                                   "others_rr")}
@@ -168,10 +169,11 @@ class Plausibility:
                     self._flag("yaw_rate", t, "stuck")
                 if span(list(h["ay"])[-n:]) <= band_a and span(list(h["vx_r"])[-n:]) > c.stuck_ay_motion_m_s2:
                     self._flag("ay", t, "stuck")
-            if (p.sas_valid and len(h["sw"]) >= n and len(h["r_ay"]) >= n
-                    and max(abs(x) for x in list(h["r"])[-n:]) < c.straight_yaw_rate_rad_s
-                    and max(abs(x) for x in list(h["sw"])[-n:]) < c.straight_steering_rad
-                    and min(abs(x) for x in list(h["ay"])[-n:]) > c.straight_ay_limit_m_s2):
+            ns = self.n_straight      # longer than a lane change's r zero crossing (Ay lags r there)
+            if (p.sas_valid and len(h["sw"]) >= ns and len(h["r_ay"]) >= ns
+                    and max(abs(x) for x in list(h["r"])[-ns:]) < c.straight_yaw_rate_rad_s
+                    and max(abs(x) for x in list(h["sw"])[-ns:]) < c.straight_steering_rad
+                    and min(abs(x) for x in list(h["ay"])[-ns:]) > c.straight_ay_limit_m_s2):
                 self._flag("ay", t, "lateral acceleration driving straight")
             m = self.n_steer
             if p.sas_valid and len(h["sw"]) >= m and len(h["r_ay"]) >= m:

@@ -108,7 +108,7 @@ def test_lateral_acceleration_offset_driving_straight():
         return s
 
     p = run(fn, 2.0)
-    assert set(p.faults) == {"ay"} and 1.0 < p.faults["ay"] <= 1.0 + CAL.plausibility.stuck_window_s + 0.02
+    assert set(p.faults) == {"ay"} and 1.0 < p.faults["ay"] <= 1.0 + CAL.plausibility.straight_window_s + 0.02 <= 1.5
 
 
 def test_wheel_spin_and_split_friction_are_not_faults_but_a_slow_wheel_is():
