@@ -68,9 +68,13 @@ def _criteria(table: dict) -> tuple[Criterion, ...]:
     return tuple(out)
 
 
+MAX_DURATION_S = 3600.0     # one bench run: at most an hour of simulated time (the recording ~1 MB/s)
+
+
 class Scenario(Config):
     name: Annotated[str, Range(min_length=1)]
-    duration_s: Annotated[float, Range(gt=0.0, extra={"expected": "a duration > 0 s"})]
+    duration_s: Annotated[float, Range(gt=0.0, le=MAX_DURATION_S,
+                                       extra={"expected": f"a duration > 0 s and <= {MAX_DURATION_S:g} s"})]
     seed: Annotated[int, Range(ge=0)] = 0
     description: str = ""
     initial: InitialSetup = msgspec.field(default_factory=InitialSetup)

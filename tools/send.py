@@ -113,6 +113,14 @@ def run(args: argparse.Namespace) -> int:
         error(PROG, f"bad frame {args.frame!r}: {exc}; expected {CANSEND_SYNTAX}")
         return EXIT_BAD_INPUT
     protector = None
+    if args.dbc is not None and not args.e2e:     # a DBC given is read and checked, used or not
+        from hil_sim.core.dbc import load_dbc
+
+        try:
+            load_dbc(args.dbc)
+        except Exception as exc:  # noqa: BLE001 - any unusable DBC: one line
+            error(PROG, f"cannot load DBC {args.dbc!r}: {one_line(exc)}")
+            return EXIT_BAD_INPUT
     if args.e2e:
         try:
             protector = make_protector(msg, args.dbc)

@@ -20,10 +20,12 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from ecu.vcu.options import CONTROLLERS
+from hil_sim.bus.server import MAX_PACE      # --pace: the server's bound on the virtual clock's speed-up
 from hil_sim.core.busargs import add_bus_arguments, check_bus_args
 from hil_sim.core.exitcodes import EXIT_BAD_INPUT
 
 DEFAULT_SCENARIO = "launch-low-mu"
+MAX_TIMEOUT_S = 7 * 24 * 3600.0  # --timeout: at most a week of wall time
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -93,7 +95,8 @@ class BenchInputError(ValueError):
 def make_config(args: argparse.Namespace) -> BenchConfig:
     from hil_sim.core.faults import FaultError, parse_faults
     from hil_sim.core.dbc import load_dbc
-    from hil_sim.scenario import ScenarioError, apply_overrides, load_scenario, resolve_scenario_path
+    from hil_sim.scenario import (MAX_DURATION_S, ScenarioError, apply_overrides, load_scenario,
+                                  resolve_scenario_path)
 
     try:
         path = resolve_scenario_path(args.scenario)
@@ -116,8 +119,9 @@ def make_config(args: argparse.Namespace) -> BenchConfig:
     if args.seed is not None:
         overrides["seed"] = args.seed
     if args.duration is not None:
-        if args.duration <= 0:
-            raise BenchInputError(f"--duration {args.duration}: expected a positive number of seconds")
+        if not 0.0 < args.duration <= MAX_DURATION_S:
+            raise BenchInputError(f"--duration {args.duration:g}: expected a number of seconds > 0 and "
+                                  f"<= {MAX_DURATION_S:g}")
         overrides["duration_s"] = args.duration
     try:
         scenario = apply_overrides(scenario, **overrides)
@@ -134,8 +138,12 @@ def make_config(args: argparse.Namespace) -> BenchConfig:
         check_bus_args(args)
     except ValueError as exc:
         raise BenchInputError(str(exc)) from None
-    if args.pace is not None and (args.pace <= 0 or clock != "virtual"):
-        raise BenchInputError("--pace takes a positive factor and works with --clock virtual only")
+    if args.pace is not None and (not 0.0 < args.pace <= MAX_PACE or clock != "virtual"):
+        raise BenchInputError(f"--pace {args.pace:g}: expected a factor > 0 and <= {MAX_PACE:g}, "
+                              "with --clock virtual only")
+    if args.timeout is not None and not 0.0 < args.timeout <= MAX_TIMEOUT_S:
+        raise BenchInputError(f"--timeout {args.timeout:g}: expected a wall-clock limit > 0 s and "
+                              f"<= {MAX_TIMEOUT_S:g} s")
     if clock == "virtual":
         from hil_sim.process_faults import ProcessFaultError, check_virtual_clock_faults
 
@@ -149,7 +157,7 @@ def make_config(args: argparse.Namespace) -> BenchConfig:
     else:
         stamp = time.strftime("%Y%m%d-%H%M%S")
         out_dir = Path("runs") / f"{scenario.name}-{controller}-{stamp}"
-    timeout = args.timeout if args.timeout else max(120.0, 40.0 * scenario.duration_s)
+    timeout = args.timeout if args.timeout is not None else max(120.0, 40.0 * scenario.duration_s)
     return BenchConfig(
         scenario_path=path, scenario=scenario, controller=controller, clock=clock, pace=args.pace,
         out_dir=out_dir, faults=faults, interface=args.interface, channel=args.channel,

@@ -347,10 +347,13 @@ class Launch:
         }
 
     # ------------------------------------------------------------------ stop
-    def stop(self) -> None:
+    def stop(self, fast: bool = False) -> None:
         """The fault timer first (no fault may fire while the bench stops: with the ECUs gone
         it would be the only participant left and the clock would race to its faults),
-        then the ECUs (the plant has normally exited), the server, the recorder."""
+        then the ECUs (the plant has normally exited), the server, the recorder.
+        ``fast`` (a signal): the recorder closes without writing the deferred decoded
+        topics (the reader decodes the raw frames), so the stop takes no longer after a
+        long run than after a short one."""
         if self.fault_timer is not None:
             self.fault_timer.cancel()
         for child in self.children.values():
@@ -378,4 +381,4 @@ class Launch:
         if self.server is not None:
             self.server.stop(0.5)
         if self.recorder is not None:
-            self.recorder.close()
+            self.recorder.close(decode_deferred=not fast)

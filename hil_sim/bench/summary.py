@@ -9,13 +9,16 @@ from hil_sim.core.jsonsafe import json_default
 
 
 def write_summary(cfg, out: Path, *, wall_s: float, run_wall_s: float | None, failure: str | None,
-                  stop_reason: str | None, cpu_processes_s: float, cpu_recorder_s: float) -> dict:
+                  stop_reason: str | None, cpu_processes_s: float, cpu_recorder_s: float,
+                  signal_name: str | None = None, sim_time_s: float | None = None) -> dict:
     """The summary of one run (written to ``<out>/summary.json`` and returned).
 
     ``wall_s``: the whole run; ``run_wall_s``: first simulated tick to the plant's end
     (None when the simulation never started); ``cpu_processes_s``: CPU seconds of the
     bus server, plant and ECU processes (start-up included); ``cpu_recorder_s``: of
-    this process (recorder, supervision)."""
+    this process (recorder, supervision). ``signal_name``: the bench was stopped by that
+    signal: ``stopped`` is ``"signal"`` and nothing is scored (reading back a long
+    recording takes seconds; ``hil-sim report`` scores it later)."""
     from hil_sim.metrics import check_pass, compute_metrics
     from hil_sim.recording import RecordingError, read_recording
 
@@ -38,8 +41,14 @@ def write_summary(cfg, out: Path, *, wall_s: float, run_wall_s: float | None, fa
         "out_dir": str(out),
         "recording": str(out / "recording.mcap"),
         "failure": failure,
-        "stopped": stop_reason,
+        "stopped": "signal" if signal_name else stop_reason,
     }
+    if signal_name:
+        summary["signal"] = signal_name
+        summary["sim_time_s"] = round(sim_time_s, 4) if sim_time_s else None    # as the recorder saw it
+        summary["criteria"] = []
+        (out / "summary.json").write_text(json.dumps(summary, indent=2, default=json_default) + "\n")
+        return summary
     metrics = {}
     rows = []
     try:

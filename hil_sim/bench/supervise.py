@@ -19,7 +19,7 @@ import time
 
 from hil_sim.bench.launch import NODE_OF, BenchFailure, Child, Launch
 from hil_sim.bench.summary import write_summary
-from hil_sim.core.exitcodes import EXIT_ERROR, EXIT_FAIL, EXIT_OK, EXIT_STOPPED
+from hil_sim.core.exitcodes import EXIT_BAD_INPUT, EXIT_ERROR, EXIT_FAIL, EXIT_OK, EXIT_STOPPED
 from hil_sim.core.jsonsafe import json_default
 
 RESTART_JOIN_TIMEOUT_S = 30.0    # a restarted participant must rejoin the virtual clock within this
@@ -35,6 +35,7 @@ class Bench:
         self.out = self.launch.out
         self.stop_event = threading.Event()
         self.stop_reason: str | None = None
+        self.signal_name: str | None = None        # SIGINT / SIGTERM when one stopped the bench
         self.stopping = False                      # the bench stops: process faults no longer apply
         self.sim_time_s = 0.0
         self.injected: list = []                   # process faults from `hil-sim inject`, for the watch loop
@@ -43,13 +44,34 @@ class Bench:
 
     # -------------------------------------------------------------------- run
     def run(self) -> int:
+        from hil_sim.bench.claim import ChannelBusy, ChannelClaim, ChannelClaimError
+
+        claim = ChannelClaim(self.cfg.interface, self.cfg.channel)
+        try:
+            claim.acquire()       # before anything of this bench starts (issue 16 item 5)
+        except ChannelBusy as exc:
+            print(f"hil-sim bench: {exc}", file=sys.stderr)
+            return EXIT_ERROR
+        except ChannelClaimError as exc:
+            print(f"hil-sim bench: {exc}", file=sys.stderr)
+            return EXIT_BAD_INPUT
+        try:
+            return self._run_claimed()
+        finally:
+            claim.release()
+
+    def _run_claimed(self) -> int:
         from hil_sim.report_console import print_summary
 
-        self.out.mkdir(parents=True, exist_ok=True)
-        self.launch.logs.mkdir(exist_ok=True)
-        (self.out / "scenario.json").write_text(json.dumps(self.cfg.scenario.to_dict(), indent=2,
-                                                           default=json_default) + "\n")
-        self.launch.write_plant_setup()
+        try:
+            self.out.mkdir(parents=True, exist_ok=True)
+            self.launch.logs.mkdir(exist_ok=True)
+            (self.out / "scenario.json").write_text(json.dumps(self.cfg.scenario.to_dict(), indent=2,
+                                                               default=json_default) + "\n")
+            self.launch.write_plant_setup()
+        except OSError as exc:
+            print(f"hil-sim bench: --out {self.out}: {exc.strerror or exc}", file=sys.stderr)
+            return EXIT_BAD_INPUT
         old_handlers = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
         for s in old_handlers:
             signal.signal(s, self._on_signal)
@@ -68,7 +90,7 @@ class Bench:
             self.stop_reason = self.stop_reason or "interrupted"
         finally:
             wall = time.monotonic() - t_wall0
-            self._stop_all()
+            self._stop_all(fast=self.signal_name is not None)
             for s, h in old_handlers.items():
                 signal.signal(s, h)
         run_wall = None
@@ -78,7 +100,8 @@ class Bench:
         summary = write_summary(
             self.cfg, self.out, wall_s=wall, run_wall_s=run_wall, failure=failure, stop_reason=self.stop_reason,
             cpu_processes_s=(ru1.ru_utime - ru0.ru_utime) + (ru1.ru_stime - ru0.ru_stime),
-            cpu_recorder_s=time.process_time() - cpu0)       # recorder thread + supervision
+            cpu_recorder_s=time.process_time() - cpu0,       # recorder thread + supervision
+            signal_name=self.signal_name, sim_time_s=self.sim_time_s)                    # a signal: no scoring, stop at once
         print_summary(summary, quiet=self.cfg.quiet)
         if failure:
             print(f"hil-sim bench: {failure}", file=sys.stderr)
@@ -90,12 +113,13 @@ class Bench:
         return EXIT_OK if summary.get("passed") else EXIT_FAIL
 
     def _on_signal(self, signum, frame) -> None:
-        self.stop_reason = f"signal {signal.Signals(signum).name}"
+        self.signal_name = signal.Signals(signum).name
+        self.stop_reason = f"signal {self.signal_name}"
         self.stop_event.set()
 
-    def _stop_all(self) -> None:
+    def _stop_all(self, fast: bool = False) -> None:
         self.stopping = True          # first: no process fault applies while the bench stops
-        self.launch.stop()
+        self.launch.stop(fast=fast)
 
     # ------------------------------------------------------------------ watch
     def _watch(self) -> None:

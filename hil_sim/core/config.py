@@ -300,6 +300,9 @@ def read_toml(path: str | Path, what: str = "file") -> dict:
         raise ConfigError(f"{p}: file: expected an existing {what}, got nothing at that path") from None
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"{p}: toml: expected valid TOML, got {str(exc).splitlines()[0]}") from None
+    except UnicodeDecodeError as exc:     # a binary file: TOML is UTF-8 text
+        raise ConfigError(f"{p}: toml: expected UTF-8 text, got a byte 0x{exc.object[exc.start]:02X} "
+                          f"that is not UTF-8 at offset {exc.start}") from None
     except OSError as exc:
         raise ConfigError(f"{p}: file: expected a readable {what}, got {exc.strerror or exc}") from None
 

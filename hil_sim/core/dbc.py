@@ -7,9 +7,11 @@ from __future__ import annotations
 
 import functools
 import importlib.util
+import re
 from pathlib import Path
 
 _REPO_ROOT = Path(__file__).resolve().parents[2]
+MAX_DBC_BYTES = 16 * 2**20        # a DBC larger than this is refused (the shipped one: ~20 kB)
 
 
 def _package_dir(package: str, marker: str, fallback: Path) -> Path:
@@ -41,12 +43,68 @@ def scenarios_dir() -> Path:
     return _package_dir("hil_sim._scenarios", ".", _REPO_ROOT / "scenarios")
 
 
+class DbcError(ValueError):
+    """A DBC file that cannot be used (one line naming the file)."""
+
+
+# the last line of a complete DBC: a statement closed by ';', or a whole BO_ / SG_ line
+# (cantools drops an unfinished statement at the end without a word: a truncated file
+# would load with messages, signals or attributes missing)
+_NUM = r"[-+]?[0-9.]+(?:[eE][-+]?[0-9]+)?"
+_COMPLETE_LAST_LINE = re.compile(
+    r"(?:.*;"
+    r"|BO_\s+\d+\s+\w+\s*:\s*\d+\s+\w+"
+    rf"|SG_\s+\w+(?:\s+m?\d*M?)?\s*:\s*\d+\|\d+@[01][+-]\s*\(\s*{_NUM}\s*,\s*{_NUM}\s*\)"
+    rf"\s*\[\s*{_NUM}\s*\|\s*{_NUM}\s*\]\s*\"[^\"]*\"\s*[\w,]+)\s*$")
+
+
+def check_dbc_complete(text: str, source: str) -> None:
+    """`DbcError` when ``text`` ends inside a statement (a truncated file)."""
+    lines = [ln.strip() for ln in text.splitlines() if ln.strip()]
+    if not lines:
+        raise DbcError(f"{source}: DBC: expected DBC statements, got an empty file")
+    if not _COMPLETE_LAST_LINE.fullmatch(lines[-1]):
+        raise DbcError(f"{source}: DBC: expected a complete last statement, got {lines[-1][-40:]!r} "
+                       f"(a truncated file?)")
+
+
 @functools.lru_cache(maxsize=4)
 def load_dbc(path: str | None = None):
-    """The DBC read once into a cantools database (strict checking)."""
+    """The DBC read once into a cantools database (strict checking); `DbcError` (one
+    line) for a file that is missing, not text, truncated or not a valid DBC."""
     import cantools
 
-    return cantools.database.load_file(str(path or dbc_path()), strict=True)
+    p = str(path or dbc_path())
+    try:
+        with open(p, "rb") as fh:
+            raw = fh.read(MAX_DBC_BYTES + 1)
+    except OSError as exc:
+        raise DbcError(f"{p}: DBC: expected a readable file, got {exc.strerror or exc}") from None
+    if len(raw) > MAX_DBC_BYTES:
+        raise DbcError(f"{p}: DBC: expected at most {MAX_DBC_BYTES // 2**20} MiB, got a larger file")
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError:
+        text = raw.decode("cp1252", errors="strict") if _cp1252_ok(raw) else None
+        if text is None:
+            raise DbcError(f"{p}: DBC: expected a text file, got binary data") from None
+    check_dbc_complete(text, p)
+    try:
+        return cantools.database.load_string(text, database_format="dbc", strict=True)
+    except Exception as exc:  # noqa: BLE001 - any parse or consistency error of a bad file
+        first = (str(exc).strip().splitlines() or [type(exc).__name__])[0]
+        raise DbcError(f"{p}: DBC: expected a valid DBC, got {first}") from None
+
+
+def _cp1252_ok(raw: bytes) -> bool:
+    """DBC files from Windows tools are often cp1252; binary data has NULs or does not decode."""
+    if b"\0" in raw:
+        return False
+    try:
+        raw.decode("cp1252")
+    except UnicodeDecodeError:
+        return False
+    return True
 
 
 # ----------------------------------------------------------------------------- message attributes

@@ -193,6 +193,28 @@ def _empty_frames() -> Frames:
     return Frames(e.astype(float), e.astype(np.int64), e.astype(bool), e.astype(np.int64), [],
                   e.astype(object), e.astype(bool), e.astype(bool), e.astype(bool))
 
+def _decode_raw(frames: Frames, channel: str, msg_rows: dict, msg_times: dict) -> None:
+    """The decoded topics of a recording whose recorder stopped before writing them (a
+    bench stopped by a signal): each raw data frame decoded with the shipped DBC, the
+    rows the recorder would have written."""
+    from hil_sim.core.dbc import load_dbc
+    from hil_sim.recording.decoding import FrameDecoder
+
+    decoder = FrameDecoder(load_dbc(), channel)
+    prefix = f"/{channel}/"
+    for i in range(len(frames)):
+        if frames.error_frame[i] or frames.remote_frame[i]:
+            continue
+        t = float(frames.t_s[i])
+        got = decoder.decode(t, int(frames.id[i]), bool(frames.extended[i]), frames.data[i])
+        if got is None:
+            continue
+        entry, row = got
+        name = entry.topic[len(prefix):] if entry.topic.startswith(prefix) else entry.message.name
+        msg_rows[name].append(row)
+        msg_times[name].append(t)
+
+
 def _iter_salvaged(path: Path) -> tuple[list, str, list]:
     """``(schema, channel, message)`` in log-time order, the reason the scan gives and
     the metadata records of a file read by the salvage scan."""
@@ -325,8 +347,6 @@ def _assemble(p: Path, msgs: list, metadata: list, *, require_truth: bool, chann
                         np.asarray(f_err, bool), np.asarray(f_rtr, bool), np.asarray(f_fd, bool))
     else:
         frames = _empty_frames()
-    messages = {name: _table(name, rows, msg_times[name]) for name, rows in msg_rows.items()}
-    truth = _table(TOPIC_TRUTH, truth_rows, truth_times)
     stats: dict = {}
     for md in metadata:
         if md.name == RECORDER_METADATA:
@@ -341,6 +361,10 @@ def _assemble(p: Path, msgs: list, metadata: list, *, require_truth: bool, chann
                     meta[k] = json.loads(v)
                 except ValueError:
                     meta[k] = v
+    if stats.get("undecoded_frames") and not msg_rows:
+        _decode_raw(frames, channel, msg_rows, msg_times)
+    messages = {name: _table(name, rows, msg_times[name]) for name, rows in msg_rows.items()}
+    truth = _table(TOPIC_TRUTH, truth_rows, truth_times)
     return Recording(path=p, channel=channel, frames=frames, messages=messages, truth=truth,
                      events=events, meta=meta, topics=dict(topics), side=dict(side),
                      recorder_stats=stats, truncated=truncated, truncation_reason=reason)

@@ -236,18 +236,28 @@ class Recorder:
                 "side_records": dict(self.side_records),
                 "decode_error_ids": {f"0x{k:X}": v for k, v in error_ids.items()}}
 
-    def close(self) -> None:
-        """Write the summary and footer; idempotent."""
+    def close(self, *, decode_deferred: bool = True) -> None:
+        """Write the summary and footer; idempotent. ``decode_deferred=False`` (a bench
+        stopped by a signal must stop at once): the deferred decoded topics are left out
+        and the recorder stats say how many frames were not decoded (``undecoded_frames``);
+        `read_recording` then decodes the raw frames itself."""
         with self._lock:
             if self._closed:
                 return
             self._closed = True
             try:
+                undecoded = 0
                 if self._deferred:
                     deferred, self._deferred = self._deferred, None
-                    for item in deferred:
-                        self._write_decoded(*item)
-                self._writer.add_metadata(RECORDER_METADATA, {k: json.dumps(v) for k, v in self.stats.items()})
+                    if decode_deferred:
+                        for item in deferred:
+                            self._write_decoded(*item)
+                    else:
+                        undecoded = len(deferred)
+                stats = self.stats
+                if undecoded:
+                    stats["undecoded_frames"] = undecoded
+                self._writer.add_metadata(RECORDER_METADATA, {k: json.dumps(v) for k, v in stats.items()})
                 self._writer.finish()
                 self._file.fsync()
             finally:

@@ -232,7 +232,8 @@ def test_sigterm_stops_everything_and_finalises_the_recording(tmp_path):
     _, out, _ = _sigterm_a_running_bench(tmp_path, "term", "--pace", "1.0")
     rec = read_recording(out / "recording.mcap")
     assert len(rec.frames.t_s) > 100
-    assert json.loads((out / "summary.json").read_text())["stopped"] == "signal SIGTERM"
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["stopped"] == "signal" and summary["signal"] == "SIGTERM"
 
 
 def test_sigterm_with_a_process_fault_pending_applies_nothing_more(tmp_path):
