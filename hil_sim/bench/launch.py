@@ -21,6 +21,7 @@ from plant.setup import write_setup
 PARTICIPANTS = ("plant", "vcu", "mcu-front", "mcu-rear")
 END_MARGIN_S = 0.05   # the virtual clock stops here after the manoeuvre: a deterministic trace end
 PARTICIPANT_TIMEOUT_S = 45.0     # the server's per-tick limit while a restart fault is pending (default 10)
+STOP_FAST_WAIT_S = 0.5          # a stop by signal: how long the processes get to exit after SIGTERM
 PLANT_SETUP_FILE = "plant_setup.json"   # the plant's part of the scenario, in the run folder
 NODE_OF = {"plant": "PLANT", "vcu": "VCU", "mcu-front": "MCU_F", "mcu-rear": "MCU_R"}
 ROOT = Path(__file__).resolve().parents[2]      # the folder holding the hil_sim, ecu and plant packages
@@ -319,18 +320,18 @@ class Launch:
         """The ``/bench/meta`` record: scenario, calibration, versions, command line."""
         import platform
 
-        versions = {"python": platform.python_version()}
-        for mod in ("can", "cantools", "numpy", "scipy", "mcap", "casadi", "skfuzzy"):
-            try:
-                versions[mod] = __import__(mod).__version__
-            except Exception:  # noqa: BLE001 - version probing only
-                pass
-        try:
-            from importlib.metadata import version
+        from importlib.metadata import PackageNotFoundError, version
 
-            versions["eawd-hil-sim"] = version("eawd-hil-sim")
-        except Exception:  # noqa: BLE001
-            pass
+        versions = {"python": platform.python_version()}
+        # from the installed distributions' metadata: importing casadi, scipy, skfuzzy here
+        # only for their versions cost seconds at start and again at exit (module teardown)
+        for key, dist in (("can", "python-can"), ("cantools", "cantools"), ("numpy", "numpy"),
+                          ("scipy", "scipy"), ("mcap", "mcap"), ("casadi", "casadi"),
+                          ("skfuzzy", "scikit-fuzzy"), ("eawd-hil-sim", "eawd-hil-sim")):
+            try:
+                versions[key] = version(dist)
+            except (PackageNotFoundError, ValueError):
+                pass
         cal_path = ROOT / "ecu" / "data" / "calibration.toml"
         return {
             "scenario": self.cfg.scenario.to_dict(),
@@ -359,14 +360,16 @@ class Launch:
         for child in self.children.values():
             child.signal(signal.SIGTERM)
             child.signal(signal.SIGCONT)
-        t_end = time.monotonic() + 1.0
+        # a signal: the processes have said goodbye to the bus within a few ms of SIGTERM;
+        # what follows is their interpreter's teardown, which a stop by signal does not wait for
+        t_end = time.monotonic() + (STOP_FAST_WAIT_S if fast else 1.0)
         for child in self.children.values():
             if child.proc is not None:
                 try:
                     child.proc.wait(max(0.05, t_end - time.monotonic()))
                 except subprocess.TimeoutExpired:
                     child.signal(signal.SIGKILL)
-            child.stop(0.2)
+            child.stop(0.05 if fast else 0.2)
         if self.fault_timer is not None:
             self.fault_timer.release()          # the processes it restarted are gone
         if self.rec_thread is not None:

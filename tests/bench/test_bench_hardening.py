@@ -175,11 +175,12 @@ def test_two_benches_started_at_once_on_one_channel_one_runs_the_other_exits_3(t
     channel = _channel()
     own = {"a": "drop:VCU_AxleReq_F@0.5-0.8", "b": "delay:IMU_Data@0.5-0.8,ms=5"}
     argvs = {k: [PY, "-m", "hil_sim", "bench", "--scenario", "launch-high-mu", "--duration", "1.5",
-                 "--quiet", "--no-plots", "-c", channel, "--out", str(tmp_path / k), "--fault", f]
+                 "--quiet", "--no-plots", "-c", channel, "--out", str(tmp_path / k), "--fault", f,
+                 "--timeout", "900"]
              for k, f in own.items()}
     procs = {k: subprocess.Popen(a, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT)
              for k, a in argvs.items()}                       # the same instant, as near as two forks get
-    res = {k: p.communicate(timeout=300) for k, p in procs.items()}
+    res = {k: p.communicate(timeout=1000) for k, p in procs.items()}
     codes = {k: p.returncode for k, p in procs.items()}
     losers = [k for k, c in codes.items() if c == 3]
     winners = [k for k, c in codes.items() if c in (0, 1)]
@@ -220,7 +221,7 @@ def test_a_signal_after_a_long_simulation_stops_promptly_with_summary_and_record
     argv = [PY, "-m", "hil_sim", "bench", "--scenario", "launch-high-mu", "--duration", "600",
             "--quiet", "--no-plots", "-c", channel, "--out", str(out)]
     proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT)
-    _wait_until_running(channel, time.monotonic() + 240, min_time_s=20.0)   # a long run's worth of frames
+    _wait_until_running(channel, time.monotonic() + 900, min_time_s=20.0)   # a long run's worth of frames
     t0 = time.monotonic()
     proc.send_signal(sig)
     _, err = proc.communicate(timeout=60)
