@@ -115,13 +115,22 @@ def _dbc_text() -> str:
     return (ROOT / "dbc" / "eawd.dbc").read_text()
 
 
+def _cut_mid_line(text: str, frac: float) -> str:
+    """``text`` cut in the middle of the line at ``frac`` of it: inside a statement (a cut
+    right after a whole line leaves a shorter, complete DBC that no check can tell)."""
+    c = int(len(text) * frac)
+    start = text.rfind("\n", 0, c) + 1
+    end = text.find("\n", c)
+    end = len(text) if end < 0 else end
+    return text[: start + (end - start) // 2]
+
+
 def _bad_dbcs(tmp_path: Path) -> dict:
     text = _dbc_text()
     out = {}
     for frac in (0.1, 0.3, 0.875, 0.975):        # cut inside a statement: cantools alone loads these
-        cut = int(len(text) * frac)
         p = tmp_path / f"cut-{frac}.dbc"
-        p.write_text(text[:cut])
+        p.write_text(_cut_mid_line(text, frac))
         out[f"truncated-{frac}"] = p
     g = tmp_path / "garbage.dbc"
     g.write_text("garbage\n")
@@ -152,7 +161,7 @@ def test_the_dbc_loader_refuses_a_truncated_file(tmp_path, frac):
 
     text = _dbc_text()
     p = tmp_path / "cut.dbc"
-    p.write_text(text[: int(len(text) * frac)])
+    p.write_text(_cut_mid_line(text, frac))
     with pytest.raises(DbcError, match="truncated"):
         load_dbc(str(p))
     whole = tmp_path / "whole.dbc"
