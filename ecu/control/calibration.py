@@ -241,6 +241,7 @@ class PlausibilityCal(Config):
     wheel_stuck_motion_rad_s: Positive
     wheel_low_margin_rad_s: Positive
     wheel_low_time_s: NonNegative
+    wheel_low_tv_max_nm: Positive
     straight_window_s: Positive
     straight_yaw_rate_rad_s: Positive
     straight_steering_rad: Positive

@@ -130,6 +130,7 @@ class VcuInputSide:
             wheel_rad_s={"fl": fb["F"].wheel_speed_l_rad_s, "fr": fb["F"].wheel_speed_r_rad_s,
                          "rl": fb["R"].wheel_speed_l_rad_s, "rr": fb["R"].wheel_speed_r_rad_s},
             axle_torque_nm={a: fb[a].trac_torque_act_nm for a in AXLES},
+            axle_tv_torque_nm={a: fb[a].tv_torque_act_nm for a in AXLES},
             imu_valid=inp.imu_valid, sas_valid=inp.sas_valid, pedal_valid=inp.pedal_valid,
             esc_valid={a: fb[a].esc_valid for a in AXLES})
         faults = self.plausibility.step(p)

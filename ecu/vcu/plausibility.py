@@ -51,6 +51,7 @@ class PlausibilityInputs:
     pedal_pct: float
     wheel_rad_s: dict = field(default_factory=dict)       # fl, fr, rl, rr
     axle_torque_nm: dict = field(default_factory=dict)    # F, R: traction torque reported
+    axle_tv_torque_nm: dict = field(default_factory=dict)  # F, R: TV-motor torque reported
     imu_valid: bool = True
     sas_valid: bool = True
     pedal_valid: bool = True
@@ -207,7 +208,9 @@ class Plausibility:
                         and span(list(h["others_" + w])[-n:]) > c.wheel_stuck_motion_rad_s):
                     self._flag(f"wheel_speed_{w}", t, "stuck")
             axle = "F" if w[0] == "f" else "R"
-            driving = p.axle_torque_nm.get(axle, 0.0) >= 0.0
+            # a TV motor at work drives one wheel of its axle and brakes the other: slower is physics
+            driving = (p.axle_torque_nm.get(axle, 0.0) >= 0.0
+                       and abs(p.axle_tv_torque_nm.get(axle, 0.0)) <= c.wheel_low_tv_max_nm)
             others = [p.wheel_rad_s[o] for o in WHEELS if o != w]
             low = p.wheel_rad_s[w] < min(others) - (c.wheel_low_margin_rad_s + kin)
             if low and driving:

@@ -120,6 +120,17 @@ def test_wheel_spin_and_split_friction_are_not_faults_but_a_slow_wheel_is():
     assert 2.0 + CAL.plausibility.wheel_low_time_s - 0.02 <= slow.faults["wheel_speed_rr"] <= 2.2
 
 
+def test_a_wheel_slowed_by_its_tv_motor_is_not_a_fault():
+    """The TV motor drives one wheel of its axle and brakes the other (an NLMPC lane change on
+    mu 0.5 slows the inner wheel): the slow-wheel check waits for a quiet TV motor."""
+    def fn(t):
+        s = cornering(t, wheel={"rr": 20.0 / R_W - 8.0} if t >= 2.0 else None)
+        s.axle_tv_torque_nm = {"F": 0.0, "R": 8.0}
+        return s
+
+    assert run(fn).faults == {}
+
+
 def test_noise_is_rough_motion_is_not():
     import random
 
