@@ -16,7 +16,9 @@ from pathlib import Path
 
 import pytest
 
+from hil_sim.core.faults import FaultSpec
 from hil_sim.recording import read_recording
+
 ROOT = Path(__file__).resolve().parents[2]
 PY = sys.executable
 
@@ -199,7 +201,7 @@ def test_two_benches_started_at_once_on_one_channel_one_runs_the_other_exits_3(t
     assert len(err.splitlines()) == 1 and "is in use" in err, err
     assert not (tmp_path / loser / "recording.mcap").exists()
     summary = json.loads((tmp_path / winner / "summary.json").read_text())
-    assert summary["faults"] == [own[winner]]
+    assert summary["faults"] == [FaultSpec.parse(own[winner]).format()]     # its own fault only
     rec = read_recording(tmp_path / winner / "recording.mcap")
     assert [f["kind"] for f in rec.meta["faults"]] == [own[winner].split(":")[0]]
     nodes = {c for c in rec.frames.sender}
