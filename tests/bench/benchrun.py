@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
+import time
 import uuid
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
@@ -40,3 +41,25 @@ def raw_trace(recording: Path, end_s: float | None = None) -> list[tuple]:
     keep = np.ones(len(f.t_s), dtype=bool) if end_s is None else f.t_s <= end_s
     sender = np.asarray(f.sender)
     return [(float(f.t_s[i]), int(f.id[i]), str(sender[i]), bytes(f.data[i])) for i in np.flatnonzero(keep)]
+
+
+def wait_until_running(channel: str, deadline: float, min_time_s: float = 0.5) -> None:
+    """Wait until the bench's virtual clock on ``channel`` has passed ``min_time_s`` (asked of
+    the bus server). The recording trails the server's clock by what is still in flight."""
+    from hil_sim.bus.control import Control, ControlError
+
+    while time.monotonic() < deadline:
+        time.sleep(0.2)
+        try:
+            with Control(channel, connect_timeout_s=0.5) as c:
+                if c.stats()["time_s"] >= min_time_s:
+                    return
+        except (ControlError, OSError):
+            pass
+    raise AssertionError(f"the bench on {channel} never reached t = {min_time_s} s")
+
+
+def no_processes_left(channel_or_out: str) -> bool:
+    """No process on the machine names ``channel_or_out`` in its command line."""
+    ps = subprocess.run(["ps", "-ww", "-eo", "args"], capture_output=True, text=True).stdout
+    return not [ln for ln in ps.splitlines() if channel_or_out in ln and "ps -eo" not in ln]

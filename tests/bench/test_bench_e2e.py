@@ -17,6 +17,7 @@ import numpy as np
 import pytest
 from benchrun import bench as run_bench
 from benchrun import channel as _channel
+from benchrun import no_processes_left, wait_until_running
 
 from hil_sim.recording import read_recording
 
@@ -27,26 +28,6 @@ def bench(tmp_path: Path, *args: str, name: str = "run"):
     out = tmp_path / name
     proc, _ = run_bench(out, *args)
     return proc, out
-
-
-def _wait_until_running(channel: str, deadline: float, min_time_s: float = 0.5) -> None:
-    """Wait until the bench's virtual clock has passed ``min_time_s`` (asked of the bus server)."""
-    from hil_sim.bus.control import Control, ControlError
-
-    while time.monotonic() < deadline:
-        time.sleep(0.2)
-        try:
-            with Control(channel, connect_timeout_s=0.5) as c:
-                if c.stats()["time_s"] >= min_time_s:
-                    return
-        except (ControlError, OSError):
-            pass
-    raise AssertionError(f"the bench on {channel} never reached t = {min_time_s} s")
-
-
-def _no_processes_left(channel_or_out: str) -> bool:
-    ps = subprocess.run(["ps", "-ww", "-eo", "args"], capture_output=True, text=True).stdout
-    return not [ln for ln in ps.splitlines() if channel_or_out in ln and "ps -eo" not in ln]
 
 
 @pytest.fixture(scope="module")
@@ -202,12 +183,12 @@ def test_a_process_dying_stops_the_bench_naming_it(tmp_path):
             if "ecu.mcu" in ln and "--axle rear" in ln and channel in ln:
                 victim = int(ln.split()[0])
     assert victim, "MCU rear never started"
-    _wait_until_running(channel, deadline)
+    wait_until_running(channel, deadline)
     os.kill(victim, signal.SIGKILL)
     _, err = proc.communicate(timeout=60)
     assert proc.returncode == 3
     assert "mcu-rear" in err and "died unexpectedly" in err
-    assert _no_processes_left(channel)
+    assert no_processes_left(channel)
     rec = read_recording(out / "recording.mcap")                # still finalised and valid
     assert any(e.get("kind") == "client_dropped" and e.get("node") == "MCU_R" for e in rec.events)
 
@@ -220,11 +201,11 @@ def _sigterm_a_running_bench(tmp_path, name: str, *args: str):
     argv = [sys.executable, "-m", "hil_sim", "bench", "--scenario", "launch-high-mu", "--duration", "30",
             "--out", str(out), "--quiet", "--no-plots", "-c", channel, *args]
     proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT)
-    _wait_until_running(channel, time.monotonic() + 60)
+    wait_until_running(channel, time.monotonic() + 60)
     proc.send_signal(signal.SIGTERM)
     _, err = proc.communicate(timeout=30)
     assert proc.returncode == 4 and "stopped (signal SIGTERM)" in err
-    assert _no_processes_left(channel)
+    assert no_processes_left(channel)
     return err, out, channel
 
 
@@ -259,4 +240,4 @@ def test_a_channel_in_use_is_refused_without_touching_the_other_bench(tmp_path):
         assert server.snapshot()["participants_joined"] == 0       # nobody joined the other clock
     finally:
         server.stop()
-    assert _no_processes_left(channel)
+    assert no_processes_left(channel)

@@ -15,6 +15,7 @@ import uuid
 from pathlib import Path
 
 import pytest
+from benchrun import no_processes_left, wait_until_running
 
 from hil_sim.core.faults import FaultSpec
 from hil_sim.recording import read_recording
@@ -25,26 +26,6 @@ PY = sys.executable
 
 def _channel() -> str:
     return "h" + uuid.uuid4().hex[:8]
-
-
-def _wait_until_running(channel: str, deadline: float, min_time_s: float = 0.5) -> None:
-    """Wait until the bench's virtual clock has passed ``min_time_s`` (asked of the bus server)."""
-    from hil_sim.bus.control import Control, ControlError
-
-    while time.monotonic() < deadline:
-        time.sleep(0.2)
-        try:
-            with Control(channel, connect_timeout_s=0.5) as c:
-                if c.stats()["time_s"] >= min_time_s:
-                    return
-        except (ControlError, OSError):
-            pass
-    raise AssertionError(f"the bench on {channel} never reached t = {min_time_s} s")
-
-
-def _no_processes_left(channel: str) -> bool:
-    ps = subprocess.run(["ps", "-ww", "-eo", "args"], capture_output=True, text=True).stdout
-    return not [ln for ln in ps.splitlines() if channel in ln and "ps -eo" not in ln]
 
 
 def _one_line_exit_2(proc: subprocess.CompletedProcess) -> str:
@@ -110,7 +91,7 @@ def test_bad_bench_input_is_one_line_and_exit_2(tmp_path, case):
     err = _one_line_exit_2(proc)
     assert err.startswith("hil-sim bench: ")
     assert not (tmp_path / "run" / "recording.mcap").exists()     # refused before anything ran
-    assert _no_processes_left(channel)
+    assert no_processes_left(channel)
 
 
 def _dbc_text() -> str:
@@ -208,7 +189,7 @@ def test_two_benches_started_at_once_on_one_channel_one_runs_the_other_exits_3(t
     assert "FAULTS" not in nodes
     bus_log = (tmp_path / winner / "logs" / "bus.log").read_text()
     assert own[loser].split(":")[0] + ":" not in bus_log          # the loser's fault never reached the server
-    assert _no_processes_left(channel)
+    assert no_processes_left(channel)
 
 
 def test_a_claimed_channel_refuses_a_second_claim(tmp_path):
@@ -232,7 +213,8 @@ def test_a_signal_after_a_long_simulation_stops_promptly_with_summary_and_record
     argv = [PY, "-m", "hil_sim", "bench", "--scenario", "launch-high-mu", "--duration", "600",
             "--quiet", "--no-plots", "-c", channel, "--out", str(out)]
     proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT)
-    _wait_until_running(channel, time.monotonic() + 900, min_time_s=20.0)   # a long run's worth of frames
+    # a long run's worth of frames; the recording trails the server's clock by the frames in flight
+    wait_until_running(channel, time.monotonic() + 900, min_time_s=20.5)
     t0 = time.monotonic()
     proc.send_signal(sig)
     _, err = proc.communicate(timeout=60)
@@ -247,7 +229,7 @@ def test_a_signal_after_a_long_simulation_stops_promptly_with_summary_and_record
     assert rec.sim_time_s >= 20.0 and len(rec.frames) > 1000
     assert rec.recorder_stats.get("undecoded_frames", 0) > 0      # decoding left to the reader ...
     assert "VCU_AxleReq_F" in rec.messages and rec.messages["VCU_AxleReq_F"].n > 1000   # ... which does it
-    assert _no_processes_left(channel)
+    assert no_processes_left(channel)
     assert stop_s < 10.0                                         # loose bound; the figure is printed
 
 

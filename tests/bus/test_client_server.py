@@ -170,11 +170,19 @@ def test_lossless_monitor_never_loses_frames(make_server):
     make_server(bitrate=0, max_queue=10)
     rec = HilSimBus("tbus", node="REC", monitor=True, lossless=True)
     tx = HilSimBus("tbus", node="TX")
+    got: list[int] = []
+    # The recorder reads while the sender sends, as the real one does: with a 10-frame queue the
+    # server holds the sender (its socket fills, send blocks) instead of dropping frames.
+    reader = threading.Thread(target=lambda: got.extend(int.from_bytes(m.data, "little")
+                                                          for m in drain(rec, 5000)), daemon=True)
     try:
+        reader.start()
         for i in range(5000):
             tx.send(can.Message(arbitration_id=0x10, is_extended_id=False, data=i.to_bytes(2, "little")))
-        got = [int.from_bytes(m.data, "little") for m in drain(rec, 5000)]
+        reader.join(60.0)
+        assert not reader.is_alive(), "the lossless monitor stopped reading"
         assert got == list(range(5000))
+        assert "REC" not in Control("tbus").stats()["overruns"]
     finally:
         rec.shutdown()
         tx.shutdown()
