@@ -31,8 +31,21 @@ COMMANDS: dict[str, tuple[str, str]] = {
 }
 
 
-class _Formatter(argparse.RawDescriptionHelpFormatter, argparse.ArgumentDefaultsHelpFormatter):
-    pass
+class HelpFormatter(argparse.RawDescriptionHelpFormatter):
+    """Raw epilogs; ``(default: X)`` added to an option's help only where the help does not
+    already say its default, and only for a default worth saying (not None, False, an
+    empty list: "(default: None)" after "(default: from the scenario)" says nothing)."""
+
+    def _get_help_string(self, action):
+        text = action.help or ""
+        if "default" in text.lower() or action.default in (None, False, [], argparse.SUPPRESS):
+            return text
+        if action.option_strings or action.nargs in (argparse.OPTIONAL, argparse.ZERO_OR_MORE):
+            return text + " (default: %(default)s)"
+        return text
+
+
+_Formatter = HelpFormatter
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -54,12 +67,19 @@ def build_parser() -> argparse.ArgumentParser:
         p = sub.add_parser(name, help=help_text, description=help_text, formatter_class=_Formatter)
         p.set_defaults(_module=module)
         importlib.import_module(module).add_arguments(p)
+        p.formatter_class = _Formatter         # one help style; a module's own choice is replaced
+    parser._subcommands = sub.choices          # name -> subparser, for errors in its own usage
     return parser
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
-    args = parser.parse_args(argv)
+    args, extra = parser.parse_known_args(argv)
+    if extra:
+        # argparse reports a subcommand's surplus arguments with the top-level usage;
+        # the user needs the subcommand's own (exit 2)
+        target = parser._subcommands.get(args.command) if args.command else None
+        (target or parser).error(f"unrecognized arguments: {' '.join(extra)}")
     if not args.command:
         parser.print_help()
         return EXIT_BAD_INPUT

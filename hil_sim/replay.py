@@ -26,7 +26,7 @@ from typing import Iterable, Iterator, Sequence
 import can
 
 from hil_sim.core.busargs import add_bus_arguments, open_bus
-from hil_sim.core.frames import IdFilter
+from hil_sim.core.frames import FilterSet, IdFilter, parse_filter_list
 from hil_sim.core.exitcodes import EXIT_BAD_INPUT, EXIT_ERROR, EXIT_FAIL, EXIT_OK
 
 MCAP_SUFFIXES = (".mcap",)
@@ -46,15 +46,16 @@ class RecordedFrame:
     sender: str = ""
 
 
-def parse_filter(text: str) -> IdFilter:
-    """``--filter ID:MASK`` / ``ID~MASK`` (candump's syntax); `ReplayError` otherwise."""
+def parse_filter(text: str) -> FilterSet:
+    """``--filter 100:7F0,200~700`` (candump's comma list, `hil_sim.core.frames`); `ReplayError`
+    otherwise. A frame passes one ``--filter`` when it matches any element of its list."""
     try:
-        return IdFilter.parse(text)
+        return parse_filter_list(text)
     except ValueError as exc:
         raise ReplayError(f"--filter: {exc}") from None
 
 
-def _accept(filters: Sequence[IdFilter], msg: can.Message) -> bool:
+def _accept(filters: Sequence[IdFilter | FilterSet], msg: can.Message) -> bool:
     return not filters or any(f.accepts(msg) for f in filters)
 
 
@@ -91,7 +92,7 @@ def load_frames(path: str | Path, *, channel: str | None = None,
     return out
 
 
-def select_frames(frames: Sequence[RecordedFrame], *, filters: Sequence[IdFilter] = (),
+def select_frames(frames: Sequence[RecordedFrame], *, filters: Sequence[IdFilter | FilterSet] = (),
                   exclude_senders: Iterable[str] = (), start_s: float | None = None,
                   end_s: float | None = None) -> list[RecordedFrame]:
     """Frames inside ``[start_s, end_s]`` (seconds from the first frame) that pass the
@@ -199,8 +200,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--rate", type=float, default=1.0,
                    help="speed multiplier for the recorded timing (0: as fast as possible)")
     p.add_argument("--loop", type=int, default=1, metavar="N", help="play N times (0: until Ctrl-C)")
-    p.add_argument("--filter", action="append", default=[], metavar="ID:MASK",
-                   help="only IDs matching (hex, candump style; ID~MASK inverts); repeatable, ORed")
+    p.add_argument("--filter", action="append", default=[], metavar="ID:MASK[,...]",
+                   help="only IDs matching (hex, candump style, comma list: 100:7F0,200:700; ID~MASK "
+                        "inverts); repeatable, ORed")
     p.add_argument("--exclude-sender", action="append", default=[], metavar="NODE",
                    help="drop frames the recording says NODE sent (e.g. VCU); repeatable")
     p.add_argument("--start", type=float, default=None, metavar="S", help="from S seconds after the first frame")

@@ -6,9 +6,9 @@
   format (``(1700000000.123456) eawd0 123#DEADBEEF``, what ``candump -L``
   prints and ``can.CanutilsLogReader`` reads);
 * :class:`TimestampFormatter`: candump's ``-t a|A|d|z`` timestamps;
-* :func:`parse_filters` / :class:`FilterSet`: candump's ``ID:MASK``,
-  ``ID~MASK``, ``#ERRMASK`` and ``j`` filters, applied in software so that
-  they work on any python-can bus (one ID filter: `hil_sim.core.frames.IdFilter`);
+* :func:`parse_filters`: candump's ``ID:MASK``, ``ID~MASK``, ``#ERRMASK`` and
+  ``j`` filters on one channel, applied in software so that they work on any
+  python-can bus (the one parser: `hil_sim.core.frames`, re-exported here);
 * :func:`format_value`: a decoded signal value with its unit.
 
 Frames are compared against filters the way SocketCAN does: as a 32-bit
@@ -19,13 +19,15 @@ from __future__ import annotations
 
 import re
 import time
-from dataclasses import dataclass, field
 from decimal import Decimal
 
 import can
 
-from hil_sim.core.frames import (CAN_EFF_MASK, CAN_ERR_FLAG, CAN_ERR_MASK, CAN_SFF_MASK, CANFD_LENGTHS,
-                                 IdFilter, can_id_word, error_class)
+from hil_sim.core.frames import (CAN_EFF_MASK, CAN_ERR_FLAG, CAN_SFF_MASK, CANFD_LENGTHS,  # noqa: F401
+                                 FILTER_SYNTAX, ChannelFilters, FilterSet, IdFilter, can_id_word, error_class,
+                                 looks_like_filter, parse_channel_filters, parse_filter_item, parse_filter_list)
+from hil_sim.core.frames import CAN_ERR_MASK
+from hil_sim.core.frames import FilterSyntaxError as FrameSyntaxError
 
 CAN_ERR_DLC = 8
 CANFD_BRS = 0x01
@@ -38,10 +40,6 @@ CANSEND_SYNTAX = ("<can_id>#{data}, <can_id>#R{len} or <can_id>##<flags>{data} w
                   "123#R4, 123##1DEADBEEF (see 'hil-sim send --help')")
 
 _HEX = re.compile(r"^[0-9A-Fa-f]+$")
-
-
-class FrameSyntaxError(ValueError):
-    """A frame or filter string that does not follow the can-utils syntax (one-line message)."""
 
 
 # --------------------------------------------------------------------------- cansend syntax
@@ -264,83 +262,15 @@ class TimestampFormatter:
 
 # --------------------------------------------------------------------------- filters
 
-@dataclass
-class FilterSet:
-    """candump's filter semantics on a single interface.
-
-    Data frames pass when they match any ID filter (all of them with ``join``);
-    without ID filters every data frame passes. Error frames do not go through
-    the ID filters: they pass when their error class meets ``err_mask``
-    (candump needs ``#MASK`` to see any; here all error frames are shown
-    unless ``#0`` or another mask says otherwise)."""
-
-    filters: list[IdFilter] = field(default_factory=list)
-    err_mask: int = CAN_ERR_MASK
-    join: bool = False
-
-    def match(self, msg: can.Message) -> bool:
-        if msg.is_error_frame:
-            return bool(error_class(msg) & self.err_mask)
-        if not self.filters:
-            return True
-        word = can_id_word(msg)
-        if self.join:
-            return all(f.match(word) for f in self.filters)
-        return any(f.match(word) for f in self.filters)
-
-    def __bool__(self) -> bool:  # "are there restrictions?"
-        return bool(self.filters) or self.err_mask != CAN_ERR_MASK
-
-
-FILTER_SYNTAX = "ID:MASK, ID~MASK, #ERRMASK or j (hex; 8-digit ID = extended)"
-
-
-def looks_like_filter(item: str) -> bool:
-    """True for an element that is meant as a filter (not an interface name)."""
-    return (":" in item or "~" in item or item.startswith("#") or item in ("j", "J"))
-
-
-def parse_filter_item(item: str, fs: FilterSet) -> None:
-    """Add one candump filter element to ``fs`` (raises :class:`FrameSyntaxError`)."""
-    if item in ("j", "J"):
-        fs.join = True
-        return
-    if item.startswith("#"):
-        m = item[1:]
-        if not m or len(m) > 8 or not _HEX.match(m):
-            raise FrameSyntaxError(f"bad error mask {item!r}: expected #<hex mask>, e.g. #FFFFFFFF")
-        fs.err_mask = int(m, 16) & CAN_ERR_MASK
-        return
-    if ":" not in item and "~" not in item:
-        raise FrameSyntaxError(f"bad filter {item!r}: expected {FILTER_SYNTAX}")
-    try:
-        fs.filters.append(IdFilter.parse(item))
-    except ValueError as exc:
-        raise FrameSyntaxError(str(exc)) from None
-
-
 def parse_filters(tokens: list[str], channel: str | None = None) -> tuple[str | None, FilterSet]:
-    """Parse candump-style filter arguments.
-
-    Each token is a comma-separated list of filter elements. The first element
-    of the first token may instead be an interface name, candump style
-    (``eawd0,123:7FF``); it is returned as the channel. Raises
-    :class:`FrameSyntaxError`."""
-    fs = FilterSet()
-    found_channel = None
-    for t_idx, token in enumerate(tokens):
-        items = token.split(",")
-        for i_idx, item in enumerate(items):
-            item = item.strip()
-            if not item:
-                raise FrameSyntaxError(f"empty filter element in {token!r}")
-            if t_idx == 0 and i_idx == 0 and not looks_like_filter(item):
-                if not re.match(r"^[A-Za-z_][A-Za-z0-9_.\-]*$", item):
-                    raise FrameSyntaxError(f"bad filter {item!r}: expected {FILTER_SYNTAX}")
-                found_channel = item
-                continue
-            parse_filter_item(item, fs)
-    return found_channel, fs
+    """candump-style filter arguments on one channel: ``(channel named first or None,
+    FilterSet)``. The parsing is `hil_sim.core.frames.parse_channel_filters`; several
+    channels are `FrameSyntaxError` here (``hil-sim dump`` takes them)."""
+    groups = parse_channel_filters(tokens)
+    names = [n for g in groups for n in (g.channels or [])]
+    if len(names) > 1 or len(groups) > 1:
+        raise FrameSyntaxError(f"several channels in {' '.join(tokens)!r}: expected one")
+    return (names[0] if names else channel), groups[0].filters
 
 
 # --------------------------------------------------------------------------- decoded values

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import queue
 import sys
 import threading
 import time
@@ -21,16 +22,14 @@ from hil_sim.core.busargs import add_bus_arguments, open_bus
 from hil_sim.core.dbc import e2e_data_id
 from hil_sim.core.exitcodes import EXIT_BAD_INPUT, EXIT_ERROR, EXIT_OK
 from hil_sim.core.process import error, one_line
+from hil_sim.core.frames import FILTER_SYNTAX, FilterSyntaxError as FrameSyntaxError, looks_like_filter, \
+    parse_channel_filters
 from tools.canframe import (
-    FILTER_SYNTAX,
-    FrameSyntaxError,
     TimestampFormatter,
     candump_frame,
     describe_error_frame,
     format_value,
     log_line,
-    looks_like_filter,
-    parse_filters,
 )
 
 PROG = "hil-sim dump"
@@ -47,21 +46,34 @@ Output formats (as candump):
   -t a|A|d|z  timestamp before each line: (a)bsolute "(1700000000.123456)",
             (A)bsolute with local date "(2023-11-14 22:13:20.123456)",
             (d)elta to the previous frame "(000.010012)", (z)ero at the first frame;
-            the time base is the bus's: a hilsim server stamps seconds since it
-            started (virtual seconds on a virtual clock), so -t A shows 1970 dates
+            the time base is the bus's: on a wall-clock hilsim bus epoch time,
+            as every python-can interface; on a virtual clock virtual seconds
+            since the bus started (so -t A shows 1970 dates there)
 
 Filters (as candump; CAN IDs and masks in hex):
   ID:MASK   pass frames with  received_id & MASK == ID & MASK
   ID~MASK   pass frames with  received_id & MASK != ID & MASK
   #ERRMASK  show only error frames whose error class meets ERRMASK (#0: none)
   j         join the filters: a frame must match all of them (logical AND)
-  Give several filters comma-separated and/or as separate arguments; a frame
-  passes when it matches any of them. An 8-digit ID means an extended ID. As
+  Give several filters comma-separated (100:7F0,200:700) and/or as separate
+  arguments; a frame passes when it matches any of them. An 8-digit ID means an extended ID. As
   on SocketCAN the comparison includes the flag bits 0x80000000 (extended)
   and 0x40000000 (remote): 123:7FF also passes extended IDs ending in 123,
   123:C00007FF passes only the standard data frame 123. candump's interface
   prefix is accepted too: "eawd0,123:7FF,400:700" (same as -c eawd0).
   Unlike candump, error frames are shown unless an #ERRMASK says otherwise.
+
+Several channels (candump's "candump can0 can1,100:7F0"): name them first in
+a list, "eawd0,eawd1" (both unfiltered), or as separate arguments, each with
+its own filters: "eawd0,100:7F0 eawd1,200:700". Lines carry each frame's
+channel; filters without a channel name before them belong to -c.
+
+Log file (-l, as candump -l): the frames go, in the log format, to
+candump-YYYY-MM-DD_HHMMSS.log in the current folder (local time of the
+start; -f PATH names the file instead), nothing to stdout; the file's name is
+printed on stderr. python-can's can.LogReader / can.player, canplayer and
+cantools read it. On a wall-clock hilsim bus the timestamps are epoch
+seconds; on a virtual clock they are virtual seconds from the bus's start.
 
 Decoding (--decode [DBC], default: the DBC shipped with the bench):
   after each frame a line "    NAME: Signal=value unit, ..." (unknown IDs stay
@@ -77,21 +89,27 @@ Examples:
   hil-sim dump 080:7FF,081:7FF -n 10           # ten torque commands, then exit
   hil-sim dump 100:7F0 200~700                 # IDs 100-10F, and all but 2xx
   hil-sim dump -L > bench.log                  # candump log, for canplayer/cantools
+  hil-sim dump -l                              # the same into candump-<date>_<time>.log
+  hil-sim dump eawd0,eawd1                     # two channels, each line names its own
   hil-sim dump -i socketcan -c vcan0 -ta       # a SocketCAN interface
 
-Exit status: 0 after COUNT frames, the -T timeout or Ctrl-C; 1 when the bus
-went away; 2 for a bad argument or filter, or a bus that cannot be opened."""
+Exit status: 0 after COUNT frames or the -T timeout; 2 for a bad argument or
+filter, no bus server or a bus that cannot be opened; 3 when the bus went away
+(the bench ended); 4 stopped by Ctrl-C/SIGTERM."""
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.formatter_class = argparse.RawDescriptionHelpFormatter
     parser.description = ("candump-style monitor: print the frames on a CAN bus (any python-can\n"
                           "interface) in candump's formats, filter them, decode them with a DBC.")
     parser.epilog = EPILOG
-    parser.add_argument("filters", nargs="*", metavar="FILTER",
-                        help=f"candump filters, comma-separated: {FILTER_SYNTAX}")
+    parser.add_argument("filters", nargs="*", metavar="[CH[,CH2]][,FILTER...]",
+                        help=f"channels and candump filters: {FILTER_SYNTAX}")
     parser.add_argument("-L", dest="log_format", action="store_true",
                         help="use candump's log file format (-l/-L) on stdout")
+    parser.add_argument("-l", dest="log_file", action="store_true",
+                        help="log into the file candump-YYYY-MM-DD_HHMMSS.log (log format), as candump -l")
+    parser.add_argument("-f", dest="log_path", default=None, metavar="PATH",
+                        help="log into PATH (log format), as candump -f")
     parser.add_argument("-t", dest="timestamp", choices=TimestampFormatter.MODES, default=None,
                         metavar="TYPE", help="timestamp: (a)bsolute / (d)elta / (z)ero / (A)bsolute with date")
     parser.add_argument("-n", dest="count", type=_positive_int, default=None, metavar="COUNT",
@@ -209,11 +227,19 @@ class Options:
         if decode and looks_like_filter(decode) and not Path(decode).exists():
             tokens.insert(0, decode)
             decode = ""
-        channel, self.filters = parse_filters(tokens)
-        if channel is not None:
-            args.channel = channel
-        self.channel = str(args.channel)
-        self.log_format = bool(args.log_format)
+        self.channels: dict[str, object] = {}      # channel -> FilterSet, in the order named
+        for group in parse_channel_filters(tokens):
+            for name in group.channels or [str(args.channel)]:
+                if name in self.channels:
+                    raise FrameSyntaxError(f"channel {name!r} named twice: give its filters in one list")
+                self.channels[name] = group.filters
+        self.channel = next(iter(self.channels))
+        args.channel = self.channel
+        self.filters = self.channels[self.channel]
+        self.log_path = getattr(args, "log_path", None)
+        if getattr(args, "log_file", False) and self.log_path is None:
+            self.log_path = time.strftime("candump-%Y-%m-%d_%H%M%S.log")
+        self.log_format = bool(args.log_format) or self.log_path is not None
         self.timestamps = TimestampFormatter(args.timestamp)
         self.count = args.count
         self.timeout_s = args.timeout_ms / 1000.0 if args.timeout_ms else None
@@ -223,8 +249,8 @@ class Options:
         self.decoder: Decoder | None = None
         if decode is not None:
             if self.log_format:
-                raise ValueError("--decode cannot be combined with -L (the log format has no room "
-                                 "for decoded signals)")
+                raise ValueError("--decode cannot be combined with -L/-l/-f (the log format has no "
+                                 "room for decoded signals)")
             from hil_sim.core.dbc import dbc_path, load_dbc
 
             path = decode or str(dbc_path())
@@ -244,13 +270,14 @@ class Printer:
         self.opts = opts
         self.indent_sff = False
 
-    def lines(self, msg: can.Message) -> list[str]:
+    def lines(self, msg: can.Message, channel: str | None = None) -> list[str]:
         o = self.opts
+        channel = channel or o.channel
         if o.log_format:
-            return [log_line(msg, o.channel)]
+            return [log_line(msg, channel)]
         if msg.is_extended_id and not msg.is_error_frame:
             self.indent_sff = True
-        text = " " + o.timestamps(msg.timestamp) + " " + o.channel
+        text = " " + o.timestamps(msg.timestamp) + " " + channel
         if o.extra:
             flags = ("B" if msg.bitrate_switch else "-") + " " + ("E" if msg.error_state_indicator else "-")
             text += f"  {'RX' if msg.is_rx else 'TX'} {flags}"
@@ -294,15 +321,100 @@ def dump(bus: can.BusABC, opts: Options, out=None, stop: threading.Event | None 
     return EXIT_OK
 
 
+def dump_many(buses: dict[str, can.BusABC], opts: Options, out=None,
+              stop: threading.Event | None = None) -> int:
+    """`dump` over several channels: one reader thread per bus, lines in arrival order,
+    each with its channel and filtered with that channel's filters."""
+    out = out or sys.stdout
+    printer = Printer(opts)
+    inbox: queue.Queue = queue.Queue(maxsize=10_000)
+    done = threading.Event()
+
+    def reader(name: str, bus: can.BusABC) -> None:
+        while not done.is_set():
+            try:
+                msg = bus.recv(timeout=0.2)
+            except (can.CanError, OSError, ValueError) as exc:
+                inbox.put((name, exc))
+                return
+            if msg is not None and opts.channels[name].match(msg):
+                inbox.put((name, msg))
+
+    threads = [threading.Thread(target=reader, args=item, daemon=True, name=f"dump-{item[0]}")
+               for item in buses.items()]
+    for t in threads:
+        t.start()
+    seen = 0
+    last_rx = time.monotonic()
+    try:
+        while stop is None or not stop.is_set():
+            wait = 0.2
+            if opts.timeout_s is not None:
+                left = opts.timeout_s - (time.monotonic() - last_rx)
+                if left <= 0:
+                    return EXIT_OK
+                wait = min(wait, left)
+            try:
+                name, item = inbox.get(timeout=wait)
+            except queue.Empty:
+                continue
+            if isinstance(item, BaseException):
+                error(PROG, f"bus '{name}' went away: {one_line(item)}")
+                return EXIT_ERROR
+            last_rx = time.monotonic()
+            out.write("\n".join(printer.lines(item, name)) + "\n")
+            out.flush()
+            seen += 1
+            if opts.count is not None and seen >= opts.count:
+                return EXIT_OK
+        return EXIT_OK
+    finally:
+        done.set()
+        for t in threads:
+            t.join(timeout=1.0)
+
+
+def _open_buses(args: argparse.Namespace, opts: Options) -> dict[str, can.BusABC]:
+    buses: dict[str, can.BusABC] = {}
+    try:
+        for name in opts.channels:
+            args.channel = name
+            buses[name] = open_bus(args, node="dump")   # BusOpenError: one line, exit 2
+    except BaseException:
+        for bus in buses.values():
+            bus.shutdown()
+        raise
+    args.channel = opts.channel
+    return buses
+
+
+def _open_log(path: str):
+    try:
+        f = open(path, "x" if Path(path).name.startswith("candump-") else "w", encoding="ascii")
+    except OSError as exc:
+        raise ValueError(f"cannot write log file {path!r}: {exc.strerror or exc}") from None
+    print(f"Enabling Logfile '{path}'", file=sys.stderr)
+    return f
+
+
 def run(args: argparse.Namespace) -> int:
     try:
         opts = Options(args)
     except (FrameSyntaxError, ValueError) as exc:
         error(PROG, str(exc))
         return EXIT_BAD_INPUT
-    bus = open_bus(args, node="dump")      # BusOpenError: one line, exit 2 (hil_sim.core.process)
+    buses = _open_buses(args, opts)
+    out = None
     try:
-        return dump(bus, opts)            # SIGINT/SIGTERM: the bus is shut down, exit 4
+        if opts.log_path is not None:
+            try:
+                out = _open_log(opts.log_path)
+            except ValueError as exc:
+                error(PROG, str(exc))
+                return EXIT_BAD_INPUT
+        if len(buses) == 1:
+            return dump(buses[opts.channel], opts, out)   # SIGINT/SIGTERM: buses shut down, exit 4
+        return dump_many(buses, opts, out)
     except BrokenPipeError:
         # stdout closed by the reader (dump | head): stop quietly
         try:
@@ -312,7 +424,10 @@ def run(args: argparse.Namespace) -> int:
             pass
         return EXIT_OK
     finally:
-        try:
-            bus.shutdown()
-        except Exception:
-            pass
+        if out is not None:
+            out.close()
+        for bus in buses.values():
+            try:
+                bus.shutdown()
+            except Exception:
+                pass

@@ -32,20 +32,22 @@ one per frame (0..14), as a real sender's would. FRAME must have the DBC length.
 
 Examples:
   hil-sim send 123#DEADBEEF
+  hil-sim send eawd0 123#DEADBEEF           # cansend's order: channel first
   hil-sim send 1F334455#11 -i socketcan -c vcan0
   hil-sim send 123#R
   hil-sim send 050#00101027E803 --e2e --count 100 --interval 0.010
       # MCU_F_InvCmd (ID 0x050 = 80) every 10 ms: InvMode Torque, 100 Nm traction,
       # 1 Nm TV, counter 0, 1, 2, ... and a valid CRC in each frame
 
-Exit status: 0 sent; 1 the bus refused a frame; 2 malformed frame, bad
-argument, or a bus that cannot be opened."""
+Exit status: 0 sent; 2 malformed frame, bad argument, no bus server or a bus
+that cannot be opened; 3 the bus refused a frame; 4 stopped by Ctrl-C/SIGTERM."""
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.formatter_class = argparse.RawDescriptionHelpFormatter
     parser.description = "cansend-style: put one CAN frame (or --count of them) on a bus."
     parser.epilog = EPILOG
+    parser.add_argument("positional_channel", nargs="?", metavar="CHANNEL",
+                        help="the bus channel, cansend's order 'CHANNEL FRAME' (same as -c)")
     parser.add_argument("frame", metavar="FRAME", help="frame in cansend syntax, e.g. 123#DEADBEEF")
     parser.add_argument("--count", type=_non_negative_int, default=1, metavar="N",
                         help="send the frame N times (0: until Ctrl-C; default 1)")
@@ -107,6 +109,12 @@ def make_protector(msg: can.Message, dbc: str | None):
 
 
 def run(args: argparse.Namespace) -> int:
+    if args.positional_channel is not None:
+        if "#" in args.positional_channel:
+            error(PROG, f"expected [CHANNEL] FRAME (cansend's order, e.g. 'hil-sim send eawd0 123#11'), "
+                        f"got {args.positional_channel!r} {args.frame!r}")
+            return EXIT_BAD_INPUT
+        args.channel = args.positional_channel
     try:
         msg = parse_frame(args.frame)
     except FrameSyntaxError as exc:

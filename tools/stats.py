@@ -22,7 +22,7 @@ from pathlib import Path
 import can
 
 from hil_sim.bus.load import Frame, Key, Nominal, Report, StatsAccumulator, compute_stats, cycle_table, format_key
-from hil_sim.core.busargs import DEFAULT_BITRATE, add_bus_arguments, open_bus
+from hil_sim.core.busargs import DEFAULT_BITRATE, MAX_BITRATE, add_bus_arguments, open_bus
 from hil_sim.core.exitcodes import EXIT_BAD_INPUT, EXIT_ERROR, EXIT_OK, EXIT_STOPPED
 from hil_sim.core.process import error, one_line
 
@@ -96,30 +96,36 @@ the largest single deviation. Flags: PERIOD (mean off by more than
 MISSING (a cyclic DBC message not seen), "not in DBC". At the end (after
 --duration or Ctrl-C) a summary of the whole run.
 
-Times are the frames' timestamps (virtual seconds on a virtual-clock bench);
-while the bus is idle the wall clock stands in. With --file, one table for a
+Live, counting starts at the first frame seen (started before a bench, stats
+waits for it: the idle start-up is not averaged in). Times are the frames'
+timestamps (virtual seconds on a virtual-clock bench, epoch seconds on a
+wall-clock one); while the bus is idle the wall clock stands in. With --file, one table for a
 recording (MCAP) or a python-can log over [--start, --end) of its timestamps.
 
 Examples:
   hil-sim stats                                # eawd0, 1 s intervals, until Ctrl-C
   hil-sim stats --duration 10 --interval 2
+  hil-sim stats eawd0@500000                   # canbusload's CH@BITRATE
   hil-sim stats -i socketcan -c can0 --bitrate 250000 --dbc my.dbc
   hil-sim stats --file runs/x/recording.mcap --start 1 --end 9   # offline, one window
 
-Exit status: 0 done; 1 the bus went away; 2 bad argument or bus not opened."""
+Exit status: 0 done; 2 bad argument, no bus server or a bus not opened; 3 the
+bus went away (the bench ended); 4 stopped by Ctrl-C/SIGTERM (after the last
+report)."""
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.formatter_class = argparse.RawDescriptionHelpFormatter
     parser.description = ("canbusload-style: bus load, per-ID frame rates and cycle-time jitter\n"
                           "against the DBC, printed as a table per interval.")
     parser.epilog = EPILOG
+    parser.add_argument("bus_spec", nargs="?", type=_bus_spec, default=None, metavar="CH[@BITRATE]",
+                        help="canbusload's form: channel and bit rate, e.g. eawd0@500000 "
+                             "(same as -c eawd0 --bitrate 500000)")
     parser.add_argument("--interval", type=_positive_float, default=1.0, metavar="S",
                         help="seconds per report (default 1.0)")
     parser.add_argument("--duration", type=_positive_float, default=None, metavar="S",
                         help="stop after S seconds of bus time, counted from the first frame "
-                             "(from the start if the first interval passes without one; "
-                             "default: until Ctrl-C)")
+                             "(or after S wall seconds without any frame; default: until Ctrl-C)")
     parser.add_argument("--file", default=None, metavar="PATH",
                         help="offline: a recording (.mcap) or python-can log (.log, .asc, .blf, ...) "
                              "instead of a live bus")
@@ -138,6 +144,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         if action.dest == "bitrate":
             action.help = ("bit rate in bit/s for the load figures (default 500000); also passed to "
                            "interfaces that take one")
+
+
+def _bus_spec(text: str) -> tuple[str, int | None]:
+    """``CH`` or ``CH@BITRATE`` (canbusload's ``can0@500000``)."""
+    name, at, rate = text.partition("@")
+    if not name or (at and not rate.isdigit()) or (at and not 0 < int(rate) <= MAX_BITRATE):
+        raise argparse.ArgumentTypeError(f"{text!r}: expected CH or CH@BITRATE with a bit rate "
+                                         f"1..{MAX_BITRATE}, e.g. eawd0@500000")
+    return name, int(rate) if at else None
 
 
 def _positive_float(text: str) -> float:
@@ -183,17 +198,42 @@ class BusClock:
         return shift
 
 
+def _first_frame(bus: can.BusABC, wait_s: float | None, interval: float, idle_report,
+                 stop: threading.Event | None):
+    """Block until the first frame (returned), ``stop``, or ``wait_s`` wall seconds without
+    one (None); ``idle_report(t_a, t_b)`` after every idle ``interval`` of wall time, so an
+    idle bus still shows that stats runs. Bus errors propagate."""
+    start = time.monotonic()
+    deadline = None if wait_s is None else start + wait_s
+    k = 1
+    while stop is None or not stop.is_set():
+        now = time.monotonic()
+        if now >= start + k * interval:
+            idle_report(start + (k - 1) * interval - start, start + k * interval - start)
+            k += 1
+            continue
+        left = min(0.25, start + k * interval - now)
+        if deadline is not None:
+            if now >= deadline:
+                return None
+            left = min(left, deadline - now)
+        msg = bus.recv(timeout=max(left, 0.001))
+        if msg is not None:
+            return msg
+    return None
+
+
 def monitor(bus: can.BusABC, *, channel: str, bitrate: int, interval: float,
             duration: float | None, nominal: dict[Key, Nominal], console,
             period_tolerance: float = 0.10, jitter_tolerance: float = 0.50,
             stop: threading.Event | None = None) -> int:
+    """Live reports. Counting starts at the first frame seen (a monitor started before a
+    bench does not average the idle start-up into its load): intervals and ``duration``
+    run on the frames' time line from that frame on."""
     clock = BusClock(idle_s=min(0.5, interval))
-    run_start = t0 = clock.now()
-    end = run_start + duration if duration else None
     window = StatsAccumulator(bitrate, nominal)
     total = StatsAccumulator(bitrate, nominal)
     reports = 0
-    last_t = t0
 
     def emit(t_a: float, t_b: float, acc: StatsAccumulator, title: str | None = None) -> None:
         nonlocal reports
@@ -201,7 +241,30 @@ def monitor(bus: can.BusABC, *, channel: str, bitrate: int, interval: float,
                origin=run_start)
         reports += 1
 
+    def idle(t_a: float, t_b: float) -> None:
+        render(StatsAccumulator(bitrate, nominal).report(t_a, t_b, period_tolerance, jitter_tolerance),
+               channel, console, title="idle: waiting for the first frame (not counted)")
+
     rc = EXIT_OK
+    first = None
+    try:
+        first = _first_frame(bus, duration, interval, idle, stop)
+    except (can.CanError, OSError, ValueError) as exc:
+        error(PROG, f"bus '{channel}' went away: {one_line(exc)}")
+        return EXIT_ERROR
+    except KeyboardInterrupt:
+        rc = EXIT_STOPPED
+    if first is None:
+        console.print(f"{channel}@{bitrate}: no frame seen", highlight=False, markup=False)
+        return rc
+    run_start = 0.0
+    ts = float(first.timestamp) if first.timestamp is not None else clock.now()
+    clock.frame(ts)
+    run_start = t0 = last_t = ts
+    end = ts + duration if duration else None
+    frame = Frame.from_message(first, t=ts)
+    window.add(frame)
+    total.add(frame)
     try:
         while stop is None or not stop.is_set():
             now = clock.now()
@@ -224,18 +287,7 @@ def monitor(bus: can.BusABC, *, channel: str, bitrate: int, interval: float,
             if msg is None:
                 continue
             ts = float(msg.timestamp) if msg.timestamp is not None else clock.now()
-            shift = clock.frame(ts)
-            if shift:                      # first frame: move to the bus's time line
-                if reports == 0:           # nothing reported yet: the run starts at the first frame
-                    run_start = t0 = last_t = ts
-                    if end is not None:
-                        end = ts + duration
-                else:
-                    run_start += shift
-                    t0 += shift
-                    last_t += shift
-                    if end is not None:
-                        end += shift
+            clock.frame(ts)
             if end is not None and ts >= end:
                 break
             while ts >= t0 + interval:
@@ -263,6 +315,13 @@ def _on_sigterm(signum, frame):  # pragma: no cover - exercised through subproce
 def run(args: argparse.Namespace) -> int:
     from hil_sim.core.dbc import dbc_path, load_dbc
 
+    if args.bus_spec is not None:
+        args.channel, spec_rate = args.bus_spec
+        if spec_rate is not None:
+            if args.bitrate is not None and args.bitrate != spec_rate:
+                error(PROG, f"{args.channel}@{spec_rate} and --bitrate {args.bitrate} disagree")
+                return EXIT_BAD_INPUT
+            args.bitrate = spec_rate
     bitrate = args.bitrate or DEFAULT_BITRATE
     if bitrate <= 0:
         error(PROG, f"--bitrate {bitrate}: expected a positive number of bit/s")

@@ -2,13 +2,30 @@
 
 Every frame a client sends on a channel reaches every other client of that
 channel once the server's medium model has carried it (and the sender too,
-with ``receive_own_messages=True``), stamped with its delivery time in bus
-time. Side-channel records (plant truth, events) reach only clients opened
-with ``monitor=True``; plain CAN clients see frames only.
+with ``receive_own_messages=True``), stamped with its delivery time.
+Side-channel records (plant truth, events) reach only clients opened with
+``monitor=True``; plain CAN clients see frames only.
+
+``Message.timestamp`` (``timestamps=``): on a wall-clock server epoch seconds
+(``time.time()``'s clock, as every python-can interface gives), on a virtual-clock
+server virtual seconds since the bus started (there is no wall time to give: a
+virtual second may take a millisecond). Monitor clients (the bench's recorder) get
+bus time on both clocks, the time base of the side channel (``timestamps="bus"``).
+
+When the server ends (``on_server_end=``): ``"raise"`` (bench processes and
+``hil-sim`` tools, which name themselves with ``node=``, and every clocked or
+monitor client): ``recv`` raises ``can.CanOperationError`` "... shut down".
+``"wait"`` (the default for an anonymous plain client: python-can's own tools,
+``can.logger``, ``can.viewer``, ``cantools monitor``): one WARNING is logged,
+``recv`` returns None (after its timeout) while no server is on the channel and
+the client connects to the next server on the channel by itself (one INFO), as a
+SocketCAN client keeps reading ``vcan0`` across restarts of the sender; ``send``
+raises meanwhile. Ctrl-C ends such a tool cleanly (its log file complete).
 """
 from __future__ import annotations
 
 import inspect
+import logging
 import os
 import select
 import socket
@@ -22,6 +39,8 @@ from can.bus import CanProtocol
 from . import protocol as P
 from .paths import channel_of, socket_dir, socket_path as _socket_path
 from .security import SocketSecurityError, check_dir, check_socket_file, read_token
+
+log = logging.getLogger("can.hilsim")
 
 TX_BUFFER_MAX = 1 << 16     # a tick's buffered output is written early past this size
 _RECV_SIZE = 1 << 16        # larger recv() buffers cost an mmap per call
@@ -98,6 +117,7 @@ class HilSimBus(can.BusABC):
     def __init__(self, channel: str = "eawd0", node: str = "", clocked: bool = False, monitor: bool = False,
                  lossless: bool = False, socket_path=None, receive_own_messages: bool = False,
                  can_filters=None, connect_timeout_s: float = 2.0, handshake_timeout_s: float = 5.0,
+                 on_server_end: str | None = None, timestamps: str | None = None,
                  **kwargs) -> None:
         # kwargs from python-can tools (bitrate, fd, data_bitrate, ...) are accepted and ignored:
         # the server owns the bitrate.
@@ -111,6 +131,18 @@ class HilSimBus(can.BusABC):
         self.node = node or ""          # empty: the server names it (client-<pid>)
         self._clocked = bool(clocked)
         self._monitor = bool(monitor)
+        anonymous_plain = not node and not self._clocked and not self._monitor
+        self._server_end = on_server_end or ("wait" if anonymous_plain else "raise")
+        if self._server_end not in ("wait", "raise") or (self._server_end == "wait" and self._clocked):
+            raise can.CanInitializationError(f"hilsim: on_server_end={on_server_end!r}: expected 'raise' "
+                                             "or 'wait' ('wait' not for clocked participants)")
+        self._timestamps = timestamps or ("bus" if self._monitor else "auto")
+        if self._timestamps not in ("auto", "bus", "epoch"):
+            raise can.CanInitializationError(f"hilsim: timestamps={timestamps!r}: expected 'auto', "
+                                             "'bus' or 'epoch'")
+        self._lost = False                  # on_server_end="wait": the server ended, none back yet
+        self._next_try = 0.0
+        self._ts_offset = 0.0               # added to the server's stamps (epoch on the wall clock)
         self._receive_own = bool(receive_own_messages)
         self._send_lock = threading.Lock()
         self._txbuf: list[bytes] = []        # virtual clock: what this tick sends, written with DONE
@@ -128,21 +160,31 @@ class HilSimBus(can.BusABC):
         self._filters_ready = False
         if kwargs.get("fd"):
             self._can_protocol = CanProtocol.CAN_FD
+        self._lossless = bool(lossless) and self._monitor
+        self._handshake_timeout_s = float(handshake_timeout_s)
         self._sock = self._connect(float(connect_timeout_s))
-        lossless = bool(lossless) and self._monitor
-        role = ("recorder" if lossless and not self._clocked else "participant" if self._clocked
+        self._open_session(can_filters)
+        super().__init__(channel=channel, can_filters=can_filters, **kwargs)
+        self._filters_ready = True
+
+    def _open_session(self, can_filters) -> None:
+        """HELLO/WELCOME on the connected socket; sets the clock and timestamp references."""
+        role = ("recorder" if self._lossless and not self._clocked else "participant" if self._clocked
                 else "monitor" if self._monitor else "participant")
         hello = {"node": self.node, "clocked": self._clocked, "monitor": self._monitor,
-                 "lossless": lossless, "receive_own": self._receive_own, "role": role,
+                 "lossless": self._lossless, "receive_own": self._receive_own, "role": role,
                  "filters": _filters_json(can_filters), "pid": os.getpid()}
         token = read_token(self._path)
         if token is not None:
             hello["token"] = token
-        self._welcome = self._handshake(hello, float(handshake_timeout_s))
+        self._ts_offset = 0.0
+        self._welcome = self._handshake(hello, self._handshake_timeout_s)
         self.node = str(self._welcome.get("node") or self.node)
         self._mono0_ns = int(self._welcome["mono0_ns"])
-        super().__init__(channel=channel, can_filters=can_filters, **kwargs)
-        self._filters_ready = True
+        # wall clock: bus time + the server's start in epoch seconds = epoch time of delivery
+        # (CLOCK_MONOTONIC is one clock for every process on the machine)
+        epoch = self._timestamps == "epoch" or (self._timestamps == "auto" and self.clock_mode == "wall")
+        self._ts_offset = (time.time() - (time.monotonic_ns() - self._mono0_ns) / 1e9) if epoch else 0.0
 
     # ------------------------------------------------------------ connection
     def _connect(self, timeout_s: float) -> socket.socket:
@@ -235,9 +277,11 @@ class HilSimBus(can.BusABC):
         nodes = self._nodes
         channel = self.channel
         flag_fields = _FLAG_FIELDS
+        ts_offset = self._ts_offset
         for rtype, body in records:
             if rtype == P.FRAME:
                 ts, can_id, flags, dlc, snd = unpack(body)
+                ts += ts_offset
                 ext, rtr, err, fd, brs, esi, is_rx = flag_fields[flags]
                 # positional: much cheaper than keywords (order checked at import, _MESSAGE_ARGS)
                 m = HilSimMessage(ts, can_id, ext, rtr, err, channel, dlc, bytearray(body[16:]), fd, is_rx,
@@ -278,9 +322,70 @@ class HilSimBus(can.BusABC):
         rx = self._rx
         if rx:
             return rx.popleft(), False
-        if self._wait_for(rx, timeout):
-            return rx.popleft(), False
-        return None, False
+        deadline = None if timeout is None else time.monotonic() + timeout
+        if not self._lost:
+            try:
+                if self._wait_for(rx, timeout):
+                    return rx.popleft(), False
+                return None, False
+            except can.CanOperationError as exc:
+                if self._server_end != "wait" or self._is_shutdown:
+                    raise
+                self._server_gone(exc)
+        return self._await_server(deadline), False
+
+    # ------------------------------------------------------------ on_server_end="wait"
+    def _server_gone(self, exc: Exception) -> None:
+        self._lost = True
+        self._next_try = 0.0
+        try:
+            self._sock.close()
+        except OSError:
+            pass
+        log.warning("hilsim: the bus server on channel '%s' ended (%s); recv() returns None until a "
+                    "server is back on the channel (Ctrl-C ends)", self.channel, exc)
+
+    def _reconnect(self) -> bool:
+        try:
+            sock = connect_socket(self._path, 0.0)
+        except (NoServerError, SocketSecurityError, OSError):
+            return False
+        self._sock = sock
+        self._reader = P.RecordReader()
+        for q in (self._rx, self._side, self._ticks, self._replies):
+            q.clear()
+        self._nodes.clear()
+        self._closed = False
+        try:
+            self._open_session(self.filters)
+        except can.CanInitializationError:
+            return False
+        self._lost = False
+        log.info("hilsim: a bus server is back on channel '%s'", self.channel)
+        return True
+
+    def _await_server(self, deadline: float | None):
+        """While the server is away: try to connect every 0.2 s until ``deadline``; then
+        receive as usual. None when nothing arrived."""
+        while not self._is_shutdown:
+            now = time.monotonic()
+            if self._lost and now >= self._next_try:
+                self._next_try = now + 0.2
+                self._reconnect()
+            if not self._lost:
+                left = None if deadline is None else max(0.0, deadline - time.monotonic())
+                try:
+                    if self._wait_for(self._rx, left):
+                        return self._rx.popleft()
+                except can.CanOperationError as exc:
+                    self._server_gone(exc)
+                    continue
+                return None
+            if deadline is not None and now >= deadline:
+                return None
+            time.sleep(min(0.05, self._next_try - now) if deadline is None
+                       else max(0.0, min(0.05, deadline - now, self._next_try - now)))
+        return None
 
     # ------------------------------------------------------------ writing
     def _send_raw(self, data: bytes, now: bool = False) -> None:
@@ -323,6 +428,9 @@ class HilSimBus(can.BusABC):
                                  msg.arbitration_id, flags, msg.dlc, 0) + data
 
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        if self._lost:
+            raise can.CanOperationError(f"hilsim bus server on channel '{self.channel}' shut down "
+                                        "(no server on the channel now)")
         self._send_raw(self._encode(msg))
 
     def send_many(self, msgs) -> None:
@@ -399,7 +507,7 @@ class HilSimBus(can.BusABC):
             return
         super().shutdown()                 # marks the bus shut down: readers in other threads return
         try:
-            if not self._closed:
+            if not self._closed and not self._lost:
                 with self._send_lock:
                     self._in_tick = False
                     pending, self._txbuf, self._txbuf_len = b"".join(self._txbuf), [], 0

@@ -297,7 +297,10 @@ def test_stale_socket_does_not_block_and_running_server_does(sockdir):
 
 def test_wall_clock_stamps_and_medium_timing(make_server):
     make_server(clock="wall", bitrate=500_000)
-    rx = HilSimBus("tbus", node="RX")
+    # bus time (seconds since the server started): nanosecond gaps are representable there,
+    # not in epoch floats (ulp 0.24 us at 1.8e9 s)
+    rx = HilSimBus("tbus", node="RX", timestamps="bus")
+    rx_epoch = HilSimBus("tbus", node="RXE")                # the default on the wall clock: epoch
     tx = HilSimBus("tbus", node="TX")
     try:
         assert tx.clock_mode == "wall"
@@ -313,8 +316,14 @@ def test_wall_clock_stamps_and_medium_timing(make_server):
         gaps = [b.timestamp - a.timestamp for a, b in zip(got, got[1:])]
         for g, m in zip(gaps, got[1:]):
             assert abs(g - frame_bits(m.arbitration_id, False, 8, bytes(8)) * 2e-6) < 1e-9
+        got_epoch = [rx_epoch.recv(2.0) for _ in ids]
+        assert abs(got_epoch[0].timestamp - time.time()) < 5.0
+        for a, b in zip(got, got_epoch):
+            assert b.timestamp - a.timestamp == pytest.approx(got_epoch[0].timestamp - got[0].timestamp,
+                                                              abs=1e-6)
     finally:
         rx.shutdown()
+        rx_epoch.shutdown()
         tx.shutdown()
 
 
