@@ -79,6 +79,8 @@ def load_frames(path: str | Path, *, channel: str | None = None,
         reader = can.LogReader(str(p))
     except ValueError as exc:        # unknown suffix
         raise ReplayError(f"{p}: {exc}") from None
+    except (ImportError, NotImplementedError) as exc:     # .mf4 without asammdf: bad input, exit 2
+        raise ReplayError(f"{p}: {exc}") from None
     out: list[RecordedFrame] = []
     try:
         with reader:

@@ -5,6 +5,9 @@
 - a log python-can reads (``.log``, ``.asc``, ``.blf``, ``.csv``, ``.trc``) ->
   MCAP with the raw ``/can/<channel>`` topic (``--decode`` adds the decoded
   ``/<channel>/<Message>`` topics from the DBC), or -> another log format;
+- ``.mf4`` (ASAM MDF 4) in or out through python-can's MF4 reader/writer, which need
+  asammdf: the optional extra ``[mdf]`` (``pip install 'eawd-hil-sim[mdf]'``); without it
+  one line says so (exit 2);
 - ``--repair IN OUT``: a damaged recording (its writer died, so it has no footer,
   or a chunk is corrupt) -> a finished MCAP holding every chunk that validates,
   before and after a bad one; says how many chunks and messages were lost.
@@ -21,9 +24,40 @@ import can
 
 from hil_sim.core.exitcodes import EXIT_BAD_INPUT, EXIT_OK
 
+MDF_SUFFIXES = (".mf4",)
+MDF_INSTALL = "pip install 'eawd-hil-sim[mdf]'"
+
+EPILOG = f"""\
+Formats (by suffix): .mcap (bench recording), .log (candump -L), .asc, .blf,
+.csv, .trc, .txt (write only), .mf4 (ASAM MDF 4: needs asammdf, the optional
+extra [mdf]: {MDF_INSTALL}).
+
+Examples:
+  hil-sim convert runs/x/recording.mcap trace.log      # candump log for canplayer
+  hil-sim convert trace.blf trace.mcap --decode        # a foreign log -> recording
+  hil-sim convert runs/x/recording.mcap trace.mf4      # MDF 4 (with [mdf])
+
+Exit status: 0 done; 2 bad input (one line), an extra not installed."""
+
+
+def check_mdf_available(*paths: Path) -> None:
+    """ValueError (one line) when a path is MF4 and asammdf is not importable."""
+    if not any(p.suffix.lower() in MDF_SUFFIXES for p in paths):
+        return
+    import importlib.util
+
+    try:
+        found = importlib.util.find_spec("asammdf") is not None
+    except (ImportError, ValueError):
+        found = False
+    if not found:
+        raise ValueError(f"MF4 files need asammdf, which is not installed: {MDF_INSTALL}")
+
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("input", metavar="IN", help="recording (.mcap) or log (.log, .asc, .blf, .csv, .trc)")
+    p.epilog = EPILOG
+    p.add_argument("input", metavar="IN", help="recording (.mcap) or log (.log, .asc, .blf, .csv, .trc, "
+                                               ".mf4 with the [mdf] extra)")
     p.add_argument("output", metavar="OUT", help="output file; its suffix picks the format")
     p.add_argument("--repair", action="store_true",
                    help="recover a truncated or corrupt MCAP: copy every chunk that validates into a finished file OUT")
@@ -58,6 +92,8 @@ def _read_input(src: Path, channel: str | None, allow_truncated: bool) -> tuple[
         reader = can.LogReader(str(src))
     except ValueError as exc:
         raise ValueError(f"{src}: {exc}") from None
+    except (ImportError, NotImplementedError) as exc:     # a reader whose package is missing
+        raise ValueError(f"{src}: {exc}") from None
     msgs: list[can.Message] = []
     try:
         with reader:
@@ -76,6 +112,7 @@ def convert(src: Path, dst: Path, *, channel: str | None = None, decode: bool = 
     ``ValueError`` with a one-line message for bad input."""
     if src.resolve() == dst.resolve():
         raise ValueError(f"{dst}: output must differ from the input")
+    check_mdf_available(src, dst)
     msgs, senders, ch = _read_input(src, channel, allow_truncated)
     if _is_mcap(dst):
         from hil_sim.recording import Recorder
@@ -87,6 +124,8 @@ def convert(src: Path, dst: Path, *, channel: str | None = None, decode: bool = 
     try:
         writer = can.Logger(str(dst))
     except ValueError as exc:          # unknown suffix
+        raise ValueError(f"{dst}: {exc}") from None
+    except (ImportError, NotImplementedError) as exc:     # a writer whose package is missing
         raise ValueError(f"{dst}: {exc}") from None
     with writer:
         for m in msgs:

@@ -242,8 +242,8 @@ def monitor(bus: can.BusABC, *, channel: str, bitrate: int, interval: float,
         reports += 1
 
     def idle(t_a: float, t_b: float) -> None:
-        render(StatsAccumulator(bitrate, nominal).report(t_a, t_b, period_tolerance, jitter_tolerance),
-               channel, console, title="idle: waiting for the first frame (not counted)")
+        console.print(f"{channel}@{bitrate}  t {t_a:.3f}..{t_b:.3f} s (wall)  idle: waiting for the first "
+                      "frame (counting starts there)", highlight=False, markup=False)
 
     rc = EXIT_OK
     first = None
