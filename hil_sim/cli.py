@@ -57,7 +57,9 @@ def build_parser() -> argparse.ArgumentParser:
                "  hil-sim bench                                # default scenario, virtual clock\n"
                "  hil-sim bench --scenario dlc-low-mu --controller nlmpc --out runs/dlc\n"
                "  hil-sim dump -c eawd0 --decode               # watch a running bench\n"
-               "  hil-sim send 123#DEADBEEF\n"
+               "  hil-sim send 123#DEADBEEF                    # or cansend's order: send eawd0 123#DEADBEEF\n"
+               "  hil-sim dump eawd0 100:7F0,200:700 -l        # candump-style filters, candump-<date>.log\n"
+               "  hil-sim stats eawd0@500000                   # canbusload-style bus load\n"
                "  hil-sim report runs/dlc/recording.mcap\n"
                f"Exit status: {SUMMARY}.",
         formatter_class=argparse.RawDescriptionHelpFormatter,
