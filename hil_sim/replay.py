@@ -55,7 +55,7 @@ def parse_filter(text: str) -> FilterSet:
         raise ReplayError(f"--filter: {exc}") from None
 
 
-def _accept(filters: Sequence[IdFilter | FilterSet], msg: can.Message) -> bool:
+def _accept(filters: Sequence[IdFilter], msg: can.Message) -> bool:
     return not filters or any(f.accepts(msg) for f in filters)
 
 
@@ -79,8 +79,6 @@ def load_frames(path: str | Path, *, channel: str | None = None,
         reader = can.LogReader(str(p))
     except ValueError as exc:        # unknown suffix
         raise ReplayError(f"{p}: {exc}") from None
-    except (ImportError, NotImplementedError) as exc:     # .mf4 without asammdf: bad input, exit 2
-        raise ReplayError(f"{p}: {exc}") from None
     out: list[RecordedFrame] = []
     try:
         with reader:
@@ -94,7 +92,7 @@ def load_frames(path: str | Path, *, channel: str | None = None,
     return out
 
 
-def select_frames(frames: Sequence[RecordedFrame], *, filters: Sequence[IdFilter | FilterSet] = (),
+def select_frames(frames: Sequence[RecordedFrame], *, filters: Sequence[IdFilter] = (),
                   exclude_senders: Iterable[str] = (), start_s: float | None = None,
                   end_s: float | None = None) -> list[RecordedFrame]:
     """Frames inside ``[start_s, end_s]`` (seconds from the first frame) that pass the

@@ -114,6 +114,22 @@ def test_dump_dash_l_writes_a_candump_log_file_python_can_reads(channel, tmp_pat
         [(0x050, False, b"\x01\x02"), (0x12345678, True, b"")]
 
 
+def test_replay_filter_takes_a_comma_list(hilsim, tmp_path):
+    channel, _env, _server = hilsim
+    log = tmp_path / "in.log"
+    log.write_text("".join(f"({1.0 + i * 0.01:.6f}) eawd0 {ident}#11\n"
+                           for i, ident in enumerate(("105", "2AA", "305", "1FF"))))
+    rx = can.Bus(interface="hilsim", channel=channel, node="RX")
+    try:
+        assert main(["replay", str(log), "-c", channel, "--filter", "100:700,200:700", "-q"]) == 0
+        got = []
+        while (m := rx.recv(1.0)) is not None:
+            got.append(m.arbitration_id)
+    finally:
+        rx.shutdown()
+    assert got == [0x105, 0x2AA, 0x1FF]
+
+
 # --------------------------------------------------------------------------- stats
 
 def test_stats_takes_canbusloads_channel_at_bitrate(channel, capsys):
