@@ -207,9 +207,14 @@ BUS_COMMANDS = [
 
 @pytest.mark.parametrize("argv", BUS_COMMANDS, ids=[a[0] for a in BUS_COMMANDS])
 def test_no_bus_server_is_exit_2_with_one_line_in_every_command(argv, tmp_path, monkeypatch, capsys):
+    from hil_sim.bus import client, control
+
     sock = tmp_path / "s"
     sock.mkdir(mode=0o700)
     monkeypatch.setenv("HILSIM_SOCKET_DIR", str(sock))
+    real = client.connect_socket
+    for mod in (client, control):       # no 2 s wait for a server to appear: none will
+        monkeypatch.setattr(mod, "connect_socket", lambda path, timeout_s: real(path, 0.0))
     if argv[0] == "replay":
         log = tmp_path / "one.log"
         log.write_text("(1.000000) eawd0 123#11\n")
