@@ -230,7 +230,12 @@ def monitor(bus: can.BusABC, *, channel: str, bitrate: int, interval: float,
     """Live reports. Counting starts at the first frame seen (a monitor started before a
     bench does not average the idle start-up into its load): intervals and ``duration``
     run on the frames' time line from that frame on."""
-    clock = BusClock(idle_s=min(0.5, interval))
+    # The wall clock stands in for bus time once no frame came for idle_s. On a virtual-clock
+    # bench the clock stalls for seconds while a process joins (frames then resume at the
+    # stalled time): a short stand-in there closed a window early and put its frames into
+    # the next one (1 frame, then 2738 at 30 % load). So only a long silence counts as idle.
+    virtual = getattr(bus, "clock_mode", None) == "virtual"
+    clock = BusClock(idle_s=max(5.0, 2 * interval) if virtual else min(0.5, interval))
     window = StatsAccumulator(bitrate, nominal)
     total = StatsAccumulator(bitrate, nominal)
     reports = 0

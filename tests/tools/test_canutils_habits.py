@@ -193,6 +193,52 @@ def test_live_stats_count_from_the_first_frame(tmp_path):
     assert "idle: waiting for the first frame" in lines[0]      # it said it was waiting
 
 
+class StallingVirtualBus(can.BusABC):
+    """A virtual-clock bench whose clock stalls (a process joining) for ``stall_s`` wall
+    seconds after frame ``at``; frames then resume at the stalled time."""
+
+    clock_mode = "virtual"
+
+    def __init__(self, frames, at, stall_s):
+        super().__init__(channel="virt")
+        self.frames, self.at, self.stall_s, self.n = list(frames), at, stall_s, 0
+
+    def _recv_internal(self, timeout):
+        if not self.frames:
+            time.sleep(timeout or 0)
+            return None, False
+        if self.n == self.at:
+            self.n += 1
+            time.sleep(self.stall_s)
+            return None, False
+        self.n += 1
+        return self.frames.pop(0), False
+
+    def send(self, msg, timeout=None):
+        raise can.CanOperationError("read only")
+
+
+def test_stats_windows_survive_a_virtual_clock_stall():
+    """Each 0.5 s window of bus time holds its 50 frames although the clock stood still
+    for 0.8 s of wall time inside the second one."""
+    from hil_sim.bus.load import cycle_table
+    from hil_sim.core.dbc import load_dbc
+    from tools.stats import monitor
+
+    msgs = [can.Message(arbitration_id=0x050, is_extended_id=False, data=bytes(6), timestamp=i * 0.01)
+            for i in range(200)]
+    buf = io.StringIO()
+    bus = StallingVirtualBus(msgs, at=70, stall_s=0.8)
+    try:
+        rc = monitor(bus, channel="virt", bitrate=500_000, interval=0.5, duration=1.995,
+                     nominal=cycle_table(load_dbc()), console=Console(file=buf, width=200, color_system=None))
+    finally:
+        bus.shutdown()
+    assert rc == 0
+    heads = [ln for ln in buf.getvalue().splitlines() if ln.startswith("virt@500000")]
+    assert [h.split("frames ")[1].split()[0] for h in heads] == ["50", "50", "50", "50", "200"], heads
+
+
 # --------------------------------------------------------------------------- exit codes, help
 
 BUS_COMMANDS = [
