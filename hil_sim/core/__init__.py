@@ -12,7 +12,7 @@ it so). One job per module:
 - `hil_sim.core.clock`: virtual (hilsim barrier) and wall clocks, `BusLostError`;
 - `hil_sim.core.busargs`: python-can bus arguments and opening the bus they name;
 - `hil_sim.core.faults`: the fault grammar (`FaultSpec`);
-- `hil_sim.core.frames`: SocketCAN ID word and flags, the CAN FD length table, `IdFilter`;
+- `hil_sim.core.frames`: SocketCAN ID word and flags, the CAN FD length table, `IdFilter`, `FilterSet` and the one filter-text parser (comma lists, channel groups);
 - `hil_sim.core.exitcodes`: the one exit-status scheme (0 ok, 1 check failed, 2 bad input,
   3 bench/tool failure, 4 stopped by signal);
 - `hil_sim.core.process`: the process/command skeleton (`run_main`, `CommandError`,
