@@ -248,6 +248,21 @@ class PlausibilityCal(Config):
     straight_ay_limit_m_s2: Positive
 
 
+class TvLsdCal(Config):
+    """Per-wheel slip control through the TV motor (ecu.control.tv_limited_slip)."""
+    enable: bool
+    table: str
+    rate_scale_n: Positive                # the fuzzy rate [1/s] times this is the shift rate [N/s]
+    authority_share: Fraction             # the axle limiter uses the gripping wheel up to this share of F_TV max
+    release_time_s: Positive              # off: the shift ramps out at F_TV max per this time
+    proportional_n: NonNegative = 0.0     # P action [N per unit relative error] on the error over the dead band
+    error_max: Positive = 4.0             # ... clamped to this error
+    prediction_time_s: NonNegative = 0.0  # d_p = d + T_p dd/dt (loop-delay compensation)
+    rate_filter_s: NonNegative = 0.02     # low-pass of dd/dt
+    engage_n: Positive = 100.0            # the axle limiter moves to the gripping wheel as the shift grows to this
+    spin_error: Positive = 1.5            # over this relative error (to 2x) the axle limiter takes the slipping wheel back
+
+
 class Calibration(Config):
     """One field per TOML section; see the module docstring to add one."""
 
@@ -268,6 +283,7 @@ class Calibration(Config):
     mcu: McuCal
     vcu: VcuCal
     plausibility: PlausibilityCal | None = None
+    tv_lsd: TvLsdCal | None = None
     source: str = ""              # file the calibration came from (not a section)
 
     def __post_init__(self):

@@ -25,10 +25,13 @@ pedal/IMU/steering/wheel speeds invalid), Safe (both axles lost).
 """
 from __future__ import annotations
 
+import math
+
 from ecu.control.calibration import Calibration
-from ecu.control.friction import axle_friction, axle_loads_n
+from ecu.control.friction import axle_friction, axle_loads_n, peak_slip_of_capacity
 from ecu.control.longitudinal import (CooFx, CooVx, FrontRearSplit, FxAdjustFactor, PedalMap, SlipLimiter,
                                       VehicleWosa, slip_ratio)
+from ecu.control.tv_limited_slip import TvLimitedSlip
 from ecu.vcu.options import CONTROLLERS, VcuOptions
 from ecu.vcu.state import AXLES, VcuInputs, VcuOutputs
 
@@ -67,12 +70,15 @@ class VcuController:
         self.coo_fx = {a: CooFx(cal) for a in AXLES}
         self.fx_adjust = {a: FxAdjustFactor(cal) for a in AXLES}
         self.slip = {a: SlipLimiter(cal) for a in AXLES}
+        # per-wheel slip control through the TV motor (active limited slip); needs the TV path
+        self.lsd = ({a: TvLimitedSlip(cal) for a in AXLES}
+                    if cal.tv_lsd is not None and cal.tv_lsd.enable else None)
         self.lateral = _make_lateral(self.options, cal) if lateral == "auto" else lateral
         self.reset()
 
     def reset(self) -> None:
         for obj in (self.pedal, self.vehicle_wosa, self.split, self.coo_vx, *self.coo_fx.values(),
-                    *self.fx_adjust.values(), *self.slip.values()):
+                    *self.fx_adjust.values(), *self.slip.values(), *(self.lsd or {}).values()):
             obj.reset()
         self.mu_est = {a: 0.0 for a in AXLES}      # friction estimate per axle (0: not known yet)
         self.preview = []                           # (task due, mu) for the rear axle
@@ -132,6 +138,16 @@ class VcuController:
             _, mu = self.preview.pop(0)
             self.slip["R"].preview_capacity(mu * fz_axle["R"])
 
+    def _lsd_target(self, a: str) -> float | None:
+        """Slip target of the axle limiter while the TV shift holds the slipping wheel: the
+        friction-based target (ecu.control.friction) of the gripping wheel's capacity."""
+        lim, sc = self.slip[a], self.cal.slip
+        if not (sc.target_peak_share > 0.0 and lim.capacity_n > 0.0 and lim.engaged_once):
+            return None
+        cap = self.lsd[a].gripping_capacity_n(lim.capacity_n)
+        s = sc.target_peak_share * peak_slip_of_capacity(cap, self.cal.vehicle.tyre_long_stiffness_n)
+        return min(max(s, sc.target_min), sc.target_max)
+
     def step(self, inp: VcuInputs) -> VcuOutputs:
         o, cal = self.options, self.cal
         out = VcuOutputs()
@@ -183,13 +199,19 @@ class VcuController:
             if avail[a]:
                 demand[a] += (1.0 - self.weight[other]) * axle_target[other]
         slip_factor, fx_factor, slip_max = {}, {}, {}
+        lsd_on = {a: (self.lsd is not None and self.lateral is not None and o.tv_enable and o.slip_control
+                      and avail[a] and fb[a].esc_valid and demand[a] > cal.slip.min_demand_n) for a in AXLES}
         for a in AXLES:
-            s = max(slips[a]) if axle_target[a] >= 0.0 else max(-x for x in slips[a])
+            if lsd_on[a]:        # the gripping wheel while the TV shift has authority (tv_limited_slip)
+                s = self.lsd[a].axle_slip(*slips[a])
+            else:
+                s = max(slips[a]) if axle_target[a] >= 0.0 else max(-x for x in slips[a])
             slip_max[a] = s
             fx_f = self.fx_adjust[a].factor if o.fx_adjust else 1.0
             if o.slip_control and fb[a].esc_valid:
                 self.slip[a].vx_m_s = vx
-                slip_factor[a] = self.slip[a].step(s, demand[a] * fx_f, fx_est[a])           # 4.8.2
+                tgt = self._lsd_target(a) if lsd_on[a] else None
+                slip_factor[a] = self.slip[a].step(s, demand[a] * fx_f, fx_est[a], target=tgt)  # 4.8.2
             else:
                 slip_factor[a] = 1.0
                 self.slip[a].reset()
@@ -236,7 +258,16 @@ class VcuController:
         if self.lateral is not None:
             res = self.lateral.step(inp, vx, axle_available=dict(avail))
             res.fill_outputs(out)
+            r = inp.yaw_rate_rad_s if inp.imu_valid else 0.0
             for a in AXLES:                # a lost axle gets no TV request
+                if self.lsd is not None:   # + the limited-slip shift, within the TV capacity
+                    # only while the axle is slip-limited or over its target (a wheel slips): not a
+                    # yaw-control tool, the slip difference TV makes in a lane change stays TV's
+                    lim = self.slip[a]
+                    slipping = lim.allowed_n != math.inf or max(slips[a]) > lim.target
+                    sh = self.lsd[a].step(*slips[a], lim.target, vx, r, lsd_on[a] and slipping)
+                    f_max = self.lsd[a].f_tv_max_n
+                    out.axle[a].tv_force_target_n = max(-f_max, min(f_max, out.axle[a].tv_force_target_n + sh))
                 if not avail[a]:
                     out.axle[a].tv_force_target_n = 0.0
                 out.axle[a].tv_enable = o.tv_enable and avail[a]

@@ -1,0 +1,115 @@
+"""Per-wheel slip control through the TV motor: an active limited-slip differential (issue 15).
+
+The axle's slip limiter (`ecu.control.longitudinal.SlipLimiter`, 4.8.2) acts on the axle's
+drive force; an open differential splits that force equally, so on split friction the axle
+carries at most twice what the low-friction wheel can. The TV motor shifts force between the
+two wheels of its axle, F_TV = F_xL - F_xR (5.33), up to 2 * 600 N m / r_w: it can move drive
+force from the wheel that slips to the wheel that grips, which is what a limited-slip
+differential does.
+
+Structure (the slip limiter's, 4.8.2, Figs 4.29-4.30): the input is the relative slip
+difference error
+
+    e = (|d| - s*) / s*,   d = s_L - s_R + T r / max(Vx, v_floor),
+
+d the slip difference of the axle's wheels, corrected for the kinematic speed difference of a
+turn (at yaw rate r the inner wheel rolls T r / Vx slower: left is +y, so in a left turn, r > 0,
+the left wheel reads the lower slip), s* the axle's slip target (friction-based, from the axle
+limiter). The fuzzy rule set ``[tv_lsd] table`` (the slip regulator's: relative slip error ->
+rate per capacity, dead band around 0) gives the rate of the shift: over the target width the
+shift grows towards the wheel with less slip at -rate * ``rate_scale_n`` [N/s], inside the dead
+band it holds, under it (the difference gone: uniform friction again) it returns towards 0.
+So it is an integral controller with a fuzzy gain that holds the low wheel one target width
+above the gripping one, and the axle limiter (fed the gripping wheel's slip while the shift
+has authority, `axle_slip`) uses the high-friction wheel. The force adds to the lateral
+chain's F_TV target (the yaw-moment controller sees the shift's yaw moment as a disturbance
+and the driver steers against it); both together stay within the TV capacity.
+"""
+from __future__ import annotations
+
+import math
+
+from .calibration import Calibration
+from .fuzzy import load_table
+
+
+class TvLimitedSlip:
+    """``step(s_L, s_R, target, vx, yaw_rate, active) -> F_TV shift [N]`` for one axle."""
+
+    def __init__(self, cal: Calibration, ts_s: float | None = None):
+        self.c = cal.tv_lsd
+        self.ts_s = cal.tasks.vcu_period_s if ts_s is None else ts_s
+        self.table = load_table(self.c.table)
+        self.track_m = cal.vehicle.track_m
+        self.floor_speed_m_s = cal.slip.floor_speed_m_s
+        # F_TV capacity: 600 N m of vectoring torque at each wheel (docs/vehicle.md)
+        self.f_tv_max_n = 2.0 * cal.vehicle.tv_wheel_torque_max_nm / cal.vehicle.wheel_radius_m
+        self.reset()
+
+    def reset(self) -> None:
+        self.integral_n = 0.0                     # the fuzzy-rate (integral) part of the shift
+        self.shift_n = 0.0
+        self.error = -1.0
+        self.d_prev = None
+        self.d_rate_1_s = 0.0
+
+    @property
+    def authority(self) -> float:
+        """1 while the shift is within ``authority_share`` of the capacity, falling to 0 at the capacity."""
+        x = abs(self.shift_n) / self.f_tv_max_n
+        a = self.c.authority_share
+        return 1.0 if x <= a else max(0.0, (1.0 - x) / max(1.0 - a, 1e-6))
+
+    @property
+    def weight(self) -> float:
+        """How much the axle limiter may leave the slipping wheel to the shift: the authority,
+        fading to 0 while that wheel is far over the target width (``spin_error`` .. 2x: the shift
+        has not caught it yet, the axle limiter cuts as with an open differential), and growing
+        with the shift up to ``engage_n`` (without a shift the axle limiter is what it was)."""
+        e1 = self.c.spin_error
+        engaged = min(abs(self.shift_n) / self.c.engage_n, 1.0)    # no shift: the open differential's slip
+        return engaged * self.authority * min(max(1.0 - (self.error - e1) / max(e1, 1e-6), 0.0), 1.0)
+
+    def axle_slip(self, s_l: float, s_r: float) -> float:
+        """The slip the axle limiter regulates: the gripping wheel's while the shift has authority
+        (the other is the shift's), the larger one as the shift saturates (open differential)."""
+        lo, hi = min(s_l, s_r), max(s_l, s_r)
+        return hi - self.weight * (hi - lo)
+
+    def gripping_capacity_n(self, capacity_n: float) -> float:
+        """Two-wheel capacity of the gripping wheel: it carries (F_axle + |F_TV|) / 2, so twice
+        that is the axle's carried force plus the shift (for the axle limiter's slip target)."""
+        return capacity_n + self.weight * abs(self.shift_n)
+
+    def step(self, s_l: float, s_r: float, target: float, vx_m_s: float, yaw_rate_rad_s: float,
+             active: bool) -> float:
+        c = self.c
+        if not (c.enable and active):                     # ramp out, never a step
+            step = self.f_tv_max_n * self.ts_s / max(c.release_time_s, 1e-6)
+            self.integral_n -= math.copysign(min(abs(self.integral_n), step), self.integral_n)
+            self.shift_n = self.integral_n
+            self.error, self.d_prev, self.d_rate_1_s = -1.0, None, 0.0
+            return self.shift_n
+        d = s_l - s_r + self.track_m * yaw_rate_rad_s / max(abs(vx_m_s), self.floor_speed_m_s)
+        # loop-delay compensation as in the axle limiter: d_p = d + T_p dd/dt (filtered rate)
+        if self.d_prev is not None:
+            a = 1.0 - math.exp(-self.ts_s / c.rate_filter_s) if c.rate_filter_s > 0.0 else 1.0
+            self.d_rate_1_s += a * ((d - self.d_prev) / self.ts_s - self.d_rate_1_s)
+        self.d_prev = d
+        d_p = d + c.prediction_time_s * self.d_rate_1_s
+        s_star = max(target, 1e-3)
+        self.error = (abs(d_p) - s_star) / s_star
+        rate = float(self.table(self.error))                 # per capacity [1/s]
+        sign = -math.copysign(1.0, d_p)     # d > 0 (left slips more) -> F_xL - F_xR down
+        if self.error > 0.0:                # grow towards the wheel with less slip
+            self.integral_n += sign * (-rate) * c.rate_scale_n * self.ts_s
+        else:                               # the difference is gone: back towards 0
+            step = max(rate, 0.0) * c.rate_scale_n * self.ts_s
+            self.integral_n -= math.copysign(min(abs(self.integral_n), step), self.integral_n)
+        lim = self.f_tv_max_n
+        self.integral_n = max(-lim, min(lim, self.integral_n))
+        # P action on the part of the error over the dead band (the wheel's speed integrates the
+        # force excess: integral action alone through the TV loop delay limit-cycles)
+        p = sign * c.proportional_n * min(max(self.error, 0.0), c.error_max)
+        self.shift_n = max(-lim, min(lim, self.integral_n + p))
+        return self.shift_n
