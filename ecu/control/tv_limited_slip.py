@@ -86,8 +86,8 @@ class TvLimitedSlip:
         c = self.c
         if not (c.enable and active):                     # ramp out, never a step
             step = self.f_tv_max_n * self.ts_s / max(c.release_time_s, 1e-6)
-            self.integral_n -= math.copysign(min(abs(self.integral_n), step), self.integral_n)
-            self.shift_n = self.integral_n
+            self.integral_n = self.shift_n - math.copysign(min(abs(self.shift_n), step), self.shift_n)
+            self.shift_n = self.integral_n              # the P part too: from where the shift is
             self.error, self.d_prev, self.d_rate_1_s = -1.0, None, 0.0
             return self.shift_n
         d = s_l - s_r + self.track_m * yaw_rate_rad_s / max(abs(vx_m_s), self.floor_speed_m_s)
