@@ -154,9 +154,12 @@ class SlipCal(Config):
     feedforward_raw: bool = False         # the cut's reference is also the unfiltered carried force
     spin_down_time_s: float = 0.0         # spin-down term of the cut (0: off)
     preview: bool = False                 # front-to-rear friction preview (ecu.vcu.control)
+    preview_rise: bool = False            # ... and of a friction rise (the front's grip, ecu.vcu.control)
+    preview_rise_ratio: float = 1.3       # ... once the front's mu estimate exceeds the rear's by this factor
     preview_lead_s: float = 0.0           # ... applied this much earlier than one wheelbase / Vx
     grip_error: float = -1e9              # under this error for grip_time_s: more grip than known,
     grip_time_s: float = 0.0              # the limiter raises the allowed force fast (0: off)
+    grip_exit_error: float | None = None  # ... and goes on while under this error (None: grip_error)
     grip_rate_1_s: float = 0.0            # ... at this rate per capacity
 
 

@@ -317,7 +317,11 @@ class SlipLimiter:
         # demand: a slip read low for a while (Vx estimate drift under sensor bias) would then
         # spin the wheels up; at this rate the slip is back over the grip error within a loop
         # delay before the excess force is large.
-        self.grip_s = self.grip_s + self.ts_s if err < c.grip_error else 0.0
+        # once found, the grip ramp goes on while the slip stays under grip_exit_error (hysteresis:
+        # the target rises with the capacity, so the error hovers near grip_error during a rise)
+        exit_err = c.grip_error if c.grip_exit_error is None else max(c.grip_exit_error, c.grip_error)
+        found = c.grip_time_s > 0.0 and self.grip_s >= c.grip_time_s - 1e-9
+        self.grip_s = self.grip_s + self.ts_s if err < (exit_err if found else c.grip_error) else 0.0
         if c.grip_time_s > 0.0 and self.grip_s >= c.grip_time_s - 1e-9:
             if c.grip_rate_1_s > 0.0:
                 self.allowed_n += c.grip_rate_1_s * cap * self.ts_s
@@ -331,6 +335,22 @@ class SlipLimiter:
         self.factor = self.state = _clamp(self.allowed_n / demand, c.factor_min, 1.0)
         return self.factor
 
+
+    @property
+    def gripping(self) -> bool:
+        """Engaged and far under target for ``grip_time_s``: more grip than the capacity says."""
+        c = self.c
+        return (self.allowed_n != math.inf and c.grip_time_s > 0.0
+                and self.grip_s >= c.grip_time_s - 1e-9)
+
+    def preview_grip(self, capacity_n: float) -> None:
+        """The road ahead carries at least ``capacity_n`` (a friction rise the front axle found,
+        ecu.vcu.control): raise the capacity memory to it and the allowed force to the
+        feed-forward level of it (the fuzzy regulation goes on from there)."""
+        if self.allowed_n == math.inf or not capacity_n > self.capacity_n:
+            return
+        self.capacity_n = capacity_n
+        self.allowed_n = max(self.allowed_n, self.c.feedforward_margin * capacity_n)
 
     def preview_capacity(self, capacity_n: float) -> None:
         """The road ahead carries at most ``capacity_n`` (friction preview from the front axle,

@@ -81,7 +81,8 @@ class VcuController:
                     *self.fx_adjust.values(), *self.slip.values(), *(self.lsd or {}).values()):
             obj.reset()
         self.mu_est = {a: 0.0 for a in AXLES}      # friction estimate per axle (0: not known yet)
-        self.preview = []                           # (task due, mu) for the rear axle
+        self.preview = []                           # (task due, mu, rise) for the rear axle
+        self.rise_start_k = -1                      # start of the front's last grip phase queued
         self.task_k = 0
         if self.lateral is not None:
             self.lateral.reset()
@@ -125,7 +126,9 @@ class VcuController:
         """Front-to-rear friction preview: while the front wheels slide past their target (a
         lower friction than the front limiter knew), the rear wheels meet the same road one
         wheelbase later; at that time the rear limiter's capacity drops to the front's mu
-        times the rear load (``[slip] preview``), so the rear engages before it spins up."""
+        times the rear load (``[slip] preview``), so the rear engages before it spins up.
+        Likewise for a rise (``[slip] preview_rise``): while the front finds more grip than its
+        capacity says, the rear gets the front's mu when it meets the same road."""
         sc = self.cal.slip
         self.task_k += 1
         lim_f = self.slip["F"]
@@ -133,10 +136,25 @@ class VcuController:
             wb = self.cal.vehicle.cg_to_front_axle_m + self.cal.vehicle.cg_to_rear_axle_m
             # due one wheelbase later, less the front's detection lag (``preview_lead_s``)
             due = self.task_k + max(int((wb / vx_m_s - sc.preview_lead_s) / self.ts_s), 1)
-            self.preview.append((due, self.mu_est["F"]))
+            self.preview.append((due, self.mu_est["F"], False))
+        if (sc.preview_rise and lim_f.gripping and vx_m_s > sc.floor_speed_m_s and self.mu_est["R"] > 0.0
+                and self.mu_est["F"] > sc.preview_rise_ratio * self.mu_est["R"]):
+            # a rise: the front has been finding more grip since its grip phase began, and its
+            # friction estimate is now well above the rear's; the rear meets that road one
+            # wheelbase after the start of the phase (queued once per phase)
+            wb = self.cal.vehicle.cg_to_front_axle_m + self.cal.vehicle.cg_to_rear_axle_m
+            start = self.task_k - int(round(lim_f.grip_s / self.ts_s))
+            due = max(start + int(wb / vx_m_s / self.ts_s), self.task_k + 1)
+            if start > self.rise_start_k:
+                self.rise_start_k = start
+                self.preview.append((due, self.mu_est["F"], True))
+                self.preview.sort(key=lambda e: e[0])
         while self.preview and self.preview[0][0] <= self.task_k:
-            _, mu = self.preview.pop(0)
-            self.slip["R"].preview_capacity(mu * fz_axle["R"])
+            _, mu, rise = self.preview.pop(0)
+            if rise:     # the front's latest estimate of the road it found (it has learnt more since)
+                self.slip["R"].preview_grip(max(mu, self.mu_est["F"]) * fz_axle["R"])
+            else:
+                self.slip["R"].preview_capacity(mu * fz_axle["R"])
 
     def _lsd_target(self, a: str) -> float | None:
         """Slip target of the axle limiter while the TV shift holds the slipping wheel: the
