@@ -217,8 +217,13 @@ class VcuController:
             if avail[a]:
                 demand[a] += (1.0 - self.weight[other]) * axle_target[other]
         slip_factor, fx_factor, slip_max = {}, {}, {}
+        # driving straight: the centripetal acceleration Vx r (smoother than the measured Ay, which
+        # the shift's own yaw moment and the driver's corrections shake on split friction)
+        straight = (cal.tv_lsd is None or not inp.imu_valid
+                    or abs(vx * inp.yaw_rate_rad_s) <= cal.tv_lsd.max_ay_m_s2)
         lsd_on = {a: (self.lsd is not None and self.lateral is not None and o.tv_enable and o.slip_control
-                      and avail[a] and fb[a].esc_valid and demand[a] > cal.slip.min_demand_n) for a in AXLES}
+                      and avail[a] and fb[a].esc_valid and demand[a] > cal.slip.min_demand_n and straight)
+                  for a in AXLES}
         for a in AXLES:
             if lsd_on[a]:        # the gripping wheel while the TV shift has authority (tv_limited_slip)
                 s = self.lsd[a].axle_slip(*slips[a])
