@@ -258,6 +258,7 @@ class TvLsdCal(Config):
     rate_scale_n: Positive                # the fuzzy rate [1/s] times this is the shift rate [N/s]
     authority_share: Fraction             # the axle limiter uses the gripping wheel up to this share of F_TV max
     release_time_s: Positive              # off: the shift ramps out at F_TV max per this time
+    ay_filter_s: NonNegative = 0.0        # low-pass of Vx r for that
     max_ay_m_s2: Positive = 1e9           # cornering (|Ay| above this): the TV motor is the yaw controller's
     proportional_n: NonNegative = 0.0     # P action [N per unit relative error] on the error over the dead band
     error_max: Positive = 4.0             # ... clamped to this error

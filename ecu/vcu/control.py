@@ -83,6 +83,7 @@ class VcuController:
         self.mu_est = {a: 0.0 for a in AXLES}      # friction estimate per axle (0: not known yet)
         self.preview = []                           # (task due, mu, rise) for the rear axle
         self.rise_start_k = -1                      # start of the front's last grip phase queued
+        self.turn_ay_m_s2 = 0.0                     # Vx r, low-passed (TV limited slip: driving straight?)
         self.task_k = 0
         if self.lateral is not None:
             self.lateral.reset()
@@ -217,10 +218,13 @@ class VcuController:
             if avail[a]:
                 demand[a] += (1.0 - self.weight[other]) * axle_target[other]
         slip_factor, fx_factor, slip_max = {}, {}, {}
-        # driving straight: the centripetal acceleration Vx r (smoother than the measured Ay, which
-        # the shift's own yaw moment and the driver's corrections shake on split friction)
-        straight = (cal.tv_lsd is None or not inp.imu_valid
-                    or abs(vx * inp.yaw_rate_rad_s) <= cal.tv_lsd.max_ay_m_s2)
+        # driving straight: the centripetal acceleration Vx r low-passed over ``ay_filter_s`` (the
+        # shift's own yaw moment and the driver's corrections swing r both ways on split friction,
+        # a curve holds it on one side)
+        if cal.tv_lsd is not None:
+            k = min(self.ts_s / cal.tv_lsd.ay_filter_s, 1.0) if cal.tv_lsd.ay_filter_s > 0.0 else 1.0
+            self.turn_ay_m_s2 += k * ((vx * inp.yaw_rate_rad_s if inp.imu_valid else 0.0) - self.turn_ay_m_s2)
+        straight = cal.tv_lsd is None or abs(self.turn_ay_m_s2) <= cal.tv_lsd.max_ay_m_s2
         lsd_on = {a: (self.lsd is not None and self.lateral is not None and o.tv_enable and o.slip_control
                       and avail[a] and fb[a].esc_valid and demand[a] > cal.slip.min_demand_n and straight)
                   for a in AXLES}
