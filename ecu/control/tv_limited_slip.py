@@ -14,16 +14,19 @@ difference error
 
 d the slip difference of the axle's wheels, corrected for the kinematic speed difference of a
 turn (at yaw rate r the inner wheel rolls T r / Vx slower: left is +y, so in a left turn, r > 0,
-the left wheel reads the lower slip), s* the axle's slip target (friction-based, from the axle
-limiter). The fuzzy rule set ``[tv_lsd] table`` (the slip regulator's: relative slip error ->
-rate per capacity, dead band around 0) gives the rate of the shift: over the target width the
-shift grows towards the wheel with less slip at -rate * ``rate_scale_n`` [N/s], inside the dead
-band it holds, under it (the difference gone: uniform friction again) it returns towards 0.
-So it is an integral controller with a fuzzy gain that holds the low wheel one target width
-above the gripping one, and the axle limiter (fed the gripping wheel's slip while the shift
-has authority, `axle_slip`) uses the high-friction wheel. The force adds to the lateral
-chain's F_TV target (the yaw-moment controller sees the shift's yaw moment as a disturbance
-and the driver steers against it); both together stay within the TV capacity.
+the left wheel reads the lower slip), predicted over the loop delay like the axle limiter's slip
+(d_p = d + T_p dd/dt), s* the axle's slip target (friction-based, from the axle limiter). The
+fuzzy rule set ``[tv_lsd] table`` (the slip regulator's: relative slip error -> rate per
+capacity, dead band around 0) gives the rate of the shift: over the target width the shift
+grows towards the wheel with less slip at -rate * ``rate_scale_n`` [N/s], inside the dead band
+it holds, under it (the difference gone: uniform friction again) it returns towards 0; P action
+``proportional_n`` per unit of the error over the dead band adds to it (integral action alone
+limit-cycles through the TV loop delay). It holds the low wheel about one target width above
+the gripping one, and the axle limiter (fed the gripping wheel's slip while the shift has
+authority, `axle_slip`) uses the high-friction wheel. The force adds to the lateral chain's
+F_TV target (the yaw-moment controller sees the shift's yaw moment as a disturbance and the
+driver steers against it); both together stay within the TV capacity. The VCU runs it only
+while the axle is slip-limited and the car drives straight (ecu.vcu.control).
 """
 from __future__ import annotations
 
