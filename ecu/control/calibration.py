@@ -154,9 +154,12 @@ class SlipCal(Config):
     feedforward_raw: bool = False         # the cut's reference is also the unfiltered carried force
     spin_down_time_s: float = 0.0         # spin-down term of the cut (0: off)
     preview: bool = False                 # front-to-rear friction preview (ecu.vcu.control)
+    preview_rise: bool = False            # ... and of a friction rise (the front's grip, ecu.vcu.control)
+    preview_rise_ratio: float = 1.3       # ... once the front's mu estimate exceeds the rear's by this factor
     preview_lead_s: float = 0.0           # ... applied this much earlier than one wheelbase / Vx
     grip_error: float = -1e9              # under this error for grip_time_s: more grip than known,
     grip_time_s: float = 0.0              # the limiter raises the allowed force fast (0: off)
+    grip_exit_error: float | None = None  # ... and goes on while under this error (None: grip_error)
     grip_rate_1_s: float = 0.0            # ... at this rate per capacity
 
 
@@ -248,6 +251,23 @@ class PlausibilityCal(Config):
     straight_ay_limit_m_s2: Positive
 
 
+class TvLsdCal(Config):
+    """Per-wheel slip control through the TV motor (ecu.control.tv_limited_slip)."""
+    enable: bool
+    table: str
+    rate_scale_n: Positive                # the fuzzy rate [1/s] times this is the shift rate [N/s]
+    authority_share: Fraction             # the axle limiter uses the gripping wheel up to this share of F_TV max
+    release_time_s: Positive              # off: the shift ramps out at F_TV max per this time
+    ay_filter_s: NonNegative = 0.0        # low-pass of Vx r for that
+    max_ay_m_s2: Positive = 1e9           # cornering (|Ay| above this): the TV motor is the yaw controller's
+    proportional_n: NonNegative = 0.0     # P action [N per unit relative error] on the error over the dead band
+    error_max: Positive = 4.0             # ... clamped to this error
+    prediction_time_s: NonNegative = 0.0  # d_p = d + T_p dd/dt (loop-delay compensation)
+    rate_filter_s: NonNegative = 0.02     # low-pass of dd/dt
+    engage_n: Positive = 100.0            # the axle limiter moves to the gripping wheel as the shift grows to this
+    spin_error: Positive = 1.5            # over this relative error (to 2x) the axle limiter takes the slipping wheel back
+
+
 class Calibration(Config):
     """One field per TOML section; see the module docstring to add one."""
 
@@ -268,6 +288,7 @@ class Calibration(Config):
     mcu: McuCal
     vcu: VcuCal
     plausibility: PlausibilityCal | None = None
+    tv_lsd: TvLsdCal | None = None
     source: str = ""              # file the calibration came from (not a section)
 
     def __post_init__(self):

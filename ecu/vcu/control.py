@@ -25,10 +25,13 @@ pedal/IMU/steering/wheel speeds invalid), Safe (both axles lost).
 """
 from __future__ import annotations
 
+import math
+
 from ecu.control.calibration import Calibration
-from ecu.control.friction import axle_friction, axle_loads_n
+from ecu.control.friction import axle_friction, axle_loads_n, peak_slip_of_capacity
 from ecu.control.longitudinal import (CooFx, CooVx, FrontRearSplit, FxAdjustFactor, PedalMap, SlipLimiter,
                                       VehicleWosa, slip_ratio)
+from ecu.control.tv_limited_slip import TvLimitedSlip
 from ecu.vcu.options import CONTROLLERS, VcuOptions
 from ecu.vcu.state import AXLES, VcuInputs, VcuOutputs
 
@@ -67,15 +70,20 @@ class VcuController:
         self.coo_fx = {a: CooFx(cal) for a in AXLES}
         self.fx_adjust = {a: FxAdjustFactor(cal) for a in AXLES}
         self.slip = {a: SlipLimiter(cal) for a in AXLES}
+        # per-wheel slip control through the TV motor (active limited slip); needs the TV path
+        self.lsd = ({a: TvLimitedSlip(cal) for a in AXLES}
+                    if cal.tv_lsd is not None and cal.tv_lsd.enable else None)
         self.lateral = _make_lateral(self.options, cal) if lateral == "auto" else lateral
         self.reset()
 
     def reset(self) -> None:
         for obj in (self.pedal, self.vehicle_wosa, self.split, self.coo_vx, *self.coo_fx.values(),
-                    *self.fx_adjust.values(), *self.slip.values()):
+                    *self.fx_adjust.values(), *self.slip.values(), *(self.lsd or {}).values()):
             obj.reset()
         self.mu_est = {a: 0.0 for a in AXLES}      # friction estimate per axle (0: not known yet)
-        self.preview = []                           # (task due, mu) for the rear axle
+        self.preview = []                           # (task due, mu, rise) for the rear axle
+        self.rise_start_k = -1                      # start of the front's last grip phase queued
+        self.turn_ay_m_s2 = 0.0                     # Vx r, low-passed (TV limited slip: driving straight?)
         self.task_k = 0
         if self.lateral is not None:
             self.lateral.reset()
@@ -119,7 +127,9 @@ class VcuController:
         """Front-to-rear friction preview: while the front wheels slide past their target (a
         lower friction than the front limiter knew), the rear wheels meet the same road one
         wheelbase later; at that time the rear limiter's capacity drops to the front's mu
-        times the rear load (``[slip] preview``), so the rear engages before it spins up."""
+        times the rear load (``[slip] preview``), so the rear engages before it spins up.
+        Likewise for a rise (``[slip] preview_rise``): while the front finds more grip than its
+        capacity says, the rear gets the front's mu when it meets the same road."""
         sc = self.cal.slip
         self.task_k += 1
         lim_f = self.slip["F"]
@@ -127,10 +137,35 @@ class VcuController:
             wb = self.cal.vehicle.cg_to_front_axle_m + self.cal.vehicle.cg_to_rear_axle_m
             # due one wheelbase later, less the front's detection lag (``preview_lead_s``)
             due = self.task_k + max(int((wb / vx_m_s - sc.preview_lead_s) / self.ts_s), 1)
-            self.preview.append((due, self.mu_est["F"]))
+            self.preview.append((due, self.mu_est["F"], False))
+        if (sc.preview_rise and lim_f.gripping and vx_m_s > sc.floor_speed_m_s and self.mu_est["R"] > 0.0
+                and self.mu_est["F"] > sc.preview_rise_ratio * self.mu_est["R"]):
+            # a rise: the front has been finding more grip since its grip phase began, and its
+            # friction estimate is now well above the rear's; the rear meets that road one
+            # wheelbase after the start of the phase (queued once per phase)
+            wb = self.cal.vehicle.cg_to_front_axle_m + self.cal.vehicle.cg_to_rear_axle_m
+            start = self.task_k - int(round(lim_f.grip_s / self.ts_s))
+            due = max(start + int(wb / vx_m_s / self.ts_s), self.task_k + 1)
+            if start > self.rise_start_k:
+                self.rise_start_k = start
+                self.preview.append((due, self.mu_est["F"], True))
+                self.preview.sort(key=lambda e: e[0])
         while self.preview and self.preview[0][0] <= self.task_k:
-            _, mu = self.preview.pop(0)
-            self.slip["R"].preview_capacity(mu * fz_axle["R"])
+            _, mu, rise = self.preview.pop(0)
+            if rise:     # the front's latest estimate of the road it found (it has learnt more since)
+                self.slip["R"].preview_grip(max(mu, self.mu_est["F"]) * fz_axle["R"])
+            else:
+                self.slip["R"].preview_capacity(mu * fz_axle["R"])
+
+    def _lsd_target(self, a: str) -> float | None:
+        """Slip target of the axle limiter while the TV shift holds the slipping wheel: the
+        friction-based target (ecu.control.friction) of the gripping wheel's capacity."""
+        lim, sc = self.slip[a], self.cal.slip
+        if not (sc.target_peak_share > 0.0 and lim.capacity_n > 0.0 and lim.engaged_once):
+            return None
+        cap = self.lsd[a].gripping_capacity_n(lim.capacity_n)
+        s = sc.target_peak_share * peak_slip_of_capacity(cap, self.cal.vehicle.tyre_long_stiffness_n)
+        return min(max(s, sc.target_min), sc.target_max)
 
     def step(self, inp: VcuInputs) -> VcuOutputs:
         o, cal = self.options, self.cal
@@ -183,13 +218,27 @@ class VcuController:
             if avail[a]:
                 demand[a] += (1.0 - self.weight[other]) * axle_target[other]
         slip_factor, fx_factor, slip_max = {}, {}, {}
+        # driving straight: the centripetal acceleration Vx r low-passed over ``ay_filter_s`` (the
+        # shift's own yaw moment and the driver's corrections swing r both ways on split friction,
+        # a curve holds it on one side)
+        if cal.tv_lsd is not None:
+            k = min(self.ts_s / cal.tv_lsd.ay_filter_s, 1.0) if cal.tv_lsd.ay_filter_s > 0.0 else 1.0
+            self.turn_ay_m_s2 += k * ((vx * inp.yaw_rate_rad_s if inp.imu_valid else 0.0) - self.turn_ay_m_s2)
+        straight = cal.tv_lsd is None or abs(self.turn_ay_m_s2) <= cal.tv_lsd.max_ay_m_s2
+        lsd_on = {a: (self.lsd is not None and self.lateral is not None and o.tv_enable and o.slip_control
+                      and avail[a] and fb[a].esc_valid and demand[a] > cal.slip.min_demand_n and straight)
+                  for a in AXLES}
         for a in AXLES:
-            s = max(slips[a]) if axle_target[a] >= 0.0 else max(-x for x in slips[a])
+            if lsd_on[a]:        # the gripping wheel while the TV shift has authority (tv_limited_slip)
+                s = self.lsd[a].axle_slip(*slips[a])
+            else:
+                s = max(slips[a]) if axle_target[a] >= 0.0 else max(-x for x in slips[a])
             slip_max[a] = s
             fx_f = self.fx_adjust[a].factor if o.fx_adjust else 1.0
             if o.slip_control and fb[a].esc_valid:
                 self.slip[a].vx_m_s = vx
-                slip_factor[a] = self.slip[a].step(s, demand[a] * fx_f, fx_est[a])           # 4.8.2
+                tgt = self._lsd_target(a) if lsd_on[a] else None
+                slip_factor[a] = self.slip[a].step(s, demand[a] * fx_f, fx_est[a], target=tgt)  # 4.8.2
             else:
                 slip_factor[a] = 1.0
                 self.slip[a].reset()
@@ -236,7 +285,16 @@ class VcuController:
         if self.lateral is not None:
             res = self.lateral.step(inp, vx, axle_available=dict(avail))
             res.fill_outputs(out)
+            r = inp.yaw_rate_rad_s if inp.imu_valid else 0.0
             for a in AXLES:                # a lost axle gets no TV request
+                if self.lsd is not None:   # + the limited-slip shift, within the TV capacity
+                    # only while the axle is slip-limited or over its target (a wheel slips): not a
+                    # yaw-control tool, the slip difference TV makes in a lane change stays TV's
+                    lim = self.slip[a]
+                    slipping = lim.allowed_n != math.inf or max(slips[a]) > lim.target
+                    sh = self.lsd[a].step(*slips[a], lim.target, vx, r, lsd_on[a] and slipping)
+                    f_max = self.lsd[a].f_tv_max_n
+                    out.axle[a].tv_force_target_n = max(-f_max, min(f_max, out.axle[a].tv_force_target_n + sh))
                 if not avail[a]:
                     out.axle[a].tv_force_target_n = 0.0
                 out.axle[a].tv_enable = o.tv_enable and avail[a]
