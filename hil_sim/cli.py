@@ -22,6 +22,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "stats": ("tools.stats", "canbusload-style bus load, per-ID rates and cycle-time jitter"),
     "convert": ("tools.logconv", "convert recordings and logs (MCAP, candump -L, BLF, ASC)"),
     "replay": ("hil_sim.replay", "put a recording back on a bus, or replay one ECU against it"),
+    "restbus": ("hil_sim.restbus", "rest-bus simulation: chosen ECUs live, the other nodes replayed from a recording"),
     "inject": ("hil_sim.inject", "change faults on a running bench"),
     "diag": ("tools.diag", "UDS tester: read/clear DTCs, read DIDs, sessions, ECU reset, scan"),
     "report": ("hil_sim.report", "plots and metrics from a recording"),

@@ -18,6 +18,8 @@ from dataclasses import dataclass, field
 
 import can
 
+from hil_sim.output_compare import MessageDiff, compare_outputs, fault_windows, print_diffs
+
 ECU_NODES = {"vcu": "VCU", "mcu-front": "MCU_F", "mcu-rear": "MCU_R"}
 
 
@@ -84,21 +86,6 @@ class ReplayClock:
 
 
 @dataclass
-class MessageDiff:
-    name: str
-    recorded: int = 0
-    replayed: int = 0
-    identical: int = 0
-    first_mismatch_s: float | None = None
-    max_abs_diff: dict = field(default_factory=dict)   # signal -> max |replayed - recorded|
-
-    @property
-    def ok(self) -> bool:
-        n = min(self.recorded, self.replayed)
-        return n > 0 and self.identical == n and abs(self.recorded - self.replayed) <= 1
-
-
-@dataclass
 class ReplayResult:
     ecu: str
     end_s: float
@@ -120,8 +107,11 @@ def _vcu_options(meta: dict):
 
 
 def replay_ecu(rec, ecu: str, db, calibration=None, end_s: float | None = None,
-               options: dict | None = None) -> ReplayResult:
-    """Run ECU ``ecu`` ("vcu", "mcu-front", "mcu-rear") against recording ``rec``."""
+               options: dict | None = None, include_wallclock: bool = False) -> ReplayResult:
+    """Run ECU ``ecu`` ("vcu", "mcu-front", "mcu-rear") against recording ``rec`` and compare
+    its outputs with the recorded ones (`hil_sim.output_compare`: by message and time;
+    frames under the run's medium faults set aside; wall-clock signals left out unless
+    ``include_wallclock``)."""
     from ecu.common.runtime import Runtime
     from ecu.control.calibration import load_calibration
 
@@ -169,50 +159,13 @@ def replay_ecu(rec, ecu: str, db, calibration=None, end_s: float | None = None,
     finally:
         bus.shutdown()
     replayed: dict[int, list] = {}
-    for _t, msg in bus.sent:
-        replayed.setdefault(msg.arbitration_id, []).append(msg)
-    diffs = []
-    for fid in sorted(recorded):
-        try:
-            m = db.get_message_by_frame_id(fid)
-            name = m.name
-        except KeyError:
-            m, name = None, hex(fid)
-        a, b = recorded[fid], replayed.get(fid, [])
-        # the recording ends a little after the manoeuvre: compare up to the horizon
-        a = [x for x in a if x.timestamp <= horizon + 1e-9]
-        d = MessageDiff(name, recorded=len(a), replayed=len(b))
-        for ra, rb in zip(a, b):
-            if bytes(ra.data) == bytes(rb.data):
-                d.identical += 1
-                continue
-            if d.first_mismatch_s is None:
-                d.first_mismatch_s = ra.timestamp
-            if m is not None:
-                try:
-                    va = m.decode(bytes(ra.data), decode_choices=False)
-                    vb = m.decode(bytes(rb.data), decode_choices=False)
-                except Exception:  # noqa: BLE001 - undecodable: counted as mismatch only
-                    continue
-                for sig, v in va.items():
-                    diff = abs(float(vb.get(sig, v)) - float(v))
-                    if diff > d.max_abs_diff.get(sig, 0.0):
-                        d.max_abs_diff[sig] = diff
-        diffs.append(d)
+    for t, msg in bus.sent:
+        replayed.setdefault(msg.arbitration_id, []).append((t, bytes(msg.data)))
+    rec_out = {fid: [(x.timestamp, bytes(x.data)) for x in frames] for fid, frames in recorded.items()}
+    diffs = compare_outputs(rec_out, replayed, db, start_s=0.0, end_s=horizon,
+                            faults=fault_windows(rec, db), include_wallclock=include_wallclock)
     return ReplayResult(ecu, horizon, diffs, rt.task_stats())
 
 
 def print_result(res: ReplayResult) -> None:
-    from rich.console import Console
-    from rich.table import Table
-
-    t = Table(title=f"process replay of {res.ecu} up to t = {res.end_s:.3f} s")
-    for col in ("message", "recorded", "replayed", "identical", "first mismatch [s]", "largest signal difference"):
-        t.add_column(col)
-    for d in res.diffs:
-        worst = max(d.max_abs_diff.items(), key=lambda kv: kv[1]) if d.max_abs_diff else None
-        t.add_row(d.name, str(d.recorded), str(d.replayed), f"{d.identical}",
-                  "-" if d.first_mismatch_s is None else f"{d.first_mismatch_s:.3f}",
-                  "-" if worst is None else f"{worst[0]}: {worst[1]:.4g}")
-    Console(width=max(120, Console().width)).print(t)
-    print("outputs identical to the recording" if res.identical else "OUTPUTS DIFFER from the recording")
+    print_diffs(f"process replay of {res.ecu} up to t = {res.end_s:.3f} s", res.diffs, res.identical)

@@ -1,12 +1,24 @@
 """`hil-sim replay FILE`: put recorded frames back on a bus with their timing.
 
 Sources: bench recordings (MCAP, ``/can/<channel>``) and the logs python-can
-reads (candump ``-L`` ``.log``, ``.asc``, ``.blf``, ``.csv``, ``.trc``...).
-Pacing is wall clock from the recorded timestamps, divided by ``--rate``
-(``--rate 0``: as fast as the bus takes them). ``--filter ID:MASK`` (candump
-style, hex; ``ID~MASK`` inverts) keeps matching frames, ``--exclude-sender``
-drops what a node sent (MCAP only: logs carry no sender), ``--start/--end``
-cut a window in seconds from the first frame. Error frames are not sent.
+reads (candump ``-L`` ``.log``, ``.asc``, ``.blf``, ``.trc``, ``.csv``; ``.mf4``
+with asammdf installed).
+
+Timing: on a virtual-clock hilsim bus the replayer is a clocked participant
+that drives the clock to each frame's time (`hil_sim.replay_virtual`), so a
+capture on that bus shows the recorded intervals in virtual time; ``--rate``
+sets how fast virtual time runs against wall time (1: the recorded pace,
+0: as fast as the bus and its other participants go). On a wall-clock bus (or
+any other interface) frames are paced in wall time, the recorded intervals
+divided by ``--rate`` (0: back to back).
+
+Selection: ``--filter ID:MASK`` (candump style, hex; ``ID~MASK`` inverts),
+``--nodes`` / ``--exclude-nodes`` by the DBC's transmitting node (a log has no
+senders: the node is the DBC's transmitter of the frame's ID), ``--start/--end``
+seconds from the first frame. Error frames are skipped unless
+``--error-frames send``; a log with several channels needs ``--channel-map
+SRC=DST`` (canplayer's ``can0=vcan0``); frames of unmapped channels are
+skipped. Whatever is skipped is counted in the summary line.
 
 For ECU-level replay the module also offers the recorded decoded messages in
 time order (``iter_recorded_inputs``) and the DBC's split of messages into an
@@ -19,7 +31,7 @@ from __future__ import annotations
 import argparse
 import sys
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Iterable, Iterator, Sequence
 
@@ -31,6 +43,7 @@ from hil_sim.core.exitcodes import EXIT_BAD_INPUT, EXIT_ERROR, EXIT_FAIL, EXIT_O
 
 MCAP_SUFFIXES = (".mcap",)
 ECU_NODES = {"vcu": "VCU", "mcu-front": "MCU_F", "mcu-rear": "MCU_R"}
+MDF_SUFFIXES = (".mf4", ".mdf")
 
 
 class ReplayError(Exception):
@@ -43,7 +56,8 @@ class ReplayError(Exception):
 class RecordedFrame:
     t_s: float              # recorded timestamp
     msg: can.Message
-    sender: str = ""
+    sender: str = ""        # transmitting node (DBC); "" when unknown
+    channel: str = ""       # the source's channel of the frame ("" for a one-channel source)
 
 
 def parse_filter(text: str) -> FilterSet:
@@ -59,31 +73,102 @@ def _accept(filters: Sequence[IdFilter], msg: can.Message) -> bool:
     return not filters or any(f.accepts(msg) for f in filters)
 
 
-def load_frames(path: str | Path, *, channel: str | None = None,
+def parse_channel_map(items: Iterable[str]) -> dict[str, str]:
+    """``["1=eawd0", "2=eawd1"]`` (also comma lists) -> ``{"1": "eawd0", "2": "eawd1"}``."""
+    out: dict[str, str] = {}
+    for item in items:
+        for part in item.split(","):
+            part = part.strip()
+            if not part:
+                continue
+            src, sep, dst = part.partition("=")
+            if not sep or not src.strip() or not dst.strip():
+                raise ReplayError(f"--channel-map {part!r}: expected SRC=DST, e.g. 1=eawd0 or can0=eawd0")
+            if src.strip() in out:
+                raise ReplayError(f"--channel-map: source channel {src.strip()!r} mapped twice")
+            out[src.strip()] = dst.strip()
+    return out
+
+
+def parse_nodes(items: Iterable[str]) -> set[str]:
+    """Node names from repeatable, comma-separated options (upper case, as in the DBC)."""
+    return {n.strip().upper() for item in items for n in item.split(",") if n.strip()}
+
+
+def _mcap_frames(p: Path, channels: Sequence[str] | None, allow_truncated: bool) -> list[RecordedFrame]:
+    from hil_sim.recording import RecordingError, read_recording
+
+    try:
+        first = read_recording(p, require_truth=False, allow_truncated=allow_truncated,
+                               channel=channels[0] if channels else None)
+        recs = [first]
+        can_topics = sorted(t[5:] for t in first.topics if t.startswith("/can/"))
+        if channels is None:
+            channels = [first.channel]
+        missing = [c for c in channels if c not in can_topics]
+        if missing:
+            raise ReplayError(f"{p}: no /can/{missing[0]} topic (recorded channels: "
+                              f"{', '.join(can_topics) or 'none'})")
+        for ch in channels[1:]:
+            recs.append(read_recording(p, require_truth=False, allow_truncated=allow_truncated, channel=ch))
+    except RecordingError as exc:
+        raise ReplayError(str(exc)) from None
+    out: list[RecordedFrame] = []
+    label = len(channels) > 1
+    for rec in recs:
+        fr = rec.frames
+        out += [RecordedFrame(float(fr.t_s[i]), m, str(fr.sender[i]), rec.channel if label else "")
+                for i, m in enumerate(fr.messages(channel=rec.channel))]
+    if label:
+        out.sort(key=lambda f: f.t_s)
+    return out
+
+
+def recorded_channels(path: str | Path) -> list[str]:
+    """The ``/can/<channel>`` topics of a bench recording."""
+    from mcap.reader import make_reader
+
+    with open(path, "rb") as f:
+        summary = make_reader(f).get_summary()
+    if summary is None:
+        return []
+    return sorted(ch.topic[5:] for ch in summary.channels.values() if ch.topic.startswith("/can/"))
+
+
+def load_frames(path: str | Path, *, channel: str | None = None, channels: Sequence[str] | None = None,
                 allow_truncated: bool = False) -> list[RecordedFrame]:
     """All frames of a recording or log in recorded order. ``ReplayError`` (one line)
-    for a file that cannot be read."""
+    for a file that cannot be read. MCAP: ``channel`` (or several ``channels``) names the
+    recorded channel(s); None: the first ``/can/`` topic. A log's frames carry the log's
+    channel (``RecordedFrame.channel``) and, as sender, the DBC's transmitter of the ID."""
     p = Path(path)
     if not p.is_file():
         raise ReplayError(f"{p}: no such file")
     if p.suffix.lower() in MCAP_SUFFIXES:
-        from hil_sim.recording import RecordingError, read_recording
+        return _mcap_frames(p, list(channels) if channels else ([channel] if channel else None),
+                            allow_truncated)
+    if p.suffix.lower() in MDF_SUFFIXES:
         try:
-            rec = read_recording(p, require_truth=False, allow_truncated=allow_truncated, channel=channel)
-        except RecordingError as exc:
-            raise ReplayError(str(exc)) from None
-        fr = rec.frames
-        return [RecordedFrame(float(fr.t_s[i]), m, str(fr.sender[i]))
-                for i, m in enumerate(fr.messages(channel=rec.channel))]
+            import asammdf  # noqa: F401
+        except ImportError:
+            raise ReplayError(f"{p}: MF4 needs asammdf: pip install asammdf "
+                              f"(or convert it to .blf/.asc with asammdf elsewhere)") from None
     try:
         reader = can.LogReader(str(p))
     except ValueError as exc:        # unknown suffix
         raise ReplayError(f"{p}: {exc}") from None
+    except ImportError as exc:
+        raise ReplayError(f"{p}: the reader for {p.suffix} is not installed ({exc})") from None
+    from hil_sim.recording.senders import shipped_sender_map
+
+    node_of = shipped_sender_map().node_of
     out: list[RecordedFrame] = []
     try:
         with reader:
             for m in reader:
-                out.append(RecordedFrame(float(m.timestamp), m, ""))
+                ch = "" if m.channel is None else str(m.channel)
+                snd = "" if m.is_error_frame else node_of(m.arbitration_id, m.is_extended_id, "")
+                out.append(RecordedFrame(float(m.timestamp), m, snd, ch))
     except Exception as exc:  # noqa: BLE001 - every reader has its own parse errors
         raise ReplayError(f"{p}: not a readable {p.suffix or 'log'} file "
                           f"({type(exc).__name__}: {exc})") from None
@@ -92,30 +177,90 @@ def load_frames(path: str | Path, *, channel: str | None = None,
     return out
 
 
+@dataclass
+class Skipped:
+    """Frames left out by the selection, by reason (for the summary line)."""
+
+    error_frames: int = 0
+    unmapped: dict = field(default_factory=dict)     # source channel -> frames
+    filtered: int = 0
+    nodes: int = 0
+    window: int = 0
+
+    def describe(self) -> str:
+        parts = []
+        if self.error_frames:
+            parts.append(f"{self.error_frames} error frames (--error-frames send replays them)")
+        for ch, n in sorted(self.unmapped.items()):
+            parts.append(f"{n} frames of channel {ch or '(none)'} (not in --channel-map)")
+        if self.nodes:
+            parts.append(f"{self.nodes} frames of deselected nodes")
+        if self.filtered:
+            parts.append(f"{self.filtered} frames by --filter")
+        if self.window:
+            parts.append(f"{self.window} frames outside --start/--end")
+        return ", ".join(parts)
+
+
 def select_frames(frames: Sequence[RecordedFrame], *, filters: Sequence[IdFilter] = (),
-                  exclude_senders: Iterable[str] = (), start_s: float | None = None,
-                  end_s: float | None = None) -> list[RecordedFrame]:
+                  exclude_senders: Iterable[str] = (), nodes: Iterable[str] = (),
+                  start_s: float | None = None, end_s: float | None = None,
+                  error_frames: bool = False, skipped: Skipped | None = None) -> list[RecordedFrame]:
     """Frames inside ``[start_s, end_s]`` (seconds from the first frame) that pass the
-    ID filters, not sent by an excluded node, without error frames."""
+    ID filters, sent by a selected node (``nodes``: only these; ``exclude_senders``: not
+    these), error frames only with ``error_frames``. ``skipped`` counts the rest."""
     if not frames:
         return []
+    sk = skipped if skipped is not None else Skipped()
     t_first = frames[0].t_s
     excl = {s.upper() for s in exclude_senders}
+    only = {s.upper() for s in nodes}
     out = []
     for f in frames:
         rel = f.t_s - t_first
-        if start_s is not None and rel < start_s:
+        if (start_s is not None and rel < start_s) or (end_s is not None and rel > end_s):
+            sk.window += 1
             continue
-        if end_s is not None and rel > end_s:
+        if f.msg.is_error_frame and not error_frames:
+            sk.error_frames += 1
             continue
-        if f.msg.is_error_frame:
-            continue
-        if excl and f.sender.upper() in excl:
+        snd = f.sender.upper()
+        if (excl and snd in excl) or (only and snd not in only):
+            sk.nodes += 1
             continue
         if not _accept(filters, f.msg):
+            sk.filtered += 1
             continue
         out.append(f)
     return out
+
+
+def route_channels(frames: Sequence[RecordedFrame], channel_map: dict[str, str], default: str,
+                   skipped: Skipped | None = None) -> tuple[list[RecordedFrame], list[str]]:
+    """(frames, destination bus channel of each). One source channel and no map: all to
+    ``default``. Several source channels need a map (`ReplayError` naming them); frames of
+    channels the map leaves out are skipped and counted."""
+    sources = sorted({f.channel for f in frames})
+    if not channel_map:
+        if len(sources) > 1:
+            raise ReplayError(f"the source has frames on channels {', '.join(s or '(none)' for s in sources)}: "
+                              f"choose with --channel-map SRC=DST (e.g. {sources[0] or '0'}={default}); "
+                              "frames of unmapped channels are skipped")
+        return list(frames), [default] * len(frames)
+    unknown = [s for s in channel_map if s not in sources]
+    if unknown:
+        raise ReplayError(f"--channel-map {unknown[0]}=...: the source has no channel {unknown[0]!r} "
+                          f"(it has {', '.join(s or '(none)' for s in sources)})")
+    out, dst = [], []
+    for f in frames:
+        d = channel_map.get(f.channel)
+        if d is None:
+            if skipped is not None:
+                skipped.unmapped[f.channel] = skipped.unmapped.get(f.channel, 0) + 1
+            continue
+        out.append(f)
+        dst.append(d)
+    return out, dst
 
 
 @dataclass
@@ -129,19 +274,22 @@ class ReplayStats:
 
 def _outgoing(m: can.Message) -> can.Message:
     return can.Message(arbitration_id=m.arbitration_id, is_extended_id=m.is_extended_id,
-                       is_remote_frame=m.is_remote_frame, is_fd=m.is_fd,
+                       is_remote_frame=m.is_remote_frame, is_error_frame=m.is_error_frame, is_fd=m.is_fd,
                        bitrate_switch=m.bitrate_switch, dlc=m.dlc, data=m.data, check=False)
 
 
-def replay_frames(bus: can.BusABC, frames: Sequence[RecordedFrame], *, rate: float = 1.0,
-                  loops: int = 1, stop=None, sleep=time.sleep, clock=time.monotonic) -> ReplayStats:
-    """Send ``frames`` on ``bus`` paced by their recorded timestamps (divided by
-    ``rate``; ``rate <= 0`` sends back to back). ``loops`` = 0 repeats until ``stop``
+def replay_frames(bus, frames: Sequence[RecordedFrame], *, rate: float = 1.0,
+                  loops: int = 1, stop=None, sleep=time.sleep, clock=time.monotonic,
+                  targets: Sequence | None = None) -> ReplayStats:
+    """Send ``frames`` paced in wall time by their recorded timestamps (divided by
+    ``rate``; ``rate <= 0`` sends back to back). ``bus``: one bus, or a dict of buses
+    by the destination channels in ``targets``. ``loops`` = 0 repeats until ``stop``
     (a threading.Event) is set. A loop restarts after the last frame plus the
     median frame gap."""
     stats = ReplayStats()
     if not frames:
         return stats
+    buses = [bus[t] for t in targets] if targets is not None else [bus] * len(frames)
     t_first = frames[0].t_s
     span = frames[-1].t_s - t_first
     gaps = sorted(b.t_s - a.t_s for a, b in zip(frames, frames[1:]) if b.t_s >= a.t_s)
@@ -149,7 +297,7 @@ def replay_frames(bus: can.BusABC, frames: Sequence[RecordedFrame], *, rate: flo
     wall0 = clock()
     k = 0
     while loops == 0 or k < loops:
-        for f in frames:
+        for f, b in zip(frames, buses):
             if stop is not None and stop.is_set():
                 stats.wall_s = clock() - wall0
                 return stats
@@ -161,7 +309,7 @@ def replay_frames(bus: can.BusABC, frames: Sequence[RecordedFrame], *, rate: flo
                 else:
                     stats.max_lateness_s = max(stats.max_lateness_s, -delay)
             try:
-                bus.send(_outgoing(f.msg))
+                b.send(_outgoing(f.msg))
                 stats.sent += 1
             except can.CanError:
                 stats.failed += 1
@@ -195,20 +343,32 @@ def iter_recorded_inputs(rec, names: Iterable[str]) -> Iterator[tuple[float, str
 # --------------------------------------------------------------------------- CLI
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("file", metavar="FILE", help="recording (.mcap) or log (.log candump -L, .asc, .blf, ...)")
+    p.add_argument("file", metavar="FILE",
+                   help="recording (.mcap) or log (.log candump -L, .asc, .blf, .trc, .csv; .mf4 with asammdf)")
     add_bus_arguments(p)
     p.add_argument("--rate", type=float, default=1.0,
-                   help="speed multiplier for the recorded timing (0: as fast as possible)")
+                   help="pace against wall time: 1 the recorded pace, 2 twice as fast, 0 as fast as the bus "
+                        "goes (virtual clock: frames keep their recorded virtual times at any rate)")
     p.add_argument("--loop", type=int, default=1, metavar="N", help="play N times (0: until Ctrl-C)")
     p.add_argument("--filter", action="append", default=[], metavar="ID:MASK[,...]",
                    help="only IDs matching (hex, candump style, comma list: 100:7F0,200:700; ID~MASK "
                         "inverts); repeatable, ORed")
-    p.add_argument("--exclude-sender", action="append", default=[], metavar="NODE",
-                   help="drop frames the recording says NODE sent (e.g. VCU); repeatable")
+    p.add_argument("--nodes", action="append", default=[], metavar="NODE[,NODE]",
+                   help="only frames these DBC nodes transmit (e.g. IMU,ESC); repeatable")
+    p.add_argument("--exclude-nodes", "--exclude-sender", dest="exclude_nodes", action="append", default=[],
+                   metavar="NODE[,NODE]", help="drop frames these DBC nodes transmit (e.g. VCU); repeatable")
     p.add_argument("--start", type=float, default=None, metavar="S", help="from S seconds after the first frame")
     p.add_argument("--end", type=float, default=None, metavar="S", help="up to S seconds after the first frame")
     p.add_argument("--source-channel", default=None, metavar="CH",
-                   help="which recorded channel of an MCAP file; None: the first /can/ topic")
+                   help="which recorded channel of an MCAP file (default: the first /can/ topic)")
+    p.add_argument("--channel-map", action="append", default=[], metavar="SRC=DST",
+                   help="send the source's channel SRC to bus channel DST (canplayer's can0=vcan0; "
+                        "comma list or repeatable); needed for a multi-channel log, unmapped channels "
+                        "are skipped")
+    p.add_argument("--error-frames", choices=("skip", "send"), default="skip",
+                   help="error frames of the source: skip (counted in the summary) or send them")
+    p.add_argument("--node-name", default="REPLAY", metavar="NAME",
+                   help="the replayer's node name on a hilsim bus")
     p.add_argument("--allow-truncated", action="store_true",
                    help="replay the complete chunks of a recording whose writer died")
     p.add_argument("--quiet", "-q", action="store_true", help="no summary line")
@@ -216,6 +376,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="process replay: run this ECU against the recorded inputs (no bus) and compare "
                         "its outputs with the recorded ones; exit 0 identical, 1 different")
     p.add_argument("--calibration", default=None, help="with --ecu: calibration file (default: shipped)")
+    p.add_argument("--include-wallclock", action="store_true",
+                   help="with --ecu: compare signals the DBC declares wall-clock measurements too "
+                        "(WallClockMeasurement attribute; left out by default)")
 
 
 def run_ecu_replay(args: argparse.Namespace) -> int:
@@ -225,7 +388,8 @@ def run_ecu_replay(args: argparse.Namespace) -> int:
 
     try:
         rec = read_recording(args.file, require_truth=False, allow_truncated=args.allow_truncated)
-        res = replay_ecu(rec, args.ecu, load_dbc(), calibration=args.calibration, end_s=args.end)
+        res = replay_ecu(rec, args.ecu, load_dbc(), calibration=args.calibration, end_s=args.end,
+                         include_wallclock=args.include_wallclock)
     except (RecordingError, ValueError) as exc:
         print(f"hil-sim replay: {str(exc).splitlines()[0]}", file=sys.stderr)
         return EXIT_BAD_INPUT
@@ -234,39 +398,98 @@ def run_ecu_replay(args: argparse.Namespace) -> int:
     return EXIT_OK if res.identical else EXIT_FAIL
 
 
+def prepare(args: argparse.Namespace) -> tuple[list[RecordedFrame], list[str], Skipped]:
+    """The frames to send and the bus channel of each, from the arguments; `ReplayError`."""
+    filters = [parse_filter(f) for f in args.filter]
+    if args.rate < 0:
+        raise ReplayError(f"--rate {args.rate}: must be >= 0")
+    if args.loop < 0:
+        raise ReplayError(f"--loop {args.loop}: must be >= 0")
+    if args.start is not None and args.end is not None and args.end < args.start:
+        raise ReplayError(f"--end {args.end} is before --start {args.start}")
+    cmap = parse_channel_map(args.channel_map)
+    is_mcap = Path(args.file).suffix.lower() in MCAP_SUFFIXES
+    channels = None
+    if is_mcap and cmap:
+        if args.source_channel:
+            raise ReplayError("--source-channel and --channel-map: give one of them")
+        channels = sorted(cmap)
+    frames = load_frames(args.file, channel=args.source_channel, channels=channels,
+                         allow_truncated=args.allow_truncated)
+    only, excl = parse_nodes(args.nodes), parse_nodes(args.exclude_nodes)
+    if (only or excl) and not any(f.sender for f in frames):
+        raise ReplayError(f"{args.file}: --nodes/--exclude-nodes: no frame of this file has a DBC sender")
+    skipped = Skipped()
+    frames = select_frames(frames, filters=filters, exclude_senders=excl, nodes=only,
+                           start_s=args.start, end_s=args.end,
+                           error_frames=args.error_frames == "send", skipped=skipped)
+    frames, targets = route_channels(frames, cmap, args.channel, skipped)
+    return frames, targets, skipped
+
+
+def _open_buses(args: argparse.Namespace, channels: Sequence[str]) -> dict:
+    buses = {}
+    try:
+        for ch in channels:
+            sub = argparse.Namespace(**{**vars(args), "channel": ch})
+            # hilsim: a clocked participant (a virtual clock needs one; the wall clock ignores it)
+            # that receives nothing (one filter on an ID it does not matter)
+            buses[ch] = open_bus(sub, node=args.node_name if len(channels) == 1 else f"{args.node_name}-{ch}",
+                                 clocked=True,
+                                 can_filters=[{"can_id": 0x7FF, "can_mask": 0x7FF, "extended": False}])
+    except BaseException:
+        for b in buses.values():
+            b.shutdown()
+        raise
+    return buses
+
+
 def run(args: argparse.Namespace) -> int:
     if args.ecu:
         return run_ecu_replay(args)
     try:
-        filters = [parse_filter(f) for f in args.filter]
-        if args.rate < 0:
-            raise ReplayError(f"--rate {args.rate}: must be >= 0")
-        if args.loop < 0:
-            raise ReplayError(f"--loop {args.loop}: must be >= 0")
-        if args.start is not None and args.end is not None and args.end < args.start:
-            raise ReplayError(f"--end {args.end} is before --start {args.start}")
-        frames = load_frames(args.file, channel=args.source_channel, allow_truncated=args.allow_truncated)
-        if args.exclude_sender and not any(f.sender for f in frames):
-            raise ReplayError(f"{args.file}: --exclude-sender needs a bench recording (this file has no senders)")
-        frames = select_frames(frames, filters=filters, exclude_senders=args.exclude_sender,
-                               start_s=args.start, end_s=args.end)
+        frames, targets, skipped = prepare(args)
     except ReplayError as exc:
         print(f"hil-sim replay: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
     if not frames:
-        print(f"hil-sim replay: {args.file}: no frames left after filters and window", file=sys.stderr)
+        what = skipped.describe()
+        print(f"hil-sim replay: {args.file}: no frames left after the selection"
+              + (f" (skipped {what})" if what else ""), file=sys.stderr)
         return EXIT_BAD_INPUT
-    bus = open_bus(args, node="REPLAY")      # BusOpenError: one line, exit 2
+    channels = sorted(set(targets))
+    buses = _open_buses(args, channels)      # BusOpenError: one line, exit 2
+    virtual = [getattr(b, "clock_mode", "wall") == "virtual" for b in buses.values()]
     try:
-        stats = replay_frames(bus, frames, rate=args.rate, loops=args.loop)
+        if all(virtual):
+            from hil_sim.replay_virtual import replay_virtual
+
+            st = replay_virtual(buses, frames, targets, rate=args.rate, loops=args.loop,
+                                keep_time=Path(args.file).suffix.lower() in MCAP_SUFFIXES and args.start is None,
+                                outgoing=_outgoing)
+            sent, failed, loops, wall = st.sent, st.failed, st.loops, st.wall_s
+            timing = (f"virtual {st.first_tick_s:.3f}..{st.last_tick_s:.3f} s"
+                      + (f" (recorded time + {st.shift_s:.3f} s)" if st.shift_s else " (recorded times)")
+                      + (f", {st.late_ticks} frames late (the bus was past their tick)" if st.late_ticks else ""))
+        elif any(virtual):
+            print("hil-sim replay: --channel-map mixes virtual-clock and wall-clock buses; "
+                  "replay onto one kind", file=sys.stderr)
+            return EXIT_BAD_INPUT
+        else:
+            st = replay_frames(buses, frames, rate=args.rate, loops=args.loop, targets=targets)
+            sent, failed, loops, wall = st.sent, st.failed, st.loops, st.wall_s
+            timing = "wall clock" + (f", up to {1000 * st.max_lateness_s:.1f} ms late"
+                                     if st.max_lateness_s > 0.005 else "")
     finally:
-        bus.shutdown()
+        for b in buses.values():
+            b.shutdown()
     if not args.quiet:
-        print(f"replayed {stats.sent} frames ({stats.loops} loop{'s' if stats.loops != 1 else ''}) "
-              f"in {stats.wall_s:.2f} s on {args.interface}:{args.channel}"
-              + (f", {stats.failed} send errors" if stats.failed else "")
-              + (f", up to {1000 * stats.max_lateness_s:.1f} ms late" if stats.max_lateness_s > 0.005 else ""))
-    if stats.failed and not stats.sent:
-        print(f"hil-sim replay: every send failed on {args.interface}:{args.channel}", file=sys.stderr)
+        what = skipped.describe()
+        print(f"replayed {sent} frames ({loops} loop{'s' if loops != 1 else ''}) in {wall:.2f} s "
+              f"on {args.interface}:{','.join(channels)}, {timing}"
+              + (f", {failed} send errors" if failed else "")
+              + (f"; skipped {what}" if what else ""))
+    if failed and not sent:
+        print(f"hil-sim replay: every send failed on {args.interface}:{','.join(channels)}", file=sys.stderr)
         return EXIT_ERROR
     return EXIT_OK

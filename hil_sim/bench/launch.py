@@ -99,7 +99,11 @@ class Child:
 
 
 class Launch:
-    """What one bench run starts, in order (`start`), and stops again (`stop`)."""
+    """What one bench run starts, in order (`start`), and stops again (`stop`).
+    ``participants``: the processes (`child_argv` names), each a clocked participant
+    on the virtual clock (`hil_sim.restbus` runs another set)."""
+
+    participants: tuple = PARTICIPANTS
 
     def __init__(self, cfg):
         self.cfg = cfg
@@ -198,7 +202,7 @@ class Launch:
                                    f"is already running on it; choose another with -c")
             argv = [sys.executable, "-m", "hil_sim", "bus", "-c", cfg.channel,
                     "--bitrate", str(cfg.bitrate), "--clock", cfg.clock,
-                    "--expect-participants", str(len(PARTICIPANTS) + (1 if timed else 0)),
+                    "--expect-participants", str(len(self.participants) + (1 if timed else 0)),
                     "--end", repr(cfg.scenario.duration_s + END_MARGIN_S)]
             if any(f.kind == "restart" for f in timed):    # the timer holds a tick while the process boots
                 argv += ["--participant-timeout", repr(PARTICIPANT_TIMEOUT_S)]
@@ -220,7 +224,9 @@ class Launch:
         # manoeuvre (time 0) when it starts; under load a Python ECU takes seconds to import,
         # so started together the pedal was pressed before the VCU ran (virtual clock: the
         # barrier starts everybody at tick 0, the order does not matter).
-        order = PARTICIPANTS[1:] + PARTICIPANTS[:1] if self._wall_start_gate() else PARTICIPANTS
+        order = self.participants
+        if self._wall_start_gate() and "plant" in order:
+            order = tuple(n for n in order if n != "plant") + ("plant",)
         for name in order:
             if name == "plant" and order[-1] == "plant":
                 self._wait_ecus_on_bus()

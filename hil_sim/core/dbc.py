@@ -138,6 +138,23 @@ def e2e_data_id(message) -> int | None:
     return int(value)
 
 
+WALLCLOCK_ATTRIBUTE = "WallClockMeasurement"
+
+
+def wallclock_signals(message) -> set[str]:
+    """Signals of ``message`` the DBC declares wall-clock measurements (signal attribute
+    ``WallClockMeasurement`` = 1): values measured on the wall clock (a solve time), which
+    differ from run to run even on the virtual clock. Replay comparisons leave them out."""
+    out = set()
+    for sig in message.signals:
+        dbc = getattr(sig, "dbc", None)
+        attrs = getattr(dbc, "attributes", None) or {}
+        a = attrs.get(WALLCLOCK_ATTRIBUTE)
+        if a is not None and int(a.value) == 1:
+            out.add(sig.name)
+    return out
+
+
 def cycle_time_s(message) -> float | None:
     """``GenMsgCycleTime`` in seconds; None when the message is not cyclic (no
     attribute, or 0 ms)."""

@@ -72,10 +72,15 @@ class Frames:
     extended: np.ndarray
     dlc: np.ndarray
     data: list[bytes]
-    sender: np.ndarray
+    sender: np.ndarray              # transmitting node by the DBC (`hil_sim.recording.senders`)
     error_frame: np.ndarray
     remote_frame: np.ndarray
     fd: np.ndarray
+    process: np.ndarray | None = None   # the bus client that sent it (same as sender if unknown)
+
+    def __post_init__(self) -> None:
+        if self.process is None:
+            self.process = self.sender.copy()
 
     def __len__(self) -> int:
         return int(self.t_s.size)
@@ -215,6 +220,25 @@ def _decode_raw(frames: Frames, channel: str, msg_rows: dict, msg_times: dict) -
         msg_times[name].append(t)
 
 
+def _senders(senders: list, processes: list, ids: list, ext: list, err: list) -> tuple[list, list]:
+    """(sender, process) per frame. A recording made before the sender was the DBC node
+    (no ``process`` field) named the process as sender: its DBC node is found the way the
+    recorder finds it now (`hil_sim.recording.senders`), so old recordings read alike."""
+    if all(p is not None for p in processes):
+        return senders, [str(p) for p in processes]
+    from hil_sim.recording.senders import shipped_sender_map
+
+    node_of = shipped_sender_map().node_of
+    out_s, out_p = [], []
+    for s, p, i, x, e in zip(senders, processes, ids, ext, err):
+        if p is None:
+            p = s
+            s = s if e else node_of(i, x, s)
+        out_s.append(s)
+        out_p.append(str(p))
+    return out_s, out_p
+
+
 def _iter_salvaged(path: Path) -> tuple[list, str, list]:
     """``(schema, channel, message)`` in log-time order, the reason the scan gives and
     the metadata records of a file read by the salvage scan."""
@@ -288,7 +312,7 @@ def _assemble(p: Path, msgs: list, metadata: list, *, require_truth: bool, chann
         channel = can_topics[0][5:] if can_topics else DEFAULT_CHANNEL
     frame_topic, prefix = can_topic(channel), f"/{channel}/"
 
-    f_t, f_id, f_ext, f_dlc, f_data, f_snd, f_err, f_rtr, f_fd = ([] for _ in range(9))
+    f_t, f_id, f_ext, f_dlc, f_data, f_snd, f_err, f_rtr, f_fd, f_proc = ([] for _ in range(10))
     msg_rows: dict[str, list[dict]] = defaultdict(list)
     msg_times: dict[str, list[float]] = defaultdict(list)
     truth_rows: list[dict] = []
@@ -317,6 +341,7 @@ def _assemble(p: Path, msgs: list, metadata: list, *, require_truth: bool, chann
             f_err.append(bool(body.get("error_frame", False)))
             f_rtr.append(bool(body.get("remote_frame", False)))
             f_fd.append(bool(body.get("fd", False)))
+            f_proc.append(body.get("process"))
         elif topic.startswith(prefix):
             name = topic[len(prefix):]
             msg_rows[name].append(body)
@@ -342,9 +367,11 @@ def _assemble(p: Path, msgs: list, metadata: list, *, require_truth: bool, chann
         raise RecordingError(f"{p}: no {TOPIC_TRUTH} records (not a bench run, or the plant never published)")
 
     if f_t:
+        f_snd, f_proc = _senders(f_snd, f_proc, f_id, f_ext, f_err)
         frames = Frames(np.asarray(f_t, float), np.asarray(f_id, np.int64), np.asarray(f_ext, bool),
                         np.asarray(f_dlc, np.int64), f_data, np.asarray(f_snd, dtype=object),
-                        np.asarray(f_err, bool), np.asarray(f_rtr, bool), np.asarray(f_fd, bool))
+                        np.asarray(f_err, bool), np.asarray(f_rtr, bool), np.asarray(f_fd, bool),
+                        np.asarray(f_proc, dtype=object))
     else:
         frames = _empty_frames()
     stats: dict = {}

@@ -60,25 +60,25 @@ def dumps(payload: Any) -> bytes:
 class FrameJson:
     """The `dumps` bytes of a raw-frame record (``/can/<channel>``), assembled from
     cached pieces: the text around the timestamp and the payload depends only on
-    (id, extended, dlc) and (sender, error, remote, fd), which repeat frame after frame."""
+    (id, extended, dlc) and (sender, error, remote, fd, process), which repeat frame after frame."""
 
     def __init__(self) -> None:
         self._heads: dict[tuple, str] = {}
         self._tails: dict[tuple, str] = {}
 
     def __call__(self, t: float, can_id: int, extended: bool, dlc: int, data_hex: str,
-                 sender: str, error_frame: bool, remote_frame: bool, fd: bool) -> bytes:
+                 sender: str, error_frame: bool, remote_frame: bool, fd: bool, process: str = "") -> bytes:
         key = (can_id, extended, dlc)
         head = self._heads.get(key)
         if head is None:
             head = self._heads[key] = _ENCODER.encode(
                 {"id": can_id, "extended": extended, "dlc": dlc})[1:-1] + ',"data":"'
-        key = (sender, error_frame, remote_frame, fd)
+        key = (sender, error_frame, remote_frame, fd, process)
         tail = self._tails.get(key)
         if tail is None:
             tail = self._tails[key] = '",' + _ENCODER.encode(
                 {"sender": sender, "error_frame": error_frame, "remote_frame": remote_frame,
-                 "fd": fd})[1:]
+                 "fd": fd, "process": process})[1:]
         # a float is written as repr(); NaN/inf as null, as dumps does
         stamp = repr(t) if t - t == 0.0 else "null"
         return f'{{"timestamp":{stamp},{head}{data_hex}{tail}'.encode()
@@ -115,10 +115,12 @@ FRAME_SCHEMA = schema_bytes(FRAME_SCHEMA_NAME, {
     "extended": {"type": "boolean"},
     "dlc": {"type": "integer"},
     "data": {"type": "string", "description": "payload as hex"},
-    "sender": {"type": "string", "description": "sending node as the bus server saw it"},
+    "sender": {"type": "string", "description": "transmitting node of the message by the DBC "
+                                                "(the process when the DBC does not know the ID)"},
     "error_frame": {"type": "boolean"},
     "remote_frame": {"type": "boolean"},
     "fd": {"type": "boolean"},
+    "process": {"type": "string", "description": "the bus client (process) that sent the frame"},
 }, "one CAN frame as delivered on the bus")
 
 META_SCHEMA_NAME = "hil_sim.bench.meta"

@@ -101,6 +101,9 @@ class Recorder:
         self._topics: dict[str, int] = {}
         self._frame_channel = self._channel_for(can_topic(channel), FRAME_SCHEMA_NAME, FRAME_SCHEMA)
         self._frame_json = FrameJson()
+        from hil_sim.recording.senders import SenderMap, shipped_sender_map
+
+        self._senders = SenderMap(db) if db is not None else shipped_sender_map()
         self._decoder = FrameDecoder(self._db, channel) if self._db is not None else None
 
     @property
@@ -163,6 +166,8 @@ class Recorder:
 
     def write_frame(self, msg, sender: str = "") -> None:
         """Record one delivered frame (raw, and decoded when the DBC knows it).
+        ``sender``: the process (bus client) that sent it; the record's ``sender`` is the
+        message's transmitter by the DBC, ``process`` this name (`senders`).
         Never raises for a frame that does not decode; those are counted."""
         with self._lock:
             if self._closed:
@@ -171,11 +176,14 @@ class Recorder:
             t = float(msg.timestamp or 0.0)
             log_ns = self._ns(t)
             # the record {"timestamp", "id", "extended", "dlc", "data", "sender", "error_frame",
-            # "remote_frame", "fd"} as dumps writes it
+            # "remote_frame", "fd", "process"} as dumps writes it
+            process = str(sender or "")
+            node = process if msg.is_error_frame else self._senders.node_of(
+                msg.arbitration_id, msg.is_extended_id, process)
             self._add(self._frame_channel, log_ns, self._frame_json(
                 t, int(msg.arbitration_id), bool(msg.is_extended_id), int(msg.dlc), data.hex(),
-                str(sender or ""), bool(msg.is_error_frame), bool(msg.is_remote_frame),
-                bool(msg.is_fd)))
+                node, bool(msg.is_error_frame), bool(msg.is_remote_frame),
+                bool(msg.is_fd), process))
             self.frames += 1
             if msg.is_error_frame:
                 self.error_frames += 1
