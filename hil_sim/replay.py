@@ -236,11 +236,13 @@ def select_frames(frames: Sequence[RecordedFrame], *, filters: Sequence[IdFilter
 
 
 def route_channels(frames: Sequence[RecordedFrame], channel_map: dict[str, str], default: str,
-                   skipped: Skipped | None = None) -> tuple[list[RecordedFrame], list[str]]:
+                   skipped: Skipped | None = None, sources: Iterable[str] | None = None
+                   ) -> tuple[list[RecordedFrame], list[str]]:
     """(frames, destination bus channel of each). One source channel and no map: all to
     ``default``. Several source channels need a map (`ReplayError` naming them); frames of
-    channels the map leaves out are skipped and counted."""
-    sources = sorted({f.channel for f in frames})
+    channels the map leaves out are skipped and counted. ``sources``: the source's channels
+    (default: those of ``frames``)."""
+    sources = sorted(set(sources) if sources is not None else {f.channel for f in frames})
     if not channel_map:
         if len(sources) > 1:
             raise ReplayError(f"the source has frames on channels {', '.join(s or '(none)' for s in sources)}: "
@@ -420,10 +422,11 @@ def prepare(args: argparse.Namespace) -> tuple[list[RecordedFrame], list[str], S
     if (only or excl) and not any(f.sender for f in frames):
         raise ReplayError(f"{args.file}: --nodes/--exclude-nodes: no frame of this file has a DBC sender")
     skipped = Skipped()
+    sources = {f.channel for f in frames}
     frames = select_frames(frames, filters=filters, exclude_senders=excl, nodes=only,
                            start_s=args.start, end_s=args.end,
                            error_frames=args.error_frames == "send", skipped=skipped)
-    frames, targets = route_channels(frames, cmap, args.channel, skipped)
+    frames, targets = route_channels(frames, cmap, args.channel, skipped, sources)
     return frames, targets, skipped
 
 
@@ -469,7 +472,8 @@ def run(args: argparse.Namespace) -> int:
                                 outgoing=_outgoing)
             sent, failed, loops, wall = st.sent, st.failed, st.loops, st.wall_s
             timing = (f"virtual {st.first_tick_s:.3f}..{st.last_tick_s:.3f} s"
-                      + (f" (recorded time + {st.shift_s:.3f} s)" if st.shift_s else " (recorded times)")
+                      + (f" (recorded time {'+' if st.shift_s > 0 else '-'} {abs(st.shift_s):.3f} s)"
+                         if st.shift_s else " (recorded times)")
                       + (f", {st.late_ticks} frames late (the bus was past their tick)" if st.late_ticks else ""))
         elif any(virtual):
             print("hil-sim replay: --channel-map mixes virtual-clock and wall-clock buses; "

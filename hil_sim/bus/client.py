@@ -29,6 +29,7 @@ import logging
 import os
 import select
 import socket
+import sys
 import threading
 import time
 from collections import deque
@@ -68,6 +69,21 @@ _FLAG_FIELDS = tuple((bool(f & P.F_EXT), bool(f & P.F_RTR), bool(f & P.F_ERR), b
 def no_server_message(channel: str, path) -> str:
     return (f"no hilsim bus server on channel '{channel}' (socket {path}): "
             f"start one with 'hil-sim bus -c {channel}'")
+
+
+def player_on_virtual_clock(channel: str) -> str:
+    """The one line python-can's player gets on a virtual-clock bus (it is not a clocked
+    participant: its frames would go out as fast as the bus carries them)."""
+    return (f"hilsim: channel '{channel}' runs the virtual clock and can.player does not drive it, so the "
+            f"recorded timing is lost; use 'hil-sim replay FILE -c {channel}' (keeps it in virtual time) "
+            f"or a wall-clock bus ('hil-sim bus -c {channel} --clock wall')")
+
+
+def _main_is_can_player() -> bool:
+    main = sys.modules.get("__main__")
+    spec = getattr(main, "__spec__", None)
+    return (getattr(spec, "name", "") == "can.player"
+            or os.path.basename(sys.argv[0] if sys.argv else "") in ("can_player", "can.player"))
 
 
 class NoServerError(Exception):
@@ -166,6 +182,8 @@ class HilSimBus(can.BusABC):
         self._open_session(can_filters)
         super().__init__(channel=channel, can_filters=can_filters, **kwargs)
         self._filters_ready = True
+        if not self._clocked and not self._monitor and self.clock_mode == "virtual" and _main_is_can_player():
+            print(player_on_virtual_clock(channel), file=sys.stderr)
 
     def _open_session(self, can_filters) -> None:
         """HELLO/WELCOME on the connected socket; sets the clock and timestamp references."""

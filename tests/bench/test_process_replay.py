@@ -1,6 +1,8 @@
 """Process replay (openpilot style): each ECU run against the recorded inputs of a
-virtual-clock bench run reproduces its recorded outputs bit for bit, and a changed
-calibration is caught as a difference (exit 1)."""
+virtual-clock bench run with a medium fault reproduces its recorded outputs bit for bit (the
+frames the bus dropped are missing in the recording, not differences), and a changed
+calibration is caught as a difference (exit 1). Rest-bus simulation (`hil-sim restbus`):
+live ECUs against the replayed rest of the network reproduce the run's whole raw trace."""
 import subprocess
 import sys
 import uuid
@@ -16,9 +18,10 @@ def recording(tmp_path_factory):
     out = tmp_path_factory.mktemp("replay") / "run"
     proc = subprocess.run([sys.executable, "-m", "hil_sim", "bench", "--scenario", "launch-high-mu",
                            "--duration", "1.5", "--out", str(out), "--quiet", "--no-plots",
+                           "--fault", "drop:VCU_AxleReq_F@0.6-0.8",
                            "-c", "r" + uuid.uuid4().hex[:8]], capture_output=True, text=True, cwd=ROOT,
                           timeout=240)
-    assert proc.returncode == 0, proc.stderr
+    assert proc.returncode in (0, 1), proc.stderr      # 1: the launch criteria fail under the fault
     return out / "recording.mcap"
 
 
@@ -32,6 +35,50 @@ def test_replayed_ecu_outputs_equal_the_recording(recording, ecu):
     proc = replay(recording, "--ecu", ecu)
     assert proc.returncode == 0, proc.stdout + proc.stderr
     assert "outputs identical to the recording" in proc.stdout
+
+
+def test_the_fault_is_in_the_recording_and_not_a_difference(recording):
+    proc = replay(recording, "--ecu", "vcu")
+    row = next(ln for ln in proc.stdout.splitlines() if "VCU_AxleReq_F" in ln)
+    cells = [c.strip() for c in row.split("\u2502") if c.strip()]
+    recorded, replayed, under_fault = int(cells[1]), int(cells[2]), int(cells[6])
+    assert replayed - recorded == 20 and under_fault >= 20          # 200 ms of a 10 ms message dropped
+
+
+def _trace(path):
+    from hil_sim.recording import read_recording
+
+    f = read_recording(path, require_truth=False).frames
+    return [(round(float(f.t_s[i]) * 1e9), int(f.id[i]), bytes(f.data[i])) for i in range(len(f))]
+
+
+def test_restbus_with_live_ecus_reproduces_the_whole_trace(recording, tmp_path):
+    out = tmp_path / "rb"
+    proc = subprocess.run([sys.executable, "-m", "hil_sim", "restbus", str(recording), "--live", "vcu,mcu-front",
+                           "--out", str(out), "-c", "rb" + uuid.uuid4().hex[:8]],
+                          capture_output=True, text=True, cwd=ROOT, timeout=240)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    assert "outputs identical to the recording" in proc.stdout
+    assert "faults applied again: drop:VCU_AxleReq_F" in proc.stdout
+    # every frame at its recorded virtual time: the live ones and the replayed ones
+    assert _trace(out / "recording.mcap") == _trace(recording)
+    from hil_sim.recording import read_recording
+
+    fr = read_recording(out / "recording.mcap", require_truth=False).frames
+    senders = dict(zip(fr.sender, fr.process))
+    assert senders["VCU"] == "VCU" and senders["IMU"] == "REPLAY" and senders["MCU_R"] == "REPLAY"
+
+
+def test_restbus_with_a_silent_node_differs_with_a_table(recording, tmp_path):
+    proc = subprocess.run([sys.executable, "-m", "hil_sim", "restbus", str(recording), "--live", "vcu",
+                           "--exclude-nodes", "APP", "--out", str(tmp_path / "rb"),
+                           "-c", "rb" + uuid.uuid4().hex[:8]],
+                          capture_output=True, text=True, cwd=ROOT, timeout=240)
+    assert proc.returncode == 1, proc.stdout + proc.stderr
+    assert "OUTPUTS DIFFER" in proc.stdout and "silent: APP" in proc.stdout and "VCU_Long" in proc.stdout
+    proc = subprocess.run([sys.executable, "-m", "hil_sim", "restbus", str(recording), "--live", "plant"],
+                          capture_output=True, text=True, cwd=ROOT, timeout=60)
+    assert proc.returncode == 2 and len(proc.stderr.strip().splitlines()) == 1
 
 
 def test_a_changed_calibration_shows_up_as_a_difference(recording, tmp_path):
