@@ -60,8 +60,9 @@ def test_bench_writes_summary_plots_and_a_valid_recording(short_launch):
         coloured = (img.max(axis=-1) - img.min(axis=-1)) > 0.3   # axes and text are black/grey
         assert img.shape[1] >= 1000 and coloured.sum() > 500, (p.name, img.shape, int(coloured.sum()))
     rec = read_recording(out / "recording.mcap")              # CRCs validated by the mcap reader
-    senders = set(rec.frames.sender)
-    assert {"PLANT", "VCU", "MCU_F", "MCU_R"} <= senders
+    senders = set(rec.frames.sender)             # the DBC's transmitters; the process beside them
+    assert {"IMU", "ESC", "SAS", "APP", "INV_F", "INV_R", "VCU", "MCU_F", "MCU_R"} <= senders
+    assert set(rec.frames.process) == {"PLANT", "VCU", "MCU_F", "MCU_R"}
     for name in ("VCU_AxleReq_F", "MCU_R_InvCmd", "IMU_Data", "ESC_WheelSpeeds_F", "INV_F_Fb"):
         assert len(rec.messages[name]["t_s"]) > 10, name
     assert len(rec.truth["t_s"]) >= 190                       # /plant/truth every 10 ms

@@ -185,7 +185,7 @@ def test_two_benches_started_at_once_on_one_channel_one_runs_the_other_exits_3(t
     assert summary["faults"] == [FaultSpec.parse(own[winner]).format()]     # its own fault only
     rec = read_recording(tmp_path / winner / "recording.mcap")
     assert [f["kind"] for f in rec.meta["faults"]] == [own[winner].split(":")[0]]
-    nodes = {c for c in rec.frames.sender}
+    nodes = set(rec.frames.process)
     assert "FAULTS" not in nodes
     bus_log = (tmp_path / winner / "logs" / "bus.log").read_text()
     assert own[loser].split(":")[0] + ":" not in bus_log          # the loser's fault never reached the server
