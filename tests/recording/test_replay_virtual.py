@@ -166,3 +166,19 @@ def test_multichannel_log_and_error_frames_are_never_dropped_silently(server, tm
     got = cap.wait_for(11)
     assert [m.arbitration_id for m in got[:5]] == [0x80] * 5
     assert sum(m.is_error_frame for m in got) == 1 and len(got) == 11
+
+
+def test_can_player_on_a_virtual_clock_is_told_in_one_line(server, tmp_path):
+    import os
+    import subprocess
+    import sys
+
+    ch = "rv" + uuid.uuid4().hex[:6]
+    server(ch)
+    log = _log(tmp_path / "p.log", n=3)
+    proc = subprocess.run([sys.executable, "-m", "can.player", "-i", "hilsim", "-c", ch, str(log)],
+                          capture_output=True, text=True, timeout=60, env=dict(os.environ))
+    assert proc.returncode == 0, proc.stderr
+    lines = [ln for ln in proc.stderr.splitlines() if ln.startswith("hilsim:")]
+    assert len(lines) == 1 and "virtual clock" in lines[0] and "hil-sim replay" in lines[0] \
+        and "--clock wall" in lines[0]
