@@ -41,6 +41,7 @@ class MessageDiff:
     extra: int = 0                    # recorded, not replayed (outside fault windows)
     under_fault: int = 0              # frames set aside inside a medium fault's window
     first_mismatch_s: float | None = None
+    first_detail: str = ""            # what differed first: signals recorded -> replayed, or the frame missing
     max_abs_diff: dict = field(default_factory=dict)   # signal -> max |replayed - recorded|
     ignored_signals: tuple = ()       # wall-clock signals left out
 
@@ -179,12 +180,18 @@ def compare_outputs(recorded: dict, replayed: dict, db, *, start_s: float, end_s
                 continue
             if d.first_mismatch_s is None:
                 d.first_mismatch_s = ta
+                d.first_detail = _detail(m, bytes(da), bytes(db_))
             if m is not None:
                 _signal_diffs(m, bytes(da), bytes(db_), d.max_abs_diff)
         if d.first_mismatch_s is None and (d.missing or d.extra):
             t_bad = [a[i][0] for i in un_a if not faulted(a[i][0]) and not at_edge(a[i][0])] + \
                     [b[j][0] for j in un_b if not faulted(b[j][0]) and not at_edge(b[j][0])]
-            d.first_mismatch_s = min(t_bad) if t_bad else None
+            if t_bad:
+                d.first_mismatch_s = min(t_bad)
+                d.first_detail = ("not replayed" if d.first_mismatch_s in [a[i][0] for i in un_a]
+                                  else "not in the recording")
+        elif d.first_mismatch_s is not None and (d.missing or d.extra):
+            d.first_detail += f"; {d.missing} missing, {d.extra} extra"
         diffs.append(d)
     return diffs
 
@@ -201,6 +208,17 @@ def _same(m, a: bytes, b: bytes, ignored: tuple) -> bool:
         return False
     skip = set(ignored) | {"CRC"}           # the E2E CRC covers the ignored signals
     return all(vb.get(k) == v for k, v in va.items() if k not in skip)
+
+
+def _detail(m, a: bytes, b: bytes, most: int = 2) -> str:
+    """The first differing signals as ``name rec -> rep`` (raw bytes when undecodable)."""
+    try:
+        va = m.decode(a, decode_choices=False)
+        vb = m.decode(b, decode_choices=False)
+    except Exception:  # noqa: BLE001 - not in the DBC or undecodable
+        return f"{a.hex()} -> {b.hex()}"
+    parts = [f"{k} {v:g} -> {vb.get(k):g}" for k, v in va.items() if vb.get(k) != v and k != "CRC"]
+    return ", ".join(parts[:most]) + (f" (+{len(parts) - most})" if len(parts) > most else "") or "CRC only"
 
 
 def _signal_diffs(m, a: bytes, b: bytes, out: dict) -> None:
@@ -222,15 +240,16 @@ def print_diffs(title: str, diffs: list[MessageDiff], identical: bool) -> None:
 
     t = Table(title=title)
     for col in ("message", "recorded", "replayed", "identical", "missing", "extra", "under fault",
-                "first difference [s]", "largest signal difference"):
+                "first difference [s]", "there (recorded -> replayed)", "largest signal difference"):
         t.add_column(col)
     for d in diffs:
         worst = max(d.max_abs_diff.items(), key=lambda kv: kv[1]) if d.max_abs_diff else None
         t.add_row(d.name, str(d.recorded), str(d.replayed), f"{d.identical}/{d.compared}",
                   str(d.missing), str(d.extra), str(d.under_fault),
                   "-" if d.first_mismatch_s is None else f"{d.first_mismatch_s:.3f}",
+                  d.first_detail or "-",
                   "-" if worst is None else f"{worst[0]}: {worst[1]:.4g}")
-    Console(width=max(130, Console().width)).print(t)
+    Console(width=max(160, Console().width)).print(t)
     ignored = sorted({s for d in diffs for s in d.ignored_signals})
     if ignored:
         print(f"left out as wall-clock measurements (--include-wallclock compares them): {', '.join(ignored)}")

@@ -100,8 +100,6 @@ def replay_virtual(buses: dict, frames: Sequence, targets: Sequence[str], *, rat
     for ch, bus in buses.items():
         t_join = int(getattr(bus, "_welcome", {}).get("t_ns", 0))
         want = -(-t_join // GRID_NS) * GRID_NS
-        if keep_time and first >= want:
-            want = min(want, first)
         now[ch] = int(round(bus.clock_wait(want / 1e9) * 1e9))
     base = max(now.values())
     shift = 0 if keep_time and base <= first else base - first
