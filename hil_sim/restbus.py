@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import signal
 import sys
 import time
@@ -78,6 +79,7 @@ class RestbusConfig:
     bitrate: int = 500_000
     bus_args: list = field(default_factory=list)
     quiet: bool = False
+    skipped_faults: list = field(default_factory=list)   # faults of the recorded run not applied again
 
 
 @dataclass
@@ -130,8 +132,8 @@ def make_config(args: argparse.Namespace, rec, db) -> RestbusConfig:
     for n in sorted(only | excl):
         if n not in dbc_nodes and n not in recorded_nodes:
             raise RestbusError(f"node {n!r}: not a DBC node ({', '.join(sorted(dbc_nodes))})")
-    clash = sorted((only | excl) & live_nodes)
-    if clash and only & live_nodes:
+    clash = sorted(only & live_nodes)
+    if clash:
         raise RestbusError(f"--nodes {clash[0]}: that node runs live (--live)")
     replayed = [n for n in recorded_nodes if n not in live_nodes and n not in excl and (not only or n in only)]
     if not replayed:
@@ -145,16 +147,15 @@ def make_config(args: argparse.Namespace, rec, db) -> RestbusConfig:
         else:
             skipped.append(spec)
     out = Path(args.out) if args.out else Path("runs") / f"restbus-{scenario.name}-{time.strftime('%Y%m%d-%H%M%S')}"
-    import os
-
     channel = args.channel or f"restbus-{os.getpid()}"
     timeout = args.timeout if args.timeout is not None else max(120.0, 40.0 * scenario.duration_s)
-    cfg = RestbusConfig(recording=Path(rec.path), scenario_path=Path(str(meta.get("scenario_file") or rec.path)),
-                        scenario=scenario, controller=str(meta.get("controller") or scenario.ecu.get("controller") or "?"), out_dir=out, faults=faults,
-                        channel=channel, live=live, replayed_nodes=tuple(replayed), excluded_nodes=tuple(sorted(excl)),
-                        timeout_s=timeout, quiet=args.quiet)
-    cfg.skipped_faults = skipped
-    return cfg
+    if not 0 < timeout <= 7 * 24 * 3600:
+        raise RestbusError(f"--timeout {timeout:g}: expected a wall-clock limit > 0 s and at most a week")
+    controller = str(meta.get("controller") or scenario.ecu.get("controller") or "?")
+    return RestbusConfig(recording=Path(rec.path), scenario_path=Path(str(meta.get("scenario_file") or rec.path)),
+                         scenario=scenario, controller=controller, out_dir=out, faults=faults, channel=channel,
+                         live=live, replayed_nodes=tuple(replayed), excluded_nodes=tuple(sorted(excl)),
+                         timeout_s=timeout, quiet=args.quiet, skipped_faults=skipped)
 
 
 def _launch_class():
