@@ -6,9 +6,12 @@ the clock are replaced: `ReplayBus` hands the ECU every recorded frame it did
 not send itself, in recorded order and with recorded delivery times, and
 captures what the ECU sends; `ReplayClock` is a virtual clock that jumps from
 task release to task release. On a virtual-clock recording the replayed output
-frames must equal the recorded ones bit for bit; a difference means the ECU
-code (or its calibration) changed behaviour. This is the regression safety net
-openpilot gets from ``selfdrive/test/process_replay``.
+frames must equal the recorded ones bit for bit, paired by message and time
+(`hil_sim.output_compare`: frames a recorded medium fault dropped or changed are
+set aside, wall-clock signals left out); a difference means the ECU code (or its
+calibration) changed behaviour. This is the regression safety net openpilot gets
+from ``selfdrive/test/process_replay``; `hil_sim.restbus` is its counterpart
+through the real bus and processes.
 """
 from __future__ import annotations
 
