@@ -241,6 +241,8 @@ class PlausibilityCal(Config):
     rough_pedal_pct: Positive
     rough_wheel_rad_s: Positive
     wheel_min_rad_s: NonNegative
+    wheel_stuck_window_s: Positive
+    wheel_stuck_band_steps: Positive
     wheel_stuck_motion_rad_s: Positive
     wheel_low_margin_rad_s: Positive
     wheel_low_time_s: NonNegative

@@ -14,8 +14,12 @@ inverter torque, its own Vx estimate) and tell sensor faults from physics:
   (mean of both axles) says which.
 * stuck: a signal that stays within ``stuck_band_steps`` DBC resolution steps over
   ``stuck_window_s`` while its physical counterpart moves (Ay/Vx for r, Vx r for Ay,
-  each while the driver also steers, the other three wheels for a wheel, both r and Ay/Vx
-  for the steering wheel).
+  each while the driver also steers; both r and Ay/Vx for the steering wheel, over
+  ``steering_stuck_window_s``). A wheel is stuck when it repeats its value (within
+  ``wheel_stuck_band_steps``) for ``wheel_stuck_window_s`` while at least two of the other
+  three wheels each move by more than ``wheel_stuck_motion_rad_s``: a rolling wheel never
+  holds its speed to the last bit while its neighbours change, in a corner (left and right
+  wheels part) or a speed change; two witnesses, so that one spinning wheel is not one.
 * noise: at least ``rough_count`` of the last ``rough_samples`` second differences
   ``x[k] - 2 x[k-1] + x[k-2]`` beyond what the vehicle's dynamics make (per sensor
   thresholds): motion is smooth at 10 ms, sensor noise is not.
@@ -94,9 +98,7 @@ class Plausibility:
         self.n_rough = max(3, cal.rough_samples + 2)
         self.n_straight = max(3, int(round(cal.straight_window_s / ts_s)) + 1)
         n = max(self.n_stuck, self.n_steer, self.n_rough, self.n_straight)
-        self.hist = {k: deque(maxlen=n) for k in ("r", "ay", "r_ay", "vx_r", "sw", "pedal", "r_ws",
-                                                  *WHEELS, "others_" + "fl", "others_fr", "others_rl",
-                                                  "others_rr")}
+        self.hist = {k: deque(maxlen=n) for k in ("r", "ay", "r_ay", "vx_r", "sw", "pedal", "r_ws", *WHEELS)}
         self.reset()
 
     def reset(self) -> None:
@@ -106,6 +108,7 @@ class Plausibility:
         self.faults: dict[str, float] = {}       # sensor -> detection time [s]
         self.reasons: dict[str, str] = {}
         self._low_since: dict[str, float] = {}
+        self._hold: dict[str, dict] = {}          # wheel -> its current hold (stuck check)
 
     def _flag(self, sensor: str, t_s: float, why: str) -> None:
         if sensor not in self.faults:
@@ -129,7 +132,6 @@ class Plausibility:
         if esc_ok:
             for w in WHEELS:
                 h[w].append(p.wheel_rad_s[w])
-                h["others_" + w].append(sum(p.wheel_rad_s[o] for o in WHEELS if o != w) / 3.0)
         # -- noise: second differences --------------------------------------------------------
         for key, sensor, thr in (("r", "yaw_rate", c.rough_yaw_rate_rad_s), ("ay", "ay", c.rough_ay_m_s2),
                                  ("sw", "steering_wheel_angle", c.rough_steering_rad),
@@ -184,6 +186,8 @@ class Plausibility:
                     self._flag("steering_wheel_angle", t, "stuck")
             if esc_ok:
                 self._wheels(p, t)
+        if not (moving and imu_ok and esc_ok):
+            self._hold.clear()                  # a hold counts only while the checks run
         return dict(self.faults)
 
     def _yaw_or_ay(self) -> str:
@@ -196,17 +200,31 @@ class Plausibility:
         r_ws = mean("r_ws")
         return "yaw_rate" if abs(mean("r") - r_ws) >= abs(mean("r_ay") - r_ws) else "ay"
 
+    def _stuck_wheel(self, w: str, ws: dict, t: float, band: float) -> None:
+        """Wheel ``w`` holds its value (within ``band``) for ``wheel_stuck_window_s`` while two
+        other wheels each move by more than ``wheel_stuck_motion_rad_s`` since the hold began."""
+        c = self.cal
+        hold = self._hold.get(w)
+        if hold is None or abs(ws[w] - hold["value"]) > band:
+            # a new hold: its value, its start, and the range of every other wheel since
+            others = {o: ws[o] for o in WHEELS if o != w}
+            self._hold[w] = {"value": ws[w], "t0": t, "lo": dict(others), "hi": dict(others)}
+            return
+        lo, hi = hold["lo"], hold["hi"]
+        for o in lo:
+            lo[o] = min(lo[o], ws[o])
+            hi[o] = max(hi[o], ws[o])
+        witnesses = sum(1 for o in lo if hi[o] - lo[o] > c.wheel_stuck_motion_rad_s)
+        if t - hold["t0"] >= c.wheel_stuck_window_s - 1e-9 and abs(ws[w]) > c.wheel_min_rad_s and witnesses >= 2:
+            self._flag(f"wheel_speed_{w}", t, "stuck")
+
     def _wheels(self, p: PlausibilityInputs, t: float) -> None:
-        c, h = self.cal, self.hist
-        n = self.n_stuck
-        band = c.stuck_band_steps * self.res["wheel"]
+        c = self.cal
+        band = c.wheel_stuck_band_steps * self.res["wheel"]
         kin = abs(p.yaw_rate_rad_s) * self.track / self.r_w if p.imu_valid else 0.0
+        ws = p.wheel_rad_s
         for w in WHEELS:
-            if len(h[w]) >= n:
-                mine = list(h[w])[-n:]
-                if (abs(mine[-1]) > c.wheel_min_rad_s and span(mine) <= band
-                        and span(list(h["others_" + w])[-n:]) > c.wheel_stuck_motion_rad_s):
-                    self._flag(f"wheel_speed_{w}", t, "stuck")
+            self._stuck_wheel(w, ws, t, band)
             axle = "F" if w[0] == "f" else "R"
             # a TV motor at work drives one wheel of its axle and brakes the other: slower is physics
             driving = (p.axle_torque_nm.get(axle, 0.0) >= 0.0

@@ -112,11 +112,19 @@ def test_lateral_acceleration_offset_driving_straight():
 
 
 def test_wheel_spin_and_split_friction_are_not_faults_but_a_slow_wheel_is():
-    """Under traction a wheel may spin faster than the others (here 3x), never slower."""
-    spin = run(lambda t: cornering(t, wheel={"fl": 3.0 * 20.0 / R_W, "rl": 2.0 * 20.0 / R_W}))
+    """Under traction a wheel may spin faster than the others (here 3x), never slower. (A
+    spinning wheel's speed moves with the torque and the road; one held to the bit is stuck.)"""
+    spin = run(lambda t: cornering(t, wheel={"fl": 3.0 * 20.0 / R_W + 5.0 * math.sin(3.0 * t),
+                                             "rl": 2.0 * 20.0 / R_W + 5.0 * math.cos(3.0 * t)}))
     assert spin.faults == {}
-    slow = run(lambda t: cornering(t, wheel={"rr": 20.0 / R_W - 8.0} if t >= 2.0 else None))
-    assert set(slow.faults) == {"wheel_speed_rr"}
+    def slow_rr(t):
+        s = cornering(t)
+        if t >= 2.0:
+            s.wheel_rad_s["rr"] -= 8.0
+        return s
+
+    slow = run(slow_rr)
+    assert set(slow.faults) == {"wheel_speed_rr"} and slow.reasons["wheel_speed_rr"] == "slower than the other wheels"
     assert 2.0 + CAL.plausibility.wheel_low_time_s - 0.02 <= slow.faults["wheel_speed_rr"] <= 2.2
 
 
@@ -124,7 +132,9 @@ def test_a_wheel_slowed_by_its_tv_motor_is_not_a_fault():
     """The TV motor drives one wheel of its axle and brakes the other (an NLMPC lane change on
     mu 0.5 slows the inner wheel): the slow-wheel check waits for a quiet TV motor."""
     def fn(t):
-        s = cornering(t, wheel={"rr": 20.0 / R_W - 8.0} if t >= 2.0 else None)
+        s = cornering(t)
+        if t >= 2.0:
+            s.wheel_rad_s["rr"] -= 8.0
         s.axle_tv_torque_nm = {"F": 0.0, "R": 8.0}
         return s
 
@@ -137,3 +147,47 @@ def test_noise_is_rough_motion_is_not():
     rng = random.Random(1)
     p = run(lambda t: cornering(t, r_fault=None if t < 2.0 else 0.3 * math.sin(math.pi * t) + rng.gauss(0, 0.05)))
     assert set(p.faults) == {"yaw_rate"} and p.reasons["yaw_rate"] == "noise" and p.faults["yaw_rate"] < 2.3
+
+
+def test_a_wheel_stuck_in_a_lane_change_at_constant_speed_is_found_within_its_window():
+    """At constant speed the mean of the other wheels hardly moves in a corner, but left and
+    right part: two other wheels move while the stuck one repeats its value to the bit."""
+    held = {}
+
+    def fn(t):
+        s = cornering(t)
+        if t >= 2.0:
+            s.wheel_rad_s["fl"] = held.setdefault("fl", s.wheel_rad_s["fl"])
+        return s
+
+    p = run(fn)
+    assert set(p.faults) == {"wheel_speed_fl"} and p.reasons["wheel_speed_fl"] == "stuck"
+    assert 2.0 + CAL.plausibility.wheel_stuck_window_s - 0.02 <= p.faults["wheel_speed_fl"] <= 2.3
+
+
+def test_one_spinning_wheel_is_not_two_witnesses_of_a_stuck_one():
+    """Straight at constant speed, one wheel spins up: the three others hold their speed, each
+    with only one moving neighbour: no wheel is stuck."""
+    def fn(t):
+        w = {k: 60.0 for k in ("fl", "fr", "rl", "rr")}
+        if t >= 2.0:
+            w["rr"] = 60.0 + 20.0 * (t - 2.0)
+        return PlausibilityInputs(t_s=t, vx_m_s=60.0 * R_W, yaw_rate_rad_s=0.0, ay_m_s2=0.0,
+                                  steering_wheel_angle_rad=0.0, pedal_pct=40.0, wheel_rad_s=w,
+                                  axle_torque_nm={"F": 50.0, "R": 50.0})
+
+    assert run(fn, 3.0).faults == {}
+
+
+def test_a_steering_wheel_stuck_in_a_sine_steer_is_found_within_its_window():
+    held = {}
+
+    def fn(t):
+        s = cornering(t)
+        if t >= 2.0:
+            s.steering_wheel_angle_rad = held.setdefault("sw", s.steering_wheel_angle_rad)
+        return s
+
+    p = run(fn)
+    assert set(p.faults) == {"steering_wheel_angle"} and p.reasons["steering_wheel_angle"] == "stuck"
+    assert 2.0 + CAL.plausibility.steering_stuck_window_s - 0.02 <= p.faults["steering_wheel_angle"] <= 2.35
