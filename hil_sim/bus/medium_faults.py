@@ -296,7 +296,9 @@ class FaultSet:
             if a.babble_period_ns is None:
                 rate = a.fault.params.get("rate_hz")
                 if rate:
-                    a.babble_period_ns = max(1, int(round(1e9 / float(rate))))
+                    # a babbling controller sends at most back to back: it has one frame in its
+                    # mailbox, never a backlog that floods the bus after the fault has ended
+                    a.babble_period_ns = max(1, int(round(1e9 / float(rate))), frame_ns)
                 else:
                     a.babble_period_ns = frame_ns if frame_ns > 0 else int(1e9 / BABBLE_UNLIMITED_RATE_HZ)
             t = max(a.babble_next_ns, a.start_ns)

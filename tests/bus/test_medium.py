@@ -160,6 +160,19 @@ def test_babble_saturates_the_bus_and_starves_other_ids():
     assert gaps == {frame_bits(0, False, 8, bytes(8)) * NS_PER_BIT}
 
 
+def test_babble_faster_than_the_bus_ends_with_its_window():
+    """10 kHz of 8-byte frames is more than 500 kbit/s carries: the babbler sends back to back
+    and the bus is free again one frame after the window, not after a backlog of babble."""
+    frames = [(i * MS, fr(0x7FF, seq=i)) for i in range(10)]
+    _, out = run_with([MediumFault("babble", "rogue", 0.002, 0.006, {"rate_hz": 10_000})], frames, until=20 * MS)
+    babble = [e for e, f in out if f.can_id == 0]
+    frame_ns = frame_bits(0, False, 8, bytes(8)) * NS_PER_BIT
+    assert {b - a for a, b in zip(babble, babble[1:])} == {frame_ns}
+    assert babble[-1] <= 0.006e9 + frame_ns
+    victims = [e for e, f in out if f.can_id == 0x7FF]
+    assert len(victims) == 10 and min(e for e in victims if e > 0.0023e9) <= 0.006e9 + 3 * frame_ns
+
+
 def test_busoff_drops_a_node_and_counts_error_frames():
     fs = FaultSet([MediumFault("busoff", "MCU_R", 0.0, None)])
     m = Medium(500_000, fs)
