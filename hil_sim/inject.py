@@ -4,8 +4,9 @@ Medium faults (drop, delay, corrupt, freeze, stale, babble, busoff) go to the
 bus server, which applies them from the next frame on; process faults (kill,
 pause, restart) and plant faults (sensor stuck/bias/noise, motor derate/trip)
 are published on the side channel topic ``/faults``, where the bench
-supervisor and the plant pick them up. Times are simulation seconds; a spec
-without ``@START`` acts at once. Every change is an event in the recording.
+supervisor (on the virtual clock: its process-fault timer, at the exact tick) and
+the plant pick them up. Times are simulation seconds; a spec without ``@START``
+acts at once. Every change is an event in the recording.
 
     hil-sim inject drop:VCU_AxleReq_F@2.0-2.5
     hil-sim inject stuck:yaw_rate kill:mcu-rear@6

@@ -20,7 +20,7 @@ from plant.setup import write_setup
 
 PARTICIPANTS = ("plant", "vcu", "mcu-front", "mcu-rear")
 END_MARGIN_S = 0.05   # the virtual clock stops here after the manoeuvre: a deterministic trace end
-PARTICIPANT_TIMEOUT_S = 45.0     # the server's per-tick limit while a restart fault is pending (default 10)
+PARTICIPANT_TIMEOUT_S = 45.0     # the server's per-tick limit on the virtual clock: a restart may come (default 10)
 STOP_FAST_WAIT_S = 0.5          # a stop by signal: how long the processes get to exit after SIGTERM
 PLANT_SETUP_FILE = "plant_setup.json"   # the plant's part of the scenario, in the run folder
 NODE_OF = {"plant": "PLANT", "vcu": "VCU", "mcu-front": "MCU_F", "mcu-rear": "MCU_R"}
@@ -179,9 +179,14 @@ class Launch:
         except Exception:  # noqa: BLE001 - best effort; the drain still runs
             return
 
+    def uses_fault_timer(self) -> bool:
+        """Virtual clock on the hilsim bus: process faults, given or sent while the bench runs,
+        act at their exact time through a clocked participant (`ProcessFaultTimer`)."""
+        return self.cfg.clock == "virtual" and self.cfg.interface == "hilsim"
+
     def timed_process_faults(self) -> list:
         """Process faults the virtual clock applies at their exact time (`ProcessFaultTimer`)."""
-        if self.cfg.clock != "virtual" or self.cfg.interface != "hilsim":
+        if not self.uses_fault_timer():
             return []
         return [f for f in self.cfg.faults if f.domain == "process"]
 
@@ -202,9 +207,9 @@ class Launch:
                                    f"is already running on it; choose another with -c")
             argv = [sys.executable, "-m", "hil_sim", "bus", "-c", cfg.channel,
                     "--bitrate", str(cfg.bitrate), "--clock", cfg.clock,
-                    "--expect-participants", str(len(self.participants) + (1 if timed else 0)),
+                    "--expect-participants", str(len(self.participants) + (1 if self.uses_fault_timer() else 0)),
                     "--end", repr(cfg.scenario.duration_s + END_MARGIN_S)]
-            if any(f.kind == "restart" for f in timed):    # the timer holds a tick while the process boots
+            if self.uses_fault_timer():    # the timer holds a tick while a restarted process boots
                 argv += ["--participant-timeout", repr(PARTICIPANT_TIMEOUT_S)]
             if cfg.pace:
                 argv += ["--pace", str(cfg.pace)]
@@ -218,7 +223,7 @@ class Launch:
                 with Control(cfg.channel) as ctl:
                     ctl.set_faults(medium)
         self._start_recorder(on_side)
-        if timed:
+        if self.uses_fault_timer():
             self._start_fault_timer(timed, apply_fault)      # joins the barrier before the first tick
         # Wall clock: the ECUs first, the plant once they are on the bus. The plant starts its
         # manoeuvre (time 0) when it starts; under load a Python ECU takes seconds to import,

@@ -3,9 +3,9 @@
 A process that dies unexpectedly stops the bench with a message naming it and its
 last log lines; a wall-clock timeout does too; Ctrl-C / SIGTERM stop everything
 within 2 s and still finalise the recording. Process faults (kill, pause, restart)
-are applied here: on the virtual clock kill/restart from the command line at their
-exact time by a clocked participant (`hil_sim.process_faults`), else (wall clock, or
-`hil-sim inject` at run time) when the watch loop sees their time pass.
+are applied here: on the virtual clock kill/restart, from the command line or sent with
+`hil-sim inject` while the bench runs, at their exact time by a clocked participant
+(`hil_sim.process_faults`), else (wall clock) when the watch loop sees their time pass.
 """
 from __future__ import annotations
 
@@ -212,14 +212,19 @@ class Bench:
                 continue
             if spec.domain != "process":
                 continue
-            if self.cfg.clock == "virtual":
-                try:
+            try:
+                if self.cfg.clock == "virtual":
                     check_virtual_clock_faults([spec])
-                except ProcessFaultError as exc:     # a pause would hold the virtual clock
-                    self.launch.recorder.write_side("/events", t_s, {"kind": "fault_rejected",
-                                                                     "fault": spec.to_dict(),
-                                                                     "reason": str(exc), "t_s": t_s})
+                if self.launch.fault_timer is not None:
+                    due_s = self.launch.fault_timer.add(spec)    # at its exact virtual time
+                    self.launch.recorder.write_side("/events", t_s, {"kind": "fault_injected", "fault": spec.to_dict(),
+                                                                     "t_s": t_s, "due_s": due_s})
                     continue
+            except ProcessFaultError as exc:     # a pause would hold the virtual clock
+                self.launch.recorder.write_side("/events", t_s, {"kind": "fault_rejected",
+                                                                 "fault": spec.to_dict(),
+                                                                 "reason": str(exc), "t_s": t_s})
+                continue
             self.injected.append(spec)
 
     def _apply_process_fault(self, fault, phase: str, t_s: float | None = None) -> None:

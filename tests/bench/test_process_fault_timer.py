@@ -33,3 +33,24 @@ def test_the_timer_checks_its_faults_before_it_joins_the_clock():
     with pytest.raises(ProcessFaultError):
         ProcessFaultTimer([FaultSpec.parse("kill:vcu@1")], lambda: opened.append(1), lambda *a: None, slot_s=0.001)
     assert not opened                                  # never joined the barrier
+
+
+class _NoBus:
+    def shutdown(self):
+        pass
+
+
+def test_a_fault_added_at_run_time_is_asked_for_in_its_own_tick_or_the_first_free_one_after():
+    """The timer runs in every tick the tasks open (no wake of its own) until a fault is due
+    before the next 10 ms slot; a fault whose tick has passed acts in the first free tick."""
+    timer = ProcessFaultTimer([], _NoBus, lambda *a: None, slot_s=0.010)
+    ms = 1_000_000
+    assert timer._next_wake_s(500 * ms) is None                       # nothing pending
+    assert timer.add(FaultSpec.parse("kill:vcu@0.8")) == pytest.approx(0.801)
+    assert timer._next_wake_s(500 * ms) is None                       # 0.801 s is beyond the next slot
+    assert timer._next_wake_s(800 * ms) == pytest.approx(0.801)       # the slot before it: ask for it
+    assert timer.add(FaultSpec.parse("restart:mcu-front@0.2")) == pytest.approx(0.201)   # sent late
+    assert timer._next_wake_s(500 * ms) == pytest.approx(0.501)       # the first free tick after now
+    assert [f.kind for f in timer._due(501 * ms)] == ["restart"] and [f.kind for f in timer._due(801 * ms)] == ["kill"]
+    with pytest.raises(ProcessFaultError, match="needs --clock wall"):
+        timer.add(FaultSpec.parse("pause:vcu@1-2"))
