@@ -247,6 +247,8 @@ class PlausibilityCal(Config):
     wheel_low_margin_rad_s: Positive
     wheel_low_time_s: NonNegative
     wheel_low_tv_max_nm: Positive
+    ay_excess_m_s2: Positive
+    ay_excess_window_s: Positive
     straight_window_s: Positive
     straight_yaw_rate_rad_s: Positive
     straight_steering_rad: Positive

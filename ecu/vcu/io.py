@@ -69,7 +69,7 @@ class VcuInputSide:
                    "pedal": scale("APP_Pedal", "PedalPosition"),
                    "wheel": scale("ESC_WheelSpeeds_F", "WheelSpeedL")}
             self.plausibility = Plausibility(cal.plausibility, cal.vehicle.wheel_radius_m, cal.vehicle.track_m,
-                                             res, cal.tasks.vcu_period_s)
+                                             res, cal.tasks.vcu_period_s, vehicle=cal.vehicle)
             for code in PLAUSIBILITY_DTCS.values():
                 rt.dtc.define(code, dtc_description(code))
 

@@ -27,6 +27,15 @@ inverter torque, its own Vx estimate) and tell sensor faults from physics:
   cornering kinematics ``|r| b / r_w`` while its axle drives: under traction a wheel
   spins faster, never slower (wheel spin and split friction are physics, not faults).
 
+* Ay beyond the linear tyres: the single-track model (5.1), (5.3)-(5.6) driven by the
+  measured r, the steering angle and Vx gives the lateral acceleration linear tyres make,
+  ``Ay_lin = (F_yf + F_yr) / m``, and its own lateral velocity ``Vy' = Ay_lin - Vx r``.
+  Real tyres give about that in their linear range and less at the limit, so a measured
+  ``|Ay|`` above ``|Ay_lin|`` by more than ``ay_excess_m_s2`` all through
+  ``ay_excess_window_s`` is not physics: Ay is off (an offset mid-manoeuvre, which the
+  side-slip bound sees only once the car is straight again). Needs the vehicle model
+  (``vehicle``: `ecu.control.calibration.VehicleCal`).
+
 * driving straight (r and the steering wheel near zero for
   ``straight_window_s``) Ay must be near zero too: beyond ``straight_ay_limit_m_s2`` the
   car would slide sideways without yawing, so Ay is off.
@@ -87,8 +96,16 @@ class Plausibility:
     """``cal``: `ecu.control.calibration.PlausibilityCal`; ``resolution``: DBC resolution of
     each sensor signal in SI units (yaw_rate, ay, steering_wheel_angle, pedal, wheel)."""
 
-    def __init__(self, cal, wheel_radius_m: float, track_m: float, resolution: dict, ts_s: float) -> None:
+    def __init__(self, cal, wheel_radius_m: float, track_m: float, resolution: dict, ts_s: float,
+                 vehicle=None) -> None:
         self.cal = cal
+        self.model = None
+        if vehicle is not None:
+            from ecu.control.lateral.model import BicycleModel
+
+            self.model = BicycleModel(vehicle)
+            self.steering_ratio = vehicle.steering_ratio
+        self.n_excess = max(1, int(round(cal.ay_excess_window_s / ts_s)))
         self.r_w = wheel_radius_m
         self.track = track_m
         self.res = dict(resolution)
@@ -105,6 +122,9 @@ class Plausibility:
         for h in self.hist.values():
             h.clear()
         self.beta_kin_rad = 0.0
+        self.vy_lin_m_s = 0.0                     # the linear single-track model's Vy
+        self.ay_lin_m_s2 = 0.0
+        self._excess: deque = deque(maxlen=self.n_excess)
         self.faults: dict[str, float] = {}       # sensor -> detection time [s]
         self.reasons: dict[str, str] = {}
         self._low_since: dict[str, float] = {}
@@ -148,6 +168,8 @@ class Plausibility:
         # -- motion-based checks ---------------------------------------------------------------
         if not moving or not imu_ok:
             self.beta_kin_rad = 0.0
+            self.vy_lin_m_s = 0.0
+            self._excess.clear()
             for k in ("r_ay", "vx_r", "r_ws"):
                 h[k].clear()
         else:
@@ -172,6 +194,7 @@ class Plausibility:
                     self._flag("yaw_rate", t, "stuck")
                 if span(list(h["ay"])[-n:]) <= band_a and span(list(h["vx_r"])[-n:]) > c.stuck_ay_motion_m_s2:
                     self._flag("ay", t, "stuck")
+            self._ay_beyond_linear_tyres(p, t)
             ns = self.n_straight      # longer than a lane change's r zero crossing (Ay lags r there)
             if (p.sas_valid and len(h["sw"]) >= ns and len(h["r_ay"]) >= ns
                     and max(abs(x) for x in list(h["r"])[-ns:]) < c.straight_yaw_rate_rad_s
@@ -189,6 +212,22 @@ class Plausibility:
         if not (moving and imu_ok and esc_ok):
             self._hold.clear()                  # a hold counts only while the checks run
         return dict(self.faults)
+
+    def _ay_beyond_linear_tyres(self, p: PlausibilityInputs, t: float) -> None:
+        """|Ay| above what linear tyres make for the measured r, steering and Vx (see the module)."""
+        if self.model is None:
+            return
+        if not p.sas_valid or "steering_wheel_angle" in self.faults:
+            self.vy_lin_m_s = 0.0
+            self._excess.clear()
+            return
+        delta = p.steering_wheel_angle_rad / self.steering_ratio
+        fyf, fyr = self.model.tyre_forces(self.vy_lin_m_s, p.yaw_rate_rad_s, p.vx_m_s, delta)   # (5.3)-(5.6)
+        self.ay_lin_m_s2 = (fyf + fyr) / self.model.m_kg
+        self.vy_lin_m_s += self.ts * (self.ay_lin_m_s2 - p.vx_m_s * p.yaw_rate_rad_s)           # (5.1)
+        self._excess.append(abs(p.ay_m_s2) - abs(self.ay_lin_m_s2))
+        if len(self._excess) == self.n_excess and min(self._excess) > self.cal.ay_excess_m_s2:
+            self._flag("ay", t, "lateral acceleration beyond the linear tyres")
 
     def _yaw_or_ay(self) -> str:
         """Which IMU signal disagrees with the wheel-speed yaw rate (window means)."""

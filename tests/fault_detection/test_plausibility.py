@@ -191,3 +191,43 @@ def test_a_steering_wheel_stuck_in_a_sine_steer_is_found_within_its_window():
     p = run(fn)
     assert set(p.faults) == {"steering_wheel_angle"} and p.reasons["steering_wheel_angle"] == "stuck"
     assert 2.0 + CAL.plausibility.steering_stuck_window_s - 0.02 <= p.faults["steering_wheel_angle"] <= 2.35
+
+
+def _single_track_car(t_end=4.0, vx=22.0, ay_offset_from=None, grip=1.0):
+    """Inputs of a car that is the VCU's own linear single-track model (5.1)-(5.6) on a 0.5 Hz
+    sine steer; optionally an Ay offset of 3 m/s^2 from ``ay_offset_from``, or tyres that give
+    only ``grip`` of the linear force (the car at the limit: less Ay than linear tyres make)."""
+    from ecu.control.lateral.model import BicycleModel
+
+    bm, vy, r, out = BicycleModel(CAL.vehicle), 0.0, 0.0, []
+    for k in range(1, int(t_end / 0.01)):
+        t = k * 0.01
+        sw = math.radians(60.0) * math.sin(math.pi * t)
+        delta = sw / CAL.vehicle.steering_ratio
+        fyf, fyr = bm.tyre_forces(vy, r, vx, delta)
+        ay = (fyf + fyr) / bm.m_kg
+        vy, r, _ = bm.step_rk4(vy, r, vx, 0.0, delta, 0.01)
+        ay *= grip
+        if ay_offset_from is not None and t >= ay_offset_from:
+            ay += 3.0
+        w0, dw = vx / R_W, 0.5 * TRACK * r / R_W
+        out.append(PlausibilityInputs(t_s=t, vx_m_s=vx, yaw_rate_rad_s=r, ay_m_s2=ay, steering_wheel_angle_rad=sw,
+                                      pedal_pct=20.0, wheel_rad_s={"fl": w0 - dw, "fr": w0 + dw, "rl": w0 - dw,
+                                                                   "rr": w0 + dw},
+                                      axle_torque_nm={"F": 50.0, "R": 50.0}))
+    return out
+
+
+def _run_with_model(seq):
+    p = Plausibility(CAL.plausibility, R_W, TRACK, RES, 0.01, vehicle=CAL.vehicle)
+    for s in seq:
+        p.step(s)
+    return p
+
+
+def test_an_ay_offset_mid_manoeuvre_is_beyond_the_linear_tyres_and_the_limit_is_not():
+    assert _run_with_model(_single_track_car()).faults == {}
+    assert _run_with_model(_single_track_car(grip=0.6)).faults == {}      # saturating tyres: physics
+    p = _run_with_model(_single_track_car(ay_offset_from=2.0))                 # mid lane change, turning left
+    assert set(p.faults) == {"ay"} and p.reasons["ay"] == "lateral acceleration beyond the linear tyres"
+    assert 2.0 + CAL.plausibility.ay_excess_window_s - 0.02 <= p.faults["ay"] <= 2.0 + 0.5
