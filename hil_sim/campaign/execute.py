@@ -12,6 +12,7 @@ import json
 import os
 import subprocess
 import sys
+import threading
 import time
 import traceback
 import uuid
@@ -29,6 +30,28 @@ COLUMNS = ("scenario", "controller", "seed", "fault", "detected", "detection_ms"
 
 class ExecutorError(RuntimeError):
     """The executor cannot start (e.g. a Dask scheduler that cannot be reached); one line."""
+
+
+_RUNNING: set = set()               # the run processes of this process's executor threads
+_RUNNING_LOCK = threading.Lock()
+_STOPPING = threading.Event()       # set by stop_running: no run process starts any more
+
+
+def stop_running(timeout_s: float = 5.0) -> None:
+    """SIGTERM every run process still going (each stops its bench and finalises its recording),
+    SIGKILL what has not ended after ``timeout_s``."""
+    with _RUNNING_LOCK:
+        _STOPPING.set()
+        procs = list(_RUNNING)
+    for p in procs:
+        p.terminate()
+    deadline = time.monotonic() + timeout_s
+    for p in procs:
+        try:
+            p.wait(max(0.0, deadline - time.monotonic()))
+        except subprocess.TimeoutExpired:
+            p.kill()
+            p.wait()
 
 
 def _row_base(job: Job, run_dir: Path) -> dict:
@@ -113,9 +136,19 @@ def run_job(job_d: dict, run_dir: str, processes: bool = False, input_hash: str 
     code = "import json, sys; from hil_sim.campaign.execute import _child; _child(*json.loads(sys.argv[1]))"
     t0 = time.monotonic()
     with open(out / "campaign-run.log", "wb") as log:
-        p = subprocess.run([sys.executable, "-c", code, json.dumps([job_d, str(out), channel, processes])],
-                           stdin=subprocess.DEVNULL, stdout=log, stderr=subprocess.STDOUT, check=False)
-    exitcode = p.returncode
+        with _RUNNING_LOCK:
+            if _STOPPING.is_set():
+                row = _row_base(Job.from_dict(job_d), out)
+                row.update(status="stopped", passed=False, finished=False, why="the campaign was stopped")
+                return row
+            p = subprocess.Popen([sys.executable, "-c", code, json.dumps([job_d, str(out), channel, processes])],
+                                 stdin=subprocess.DEVNULL, stdout=log, stderr=subprocess.STDOUT)
+            _RUNNING.add(p)
+        try:
+            exitcode = p.wait()
+        finally:
+            with _RUNNING_LOCK:
+                _RUNNING.discard(p)
     try:
         row = json.loads((out / RESULT_FILE).read_text())["row"]
     except (OSError, ValueError, KeyError):
@@ -138,7 +171,9 @@ def failed_row(job: Job, run_dir: Path, why: str) -> dict:
 # ------------------------------------------------------------------ executors
 def run_local(tasks: list, jobs: int, on_done) -> None:
     """``tasks``: [(job, run_dir, processes, input_hash)]; ``on_done(job, row)`` per finished run."""
-    with ThreadPoolExecutor(max_workers=max(1, jobs)) as pool:
+    _STOPPING.clear()
+    pool = ThreadPoolExecutor(max_workers=max(1, jobs))
+    try:
         futs = {pool.submit(run_job, j.to_dict(), str(d), proc, h): (j, d) for j, d, proc, h in tasks}
         for fut in as_completed(futs):
             job, d = futs[fut]
@@ -147,6 +182,13 @@ def run_local(tasks: list, jobs: int, on_done) -> None:
             except Exception as exc:  # noqa: BLE001
                 row = failed_row(job, d, f"{type(exc).__name__}: {exc}")
             on_done(job, row)
+    except BaseException:
+        # stopped (SIGINT/SIGTERM raise in this thread): start no further run, stop the running
+        # ones; leaving the pool's `with` would have waited for every queued run
+        pool.shutdown(wait=False, cancel_futures=True)
+        stop_running()
+        raise
+    pool.shutdown(wait=True)
 
 
 def connect_dask(scheduler: str | None, jobs: int):

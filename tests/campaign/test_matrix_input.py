@@ -86,3 +86,42 @@ def test_unreachable_scheduler_exits_2(tmp_path):
     assert r.returncode == 2, r.stderr
     lines = r.stderr.strip().splitlines()
     assert len(lines) == 1 and "cannot reach the Dask scheduler" in lines[0], r.stderr
+
+
+def test_a_stopped_local_campaign_starts_no_further_run_and_stops_the_running_ones(monkeypatch):
+    """SIGINT/SIGTERM raise in the thread that collects the rows: the queued runs are cancelled
+    and the running run processes terminated (leaving the thread pool used to wait for all)."""
+    import subprocess
+    import threading
+
+    from hil_sim.campaign import execute
+
+    started, procs = [], []
+
+    def fake_run_job(job_d, run_dir, processes=False, input_hash=""):
+        started.append(run_dir)
+        if len(started) == 1:
+            return {"status": "ok"}
+        p = subprocess.Popen(["sleep", "60"])
+        procs.append(p)
+        with execute._RUNNING_LOCK:
+            execute._RUNNING.add(p)
+        p.wait()
+        with execute._RUNNING_LOCK:
+            execute._RUNNING.discard(p)
+        return {"status": "stopped"}
+
+    class Stop(BaseException):
+        pass
+
+    def on_done(job, row):
+        while not procs:                      # the second run is under way
+            threading.Event().wait(0.01)
+        raise Stop()
+
+    monkeypatch.setattr(execute, "run_job", fake_run_job)
+    job = type("J", (), {"to_dict": lambda self: {}})()
+    with pytest.raises(Stop):
+        execute.run_local([(job, f"d{i}", False, "") for i in range(10)], 2, on_done)
+    assert procs[0].wait(10) is not None                # terminated, not left running
+    assert len(started) <= 3                            # the queue was cancelled
