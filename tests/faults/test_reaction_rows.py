@@ -18,6 +18,7 @@ from hil_sim.pytest_plugin import assert_reaction, expectation_for
 
 FAULT_START_S = 1.0
 MARGIN_S = 0.1                       # run on after the latest time a row's checks look at
+BABBLE_S = 0.5                       # how long a babble row's babble lasts
 
 
 def _duration_s(row, start_s: float) -> float:
@@ -50,7 +51,9 @@ def _manoeuvre(row) -> tuple[str, float]:
 @pytest.mark.parametrize("row", ROWS, ids=[r.id for r in ROWS])
 def test_reaction_row(hil_bench, row):
     scenario, start_s = _manoeuvre(row)
-    spec_text = row.fault.replace(f"{row.kind}:{row.target}", f"{row.kind}:{row.target}@{start_s:g}", 1)
+    # a babble ends after 0.5 s: while it lasts no status frame can show the reaction (the row's note)
+    window = f"{start_s:g}-{start_s + BABBLE_S:g}" if row.kind == "babble" else f"{start_s:g}"
+    spec_text = row.fault.replace(f"{row.kind}:{row.target}", f"{row.kind}:{row.target}@{window}", 1)
     spec = FaultSpec.parse(spec_text)
     run = hil_bench(scenario, faults=[spec_text], duration_s=_duration_s(row, start_s),
                     allow_bench_failure=(row.safe_state == "none"))
