@@ -241,10 +241,14 @@ class PlausibilityCal(Config):
     rough_pedal_pct: Positive
     rough_wheel_rad_s: Positive
     wheel_min_rad_s: NonNegative
+    wheel_stuck_window_s: Positive
+    wheel_stuck_band_steps: Positive
     wheel_stuck_motion_rad_s: Positive
     wheel_low_margin_rad_s: Positive
     wheel_low_time_s: NonNegative
     wheel_low_tv_max_nm: Positive
+    ay_excess_m_s2: Positive
+    ay_excess_window_s: Positive
     straight_window_s: Positive
     straight_yaw_rate_rad_s: Positive
     straight_steering_rad: Positive

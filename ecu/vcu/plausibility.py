@@ -14,14 +14,27 @@ inverter torque, its own Vx estimate) and tell sensor faults from physics:
   (mean of both axles) says which.
 * stuck: a signal that stays within ``stuck_band_steps`` DBC resolution steps over
   ``stuck_window_s`` while its physical counterpart moves (Ay/Vx for r, Vx r for Ay,
-  each while the driver also steers, the other three wheels for a wheel, both r and Ay/Vx
-  for the steering wheel).
+  each while the driver also steers; both r and Ay/Vx for the steering wheel, over
+  ``steering_stuck_window_s``). A wheel is stuck when it repeats its value (within
+  ``wheel_stuck_band_steps``) for ``wheel_stuck_window_s`` while at least two of the other
+  three wheels each move by more than ``wheel_stuck_motion_rad_s``: a rolling wheel never
+  holds its speed to the last bit while its neighbours change, in a corner (left and right
+  wheels part) or a speed change; two witnesses, so that one spinning wheel is not one.
 * noise: at least ``rough_count`` of the last ``rough_samples`` second differences
   ``x[k] - 2 x[k-1] + x[k-2]`` beyond what the vehicle's dynamics make (per sensor
   thresholds): motion is smooth at 10 ms, sensor noise is not.
 * a wheel slower than all three others by more than ``wheel_low_margin_rad_s`` plus the
   cornering kinematics ``|r| b / r_w`` while its axle drives: under traction a wheel
   spins faster, never slower (wheel spin and split friction are physics, not faults).
+
+* Ay beyond the linear tyres: the single-track model (5.1), (5.3)-(5.6) driven by the
+  measured r, the steering angle and Vx gives the lateral acceleration linear tyres make,
+  ``Ay_lin = (F_yf + F_yr) / m``, and its own lateral velocity ``Vy' = Ay_lin - Vx r``.
+  Real tyres give about that in their linear range and less at the limit, so a measured
+  ``|Ay|`` above ``|Ay_lin|`` by more than ``ay_excess_m_s2`` all through
+  ``ay_excess_window_s`` is not physics: Ay is off (an offset mid-manoeuvre, which the
+  side-slip bound sees only once the car is straight again). Needs the vehicle model
+  (``vehicle``: `ecu.control.calibration.VehicleCal`).
 
 * driving straight (r and the steering wheel near zero for
   ``straight_window_s``) Ay must be near zero too: beyond ``straight_ay_limit_m_s2`` the
@@ -83,8 +96,16 @@ class Plausibility:
     """``cal``: `ecu.control.calibration.PlausibilityCal`; ``resolution``: DBC resolution of
     each sensor signal in SI units (yaw_rate, ay, steering_wheel_angle, pedal, wheel)."""
 
-    def __init__(self, cal, wheel_radius_m: float, track_m: float, resolution: dict, ts_s: float) -> None:
+    def __init__(self, cal, wheel_radius_m: float, track_m: float, resolution: dict, ts_s: float,
+                 vehicle=None) -> None:
         self.cal = cal
+        self.model = None
+        if vehicle is not None:
+            from ecu.control.lateral.model import BicycleModel
+
+            self.model = BicycleModel(vehicle)
+            self.steering_ratio = vehicle.steering_ratio
+        self.n_excess = max(1, int(round(cal.ay_excess_window_s / ts_s)))
         self.r_w = wheel_radius_m
         self.track = track_m
         self.res = dict(resolution)
@@ -94,18 +115,20 @@ class Plausibility:
         self.n_rough = max(3, cal.rough_samples + 2)
         self.n_straight = max(3, int(round(cal.straight_window_s / ts_s)) + 1)
         n = max(self.n_stuck, self.n_steer, self.n_rough, self.n_straight)
-        self.hist = {k: deque(maxlen=n) for k in ("r", "ay", "r_ay", "vx_r", "sw", "pedal", "r_ws",
-                                                  *WHEELS, "others_" + "fl", "others_fr", "others_rl",
-                                                  "others_rr")}
+        self.hist = {k: deque(maxlen=n) for k in ("r", "ay", "r_ay", "vx_r", "sw", "pedal", "r_ws", *WHEELS)}
         self.reset()
 
     def reset(self) -> None:
         for h in self.hist.values():
             h.clear()
         self.beta_kin_rad = 0.0
+        self.vy_lin_m_s = 0.0                     # the linear single-track model's Vy
+        self.ay_lin_m_s2 = 0.0
+        self._excess: deque = deque(maxlen=self.n_excess)
         self.faults: dict[str, float] = {}       # sensor -> detection time [s]
         self.reasons: dict[str, str] = {}
         self._low_since: dict[str, float] = {}
+        self._hold: dict[str, dict] = {}          # wheel -> its current hold (stuck check)
 
     def _flag(self, sensor: str, t_s: float, why: str) -> None:
         if sensor not in self.faults:
@@ -129,7 +152,6 @@ class Plausibility:
         if esc_ok:
             for w in WHEELS:
                 h[w].append(p.wheel_rad_s[w])
-                h["others_" + w].append(sum(p.wheel_rad_s[o] for o in WHEELS if o != w) / 3.0)
         # -- noise: second differences --------------------------------------------------------
         for key, sensor, thr in (("r", "yaw_rate", c.rough_yaw_rate_rad_s), ("ay", "ay", c.rough_ay_m_s2),
                                  ("sw", "steering_wheel_angle", c.rough_steering_rad),
@@ -146,6 +168,8 @@ class Plausibility:
         # -- motion-based checks ---------------------------------------------------------------
         if not moving or not imu_ok:
             self.beta_kin_rad = 0.0
+            self.vy_lin_m_s = 0.0
+            self._excess.clear()
             for k in ("r_ay", "vx_r", "r_ws"):
                 h[k].clear()
         else:
@@ -170,6 +194,7 @@ class Plausibility:
                     self._flag("yaw_rate", t, "stuck")
                 if span(list(h["ay"])[-n:]) <= band_a and span(list(h["vx_r"])[-n:]) > c.stuck_ay_motion_m_s2:
                     self._flag("ay", t, "stuck")
+            self._ay_beyond_linear_tyres(p, t)
             ns = self.n_straight      # longer than a lane change's r zero crossing (Ay lags r there)
             if (p.sas_valid and len(h["sw"]) >= ns and len(h["r_ay"]) >= ns
                     and max(abs(x) for x in list(h["r"])[-ns:]) < c.straight_yaw_rate_rad_s
@@ -184,7 +209,25 @@ class Plausibility:
                     self._flag("steering_wheel_angle", t, "stuck")
             if esc_ok:
                 self._wheels(p, t)
+        if not (moving and imu_ok and esc_ok):
+            self._hold.clear()                  # a hold counts only while the checks run
         return dict(self.faults)
+
+    def _ay_beyond_linear_tyres(self, p: PlausibilityInputs, t: float) -> None:
+        """|Ay| above what linear tyres make for the measured r, steering and Vx (see the module)."""
+        if self.model is None:
+            return
+        if not p.sas_valid or "steering_wheel_angle" in self.faults:
+            self.vy_lin_m_s = 0.0
+            self._excess.clear()
+            return
+        delta = p.steering_wheel_angle_rad / self.steering_ratio
+        fyf, fyr = self.model.tyre_forces(self.vy_lin_m_s, p.yaw_rate_rad_s, p.vx_m_s, delta)   # (5.3)-(5.6)
+        self.ay_lin_m_s2 = (fyf + fyr) / self.model.m_kg
+        self.vy_lin_m_s += self.ts * (self.ay_lin_m_s2 - p.vx_m_s * p.yaw_rate_rad_s)           # (5.1)
+        self._excess.append(abs(p.ay_m_s2) - abs(self.ay_lin_m_s2))
+        if len(self._excess) == self.n_excess and min(self._excess) > self.cal.ay_excess_m_s2:
+            self._flag("ay", t, "lateral acceleration beyond the linear tyres")
 
     def _yaw_or_ay(self) -> str:
         """Which IMU signal disagrees with the wheel-speed yaw rate (window means)."""
@@ -196,17 +239,31 @@ class Plausibility:
         r_ws = mean("r_ws")
         return "yaw_rate" if abs(mean("r") - r_ws) >= abs(mean("r_ay") - r_ws) else "ay"
 
+    def _stuck_wheel(self, w: str, ws: dict, t: float, band: float) -> None:
+        """Wheel ``w`` holds its value (within ``band``) for ``wheel_stuck_window_s`` while two
+        other wheels each move by more than ``wheel_stuck_motion_rad_s`` since the hold began."""
+        c = self.cal
+        hold = self._hold.get(w)
+        if hold is None or abs(ws[w] - hold["value"]) > band:
+            # a new hold: its value, its start, and the range of every other wheel since
+            others = {o: ws[o] for o in WHEELS if o != w}
+            self._hold[w] = {"value": ws[w], "t0": t, "lo": dict(others), "hi": dict(others)}
+            return
+        lo, hi = hold["lo"], hold["hi"]
+        for o in lo:
+            lo[o] = min(lo[o], ws[o])
+            hi[o] = max(hi[o], ws[o])
+        witnesses = sum(1 for o in lo if hi[o] - lo[o] > c.wheel_stuck_motion_rad_s)
+        if t - hold["t0"] >= c.wheel_stuck_window_s - 1e-9 and abs(ws[w]) > c.wheel_min_rad_s and witnesses >= 2:
+            self._flag(f"wheel_speed_{w}", t, "stuck")
+
     def _wheels(self, p: PlausibilityInputs, t: float) -> None:
-        c, h = self.cal, self.hist
-        n = self.n_stuck
-        band = c.stuck_band_steps * self.res["wheel"]
+        c = self.cal
+        band = c.wheel_stuck_band_steps * self.res["wheel"]
         kin = abs(p.yaw_rate_rad_s) * self.track / self.r_w if p.imu_valid else 0.0
+        ws = p.wheel_rad_s
         for w in WHEELS:
-            if len(h[w]) >= n:
-                mine = list(h[w])[-n:]
-                if (abs(mine[-1]) > c.wheel_min_rad_s and span(mine) <= band
-                        and span(list(h["others_" + w])[-n:]) > c.wheel_stuck_motion_rad_s):
-                    self._flag(f"wheel_speed_{w}", t, "stuck")
+            self._stuck_wheel(w, ws, t, band)
             axle = "F" if w[0] == "f" else "R"
             # a TV motor at work drives one wheel of its axle and brakes the other: slower is physics
             driving = (p.axle_torque_nm.get(axle, 0.0) >= 0.0
