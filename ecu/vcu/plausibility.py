@@ -22,7 +22,8 @@ inverter torque, its own Vx estimate) and tell sensor faults from physics:
   wheels part) or a speed change; two witnesses, so that one spinning wheel is not one.
 * noise: at least ``rough_count`` of the last ``rough_samples`` second differences
   ``x[k] - 2 x[k-1] + x[k-2]`` beyond what the vehicle's dynamics make (per sensor
-  thresholds): motion is smooth at 10 ms, sensor noise is not.
+  thresholds), each at a reversal of the signal's direction: motion is smooth at 10 ms,
+  sensor noise zigzags (a jittered ramp is rough but monotonic).
 * a wheel slower than all three others by more than ``wheel_low_margin_rad_s`` plus the
   cornering kinematics ``|r| b / r_w`` while its axle drives: under traction a wheel
   spins faster, never slower (wheel spin and split friction are physics, not faults).
@@ -78,8 +79,17 @@ def second_differences(x) -> list[float]:
 
 
 def rough(x, threshold: float, count: int) -> bool:
-    """At least ``count`` second differences of ``x`` beyond ``threshold``."""
-    return sum(1 for d in second_differences(x) if abs(d) > threshold) >= count
+    """At least ``count`` second differences of ``x`` beyond ``threshold`` at a reversal (the
+    first differences either side change sign). A monotonic signal sampled with jitter (a
+    held or a skipped sample of a fast pedal ramp on the wall clock) has large second
+    differences but no reversal; noise zigzags."""
+    x = list(x)
+    n = 0
+    for k in range(2, len(x)):
+        d_prev, d_next = x[k - 1] - x[k - 2], x[k] - x[k - 1]
+        if d_prev * d_next < 0.0 and abs(d_next - d_prev) > threshold:
+            n += 1
+    return n >= count
 
 
 def span(x) -> float:

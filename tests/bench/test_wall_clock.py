@@ -18,7 +18,7 @@ def wall_runs(tmp_path_factory):
     launch, dlc = bench_many([
         (out / "launch", ("--scenario", "launch-low-mu", "--clock", "wall", "--duration", "4", "--no-plots")),
         (out / "dlc", ("--scenario", "dlc-high-mu", "--clock", "wall", "--no-plots")),
-    ])
+    ], parallel=1)                  # one at a time: two wall-clock benches on 2 cores jitter each other
     for proc, s in (launch, dlc):
         assert s, proc.stderr
         assert proc.returncode in (0, 1), proc.stderr       # the bench ran (1: a criterion failed)
@@ -34,10 +34,6 @@ def test_a_lane_change_on_the_wall_clock_passes_its_criteria(wall_runs):
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=False, reason="the VCU's pedal plausibility (ecu/vcu/plausibility.py, P2138 "
-                   "'noise') reads the 0 -> 66 % pedal step through wall-clock frame jitter (held and "
-                   "doubled APP_Pedal samples) as a rough signal and degrades the VCU: 34-101 N of "
-                   "traction in 4 of 5 runs, on main as well")
 def test_a_launch_on_the_wall_clock_is_slip_limited_and_pulls(wall_runs):
     _, s = wall_runs["launch"]
     assert s["max_slip_front"] <= 0.5 and s["max_slip_rear"] <= 0.5, s

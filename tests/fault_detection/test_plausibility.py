@@ -41,6 +41,11 @@ def test_second_differences_and_roughness():
     assert second_differences([0.0, 1.0, 4.0, 9.0]) == [2.0, 2.0]        # x = k^2: constant 2
     assert not rough([0.0, 1.0, 2.0, 3.0, 4.0], 0.1, 1)                   # a ramp is smooth
     assert rough([0.0, 1.0, 0.0, 1.0, 0.0, 1.0], 1.0, 4)                  # alternating: |d2| = 2
+    # the wall clock's pedal ramp 0 -> 66 % in 50 ms, sampled with a held and a skipped frame:
+    # second differences of 13.2 and 26.4 %, but monotonic: not noise
+    assert not rough([0.0, 0.0, 13.2, 13.2, 39.6, 52.8, 66.0, 66.0, 66.0, 66.0, 66.0, 66.0], 8.0, 4)
+    assert rough([0.0, 13.2, 13.2, 39.6, 52.8, 66.0], 8.0, 1) is False
+    assert rough([10.0, 25.0, 5.0, 20.0, 2.0, 18.0], 8.0, 4)              # noise of std 10 %
 
 
 def test_wheel_speed_yaw_rate_is_the_left_right_difference():
