@@ -25,8 +25,6 @@ import contextlib
 import json
 import logging
 import math
-import signal
-import threading
 import time
 from array import array
 from collections import deque
@@ -40,6 +38,7 @@ from ecu.common.rx import RxLayer, RxMessage
 from hil_sim.core.jsonsafe import jsonable
 from hil_sim.core.tx import TxLayer
 from ecu.common.modes import ModeManager
+from hil_sim.core.signals import install as install_stop_handler
 
 log = logging.getLogger("ecu.runtime")
 
@@ -275,10 +274,7 @@ class Runtime:
             raise RuntimeError(f"{self.node}: no tasks to run")
         if self._stop_reason == "until":      # a previous run ended at its horizon: go on
             self._stop_reason = None
-        previous = {}
-        if self.handle_signals and threading.current_thread() is threading.main_thread():
-            for sig in (signal.SIGTERM, signal.SIGINT):
-                previous[sig] = signal.signal(sig, self._on_signal)
+        restore = install_stop_handler(self._on_signal) if self.handle_signals else None
         try:
             self._loop(until_s)
         except _Interrupted:
@@ -289,8 +285,8 @@ class Runtime:
             self._side_failed = True          # later events (task_stats) go to the log
             self.stop("bus_lost")
         finally:
-            for sig, handler in previous.items():
-                signal.signal(sig, handler)
+            if restore is not None:
+                restore()
         return self._stop_reason or "until"
 
     def _loop(self, until_s: float | None) -> None:

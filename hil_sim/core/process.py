@@ -15,6 +15,7 @@ import sys
 from typing import Callable
 
 from hil_sim.core.exitcodes import EXIT_BAD_INPUT, EXIT_STOPPED
+from hil_sim.core.signals import install as install_stop_handler
 
 
 class CommandError(Exception):
@@ -53,12 +54,7 @@ def run_main(prog: str, body: Callable[[], int | None]) -> int:
     While the body runs, SIGTERM and SIGINT raise `Stopped` (the previous handlers
     come back afterwards); `Stopped` and `KeyboardInterrupt` give `EXIT_STOPPED`,
     `CommandError` its own status, each with one line on stderr."""
-    handlers = {}
-    try:
-        for sig in (signal.SIGTERM, signal.SIGINT):
-            handlers[sig] = signal.signal(sig, _raise_stopped)
-    except ValueError:               # not the main thread: signals stay as they are
-        pass
+    restore = install_stop_handler(_raise_stopped)    # the OS's signals, or an in-process host's
     try:
         return int(body() or 0)
     except CommandError as exc:
@@ -68,5 +64,4 @@ def run_main(prog: str, body: Callable[[], int | None]) -> int:
         error(prog, f"stopped ({'SIGINT' if isinstance(exc, KeyboardInterrupt) else exc})")
         return EXIT_STOPPED
     finally:
-        for sig, handler in handlers.items():
-            signal.signal(sig, handler)
+        restore()
