@@ -206,7 +206,12 @@ class HilSimBus(can.BusABC):
 
     # ------------------------------------------------------------ connection
     def _connect(self, timeout_s: float) -> socket.socket:
+        from .local import connect_local
+
         try:
+            link = connect_local(self._path)     # a node of an in-process bench: no socket, same records
+            if link is not None:
+                return link
             return connect_socket(self._path, timeout_s)
         except SocketSecurityError as exc:
             raise can.CanInitializationError(str(exc)) from None
@@ -262,8 +267,7 @@ class HilSimBus(can.BusABC):
                 if timeout is None:
                     chunk = self._sock.recv(_RECV_SIZE)
                 elif timeout > 0:
-                    r, _, _ = select.select([self._sock], [], [], timeout)
-                    if not r:
+                    if not self._readable(timeout):
                         return False
                     chunk = self._sock.recv(_RECV_SIZE)
                 else:
@@ -283,6 +287,14 @@ class HilSimBus(can.BusABC):
             return self._parse(chunk, want_welcome)
         finally:
             self._read_lock.release()
+
+    def _readable(self, timeout: float) -> bool:
+        """Wait up to ``timeout`` s until the connection has data (an in-process link waits its own way)."""
+        poll = getattr(self._sock, "poll", None)
+        if poll is not None:
+            return poll(timeout)
+        r, _, _ = select.select([self._sock], [], [], timeout)
+        return bool(r)
 
     def _parse(self, chunk: bytes, want_welcome: bool):
         try:

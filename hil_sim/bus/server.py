@@ -344,48 +344,58 @@ class BusServer:
 
     # ---------------------------------------------------------------- main loop
     def _loop(self) -> None:
-        sel = self._sel
         self._loop_thread = threading.current_thread()
         while not self._stop.is_set():
-            while self._calls:
-                fn, done, result = self._calls.popleft()
+            self._run_calls()
+            self._poll(self._timeout())
+            self._step()
+
+    def _run_calls(self) -> None:
+        """Run the functions other threads posted (`_in_loop`)."""
+        while self._calls:
+            fn, done, result = self._calls.popleft()
+            try:
+                result.append((True, fn()))
+            except Exception as exc:
+                result.append((False, exc))
+            done.set()
+
+    def _poll(self, timeout: float) -> None:
+        """Wait up to ``timeout`` s for the sockets and handle what they have."""
+        for key, mask in self._sel.select(timeout):
+            data = key.data
+            if data is None:
+                self._accept()
+            elif data == "wake":
                 try:
-                    result.append((True, fn()))
-                except Exception as exc:
-                    result.append((False, exc))
-                done.set()
-            timeout = self._timeout()
-            for key, mask in sel.select(timeout):
-                data = key.data
-                if data is None:
-                    self._accept()
-                elif data == "wake":
-                    try:
-                        self._wake_r.recv(4096)
-                    except OSError:
-                        pass
-                elif data.cid in self._clients:
-                    if mask & selectors.EVENT_READ:
-                        self._read(data)
-                    if mask & selectors.EVENT_WRITE and data.cid in self._clients:
-                        data.blocked = False
-                        self._dirty.add(data)
+                    self._wake_r.recv(4096)
+                except OSError:
+                    pass
+            elif data.cid in self._clients:
+                if mask & selectors.EVENT_READ:
+                    self._read(data)
+                if mask & selectors.EVENT_WRITE and data.cid in self._clients:
+                    data.blocked = False
+                    self._dirty.add(data)
+
+    def _step(self) -> None:
+        """Open the ticks that can open, drop late participants, hand out what is queued."""
+        self._advance()
+        if self.vclock.n_outstanding and time.monotonic() >= self.vclock.next_deadline:
+            self._check_deadlines()
             self._advance()
-            if self.vclock.n_outstanding and time.monotonic() >= self.vclock.next_deadline:
-                self._check_deadlines()
-                self._advance()
-            self._flush_lazy(force=not self.vclock.n_outstanding)
-            self._flush_all()
-            if self._lossless and self.clock == "virtual":
-                self._pause_reads(self._held())
-            elif self._reads_paused:
-                self._pause_reads(False)
-            now = time.monotonic()
-            if now >= self._next_housekeeping:
-                self._housekeeping(now)
-            if self._held_since is not None and self._held() and now - self._held_since > self.stall_timeout_s:
-                self._drop_stalled(now)
-                self._advance()
+        self._flush_lazy(force=not self.vclock.n_outstanding)
+        self._flush_all()
+        if self._lossless and self.clock == "virtual":
+            self._pause_reads(self._held())
+        elif self._reads_paused:
+            self._pause_reads(False)
+        now = time.monotonic()
+        if now >= self._next_housekeeping:
+            self._housekeeping(now)
+        if self._held_since is not None and self._held() and now - self._held_since > self.stall_timeout_s:
+            self._drop_stalled(now)
+            self._advance()
 
     def _timeout(self) -> float:
         cands = [0.5, self._next_housekeeping - time.monotonic()]
@@ -453,30 +463,39 @@ class BusServer:
             except OSError:
                 sock.close()
                 continue
-            if not peer_allowed(uid, gid, self._group_gid):
-                self.refused_connections += 1
-                self._log_limited("peer", "refused a connection from uid %d (pid %d): not this user%s",
-                                  uid, pid, f" nor group {self.allow_group}" if self.allow_group else "")
-                sock.close()
-                continue
-            if len(self._clients) >= self.max_clients:
-                self.refused_connections += 1
-                self._log_limited("clients", "refused a connection (pid %d): %d clients already (max_clients)",
-                                  pid, len(self._clients))
-                sock.close()
-                continue
             sock.setblocking(False)
-            cid = self._next_cid
-            while cid in self._clients:            # ids wrap after 65534 connections
-                cid = (cid % 0xFFFE) + 1
-            self._next_cid = (cid % 0xFFFE) + 1
-            c = Peer(sock, cid)
-            c.uid, c.pid = uid, pid
-            c.hello_deadline = time.monotonic() + self.hello_timeout_s
-            self._next_housekeeping = min(self._next_housekeeping, c.hello_deadline + 1e-3)
-            self._clients[cid] = c
-            if not self._reads_paused:
-                self._sel.register(sock, selectors.EVENT_READ, c)
+            self._add_peer(sock, pid, uid, gid)
+
+    def _add_peer(self, sock, pid: int, uid: int, gid: int, register: bool = True) -> Peer | None:
+        """Admit a new connection (None when refused: the socket is closed): a socket from the
+        listener with its ``SO_PEERCRED`` credentials, or (``register=False``) the server end of
+        an in-process link (:mod:`hil_sim.bus.local`), which the selector never sees and whose
+        credentials are this process's own. Both pass the same checks: peer, client limit, HELLO
+        deadline; roles, token and record limits follow in `_feed`/`_on_hello` for both alike."""
+        if not peer_allowed(uid, gid, self._group_gid):
+            self.refused_connections += 1
+            self._log_limited("peer", "refused a connection from uid %d (pid %d): not this user%s",
+                              uid, pid, f" nor group {self.allow_group}" if self.allow_group else "")
+            sock.close()
+            return None
+        if len(self._clients) >= self.max_clients:
+            self.refused_connections += 1
+            self._log_limited("clients", "refused a connection (pid %d): %d clients already (max_clients)",
+                              pid, len(self._clients))
+            sock.close()
+            return None
+        cid = self._next_cid
+        while cid in self._clients:            # ids wrap after 65534 connections
+            cid = (cid % 0xFFFE) + 1
+        self._next_cid = (cid % 0xFFFE) + 1
+        c = Peer(sock, cid)
+        c.uid, c.pid = uid, pid
+        c.hello_deadline = time.monotonic() + self.hello_timeout_s
+        self._next_housekeeping = min(self._next_housekeeping, c.hello_deadline + 1e-3)
+        self._clients[cid] = c
+        if register and not self._reads_paused:
+            self._sel.register(sock, selectors.EVENT_READ, c)
+        return c
 
     def _read(self, c: Peer) -> None:
         try:
@@ -492,6 +511,10 @@ class BusServer:
             else:
                 self._drop(c, "disconnected", clean=True)
             return
+        self._feed(c, chunk)
+
+    def _feed(self, c: Peer, chunk: bytes) -> None:
+        """Handle the bytes a client sent (from its socket, or from an in-process link)."""
         # the time the frames of this read are queued at: the open tick (virtual clock), or their
         # arrival (wall clock: the frames of one read arrived together and compete as such)
         self._arrival_ns = self.wall_ns() if self.clock == "wall" else self.now_ns
@@ -639,7 +662,7 @@ class BusServer:
         self._reads_paused = paused
         sel = self._sel
         for c in self._clients.values():
-            if not self._pausable(c):
+            if not self._pausable(c) or c.fd < 0:     # fd -1: an in-process link, not in the selector
                 continue
             try:
                 if paused:
@@ -691,7 +714,7 @@ class BusServer:
                 if name in self._names:
                     name = f"{name}-{c.cid}"
             old = self._names.get(name)
-            if old is not None and old.cid in self._clients:
+            if old is not None and old.cid in self._clients and old.fd >= 0:   # an in-process link has no backlog
                 arrival = self._arrival_ns
                 self._read(old)              # a goodbye or disconnect it sent is read first
                 self._arrival_ns = arrival
