@@ -21,3 +21,29 @@ def test_fast_derivative_equals_reference(params):
         b = fast(s, u)
         worst = max(worst, max(abs(x - y) / (1 + abs(x)) for x, y in zip(a, b)))
     assert worst < 1e-12
+
+
+def test_compiled_stepper_equals_python_and_reference(params):
+    """The numba-compiled loop (the plant's fast path in both bench modes) against the Python
+    loop (the same operations: identical) and the readable model through plant/integrator.py
+    (within 1e-9 relative), over 2 s of a torque-driven launch with steering."""
+    import math
+
+    from plant.integrator import step as reference_step
+    from plant.model.fast import make_stepper
+    from plant.model.vehicle import initial_state
+
+    compiled = make_stepper(params, compiled=True)
+    python = make_stepper(params, compiled=False)
+    s_c = s_p = s_r = initial_state(params, 1.0)
+    worst = 0.0
+    for k in range(2000):
+        trac = 120.0 + 80.0 * math.sin(k / 150.0)
+        u = (0.03 * math.sin(k / 400.0), trac, 6.0 * math.sin(k / 40.0), trac, -4.0, 0.9, 0.9, 0.6, 0.6)
+        s_c = compiled(s_c, u, 1)
+        s_p = python(s_p, u, 1)
+        s_r = reference_step(s_r, u, params)
+        assert s_c == s_p, f"step {k}: compiled and Python paths differ"
+        worst = max(worst, max(abs(a - b) / (1.0 + abs(b)) for a, b in zip(s_c, s_r)))
+    assert worst < 1e-9
+    assert s_c[3] > 1.5                      # it did accelerate: the comparison is not trivial
