@@ -1,7 +1,7 @@
 """`hil-sim compare`: run controllers x scenarios and compare them (chapter 7).
 
 Each cell is one `hil-sim bench` run in its own process on its own bus channel,
-up to the number of cores at once. Writes ``compare.md`` and ``compare.csv``
+up to the number of cores at once (``--in-process``: each cell an in-process bench). Writes ``compare.md`` and ``compare.csv``
 (yaw-rate MSE (7.1), peak body side slip, peak lateral acceleration, peak
 lateral speed, lateral deviation, completed, VCU step p99), bar charts like
 Figs 7.1-7.2 and overlay plots like Figs 7.3-7.5, and states the dissertation's
@@ -60,6 +60,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--jobs", "-j", type=int, default=os.cpu_count() or 2, help="runs at once")
     p.add_argument("--no-yaw-ref-limit", action="store_true",
                    help="unlimited yaw reference (default: the scenarios' setting, limited on low mu)")
+    p.add_argument("--in-process", action="store_true",
+                   help="run each cell as an in-process bench (hil-sim bench --in-process): the same traces, faster")
     p.add_argument("--quiet", "-q", action="store_true")
 
 
@@ -89,6 +91,8 @@ def run(args: argparse.Namespace) -> int:
                 "--out", str(run_dir), "--quiet", "-c", f"cmp{pid}-{idx}"]
         if args.no_yaw_ref_limit:
             argv.append("--no-yaw-ref-limit")
+        if getattr(args, "in_process", False):
+            argv.append("--in-process")
         proc = subprocess.run(argv, capture_output=True, text=True)
         summary_path = run_dir / "summary.json"
         summary = json.loads(summary_path.read_text()) if summary_path.exists() else {}

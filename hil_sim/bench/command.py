@@ -51,6 +51,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     g.add_argument("--no-yaw-ref-limit", action="store_true", help="use the unlimited yaw-rate reference (5.8)")
     g.add_argument("--no-tv", action="store_true", help="torque vectoring off (TV motor torque 0)")
     g.add_argument("--mz-ftv-surface", default=None, help="Mz-to-F_TV fuzzy surface: linear or a nonlinear one (5.6.5)")
+    p.add_argument("--in-process", action="store_true",
+                   help="run bus, plant, VCU, MCUs and recorder in this one process, in lockstep "
+                        "(virtual clock; the same frames as the process bench, less CPU: campaigns, CI)")
     p.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
     p.add_argument("--quiet", "-q", action="store_true", help="no progress bar, only the summary")
     p.add_argument("--timeout", type=float, default=None,
@@ -74,6 +77,7 @@ class BenchConfig:
     plots: bool = True
     quiet: bool = False
     timeout_s: float = 600.0
+    in_process: bool = False
 
 
 def run(args: argparse.Namespace) -> int:
@@ -82,7 +86,10 @@ def run(args: argparse.Namespace) -> int:
     except BenchInputError as exc:
         print(f"hil-sim bench: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
-    from hil_sim.bench.supervise import Bench
+    if cfg.in_process:
+        from hil_sim.inprocess import InProcessBench as Bench
+    else:
+        from hil_sim.bench.supervise import Bench
 
     bench = Bench(cfg)
     return bench.run()
@@ -138,6 +145,10 @@ def make_config(args: argparse.Namespace) -> BenchConfig:
         check_bus_args(args)
     except ValueError as exc:
         raise BenchInputError(str(exc)) from None
+    in_process = bool(getattr(args, "in_process", False))
+    if in_process and (args.interface != "hilsim" or clock != "virtual"):
+        raise BenchInputError("--in-process runs on the built-in virtual bus and clock only "
+                              "(-i hilsim --clock virtual); use the process bench for the wall clock and hardware")
     if args.pace is not None and (not 0.0 < args.pace <= MAX_PACE or clock != "virtual"):
         raise BenchInputError(f"--pace {args.pace:g}: expected a factor > 0 and <= {MAX_PACE:g}, "
                               "with --clock virtual only")
@@ -162,4 +173,4 @@ def make_config(args: argparse.Namespace) -> BenchConfig:
         scenario_path=path, scenario=scenario, controller=controller, clock=clock, pace=args.pace,
         out_dir=out_dir, faults=faults, interface=args.interface, channel=args.channel,
         bitrate=args.bitrate if args.bitrate is not None else 500_000, bus_args=list(args.bus_arg),
-        plots=not args.no_plots, quiet=args.quiet, timeout_s=timeout)
+        plots=not args.no_plots, quiet=args.quiet, timeout_s=timeout, in_process=in_process)

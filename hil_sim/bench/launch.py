@@ -229,15 +229,21 @@ class Launch:
         # manoeuvre (time 0) when it starts; under load a Python ECU takes seconds to import,
         # so started together the pedal was pressed before the VCU ran (virtual clock: the
         # barrier starts everybody at tick 0, the order does not matter).
-        order = self.participants
-        if self._wall_start_gate() and "plant" in order:
-            order = tuple(n for n in order if n != "plant") + ("plant",)
+        order = self.start_order()
         for name in order:
             if name == "plant" and order[-1] == "plant":
                 self._wait_ecus_on_bus()
             child = Child(name, self.child_argv(name), self.logs / f"{name}.log")
             self.children[name] = child
             child.start(env)
+
+    def start_order(self) -> list[str]:
+        """The participants in start order: the ECUs first and the plant last on the wall clock
+        (see `start`), the DBC order on the virtual clock."""
+        order = tuple(self.participants)
+        if self._wall_start_gate() and "plant" in order:
+            order = tuple(n for n in order if n != "plant") + ("plant",)
+        return list(order)
 
     def _wall_start_gate(self) -> bool:
         return self.cfg.clock == "wall" and self.cfg.interface == "hilsim"

@@ -10,7 +10,8 @@ from hil_sim.core.jsonsafe import json_default
 
 def write_summary(cfg, out: Path, *, wall_s: float, run_wall_s: float | None, failure: str | None,
                   stop_reason: str | None, cpu_processes_s: float, cpu_recorder_s: float,
-                  signal_name: str | None = None, sim_time_s: float | None = None) -> dict:
+                  signal_name: str | None = None, sim_time_s: float | None = None,
+                  mode: str = "processes", cpu_run_s: float | None = None) -> dict:
     """The summary of one run (written to ``<out>/summary.json`` and returned).
 
     ``wall_s``: the whole run; ``run_wall_s``: first simulated tick to the plant's end
@@ -27,6 +28,7 @@ def write_summary(cfg, out: Path, *, wall_s: float, run_wall_s: float | None, fa
         "scenario": sc.name,
         "controller": cfg.controller,
         "clock": cfg.clock,
+        "mode": mode,
         "sim_time_s": None,
         "wall_time_s": round(run_wall_s if run_wall_s else wall_s, 3),
         "startup_s": round(wall_s - run_wall_s, 3) if run_wall_s else None,
@@ -34,6 +36,7 @@ def write_summary(cfg, out: Path, *, wall_s: float, run_wall_s: float | None, fa
         # a load-independent cost figure
         "cpu_processes_s": round(cpu_processes_s, 3),
         "cpu_recorder_s": round(cpu_recorder_s, 3),
+        "cpu_run_s": round(cpu_run_s, 3) if cpu_run_s is not None else None,
         "realtime_factor": None,
         "completed": False,
         "passed": False,

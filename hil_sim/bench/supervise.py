@@ -29,9 +29,12 @@ WATCH_PERIOD_S = 0.05            # how often the watch loop looks
 class Bench:
     """One scenario on the bench: ``Bench(cfg).run()`` returns the exit status."""
 
+    mode = "processes"             # hil_sim.inprocess.InProcessBench: "in-process"
+    launch_class = Launch
+
     def __init__(self, cfg):
         self.cfg = cfg
-        self.launch = Launch(cfg)
+        self.launch = self.launch_class(cfg)
         self.out = self.launch.out
         self.stop_event = threading.Event()
         self.stop_reason: str | None = None
@@ -41,6 +44,7 @@ class Bench:
         self.injected: list = []                   # process faults from `hil-sim inject`, for the watch loop
         self.t_run_start: float | None = None      # wall time of the first simulated tick
         self.t_run_end: float | None = None
+        self.cpu_run_s: float | None = None        # in-process: CPU of the run itself (summary)
 
     # -------------------------------------------------------------------- run
     def run(self) -> int:
@@ -101,7 +105,7 @@ class Bench:
             self.cfg, self.out, wall_s=wall, run_wall_s=run_wall, failure=failure, stop_reason=self.stop_reason,
             cpu_processes_s=(ru1.ru_utime - ru0.ru_utime) + (ru1.ru_stime - ru0.ru_stime),
             cpu_recorder_s=time.process_time() - cpu0,       # recorder thread + supervision
-            signal_name=self.signal_name, sim_time_s=self.sim_time_s)                    # a signal: no scoring, stop at once
+            signal_name=self.signal_name, sim_time_s=self.sim_time_s, mode=self.mode, cpu_run_s=self.cpu_run_s)                    # a signal: no scoring, stop at once
         print_summary(summary, quiet=self.cfg.quiet)
         if failure:
             print(f"hil-sim bench: {failure}", file=sys.stderr)
