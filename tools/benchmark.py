@@ -5,7 +5,11 @@
 
 Sections: bus (frames/s, latency, virtual ticks/s), plant (plant alone vs real
 time), fuzzy (lookup table vs scikit-fuzzy), nlmpc (casadi vs SLSQP, lateral
-step times), bench (launch-low-mu end to end: real-time factor, VCU step p99).
+step times), bench (launch-low-mu end to end: real-time factor, VCU step p99),
+modes (the 5-process and the in-process bench side by side on launch-low-mu and
+dlc-high-mu, alternating, ``--repeats N`` each (default 3): real-time factors, their
+medians and the ratio in-process / processes; CPU seconds per simulated second
+of each mode without start-up, from a full and a 0.5 s run).
 Figures are measured on this machine in this run; speed is reported, never
 asserted by the tests.
 """
@@ -84,8 +88,80 @@ def bench_vcu_task(scenario: str = "dlc-low-mu", duration_s: float = 8.0) -> dic
     return res
 
 
+SHORT_S = 0.5     # the start-up-only run that CPU per simulated second is measured against
+
+
+def _run_mode(scenario: str, in_process: bool, tag: str, duration_s: float | None = None) -> dict:
+    with tempfile.TemporaryDirectory() as tmp:
+        out = Path(tmp) / "run"
+        argv = [sys.executable, "-m", "hil_sim", "bench", "--scenario", scenario, "--out", str(out), "--quiet",
+                "--no-plots", "-c", f"bm{tag}{int(time.time() * 1000) % 1000000}"]
+        if in_process:
+            argv.append("--in-process")
+        if duration_s is not None:
+            argv += ["--duration", str(duration_s)]
+        proc = subprocess.run(argv, capture_output=True, text=True, cwd=ROOT)
+        path = out / "summary.json"
+        if not path.exists():
+            return {"error": f"bench exited {proc.returncode}: {proc.stderr.strip()[-300:]}"}
+        s = json.loads(path.read_text())
+    return {"realtime_factor": s.get("realtime_factor"), "wall_time_s": s.get("wall_time_s"),
+            "sim_time_s": s.get("sim_time_s"),
+            "cpu_s": round((s.get("cpu_processes_s") or 0.0) + (s.get("cpu_recorder_s") or 0.0), 2),
+            "passed": s.get("passed")}
+
+
+def bench_modes(scenarios=("launch-low-mu", "dlc-high-mu"), repeats: int = 3) -> dict:
+    """Both bench modes side by side in one sitting, alternating so that both see the same load."""
+    from statistics import median
+
+    out: dict = {}
+    for scenario in scenarios:
+        runs: dict[str, list] = {"processes": [], "in-process": []}
+        for i in range(repeats):
+            for mode in ("processes", "in-process"):
+                r = _run_mode(scenario, mode == "in-process", f"{i}{mode[0]}")
+                runs[mode].append(r)
+                print(f"  {scenario} {mode:10s} run {i + 1}: x{r.get('realtime_factor')} real time, "
+                      f"{r.get('cpu_s')} CPU-s{'' if 'error' not in r else ' ' + r['error']}", flush=True)
+        # CPU per simulated second without start-up: a full run minus a start-up-only run, per mode
+        # (what a saturated machine, e.g. a campaign with --jobs = cores, is limited by)
+        cpu_per_sim_s = {}
+        for mode in ("processes", "in-process"):
+            short = _run_mode(scenario, mode == "in-process", f"s{mode[0]}", SHORT_S)
+            full = [r for r in runs[mode] if "cpu_s" in r and r.get("sim_time_s")]
+            if "cpu_s" in short and full:
+                per = [(r["cpu_s"] - short["cpu_s"]) / (r["sim_time_s"] - SHORT_S) for r in full]
+                cpu_per_sim_s[mode] = round(median(per), 3)
+        rtf = {m: [r["realtime_factor"] for r in rs if r.get("realtime_factor")] for m, rs in runs.items()}
+        med = {m: (median(v) if v else None) for m, v in rtf.items()}
+        pairs = [b / a for a, b in zip(rtf["processes"], rtf["in-process"]) if a and b]
+        out[scenario] = {
+            "realtime_factor": rtf, "median": med,
+            "ratio_of_medians": round(med["in-process"] / med["processes"], 2)
+            if med["processes"] and med["in-process"] else None,
+            "median_pair_ratio": round(median(pairs), 2) if pairs else None,
+            "cpu_s_median": {m: median([r["cpu_s"] for r in rs if "cpu_s" in r] or [0]) for m, rs in runs.items()},
+            "cpu_s_per_sim_s": cpu_per_sim_s,
+            "cpu_ratio_processes_over_in_process": round(cpu_per_sim_s["processes"] / cpu_per_sim_s["in-process"], 2)
+            if len(cpu_per_sim_s) == 2 and cpu_per_sim_s["in-process"] > 0 else None}
+        print(f"  {scenario}: median x{med['processes']} (processes) vs x{med['in-process']} (in-process): "
+              f"ratio {out[scenario]['ratio_of_medians']}; CPU-s per simulated s {cpu_per_sim_s} "
+              f"(processes / in-process {out[scenario]['cpu_ratio_processes_over_in_process']})", flush=True)
+    return out
+
+
 def main(argv: list[str]) -> int:
-    wanted = argv or list(SECTIONS) + ["vcu", "bench"]
+    repeats = 3
+    if "--repeats" in argv:
+        i = argv.index("--repeats")
+        try:
+            repeats = int(argv[i + 1])
+        except (IndexError, ValueError):
+            print("--repeats takes a number", file=sys.stderr)
+            return 2
+        argv = argv[:i] + argv[i + 2:]
+    wanted = argv or list(SECTIONS) + ["vcu", "bench", "modes"]
     results = {}
     for name in wanted:
         print(f"== {name}", flush=True)
@@ -94,11 +170,14 @@ def main(argv: list[str]) -> int:
                 res = bench_end_to_end()
             elif name == "vcu":
                 res = bench_vcu_task()
+            elif name == "modes":
+                res = bench_modes(repeats=repeats)
             else:
                 mod_name, fn = SECTIONS[name]
                 res = getattr(importlib.import_module(mod_name), fn)()
         except KeyError:
-            print(f"unknown section {name!r}; expected {', '.join(list(SECTIONS) + ['vcu', 'bench'])}", file=sys.stderr)
+            print(f"unknown section {name!r}; expected {', '.join(list(SECTIONS) + ['vcu', 'bench', 'modes'])}",
+                  file=sys.stderr)
             return 2
         except Exception as exc:  # noqa: BLE001 - report and go on with the others
             res = {"error": f"{type(exc).__name__}: {exc}"}
