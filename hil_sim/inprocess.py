@@ -436,13 +436,7 @@ class InProcessBench(Bench):
                                            f"t = {self.sim_time_s:.2f} s; last log lines:\n" + launch.tail(name))
                 if srv.error or (srv._thread is not None and not srv._thread.is_alive()):
                     raise BenchFailure(f"the in-process bus loop failed:\n{srv.error or 'it stopped'}")
-                if rec.error:
-                    raise BenchFailure(f"the recorder failed: {rec.error}")
-                if launch.fault_timer is not None and launch.fault_timer.error:
-                    raise BenchFailure(f"a process fault failed: {launch.fault_timer.error}")
-                if time.monotonic() > deadline:
-                    raise BenchFailure(f"timeout: the run did not finish within {self.cfg.timeout_s:g} s wall time "
-                                       f"(simulation reached {self.sim_time_s:.2f} s of {duration:g} s)")
+                self._check_round(deadline, duration)
                 srv.changed.wait(0.01 if pending or self.injected else 0.25 if not self.cfg.quiet else 1.0)
                 srv.changed.clear()
             progress.update(rec.sim_time_s)

@@ -177,16 +177,22 @@ class Bench:
                                            f"t = {self.sim_time_s:.2f} s; last log lines:\n" + child.tail())
                 if launch.server is not None and not launch.server.alive():
                     raise BenchFailure("the bus server died unexpectedly; last log lines:\n" + launch.server.tail())
-                if launch.rec_thread.error:
-                    raise BenchFailure(f"the recorder failed: {launch.rec_thread.error}")
-                if launch.fault_timer is not None and launch.fault_timer.error:
-                    raise BenchFailure(f"a process fault failed: {launch.fault_timer.error}")
-                if time.monotonic() > deadline:
-                    raise BenchFailure(f"timeout: the run did not finish within {self.cfg.timeout_s:g} s wall time "
-                                       f"(simulation reached {self.sim_time_s:.2f} s of {duration:g} s)")
+                self._check_round(deadline, duration)
                 time.sleep(WATCH_PERIOD_S)
             progress.update(launch.rec_thread.sim_time_s)
         self._check_fault_timer(duration)
+
+    def _check_round(self, deadline: float, duration_s: float) -> None:
+        """The checks of every watch round that both bench modes share: the recorder, the fault
+        timer, the wall-clock limit."""
+        launch = self.launch
+        if launch.rec_thread.error:
+            raise BenchFailure(f"the recorder failed: {launch.rec_thread.error}")
+        if launch.fault_timer is not None and launch.fault_timer.error:
+            raise BenchFailure(f"a process fault failed: {launch.fault_timer.error}")
+        if time.monotonic() > deadline:
+            raise BenchFailure(f"timeout: the run did not finish within {self.cfg.timeout_s:g} s wall time "
+                               f"(simulation reached {self.sim_time_s:.2f} s of {duration_s:g} s)")
 
     def _check_fault_timer(self, duration_s: float) -> None:
         """After a completed run: every timed process fault inside the run was applied."""
