@@ -115,7 +115,7 @@ def test_outside_clients_attach_to_an_in_process_bench(tmp_path):
     channel = "t" + uuid.uuid4().hex[:8]
     out = tmp_path / "run"
     bench = subprocess.Popen([sys.executable, "-m", "hil_sim", "bench", "--in-process", "--scenario", "launch-low-mu",
-                              "--duration", "4", "--pace", "2.0", "--out", str(out), "--quiet", "--no-plots",
+                              "--duration", "10", "--pace", "2.0", "--out", str(out), "--quiet", "--no-plots",
                               "-c", channel], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         deadline = time.monotonic() + 240
@@ -143,6 +143,11 @@ def test_outside_clients_attach_to_an_in_process_bench(tmp_path):
         assert len(got) > 50 and {0x100, 0x101} <= ids            # VCU_AxleReq_F/R among them
         stamps = [m.timestamp for m in got]
         assert stamps == sorted(stamps) and stamps[-1] > stamps[0]       # virtual time, advancing
+        # the UDS tester (each ECU's UDS server is a task of its runtime, here a task of the loop)
+        diag = subprocess.run([sys.executable, "-m", "hil_sim", "diag", "-c", channel, "--ecu", "vcu",
+                               "read-did", "F190", "--timeout", "5"], capture_output=True, text=True, cwd=ROOT,
+                              timeout=120)
+        assert diag.returncode == 0 and "WEAWDSIM0PLY00001" in diag.stdout, diag.stdout + diag.stderr
         inj = subprocess.run([sys.executable, "-m", "hil_sim", "inject", "-c", channel, "drop:VCU_AxleReq_R"],
                              capture_output=True, text=True, cwd=ROOT, timeout=60)
         assert inj.returncode == 0, inj.stderr
