@@ -6,7 +6,7 @@
 Reads every ``*.prof`` in the folder (the process bench writes one per process and one for
 the recorder thread; the in-process bench one for its loop thread) and adds up each
 function's own time (cProfile ``tottime``) by the part of the bench its source file belongs
-to: the plant model, the plant's I/O, the VCU and MCU control steps, the ECU runtime and
+to (a builtin such as ``len`` counts for its callers' parts): the plant model, the plant's I/O, the VCU and MCU control steps, the ECU runtime and
 I/O sides, the frame codec and E2E, the bus client and wire format, the medium model and
 server, the recorder, waiting in the kernel (select/recv: process wake-ups), start-up
 (imports, building controllers) and the rest. cProfile slows small functions more than
@@ -27,6 +27,7 @@ CATEGORIES = (
                                     "built-in method builtins.exec", "built-in method posix.stat",
                                     "built-in method builtins.__build_class__",
                                     "skfuzzy/", "casadi/", "scipy/", "cantools/", "inspect.py", "tomllib",
+                                    "numba/", "llvmlite/",
                                     "ecu/control/fuzzy.py", "ecu/control/calibration.py", "plant/params.py")),
     (BLOCKED, ("method 'poll' of 'select.", "built-in method select.select", "method 'recv' of '_socket",
                "built-in method time.sleep", "method 'acquire' of '_thread", "method 'wait' of")),
@@ -34,16 +35,18 @@ CATEGORIES = (
                                           "selectors.py")),
     ("plant model (vehicle, tyres, eAWD, driver, sensors)", ("plant/model/", "plant/sim.py", "plant/inverter.py",
                                                             "plant/driver.py", "plant/sensors.py", "plant/paths.py",
-                                                            "plant/truth.py", "numba/")),
+                                                            "plant/truth.py")),
     ("plant I/O (frames, truth)", ("plant/process.py", "plant/io.py")),
-    ("frame codec + E2E", ("ecu/common/interaction.py", "ecu/common/e2e.py", "e2e/", "crccheck/")),
+    ("frame codec + E2E", ("hil_sim/core/codec.py", "hil_sim/core/tx.py", "hil_sim/core/e2e.py",
+                           "ecu/common/rx.py", "e2e/", "crccheck/")),
+    ("UDS server + ISO-TP", ("ecu/common/uds/", "isotp/", "udsoncan/")),
     ("MCU control step", ("ecu/mcu/control.py", "ecu/control/motor_")),
     ("VCU control step", ("ecu/vcu/control.py", "ecu/control/")),
     ("ECU runtime + input/output sides", ("ecu/common/", "ecu/vcu/", "ecu/mcu/")),
     ("bus client + wire format", ("hil_sim/bus/client.py", "hil_sim/bus/protocol.py", "hil_sim/bus/local.py",
                                   "can/", "struct")),
     ("medium model + bus server + clock", ("hil_sim/bus/",)),
-    ("recorder (MCAP)", ("hil_sim/recording.py", "mcap/", "zstandard", "json/", "{method 'write' of",
+    ("recorder (MCAP)", ("hil_sim/recording/", "mcap/", "zstandard", "json/", "{method 'write' of",
                          "{built-in method posix.write}")),
 )
 OTHER = "other (bench, builtins)"
@@ -58,6 +61,20 @@ def category_of(key: tuple) -> str:
     return OTHER
 
 
+def _own_category(key: tuple, callers: dict) -> list[tuple[str, float]]:
+    """Where a function's own time goes: its category, or for a builtin that no category
+    names (``len``, ``isinstance``, ``dict.get``...) its callers' categories, in proportion
+    to the time it spent for each (cProfile's caller edges)."""
+    cat = category_of(key)
+    if cat != OTHER or key[0] != "~" or not callers:
+        return [(cat, 1.0)]
+    weights = [(category_of(caller), edge[2]) for caller, edge in callers.items()]
+    total = sum(w for _, w in weights)
+    if total <= 0:
+        return [(cat, 1.0)]
+    return [(c, w / total) for c, w in weights]
+
+
 def split(folder: Path) -> tuple[dict[str, float], dict[str, float]]:
     """Own time per category over all profiles, and per profile file [s]."""
     per_cat: dict[str, float] = {}
@@ -68,9 +85,9 @@ def split(folder: Path) -> tuple[dict[str, float], dict[str, float]]:
     for path in files:
         st = pstats.Stats(str(path))
         total = 0.0
-        for key, (_cc, _nc, tt, _ct, _callers) in st.stats.items():
-            cat = category_of(key)
-            per_cat[cat] = per_cat.get(cat, 0.0) + tt
+        for key, (_cc, _nc, tt, _ct, callers) in st.stats.items():
+            for cat, share in _own_category(key, callers):
+                per_cat[cat] = per_cat.get(cat, 0.0) + tt * share
             total += tt
         per_file[path.stem] = total
     return per_cat, per_file
