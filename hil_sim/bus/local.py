@@ -37,6 +37,7 @@ import greenlet
 from .server import BusServer
 
 POLL_S = 0.005          # outside clients are served at least this often (wall seconds) while tasks run
+_DONTWAIT = int(socket.MSG_DONTWAIT)    # a plain int: ``IntFlag & x`` runs Python code on every recv
 
 _SERVERS: dict[str, "LocalServer"] = {}      # socket path -> the in-process server that serves it
 _LOCK = threading.Lock()
@@ -128,7 +129,7 @@ class LocalSocket:
         if not self.inbox:
             if self.eof or self.gone:
                 return b""
-            if flags & socket.MSG_DONTWAIT:
+            if int(flags) & _DONTWAIT:
                 raise BlockingIOError(errno.EAGAIN, "no data")
             self._wait(None)
             if not self.inbox:
