@@ -325,7 +325,10 @@ class LocalServer(BusServer):
                 import cProfile
                 from pathlib import Path
 
-                prof = cProfile.Profile()
+                # HILSIM_PROFILE_CLOCK=cpu: the process's CPU time instead of wall time (on a loaded
+                # machine wall time is charged to wherever the thread was preempted)
+                cpu = os.environ.get("HILSIM_PROFILE_CLOCK", "").strip().lower() == "cpu"
+                prof = cProfile.Profile(time.process_time) if cpu else cProfile.Profile()
                 try:
                     prof.runcall(self.serve_forever)
                 finally:
