@@ -206,10 +206,11 @@ class HilSimBus(can.BusABC):
 
     # ------------------------------------------------------------ connection
     def _connect(self, timeout_s: float) -> socket.socket:
-        from .local import connect_local
-
+        # a node of an in-process bench gets an in-process link (no socket, the same records); only
+        # a process that runs one has hil_sim.bus.local loaded, the others need not import it
+        local = sys.modules.get("hil_sim.bus.local")
         try:
-            link = connect_local(self._path)     # a node of an in-process bench: no socket, same records
+            link = local.connect_local(self._path) if local is not None else None
             if link is not None:
                 return link
             return connect_socket(self._path, timeout_s)
