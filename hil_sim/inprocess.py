@@ -111,11 +111,12 @@ class InProcessLaunch(Launch):
             raise BenchFailure(f"channel {cfg.channel!r} is in use: a hilsim bus server (another bench?) "
                                f"is already running on it; choose another with -c")
         timed = self.timed_process_faults()
+        use_timer = self.uses_fault_timer()     # as the process bench: process faults at their exact time
         try:
             self.local = LocalServer(
                 channel=cfg.channel, bitrate=cfg.bitrate, clock="virtual", pace=cfg.pace,
-                participant_timeout_s=PARTICIPANT_TIMEOUT_S if any(f.kind == "restart" for f in timed) else 10.0,
-                expect_participants=len(self.participants) + (1 if timed else 0),
+                participant_timeout_s=PARTICIPANT_TIMEOUT_S if use_timer else 10.0,
+                expect_participants=len(self.participants) + (1 if use_timer else 0),
                 end_s=cfg.scenario.duration_s + END_MARGIN_S)
         except BusServerError as exc:
             raise BenchFailure(str(exc)) from None
@@ -132,7 +133,7 @@ class InProcessLaunch(Launch):
             if medium:
                 self.local.set_faults(medium)
             self._start_local_recorder(on_side)
-            if timed:
+            if use_timer:
                 self._start_local_fault_timer(timed, apply_fault)
             self.local._in_loop(self._spawn_nodes)
         except BusServerError as exc:
