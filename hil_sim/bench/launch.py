@@ -57,6 +57,7 @@ class Child:
     def start(self, env: dict) -> None:
         prof_dir = env.get("HILSIM_PROFILE_DIR")    # developer aid: cProfile every child
         if prof_dir and self.argv[1] == "-m" and "cProfile" not in self.argv:
+            Path(prof_dir).mkdir(parents=True, exist_ok=True)      # cProfile writes it at exit
             self.argv = self.argv[:1] + ["-m", "cProfile", "-o", str(Path(prof_dir) / f"{self.name}.prof"), "-m"] + \
                 self.argv[2:]
         self.log_file = open(self.log_path, "ab", buffering=0)

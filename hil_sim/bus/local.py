@@ -332,6 +332,7 @@ class LocalServer(BusServer):
                 try:
                     prof.runcall(self.serve_forever)
                 finally:
+                    Path(prof_dir).mkdir(parents=True, exist_ok=True)
                     prof.dump_stats(str(Path(prof_dir) / "inprocess.prof"))
             else:
                 self.serve_forever()

@@ -108,6 +108,7 @@ class RecorderThread(threading.Thread):
         try:
             prof.runcall(self._run)
         finally:
+            Path(prof_dir).mkdir(parents=True, exist_ok=True)
             prof.dump_stats(str(Path(prof_dir) / f"{self.name}.prof"))
 
     def _run(self) -> None:
