@@ -292,9 +292,18 @@ class Printer:
 
 # --------------------------------------------------------------------------- main loop
 
-def dump(bus: can.BusABC, opts: Options, out=None, stop: threading.Event | None = None) -> int:
-    """Print frames from ``bus`` until COUNT frames, the timeout, ``stop`` or Ctrl-C."""
-    out = out or sys.stdout
+class _BusGone(Exception):
+    """A bus went away while dumping: its channel and the error."""
+
+    def __init__(self, channel: str, exc: BaseException) -> None:
+        super().__init__(channel)
+        self.channel, self.exc = channel, exc
+
+
+def _print_frames(get, opts: Options, out, stop: threading.Event | None) -> int:
+    """The dump loop: ``get(wait_s)`` gives ``(channel, msg)`` of a frame to print or None
+    (nothing yet), or raises ``_BusGone``; stops after COUNT frames, the timeout since the
+    last frame, ``stop`` or Ctrl-C."""
     printer = Printer(opts)
     seen = 0
     last_rx = time.monotonic()
@@ -306,14 +315,15 @@ def dump(bus: can.BusABC, opts: Options, out=None, stop: threading.Event | None 
                 return EXIT_OK
             wait = min(wait, left)
         try:
-            msg = bus.recv(timeout=wait)
-        except (can.CanError, OSError, ValueError) as exc:
-            error(PROG, f"bus '{opts.channel}' went away: {one_line(exc)}")
+            item = get(wait)
+        except _BusGone as gone:
+            error(PROG, f"bus '{gone.channel}' went away: {one_line(gone.exc)}")
             return EXIT_ERROR
-        if msg is None or not opts.filters.match(msg):
+        if item is None:
             continue
+        channel, msg = item
         last_rx = time.monotonic()
-        out.write("\n".join(printer.lines(msg)) + "\n")
+        out.write("\n".join(printer.lines(msg, channel)) + "\n")
         out.flush()
         seen += 1
         if opts.count is not None and seen >= opts.count:
@@ -321,12 +331,22 @@ def dump(bus: can.BusABC, opts: Options, out=None, stop: threading.Event | None 
     return EXIT_OK
 
 
+def dump(bus: can.BusABC, opts: Options, out=None, stop: threading.Event | None = None) -> int:
+    """Print frames from ``bus`` until COUNT frames, the timeout, ``stop`` or Ctrl-C."""
+    def get(wait_s: float):
+        try:
+            msg = bus.recv(timeout=wait_s)
+        except (can.CanError, OSError, ValueError) as exc:
+            raise _BusGone(opts.channel, exc) from None
+        return None if msg is None or not opts.filters.match(msg) else (None, msg)
+
+    return _print_frames(get, opts, out or sys.stdout, stop)
+
+
 def dump_many(buses: dict[str, can.BusABC], opts: Options, out=None,
               stop: threading.Event | None = None) -> int:
     """`dump` over several channels: one reader thread per bus, lines in arrival order,
     each with its channel and filtered with that channel's filters."""
-    out = out or sys.stdout
-    printer = Printer(opts)
     inbox: queue.Queue = queue.Queue(maxsize=10_000)
     done = threading.Event()
 
@@ -340,34 +360,21 @@ def dump_many(buses: dict[str, can.BusABC], opts: Options, out=None,
             if msg is not None and opts.channels[name].match(msg):
                 inbox.put((name, msg))
 
+    def get(wait_s: float):
+        try:
+            name, item = inbox.get(timeout=wait_s)
+        except queue.Empty:
+            return None
+        if isinstance(item, BaseException):
+            raise _BusGone(name, item)
+        return name, item
+
     threads = [threading.Thread(target=reader, args=item, daemon=True, name=f"dump-{item[0]}")
                for item in buses.items()]
     for t in threads:
         t.start()
-    seen = 0
-    last_rx = time.monotonic()
     try:
-        while stop is None or not stop.is_set():
-            wait = 0.2
-            if opts.timeout_s is not None:
-                left = opts.timeout_s - (time.monotonic() - last_rx)
-                if left <= 0:
-                    return EXIT_OK
-                wait = min(wait, left)
-            try:
-                name, item = inbox.get(timeout=wait)
-            except queue.Empty:
-                continue
-            if isinstance(item, BaseException):
-                error(PROG, f"bus '{name}' went away: {one_line(item)}")
-                return EXIT_ERROR
-            last_rx = time.monotonic()
-            out.write("\n".join(printer.lines(item, name)) + "\n")
-            out.flush()
-            seen += 1
-            if opts.count is not None and seen >= opts.count:
-                return EXIT_OK
-        return EXIT_OK
+        return _print_frames(get, opts, out or sys.stdout, stop)
     finally:
         done.set()
         for t in threads:
