@@ -102,28 +102,33 @@ def load_frames(path: str | Path, *, channel: str | None = None, channels: Seque
         except ImportError:
             raise ReplayError(f"{p}: MF4 needs asammdf: pip install asammdf "
                               f"(or convert it to .blf/.asc with asammdf elsewhere)") from None
+    from hil_sim.recording.senders import shipped_sender_map
+
+    node_of = shipped_sender_map().node_of
+    out = [RecordedFrame(float(m.timestamp), m,
+                         "" if m.is_error_frame else node_of(m.arbitration_id, m.is_extended_id, ""),
+                         "" if m.channel is None else str(m.channel))
+           for m in read_log(p)]
+    if not out:
+        raise ReplayError(f"{p}: no frames in the file")
+    return out
+
+
+def read_log(p: Path) -> list[can.Message]:
+    """Every message of a python-can log file (.log, .asc, .blf, .trc, .csv, ...); its reader's
+    parse errors, an unknown suffix or a reader whose package is missing: ReplayError, one line."""
     try:
         reader = can.LogReader(str(p))
     except ValueError as exc:        # unknown suffix
         raise ReplayError(f"{p}: {exc}") from None
-    except ImportError as exc:
+    except (ImportError, NotImplementedError) as exc:
         raise ReplayError(f"{p}: the reader for {p.suffix} is not installed ({exc})") from None
-    from hil_sim.recording.senders import shipped_sender_map
-
-    node_of = shipped_sender_map().node_of
-    out: list[RecordedFrame] = []
     try:
         with reader:
-            for m in reader:
-                ch = "" if m.channel is None else str(m.channel)
-                snd = "" if m.is_error_frame else node_of(m.arbitration_id, m.is_extended_id, "")
-                out.append(RecordedFrame(float(m.timestamp), m, snd, ch))
+            return list(reader)
     except Exception as exc:  # noqa: BLE001 - every reader has its own parse errors
         raise ReplayError(f"{p}: not a readable {p.suffix or 'log'} file "
                           f"({type(exc).__name__}: {exc})") from None
-    if not out:
-        raise ReplayError(f"{p}: no frames in the file")
-    return out
 
 
 @dataclass

@@ -88,18 +88,12 @@ def _read_input(src: Path, channel: str | None, allow_truncated: bool) -> tuple[
         return list(rec.frames.messages(channel=rec.channel)), list(rec.frames.sender), rec.channel
     if not src.is_file():
         raise ValueError(f"{src}: no such file")
+    from hil_sim.replay_source import ReplayError, read_log
+
     try:
-        reader = can.LogReader(str(src))
-    except ValueError as exc:
-        raise ValueError(f"{src}: {exc}") from None
-    except (ImportError, NotImplementedError) as exc:     # a reader whose package is missing
-        raise ValueError(f"{src}: {exc}") from None
-    msgs: list[can.Message] = []
-    try:
-        with reader:
-            msgs.extend(reader)
-    except Exception as exc:  # noqa: BLE001 - each reader has its own parse errors
-        raise ValueError(f"{src}: not a readable {src.suffix or 'log'} file ({type(exc).__name__}: {exc})") from None
+        msgs = read_log(src)
+    except ReplayError as exc:
+        raise ValueError(str(exc)) from None
     if not msgs:
         raise ValueError(f"{src}: no frames in the file")
     first = next((m.channel for m in msgs if isinstance(m.channel, str) and m.channel), None)
