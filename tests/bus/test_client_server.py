@@ -147,16 +147,19 @@ def test_slow_client_overruns_without_stalling_others(make_server):
     fast = HilSimBus("tbus", node="FAST")
     tx = HilSimBus("tbus", node="TX")
     try:
+        # The sender sends in bursts of 50 and the fast receiver reads each burst before the next:
+        # it never lags by more than its 100-frame queue, whatever the kernel's socket buffers
+        # hold, so every frame must reach it. The slow one never reads and must overrun.
         total = 0
-        for batch in range(30):
-            for i in range(1000):
-                tx.send(can.Message(arbitration_id=0x100, is_extended_id=False, data=i.to_bytes(2, "little")))
-            got = 0
-            while got < 1000:
-                m = fast.recv(5.0)
+        for burst in range(600):
+            for i in range(50):
+                tx.send(can.Message(arbitration_id=0x100, is_extended_id=False,
+                                    data=(burst * 50 + i).to_bytes(2, "little")))
+            for i in range(50):
+                m = fast.recv(10.0)
                 assert m is not None, "fast receiver stalled"
-                got += 1
-            total += got
+                assert int.from_bytes(m.data, "little") == burst * 50 + i, "fast receiver lost a frame"
+                total += 1
         assert total == 30_000
         stats = Control("tbus").stats()
         assert stats["overruns"].get("SLOW", 0) > 0
