@@ -98,6 +98,7 @@ def test_dump_filters_count_and_timestamps(hilsim):
     dump = start(hil_sim_cmd("dump", "-c", ch, "-t", "z", "-n", "2", "050:7FF,1F334455:1FFFFFFF"), env)
     wait_for_client(server, dump.pid)
     bus = can.Bus(interface="hilsim", channel=ch, node="test-tx")
+    seen = can.Bus(interface="hilsim", channel=ch, node="test-rx")
     try:
         for m in (can.Message(arbitration_id=0x123, is_extended_id=False, data=b"\x01"),
                   can.Message(arbitration_id=0x050, is_extended_id=False, data=b"\x02"),
@@ -105,10 +106,14 @@ def test_dump_filters_count_and_timestamps(hilsim):
                   can.Message(arbitration_id=0x1F334455, is_extended_id=True, data=b"\x04"),
                   can.Message(arbitration_id=0x050, is_extended_id=False, data=b"\x05")):
             bus.send(m)
-            time.sleep(0.02)       # one at a time: queued together, 050 would win arbitration
+            # one at a time: the next is sent once this one is on the bus (queued together, 050
+            # would win arbitration), however late the server runs
+            got = seen.recv(10.0)
+            assert got is not None and got.arbitration_id == m.arbitration_id
         rc, out, err = finish(dump)
     finally:
         bus.shutdown()
+        seen.shutdown()
     assert rc == 0, err
     lines = out.splitlines()
     assert lines[0] == f" (000.000000)  {ch}  050   [1]  02"
