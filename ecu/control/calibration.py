@@ -161,6 +161,9 @@ class SlipCal(Config):
     grip_time_s: float = 0.0              # the limiter raises the allowed force fast (0: off)
     grip_exit_error: float | None = None  # ... and goes on while under this error (None: grip_error)
     grip_rate_1_s: float = 0.0            # ... at this rate per capacity
+    # walking pace: the engaged limiter holds the wheels' speed (SlipLimiter._launch_regulation_n)
+    launch_regulation_speed_m_s: NonNegative = 0.0   # below this Vx (0: off)
+    launch_regulation_time_s: Positive = 0.025       # time constant of the wheel-speed error
 
 
 class CooFxCal(Config):

@@ -215,7 +215,9 @@ class SlipLimiter:
         self.r_w = cal.vehicle.wheel_radius_m
         # axle inertia at the wheels: two wheels + the traction motor through carrier/sun (4.16)
         self.j_axle = 2.0 * d.wheel_inertia_kg_m2 + d.trac_motor_inertia_kg_m2 / d.sun_to_carrier ** 2
+        self.m_wheels_kg = 2.0 * d.wheel_inertia_kg_m2 / self.r_w ** 2   # both wheels at the contact patch
         self.vx_m_s = 0.0                                     # set by the VCU each task
+        self.ax_m_s2 = 0.0                                    # measured Ax, set by the VCU each task
         tau = self.c.slip_rate_filter_s
         self._a_rate = 1.0 if tau <= 0.0 else 1.0 - math.exp(-self.ts_s / tau)
         tau = self.c.road_force_filter_s
@@ -310,6 +312,8 @@ class SlipLimiter:
         else:
             self.allowed_n += rate * cap * self.ts_s
         self.allowed_n = max(self.allowed_n, c.capacity_floor * cap - spin_down, c.factor_min * demand)
+        if self.vx_m_s < c.launch_regulation_speed_m_s:
+            self.allowed_n = self._launch_regulation_n(road_force_n, demand)
         # far under target for ``grip_time_s`` at the force it is allowed: the road has more grip
         # than the capacity says (a rise in friction): raise the allowed force at grip_rate_1_s
         # of the capacity per second while that lasts (the capacity follows the carried force,
@@ -365,6 +369,26 @@ class SlipLimiter:
         limit = c.feedforward_margin * capacity_n
         if self.allowed_n > limit:
             self.allowed_n = limit
+
+    def _launch_regulation_n(self, road_force_n: float, demand_n: float) -> float:
+        """Allowed axle force at walking pace (below ``launch_regulation_speed_m_s``): the force the
+        tyres carry now fed forward, plus what the wheels need to follow the car, less P action on
+        the wheels' speed error. Wheel dynamics (4.19)-(4.20) of both wheels at the contact patch,
+        with the MCU regulating the half-shaft force (4.24):
+
+            m_w d(dv)/dt = F_shaft - F_x - m_w a_x,   m_w = 2 J_w / r^2,   dv = r w - V_x,
+
+        so F_shaft = F_x + m_w a_x - m_w (dv - dv*) / T gives d(dv - dv*)/dt = -(dv - dv*) / T, with
+        dv - dv* = (s_p - s*) max(V_x, v_floor) (the slip (4.2) with its floor speed) and T =
+        ``launch_regulation_time_s``. Near the tyre's peak the tyre force does not restore the wheel
+        (its slope is ~0): a force a few tens of N under what the tyre carries drives the wheel
+        backwards relative to the car until the tread unloads (slip -0.12 after the first cut of
+        the rate/feed-forward limiter, whose carried-force reference lags the launch ramp by
+        ~300 N); this law holds the wheel's speed instead of its force."""
+        c = self.c
+        dv = (self.slip_pred - self.target) * max(self.vx_m_s, c.floor_speed_m_s)
+        f = max(road_force_n, 0.0) + self.m_wheels_kg * (self.ax_m_s2 - dv / c.launch_regulation_time_s)
+        return min(max(f, 0.0), demand_n)
 
     def _spin_down_n(self) -> float:
         """Force below the carried one that brings a wheel spinning past the sliding limit back to

@@ -237,6 +237,7 @@ class VcuController:
             fx_f = self.fx_adjust[a].factor if o.fx_adjust else 1.0
             if o.slip_control and fb[a].esc_valid:
                 self.slip[a].vx_m_s = vx
+                self.slip[a].ax_m_s2 = inp.ax_m_s2 if inp.imu_valid else 0.0
                 tgt = self._lsd_target(a) if lsd_on[a] else None
                 slip_factor[a] = self.slip[a].step(s, demand[a] * fx_f, fx_est[a], target=tgt)  # 4.8.2
             else:
