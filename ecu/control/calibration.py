@@ -164,6 +164,7 @@ class SlipCal(Config):
     # walking pace: the engaged limiter holds the wheels' speed (SlipLimiter._launch_regulation_n)
     launch_regulation_speed_m_s: NonNegative = 0.0   # below this Vx (0: off)
     launch_regulation_time_s: Positive = 0.025       # time constant of the wheel-speed error
+    launch_regulation_alike_share: Fraction = 0.5    # ... while the lower wheel slip is >= this x the higher
 
 
 class CooFxCal(Config):

@@ -218,6 +218,7 @@ class SlipLimiter:
         self.m_wheels_kg = 2.0 * d.wheel_inertia_kg_m2 / self.r_w ** 2   # both wheels at the contact patch
         self.vx_m_s = 0.0                                     # set by the VCU each task
         self.ax_m_s2 = 0.0                                    # measured Ax, set by the VCU each task
+        self.wheels_alike = True                              # both wheels of the axle slip alike (VCU)
         tau = self.c.slip_rate_filter_s
         self._a_rate = 1.0 if tau <= 0.0 else 1.0 - math.exp(-self.ts_s / tau)
         tau = self.c.road_force_filter_s
@@ -312,7 +313,7 @@ class SlipLimiter:
         else:
             self.allowed_n += rate * cap * self.ts_s
         self.allowed_n = max(self.allowed_n, c.capacity_floor * cap - spin_down, c.factor_min * demand)
-        if self.vx_m_s < c.launch_regulation_speed_m_s:
+        if self.vx_m_s < c.launch_regulation_speed_m_s and self.wheels_alike:
             self.allowed_n = self._launch_regulation_n(road_force_n, demand)
         # far under target for ``grip_time_s`` at the force it is allowed: the road has more grip
         # than the capacity says (a rise in friction): raise the allowed force at grip_rate_1_s

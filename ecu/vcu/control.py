@@ -238,6 +238,9 @@ class VcuController:
             if o.slip_control and fb[a].esc_valid:
                 self.slip[a].vx_m_s = vx
                 self.slip[a].ax_m_s2 = inp.ax_m_s2 if inp.imu_valid else 0.0
+                lo, hi = min(slips[a]), max(slips[a])
+                self.slip[a].wheels_alike = (lo >= cal.slip.launch_regulation_alike_share * hi
+                                             and (self.lsd is None or self.lsd[a].shift_n == 0.0))
                 tgt = self._lsd_target(a) if lsd_on[a] else None
                 slip_factor[a] = self.slip[a].step(s, demand[a] * fx_f, fx_est[a], target=tgt)  # 4.8.2
             else:
