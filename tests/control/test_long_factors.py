@@ -118,8 +118,10 @@ def test_slip_limiter_factor_form_reduces_fast_and_recovers_slowly(cal):
 
 def test_slip_limiter_feeds_forward_the_road_force_and_never_starves(cal):
     """Force form: over target the allowed force jumps to ~margin x the carried force in one task;
-    after the spin it recovers to the road's capacity within a few tenths of a second."""
+    after the spin it recovers to the road's capacity within a few tenths of a second (the form of
+    split friction and of speeds over ``launch_regulation_speed_m_s``; at 0 m/s without spin-down)."""
     s = SlipLimiter(cal)
+    s.wheels_alike = False
     ts = cal.tasks.vcu_period_s
     c = cal.slip
     demand, road = 4000.0, 2000.0
@@ -215,3 +217,31 @@ def test_preview_engages_before_the_wheels_spin(cal):
     s.preview_capacity(1500.0)
     f = s.step(0.01, 5000.0, 1500.0)                       # on the new road the axle carries 1500 N
     assert s.active and f * 5000.0 <= 1500.0 * 1.02
+
+
+def test_slip_limiter_at_walking_pace_holds_the_wheel_speed(cal):
+    """Below launch_regulation_speed_m_s the engaged limiter allows the carried force plus what the
+    wheels need to follow the car, less m_w (dv - dv*) / T: at the target slip exactly the carried
+    force + m_w Ax, over it less, and it never asks more than the demand."""
+    c = cal.slip
+    assert c.launch_regulation_speed_m_s > 0.0
+    s = SlipLimiter(cal)
+    s.vx_m_s, s.ax_m_s2 = 0.5, 2.5
+    m_w = 2.0 * cal.drivetrain.wheel_inertia_kg_m2 / cal.vehicle.wheel_radius_m ** 2
+    demand, carried = 4000.0, 2000.0
+    for _ in range(5):
+        s.step(0.01, demand, carried)                       # grip: no intervention
+    f = s.step(0.2, demand, carried) * demand               # over target: engaged
+    dv = (s.slip_pred - s.target) * 1.0                     # slip (4.2) at the 1 m/s floor speed
+    assert f == pytest.approx(carried + m_w * (2.5 - dv / c.launch_regulation_time_s), abs=1.0)
+    assert f < carried
+    for _ in range(20):                                     # at the target: carried + m_w Ax
+        f = s.step(s.target, demand, carried) * demand
+    assert f == pytest.approx(carried + m_w * 2.5, abs=5.0)
+    s.wheels_alike = False                                  # split friction: the rate/feed-forward form
+    s2 = SlipLimiter(cal)
+    s2.vx_m_s = 0.5
+    s2.wheels_alike = False
+    for _ in range(5):
+        s2.step(0.01, demand, carried)
+    assert s2.step(0.2, demand, carried) * demand <= c.feedforward_margin * carried + 1.0
