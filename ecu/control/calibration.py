@@ -274,6 +274,7 @@ class TvLsdCal(Config):
     rate_filter_s: NonNegative = 0.02     # low-pass of dd/dt
     engage_n: Positive = 100.0            # the axle limiter moves to the gripping wheel as the shift grows to this
     spin_error: Positive = 1.5            # over this relative error (to 2x) the axle limiter takes the slipping wheel back
+    lateral_opposing_share: Fraction = 1.0   # the lateral chain's F_TV against the shift counts this much
 
 
 class Calibration(Config):

@@ -298,7 +298,15 @@ class VcuController:
                     slipping = lim.allowed_n != math.inf or max(slips[a]) > lim.target
                     sh = self.lsd[a].step(*slips[a], lim.target, vx, r, lsd_on[a] and slipping)
                     f_max = self.lsd[a].f_tv_max_n
-                    out.axle[a].tv_force_target_n = max(-f_max, min(f_max, out.axle[a].tv_force_target_n + sh))
+                    # the yaw controller's F_TV against the shift counts only in part: it saw the
+                    # shift's yaw moment as a disturbance and took back half the shift (the shift
+                    # then saturated at the TV capacity and handed the slipping wheel back to the
+                    # axle limiter: split-mu-ice-left 3262 N); the rest of that moment is the
+                    # driver's to steer against, as with a mechanical limited slip
+                    lat = out.axle[a].tv_force_target_n
+                    if lat * sh < 0.0:
+                        lat *= cal.tv_lsd.lateral_opposing_share
+                    out.axle[a].tv_force_target_n = max(-f_max, min(f_max, lat + sh))
                 if not avail[a]:
                     out.axle[a].tv_force_target_n = 0.0
                 out.axle[a].tv_enable = o.tv_enable and avail[a]
