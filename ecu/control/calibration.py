@@ -275,6 +275,8 @@ class TvLsdCal(Config):
     engage_n: Positive = 100.0            # the axle limiter moves to the gripping wheel as the shift grows to this
     spin_error: Positive = 1.5            # over this relative error (to 2x) the axle limiter takes the slipping wheel back
     lateral_opposing_share: Fraction = 1.0   # the lateral chain's F_TV against the shift counts this much
+    lateral_priority_speed_m_s: NonNegative = 1e9   # ... up to this speed, then rising to 1 over
+    lateral_priority_ramp_m_s: Positive = 10.0      # ... this speed range
 
 
 class Calibration(Config):

@@ -157,6 +157,15 @@ class VcuController:
             else:
                 self.slip["R"].preview_capacity(mu * fz_axle["R"])
 
+    def _lateral_opposing_share(self, vx_m_s: float) -> float:
+        """How much of the lateral chain's F_TV against the limited-slip shift counts: ``[tv_lsd]
+        lateral_opposing_share`` up to ``lateral_priority_speed_m_s``, rising linearly to 1 over the
+        next ``lateral_priority_ramp_m_s``."""
+        c = self.cal.tv_lsd
+        x = (vx_m_s - c.lateral_priority_speed_m_s) / max(c.lateral_priority_ramp_m_s, 1e-6)
+        x = min(max(x, 0.0), 1.0)
+        return c.lateral_opposing_share + (1.0 - c.lateral_opposing_share) * x
+
     def _lsd_target(self, a: str) -> float | None:
         """Slip target of the axle limiter while the TV shift holds the slipping wheel: the
         friction-based target (ecu.control.friction) of the gripping wheel's capacity."""
@@ -302,10 +311,11 @@ class VcuController:
                     # shift's yaw moment as a disturbance and took back half the shift (the shift
                     # then saturated at the TV capacity and handed the slipping wheel back to the
                     # axle limiter: split-mu-ice-left 3262 N); the rest of that moment is the
-                    # driver's to steer against, as with a mechanical limited slip
+                    # driver's to steer against, as with a mechanical limited slip. At speed the
+                    # yaw controller keeps its priority (lane changes on mu 0.5 at 120 km/h)
                     lat = out.axle[a].tv_force_target_n
                     if lat * sh < 0.0:
-                        lat *= cal.tv_lsd.lateral_opposing_share
+                        lat *= self._lateral_opposing_share(vx)
                     out.axle[a].tv_force_target_n = max(-f_max, min(f_max, lat + sh))
                 if not avail[a]:
                     out.axle[a].tv_force_target_n = 0.0

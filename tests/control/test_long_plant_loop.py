@@ -50,13 +50,15 @@ def _q(name, x):
 
 
 def run_scenario(name: str, t_end_s: float, bus: bool = False, seed: int | None = None, options: dict | None = None,
-                 noise: bool | None = None, mu: float | None = None, cal=None, vcu_phase_ms: int = 0):
+                 noise: bool | None = None, mu: float | None = None, cal=None, vcu_phase_ms: int = 0,
+                 lateral: bool = False):
     """Closed loop on the scenario; returns rows (t, pedal, fx_total, FxTarget, FxEst, slip_f, slip_r,
-    vx, vx_est, force_req_f, force_req_r, trac_cmd_f, trac_cmd_r). ``noise``: sensor noise and a
+    vx, vx_est, force_req_f, force_req_r, trac_cmd_f, trac_cmd_r, lateral deviation, lowest wheel slip). ``noise``: sensor noise and a
     seeded sensor bias on (plant/sensors.py); ``mu``: another road friction; ``cal``: a calibration
     (default: the shipped one); ``vcu_phase_ms`` (bus timing only): the VCU task runs that long
     after the plant's 10 ms frames (>= 3: it reads the ESC/IMU/INV_Fb sampled in the same slot
-    instead of the previous one; the bench runs it in phase, 0)."""
+    instead of the previous one; the bench runs it in phase, 0); ``lateral``: the VCU's lateral chain
+    and TV path on (steering from the plant's driver), else F_TV = 0."""
     from hil_sim.core.config import replace
 
     from hil_sim.scenario import apply_overrides, load_scenario
@@ -70,7 +72,7 @@ def run_scenario(name: str, t_end_s: float, bus: bool = False, seed: int | None 
     opts = dict(controller=e.controller, yaw_ref_limit=e.yaw_ref_limit, slip_control=e.slip_control,
                 fx_adjust=e.fx_adjust, tv_enable=e.tv_enable)
     opts.update(options or {})
-    vcu = VcuController(cal, VcuOptions(**opts), lateral=None)
+    vcu = VcuController(cal, VcuOptions(**opts), lateral="auto" if lateral else None)
     mcu = {a: McuController(cal, a) for a in "FR"}
     q = _q if bus else (lambda _n, x: x)
     samples = {}                      # plant time [ms] -> sensor frames sampled then
@@ -82,7 +84,7 @@ def run_scenario(name: str, t_end_s: float, bus: bool = False, seed: int | None 
         t = k * 0.001
         if k % 10 == 0:
             fb2 = {a: sim.inverter2_signals(a) for a in "FR"} if k % 100 == 0 else samples[k - 10]["fb2"]
-            samples[k] = {"imu": sim.imu_signals(), "ped": sim.pedal_signals(), "fb2": fb2,
+            samples[k] = {"imu": sim.imu_signals(), "ped": sim.pedal_signals(), "fb2": fb2, "sas": sim.sas_signals(),
                           **{a: (sim.wheel_speed_signals(a), sim.inverter_signals(a)) for a in "FR"}}
             s = samples[k - 10] if bus and k >= 10 and vcu_phase_ms < 3 else samples[k]
             if bus:
@@ -93,12 +95,15 @@ def run_scenario(name: str, t_end_s: float, bus: bool = False, seed: int | None 
                 mo_hist = {a: mcu_hist[a].get(k_mo) if k >= 1 else None for a in "FR"}
             imu, ped = s["imu"], s["ped"]
             inp = VcuInputs(t_s=t, pedal_pct=ped["PedalPosition"], pedal_valid=True, ax_m_s2=imu["Ax"],
-                            ay_m_s2=imu["Ay"], yaw_rate_rad_s=imu["YawRate"], imu_valid=True, sas_valid=True)
+                            ay_m_s2=imu["Ay"], yaw_rate_rad_s=imu["YawRate"], imu_valid=True, sas_valid=True,
+                            steering_wheel_angle_rad=math.radians(s["sas"]["SteeringWheelAngle"]),
+                            steering_wheel_rate_rad_s=math.radians(s["sas"]["SteeringWheelRate"]))
             for a in "FR":
                 w, iv = s[a]
                 mo = mo_hist[a]
                 inp.axle[a] = AxleFeedback(
                     trac_torque_act_nm=q("TracTorqueAct", iv["TracTorqueAct"]),
+                    tv_torque_act_nm=q("TracTorqueAct", iv["TvTorqueAct"]),
                     trac_speed_rad_s=q("TracSpeed", iv["TracSpeed"]) * RPM,
                     inv_state=iv["InvState"], inv_valid=True, mcu_mode=mo.mcu_mode if mo else 0,
                     mcu_valid=mo is not None,
@@ -111,7 +116,8 @@ def run_scenario(name: str, t_end_s: float, bus: bool = False, seed: int | None 
                          max(abs(tr["slip_ratio_fl"]), abs(tr["slip_ratio_fr"])),
                          max(abs(tr["slip_ratio_rl"]), abs(tr["slip_ratio_rr"])), tr["vx_m_s"], vout.vx_est_m_s,
                          vout.axle["F"].trac_force_target_n, vout.axle["R"].trac_force_target_n,
-                         tr["trac_torque_f_nm"], tr["trac_torque_r_nm"]])
+                         tr["trac_torque_f_nm"], tr["trac_torque_r_nm"], tr["lateral_deviation_m"],
+                         min(tr[f"slip_ratio_{w}"] for w in ("fl", "fr", "rl", "rr"))])
         if k % mcu_ms == 0:
             if bus:
                 kv = ((k - 1) // 10) * 10                 # VCU_AxleReq of the last VCU task before t
@@ -224,3 +230,23 @@ def test_launch_high_mu_tracking_on_the_bench_plant():
         assert log[i, 2] == pytest.approx(log[i, 3], rel=0.03)              # traction follows the pedal
         assert log[i, 4] == pytest.approx(log[i, 2], rel=0.02)              # COO Fx follows the truth
     assert max(log[:, 5].max(), log[:, 6].max()) < 0.15
+
+
+
+@pytest.mark.slow
+def test_launch_low_mu_no_wheel_driven_backwards():
+    """Issue 15: no wheel under slip -0.1 during the ice launch (the first cut of the rate/feed-
+    forward limiter drove them to -0.12; the walking-pace regulation holds the wheels' speed)."""
+    log = run_scenario("launch-low-mu", 1.5, bus=True)
+    assert log[log[:, 1] > 0.0, 14].min() >= -0.1
+
+
+@pytest.mark.slow
+def test_split_friction_launch_with_the_tv_limited_slip():
+    """Issue 15: on ice left / asphalt right the TV limited slip gives >= 1.8x the traction of the
+    same car with TV off, the car within 0.5 m of its lane (lateral chain on)."""
+    on = run_scenario("split-mu-ice-left", 8.0, bus=True, lateral=True)
+    off = run_scenario("split-mu-ice-left-tv-off", 8.0, bus=True, lateral=True)
+    pressed_on, pressed_off = on[:, 1] > 0.0, off[:, 1] > 0.0
+    assert on[pressed_on, 2].mean() >= 1.8 * off[pressed_off, 2].mean()
+    assert np.abs(on[:, 13]).max() <= 0.5
