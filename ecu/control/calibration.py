@@ -161,6 +161,10 @@ class SlipCal(Config):
     grip_time_s: float = 0.0              # the limiter raises the allowed force fast (0: off)
     grip_exit_error: float | None = None  # ... and goes on while under this error (None: grip_error)
     grip_rate_1_s: float = 0.0            # ... at this rate per capacity
+    # walking pace: the engaged limiter holds the wheels' speed (SlipLimiter._launch_regulation_n)
+    launch_regulation_speed_m_s: NonNegative = 0.0   # below this Vx (0: off)
+    launch_regulation_time_s: Positive = 0.025       # time constant of the wheel-speed error
+    launch_regulation_alike_share: Fraction = 0.5    # ... while the lower wheel slip is >= this x the higher
 
 
 class CooFxCal(Config):
@@ -270,6 +274,9 @@ class TvLsdCal(Config):
     rate_filter_s: NonNegative = 0.02     # low-pass of dd/dt
     engage_n: Positive = 100.0            # the axle limiter moves to the gripping wheel as the shift grows to this
     spin_error: Positive = 1.5            # over this relative error (to 2x) the axle limiter takes the slipping wheel back
+    lateral_opposing_share: Fraction = 1.0   # the lateral chain's F_TV against the shift counts this much
+    lateral_priority_speed_m_s: NonNegative = 1e9   # ... up to this speed, then rising to 1 over
+    lateral_priority_ramp_m_s: Positive = 10.0      # ... this speed range
 
 
 class Calibration(Config):

@@ -157,6 +157,15 @@ class VcuController:
             else:
                 self.slip["R"].preview_capacity(mu * fz_axle["R"])
 
+    def _lateral_opposing_share(self, vx_m_s: float) -> float:
+        """How much of the lateral chain's F_TV against the limited-slip shift counts: ``[tv_lsd]
+        lateral_opposing_share`` up to ``lateral_priority_speed_m_s``, rising linearly to 1 over the
+        next ``lateral_priority_ramp_m_s``."""
+        c = self.cal.tv_lsd
+        x = (vx_m_s - c.lateral_priority_speed_m_s) / max(c.lateral_priority_ramp_m_s, 1e-6)
+        x = min(max(x, 0.0), 1.0)
+        return c.lateral_opposing_share + (1.0 - c.lateral_opposing_share) * x
+
     def _lsd_target(self, a: str) -> float | None:
         """Slip target of the axle limiter while the TV shift holds the slipping wheel: the
         friction-based target (ecu.control.friction) of the gripping wheel's capacity."""
@@ -237,6 +246,10 @@ class VcuController:
             fx_f = self.fx_adjust[a].factor if o.fx_adjust else 1.0
             if o.slip_control and fb[a].esc_valid:
                 self.slip[a].vx_m_s = vx
+                self.slip[a].ax_m_s2 = inp.ax_m_s2 if inp.imu_valid else 0.0
+                lo, hi = min(slips[a]), max(slips[a])
+                self.slip[a].wheels_alike = (lo >= cal.slip.launch_regulation_alike_share * hi
+                                             and (self.lsd is None or self.lsd[a].shift_n == 0.0))
                 tgt = self._lsd_target(a) if lsd_on[a] else None
                 slip_factor[a] = self.slip[a].step(s, demand[a] * fx_f, fx_est[a], target=tgt)  # 4.8.2
             else:
@@ -294,7 +307,16 @@ class VcuController:
                     slipping = lim.allowed_n != math.inf or max(slips[a]) > lim.target
                     sh = self.lsd[a].step(*slips[a], lim.target, vx, r, lsd_on[a] and slipping)
                     f_max = self.lsd[a].f_tv_max_n
-                    out.axle[a].tv_force_target_n = max(-f_max, min(f_max, out.axle[a].tv_force_target_n + sh))
+                    # the yaw controller's F_TV against the shift counts only in part: it saw the
+                    # shift's yaw moment as a disturbance and took back half the shift (the shift
+                    # then saturated at the TV capacity and handed the slipping wheel back to the
+                    # axle limiter: split-mu-ice-left 3262 N); the rest of that moment is the
+                    # driver's to steer against, as with a mechanical limited slip. At speed the
+                    # yaw controller keeps its priority (lane changes on mu 0.5 at 120 km/h)
+                    lat = out.axle[a].tv_force_target_n
+                    if lat * sh < 0.0:
+                        lat *= self._lateral_opposing_share(vx)
+                    out.axle[a].tv_force_target_n = max(-f_max, min(f_max, lat + sh))
                 if not avail[a]:
                     out.axle[a].tv_force_target_n = 0.0
                 out.axle[a].tv_enable = o.tv_enable and avail[a]
