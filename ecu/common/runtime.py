@@ -21,14 +21,13 @@ deadline misses (a task not finished by ``release + deadline``).
 """
 from __future__ import annotations
 
-import contextlib
 import json
 import logging
 import math
 import time
 from array import array
 from collections import deque
-from typing import Callable, Iterator
+from typing import Callable
 
 import can
 
@@ -119,6 +118,28 @@ class Task:
         }
 
 
+class _Measure:
+    """The context manager of `Runtime.measure` for one name: a plain class, reused, rather
+    than a ``contextlib.contextmanager`` generator per use (it times every control step).
+    The start times are a stack, so a nested use of the same name times each level."""
+
+    __slots__ = ("samples", "_t0")
+
+    def __init__(self, samples: array) -> None:
+        self.samples = samples
+        self._t0: list[float] = []
+
+    def __enter__(self) -> None:
+        self._t0.append(time.perf_counter())
+
+    def __exit__(self, *exc) -> None:
+        dt = time.perf_counter() - self._t0.pop()
+        samples = self.samples
+        if len(samples) >= MAX_SAMPLES:
+            del samples[: MAX_SAMPLES // 10]
+        samples.append(dt)
+
+
 class _SilentBus:
     """What the TX layer sends to while CommunicationControl disabled transmission."""
 
@@ -166,6 +187,7 @@ class Runtime:
         self._side_failed = False
         self.bus_lost_error: str | None = None
         self._measures: dict[str, array] = {}
+        self._measure_cms: dict[str, _Measure] = {}
         self._hooks: dict[int, Callable] = {}     # 11-bit ID -> fn(msg, t_s): frames outside RX supervision
         self.rx_on = True                          # CommunicationControl: normal frames received
         self._tx_bus = None                        # CommunicationControl: the real bus while TX is off
@@ -390,19 +412,16 @@ class Runtime:
 
     # -- statistics -----------------------------------------------------------------------------
 
-    @contextlib.contextmanager
-    def measure(self, name: str) -> Iterator[None]:
-        """Time a part of a task (e.g. the control step alone) into `step_stats`."""
-        samples = self._measures.get(name)
-        if samples is None:
-            samples = self._measures[name] = array("d")
-        t0 = time.perf_counter()
-        try:
-            yield
-        finally:
-            if len(samples) >= MAX_SAMPLES:
-                del samples[: MAX_SAMPLES // 10]
-            samples.append(time.perf_counter() - t0)
+    def measure(self, name: str) -> "_Measure":
+        """Time a part of a task (e.g. the control step alone) into `step_stats`:
+        ``with rt.measure("control"): ...``."""
+        m = self._measure_cms.get(name)
+        if m is None:
+            samples = self._measures.get(name)
+            if samples is None:
+                samples = self._measures[name] = array("d")
+            m = self._measure_cms[name] = _Measure(samples)
+        return m
 
     def step_stats(self) -> dict[str, dict]:
         """Per `measure` name: count and p50/p99/max/mean wall time [s]."""

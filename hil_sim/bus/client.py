@@ -42,6 +42,7 @@ from .paths import channel_of, socket_dir, socket_path as _socket_path
 from .security import SocketSecurityError, check_dir, check_socket_file, read_token
 
 log = logging.getLogger("can.hilsim")
+_CAN_LOG = logging.getLogger("can.bus")       # where can.BusABC.recv logs what it received
 
 TX_BUFFER_MAX = 1 << 16     # a tick's buffered output is written early past this size
 _RECV_SIZE = 1 << 16        # larger recv() buffers cost an mmap per call
@@ -348,6 +349,20 @@ class HilSimBus(can.BusABC):
                 return bool(queue)
             self._pump(left, queue=queue)
         return True
+
+    def recv(self, timeout: float | None = None):
+        """`can.BusABC.recv`, with a fast path for a frame that is already queued: the
+        same filter test and receive log, without the base class's timer and loop (a
+        bench node calls this tens of thousands of times a run). Anything else (an empty
+        queue: wait, time out) is the base class's own."""
+        rx = self._rx
+        while rx:
+            msg = rx.popleft()
+            if self._filters is None or self._matches_filters(msg):
+                if _CAN_LOG.isEnabledFor(self.RECV_LOGGING_LEVEL):
+                    _CAN_LOG.log(self.RECV_LOGGING_LEVEL, "Received: %s", msg)
+                return msg
+        return super().recv(timeout)
 
     def _recv_internal(self, timeout: float | None):
         rx = self._rx

@@ -88,7 +88,8 @@ class FrameCodec:
             try:
                 for name, start, mask, raw_lo, raw_hi, kind, scale, offset, to_raw in self._tx:
                     v = values[name]
-                    if not isinstance(v, _NUMBER):
+                    # isinstance(v, (int, float)), with the two common classes tested first
+                    if v.__class__ is not float and v.__class__ is not int and not isinstance(v, _NUMBER):
                         raise _NotFast
                     if kind == _IDENTITY:
                         raw = round(v)

@@ -96,7 +96,9 @@ class TxLayer:
 
     def encode(self, name: str, signals: dict | None = None) -> bytearray:
         """Payload for ``name`` with counters/CRC filled; advances the counters."""
-        e = self.entry(name)
+        return self._encode(self.entry(name), name, signals)
+
+    def _encode(self, e: _TxEntry, name: str, signals: dict | None) -> bytearray:
         values = dict(e.defaults)
         if signals:
             values.update(signals)
@@ -135,8 +137,8 @@ class TxLayer:
 
     def send(self, name: str, signals: dict | None = None) -> can.Message:
         """Encode and send one frame; returns the message handed to the bus."""
-        e = self.entry(name)
-        data = self.encode(name, signals)
+        e = self._entries.get(name) or self.entry(name)
+        data = self._encode(e, name, signals)
         msg = can.Message(arbitration_id=e.frame_id, is_extended_id=e.extended, data=data,
                           is_fd=e.is_fd, check=False)
         try:

@@ -10,6 +10,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import struct
 import threading
 import time
 from collections import defaultdict
@@ -56,6 +57,77 @@ class _DirectFile:
             self._fd = -1
 
 
+_MESSAGE_HEAD = struct.Struct("<BQHIQQ")   # MCAP Message record: opcode, length, channel, sequence, times
+_MESSAGE_OPCODE = 0x05
+_MESSAGE_FIXED = 2 + 4 + 8 + 8               # the record's length without its data
+
+
+class _MessageAppender:
+    """``mcap.writer.Writer.add_message(channel_id, log_time, data, publish_time=log_time)``
+    for a chunked writer, the same bytes, statistics and indexes, with one ``struct.pack``
+    per message instead of the library's half a dozen method calls and writes (the
+    recorder adds tens of thousands of messages a run). It uses the writer's private state
+    (mcap 1.x: ``Writer.__statistics``, ``__chunk_builder``, ``__chunk_size``,
+    ``__finalize_chunk``); `for_writer` returns None when that is not there, and the
+    recorder then calls the public method. tests/recording/test_writer_fast.py compares
+    the two byte for byte."""
+
+    __slots__ = ("_stats", "_builder", "_chunk_size", "_finalize")
+
+    def __init__(self, stats, builder, chunk_size: int, finalize) -> None:
+        self._stats = stats
+        self._builder = builder
+        self._chunk_size = chunk_size
+        self._finalize = finalize
+
+    @classmethod
+    def for_writer(cls, writer) -> "_MessageAppender | None":
+        try:
+            stats = writer._Writer__statistics
+            builder = writer._Writer__chunk_builder
+            chunk_size = int(writer._Writer__chunk_size)
+            finalize = writer._Writer__finalize_chunk
+            builder.record_writer._buffer.tell
+            builder.message_indices, builder.num_messages, builder.message_start_time
+            stats.message_count, stats.channel_message_counts, stats.message_end_time
+        except (AttributeError, TypeError, ValueError):
+            return None
+        if builder is None:
+            return None
+        return cls(stats, builder, chunk_size, finalize)
+
+    def add(self, channel_id: int, log_ns: int, data: bytes) -> None:
+        # Writer.add_message: the file's statistics
+        st = self._stats
+        if st.message_count == 0 or log_ns < st.message_start_time:
+            st.message_start_time = log_ns
+        if log_ns > st.message_end_time:
+            st.message_end_time = log_ns
+        st.channel_message_counts[channel_id] += 1
+        st.message_count += 1
+        # ChunkBuilder.add_message: the chunk's times, its message index, the record
+        b = self._builder
+        if b.num_messages == 0 or log_ns < b.message_start_time:
+            b.message_start_time = log_ns
+        if log_ns > b.message_end_time:
+            b.message_end_time = log_ns
+        buf = b.record_writer._buffer          # replaced when a chunk ends: looked up each time
+        offset = buf.tell()
+        index = b.message_indices.get(channel_id)
+        if index is None:
+            from mcap.records import MessageIndex
+
+            index = b.message_indices[channel_id] = MessageIndex(channel_id=channel_id, records=[])
+        index.records.append((log_ns, offset))
+        b.num_messages += 1
+        # Message.write: opcode, length, channel id, sequence 0, log time, publish time, data
+        buf.write(_MESSAGE_HEAD.pack(_MESSAGE_OPCODE, _MESSAGE_FIXED + len(data), channel_id, 0, log_ns, log_ns))
+        buf.write(data)
+        # Writer.__maybe_finalize_chunk
+        if offset + _MESSAGE_HEAD.size + len(data) > self._chunk_size:
+            self._finalize()
+
+
 class Recorder:
     """Writes one bench recording.
 
@@ -98,6 +170,7 @@ class Recorder:
         self._file = _DirectFile(self.path)
         self._writer = Writer(self._file, chunk_size=int(chunk_size), compression=comp)
         self._writer.start(profile=PROFILE, library="eawd-hil-sim recorder")
+        self._append = _MessageAppender.for_writer(self._writer)
         self._topics: dict[str, int] = {}
         self._frame_channel = self._channel_for(can_topic(channel), FRAME_SCHEMA_NAME, FRAME_SCHEMA)
         self._frame_json = FrameJson()
@@ -137,8 +210,11 @@ class Recorder:
 
     # -- writing ----------------------------------------------------------------------
     def _add(self, channel_id: int, log_ns: int, data: bytes) -> None:
-        self._writer.add_message(channel_id=channel_id, log_time=log_ns, data=data,
-                                 publish_time=log_ns)
+        if self._append is not None:
+            self._append.add(channel_id, log_ns, data)
+        else:
+            self._writer.add_message(channel_id=channel_id, log_time=log_ns, data=data,
+                                     publish_time=log_ns)
         self._dirty = True
         if log_ns > self._last_log_ns:
             self._last_log_ns = log_ns
