@@ -7,6 +7,7 @@ most the open chunk.
 """
 from __future__ import annotations
 
+import functools
 import json
 import math
 import os
@@ -62,6 +63,26 @@ _MESSAGE_OPCODE = 0x05
 _MESSAGE_FIXED = 2 + 4 + 8 + 8               # the record's length without its data
 
 
+_INDEX_HEAD = struct.Struct("<BQHI")      # MCAP MessageIndex record: opcode, length, channel, records' bytes
+_INDEX_OPCODE = 0x07
+
+
+@functools.cache
+def _fast_message_index():
+    """A subclass of ``mcap.records.MessageIndex`` whose ``write`` packs all its (log time,
+    offset) entries at once, where the library writes two 8-byte values per message with a
+    call each (the chunk's indexes, written when it closes): the same record bytes."""
+    from mcap.records import MessageIndex
+
+    class FastMessageIndex(MessageIndex):
+        def write(self, stream) -> None:
+            records = self.records
+            n = len(records)
+            stream.write(_INDEX_HEAD.pack(_INDEX_OPCODE, 2 + 4 + 16 * n, self.channel_id, 16 * n))
+            stream.write(struct.pack(f"<{2 * n}Q", *[v for entry in records for v in entry]))
+    return FastMessageIndex
+
+
 class _MessageAppender:
     """``mcap.writer.Writer.add_message(channel_id, log_time, data, publish_time=log_time)``
     for a chunked writer, the same bytes, statistics and indexes, with one ``struct.pack``
@@ -115,9 +136,7 @@ class _MessageAppender:
         offset = buf.tell()
         index = b.message_indices.get(channel_id)
         if index is None:
-            from mcap.records import MessageIndex
-
-            index = b.message_indices[channel_id] = MessageIndex(channel_id=channel_id, records=[])
+            index = b.message_indices[channel_id] = _fast_message_index()(channel_id=channel_id, records=[])
         index.records.append((log_ns, offset))
         b.num_messages += 1
         # Message.write: opcode, length, channel id, sequence 0, log time, publish time, data
