@@ -251,6 +251,10 @@ def _iter_salvaged(path: Path) -> tuple[list, str, list]:
     return msgs, got.reason, got.metadata
 
 
+def _log_time(item) -> int:
+    return item[2].log_time
+
+
 def read_recording(path: str | os.PathLike, *, require_truth: bool = True,
                    allow_truncated: bool = False, channel: str | None = None) -> Recording:
     """Read a bench recording into column arrays.
@@ -279,7 +283,11 @@ def read_recording(path: str | os.PathLike, *, require_truth: bool = True,
                 summary = None
                 truncated = True
             if not truncated and summary is not None:
-                msgs = list(reader.iter_messages(log_time_order=True))
+                # file order, then a stable sort on log time: the order of
+                # iter_messages(log_time_order=True) (log time, then position in the file),
+                # without the heap of Python-compared wrappers it merges the chunks with
+                msgs = list(reader.iter_messages(log_time_order=False))
+                msgs.sort(key=_log_time)
                 metadata = list(reader.iter_metadata())
     except CRCValidationError as exc:
         raise RecordingError(f"{p}: corrupt MCAP chunk ({one_line(exc)}); "

@@ -48,3 +48,30 @@ def test_fast_path_falls_back_without_the_writer_state():
         pass
 
     assert _MessageAppender.for_writer(NotMcap()) is None
+
+
+def test_reader_orders_like_mcap_log_time_order(tmp_path):
+    """read_recording sorts the file's messages by log time itself (stable: ties in file
+    order); the result is the order of mcap's ``iter_messages(log_time_order=True)``, here
+    with frames late by up to 3 ms, equal stamps and small chunks (ties across chunks)."""
+    import json
+
+    from mcap.reader import make_reader
+
+    from hil_sim.recording import read_recording
+
+    path = tmp_path / "r.mcap"
+    rec = Recorder(path, load_dbc(), chunk_size=700, flush_interval_s=1e9)
+    for k in range(300):
+        t = 0.001 * (k // 3) - (0.003 if k % 11 == 0 else 0.0)
+        rec.write_frame(can.Message(timestamp=t, arbitration_id=0x100 + k % 5, data=bytes([k & 0xFF]),
+                                    is_extended_id=False), "VCU")
+        if k % 7 == 0:
+            rec.write_side("/plant/truth", t, {"k": k})
+    rec.close()
+    with open(path, "rb") as f:
+        expected = [json.loads(m.data)["data"] for _s, ch, m in make_reader(f).iter_messages(log_time_order=True)
+                    if ch.topic.startswith("/can/")]
+    got = [bytes(d).hex() for d in read_recording(path).frames.data]
+    assert len(got) == 300 and got == expected
+    assert got != [f"{k & 0xFF:02x}" for k in range(300)]     # the late frames are out of file order
