@@ -1,0 +1,77 @@
+"""The recorder's fast MCAP message path (`_MessageAppender`) writes the same file, byte for
+byte, as mcap's own ``Writer.add_message``."""
+from __future__ import annotations
+
+import can
+import pytest
+
+from hil_sim.core.dbc import load_dbc
+from hil_sim.recording import Recorder
+from hil_sim.recording.writer import _MessageAppender
+
+
+def _write(path, fast: bool, chunk_size: int, compression: str, decode) -> bytes:
+    db = load_dbc()
+    imu = db.get_message_by_name("IMU_Data")
+    rec = Recorder(path, db, chunk_size=chunk_size, compression=compression, flush_interval_s=1e9,
+                   decode=decode)
+    assert (rec._append is not None) is True       # the installed mcap has the state it reads
+    if not fast:
+        rec._append = None
+    rec.write_meta({"scenario": "x", "seed": 3})
+    for k in range(400):
+        # times out of order now and then (a late frame), a side record between frames
+        t = 0.001 * k - (0.0005 if k % 37 == 5 else 0.0)
+        rec.write_frame(can.Message(timestamp=t, arbitration_id=imu.frame_id,
+                                    data=bytes([k & 0xFF, 1, 2, 3, 4, 5, 6, 7]), is_extended_id=False), "PLANT")
+        rec.write_frame(can.Message(timestamp=t, arbitration_id=0x7FE, data=b"\x01\x02",
+                                    is_extended_id=False), "TESTER")
+        if k % 10 == 0:
+            rec.write_side("/plant/truth", t, {"vx": 0.1 * k, "yaw": -0.01 * k})
+        if k == 200:
+            rec.flush()
+    rec.close()
+    return path.read_bytes()
+
+
+@pytest.mark.parametrize("chunk_size,compression,decode", [(4096, "zstd", True), (1 << 20, "none", "deferred"),
+                                                             (512, "lz4", False)])
+def test_fast_message_path_writes_the_same_bytes(tmp_path, chunk_size, compression, decode):
+    fast = _write(tmp_path / "fast.mcap", True, chunk_size, compression, decode)
+    slow = _write(tmp_path / "slow.mcap", False, chunk_size, compression, decode)
+    assert len(fast) > 10_000
+    assert fast == slow
+
+
+def test_fast_path_falls_back_without_the_writer_state():
+    class NotMcap:
+        pass
+
+    assert _MessageAppender.for_writer(NotMcap()) is None
+
+
+def test_reader_orders_like_mcap_log_time_order(tmp_path):
+    """read_recording sorts the file's messages by log time itself (stable: ties in file
+    order); the result is the order of mcap's ``iter_messages(log_time_order=True)``, here
+    with frames late by up to 3 ms, equal stamps and small chunks (ties across chunks)."""
+    import json
+
+    from mcap.reader import make_reader
+
+    from hil_sim.recording import read_recording
+
+    path = tmp_path / "r.mcap"
+    rec = Recorder(path, load_dbc(), chunk_size=700, flush_interval_s=1e9)
+    for k in range(300):
+        t = 0.001 * (k // 3) - (0.003 if k % 11 == 0 else 0.0)
+        rec.write_frame(can.Message(timestamp=t, arbitration_id=0x100 + k % 5, data=bytes([k & 0xFF]),
+                                    is_extended_id=False), "VCU")
+        if k % 7 == 0:
+            rec.write_side("/plant/truth", t, {"k": k})
+    rec.close()
+    with open(path, "rb") as f:
+        expected = [json.loads(m.data)["data"] for _s, ch, m in make_reader(f).iter_messages(log_time_order=True)
+                    if ch.topic.startswith("/can/")]
+    got = [bytes(d).hex() for d in read_recording(path).frames.data]
+    assert len(got) == 300 and got == expected
+    assert got != [f"{k & 0xFF:02x}" for k in range(300)]     # the late frames are out of file order
