@@ -145,10 +145,14 @@ def trace_sha256(recording: str | os.PathLike) -> str:
 
     h = hashlib.sha256()
     with open(recording, "rb") as f:
-        for _schema, channel, msg in make_reader(f).iter_messages(log_time_order=True):
-            if channel.topic.startswith("/can/"):
-                d = json.loads(msg.data)
-                h.update(f"{msg.log_time} {d['id']:x} {d['data']}\n".encode())
+        # the frames in file order, then a stable sort on log time: mcap's log_time_order=True
+        # order (log time, then position in the file) without its heap of Python-compared wrappers
+        frames = [msg for _schema, channel, msg in make_reader(f).iter_messages(log_time_order=False)
+                  if channel.topic.startswith("/can/")]
+    frames.sort(key=lambda msg: msg.log_time)
+    for msg in frames:
+        d = json.loads(msg.data)
+        h.update(f"{msg.log_time} {d['id']:x} {d['data']}\n".encode())
     return h.hexdigest()
 
 
