@@ -257,6 +257,8 @@ class PlausibilityCal(Config):
     straight_yaw_rate_rad_s: Positive
     straight_steering_rad: Positive
     straight_ay_limit_m_s2: Positive
+    yaw_step_rad_s: Positive = 0.15
+    yaw_step_hold_s: Positive = 0.05
 
 
 class TvLsdCal(Config):

@@ -37,6 +37,13 @@ inverter torque, its own Vx estimate) and tell sensor faults from physics:
   side-slip bound sees only once the car is straight again). Needs the vehicle model
   (``vehicle``: `ecu.control.calibration.VehicleCal`).
 
+* a yaw-rate step: the car's yaw inertia bounds its yaw acceleration (clean shipped
+  manoeuvres change r by at most 0.03 rad/s per 10 ms task), so r changing by more than
+  ``yaw_step_rad_s`` from one task to the next, and staying shifted by half of that for
+  ``yaw_step_hold_s``, is the sensor (an offset appearing), not the car. The kinematic
+  side-slip bound sees the same offset later, and later still in closed loop: the yaw
+  controller acts on the false r and yaws the car, so Ay/Vx follows part of the offset.
+
 * driving straight (r and the steering wheel near zero for
   ``straight_window_s``) Ay must be near zero too: beyond ``straight_ay_limit_m_s2`` the
   car would slide sideways without yawing, so Ay is off.
@@ -139,6 +146,8 @@ class Plausibility:
         self.reasons: dict[str, str] = {}
         self._low_since: dict[str, float] = {}
         self._hold: dict[str, dict] = {}          # wheel -> its current hold (stuck check)
+        self._r_prev: float | None = None         # r of the previous task (yaw-rate step)
+        self._r_step: tuple | None = None         # (r before the step, its sign, time) while it holds
 
     def _flag(self, sensor: str, t_s: float, why: str) -> None:
         if sensor not in self.faults:
@@ -162,6 +171,10 @@ class Plausibility:
         if esc_ok:
             for w in WHEELS:
                 h[w].append(p.wheel_rad_s[w])
+        if imu_ok:
+            self._yaw_rate_step(p.yaw_rate_rad_s, t)
+        else:
+            self._r_prev = self._r_step = None
         # -- noise: second differences --------------------------------------------------------
         for key, sensor, thr in (("r", "yaw_rate", c.rough_yaw_rate_rad_s), ("ay", "ay", c.rough_ay_m_s2),
                                  ("sw", "steering_wheel_angle", c.rough_steering_rad),
@@ -222,6 +235,22 @@ class Plausibility:
         if not (moving and imu_ok and esc_ok):
             self._hold.clear()                  # a hold counts only while the checks run
         return dict(self.faults)
+
+    def _yaw_rate_step(self, r: float, t: float) -> None:
+        """r jumped beyond the yaw inertia between two tasks and holds the shift (see the module)."""
+        c = self.cal
+        prev, self._r_prev = self._r_prev, r
+        if prev is None:
+            return
+        if self._r_step is None and abs(r - prev) > c.yaw_step_rad_s:
+            self._r_step = (prev, 1.0 if r > prev else -1.0, t)
+        if self._r_step is None:
+            return
+        base, sign, t0 = self._r_step
+        if sign * (r - base) <= 0.5 * c.yaw_step_rad_s:
+            self._r_step = None                    # back: a spike, not an offset
+        elif t - t0 >= c.yaw_step_hold_s - 1e-9:
+            self._flag("yaw_rate", t, "step beyond the yaw inertia")
 
     def _ay_beyond_linear_tyres(self, p: PlausibilityInputs, t: float) -> None:
         """|Ay| above what linear tyres make for the measured r, steering and Vx (see the module)."""

@@ -6,14 +6,16 @@ import pytest
 from ecu.control.calibration import load_calibration
 from ecu.vcu.plausibility import (Plausibility, PlausibilityInputs, rough, second_differences,
                                   wheel_speed_yaw_rate)
+from hil_sim.core.config import replace
 
 CAL = load_calibration()
 RES = {"yaw_rate": 1e-4, "ay": 1e-3, "steering_wheel_angle": math.radians(0.1), "pedal": 0.1, "wheel": 0.01}
 R_W, TRACK = CAL.vehicle.wheel_radius_m, CAL.vehicle.track_m
 
 
-def checker():
-    return Plausibility(CAL.plausibility, R_W, TRACK, RES, 0.01)
+def checker(**cal):
+    pc = replace(CAL.plausibility, **cal) if cal else CAL.plausibility
+    return Plausibility(pc, R_W, TRACK, RES, 0.01)
 
 
 def cornering(t, vx=20.0, r_fault=None, ay_bias=0.0, wheel=None):
@@ -61,9 +63,10 @@ def test_a_consistent_car_raises_nothing_and_its_kinematic_side_slip_stays_zero(
 
 
 def test_yaw_rate_offset_drives_the_kinematic_side_slip_to_e_tau():
-    """beta_kin' = (Ay/Vx - r) - beta_kin / tau: an offset e gives -e tau (1 - exp(-t/tau))."""
+    """beta_kin' = (Ay/Vx - r) - beta_kin / tau: an offset e gives -e tau (1 - exp(-t/tau))
+    (the yaw-rate step check, which sees this offset first, off)."""
     e, t0 = 0.5, 2.0
-    p = checker()
+    p = checker(yaw_step_rad_s=1e9)
     first = None
     for k in range(1, 400):
         t = k * 0.01
@@ -77,6 +80,40 @@ def test_yaw_rate_offset_drives_the_kinematic_side_slip_to_e_tau():
     expected = t0 - tau * math.log(1.0 - limit / (e * tau))
     assert first == pytest.approx(expected, abs=0.02)
     assert first - t0 < 0.5 and p.reasons["yaw_rate"] == "kinematic side-slip rate"
+
+
+def offset_run(offset):
+    """The sine steer with ``offset(t)`` added to the measured yaw rate."""
+    def fn(t):
+        s = cornering(t)
+        s.yaw_rate_rad_s += offset(t)
+        return s
+    return run(fn)
+
+
+def test_a_yaw_rate_offset_step_is_beyond_the_yaw_inertia():
+    """An offset of 0.5 rad/s appearing at 2.0 s: found once it has held yaw_step_hold_s,
+    long before the kinematic side slip reaches its bound (2.36 s)."""
+    c = CAL.plausibility
+    p = offset_run(lambda t: 0.5 if t >= 2.0 - 1e-9 else 0.0)
+    assert set(p.faults) == {"yaw_rate"} and p.reasons["yaw_rate"] == "step beyond the yaw inertia"
+    assert p.faults["yaw_rate"] == pytest.approx(2.0 + c.yaw_step_hold_s, abs=0.011)
+
+
+def test_a_one_task_yaw_rate_spike_and_the_fastest_physical_yaw_change_are_not_faults():
+    c = CAL.plausibility
+    # a spike of 0.5 rad/s for one task: back at once, not an offset
+    assert offset_run(lambda t: 0.5 if abs(t - 2.0) < 0.005 else 0.0).faults == {}
+    # the fastest clean change of r (0.03 rad/s per task, iso3888-1), sustained over 0.3 s,
+    # with Ay following it (a real yaw motion): not a step
+    def fn(t):
+        s = cornering(t)
+        extra = 3.0 * min(max(t - 2.0, 0.0), 0.3)
+        s.yaw_rate_rad_s += extra
+        s.ay_m_s2 += s.vx_m_s * extra
+        return s
+    p = run(fn, t_end=2.6)
+    assert "yaw_rate" not in p.faults and c.yaw_step_rad_s > 3.0 * 0.03
 
 
 def test_stuck_yaw_rate_while_cornering_is_found_within_the_window():
