@@ -7,6 +7,17 @@ of them are lost together (the VCU: both axles). `RxDiagnostics.update` runs onc
 message never heard counts as lost only after a start-up grace period, so an
 ECU that starts before its senders does not log spurious faults.
 
+On the wall clock the bench's ECUs start before the vehicle (the plant) and outlive it, so
+they take a `RunWindow` (``--run-duration``): the run is that many seconds from the
+vehicle's first frame (a frame of a supervised message whose DBC sender is not one of the
+ECUs). Before it the ECU is not yet in its operation cycle (DEM enable condition: no
+lost-communication monitoring, so the start-up of the others logs nothing); the start-up
+grace of a message never received counts from the run's start; at its end
+(``RUN_END_GUARD_S`` before the vehicle's last frame) the DTC setting and the mode freeze,
+so the vehicle leaving the bus, and the ECUs after it, is not lost communication. A message
+is supervised for timeouts only after its first frame (`ecu.common.rx`: ``never`` until
+then).
+
 DTC numbering (bench assignment, SAE J2012 layout): ``U01xx`` lost
 communication with the sending module, ``U04xx`` invalid data received from
 it, with the same ``xx``. Codes and descriptions come from the bench's one DTC
@@ -20,6 +31,66 @@ from dataclasses import dataclass
 from ecu.common.fault_reactions import rx_dtc_codes
 from ecu.common.rx import NEVER, OK, TIMEOUT
 from hil_sim.core.dtc_table import dtc_description
+
+
+ECU_NODES = ("VCU", "MCU_F", "MCU_R")     # the bench's ECU processes; every other sender is the vehicle
+RUN_END_GUARD_S = 0.25   # the window closes this long before the vehicle's end: its first frame may
+                         # have been read that late by a loaded ECU (the estimate of the start is late)
+BEFORE, IN_RUN, AFTER = "before", "in", "after"
+
+
+class RunWindow:
+    """The run of a wall-clock ECU: ``duration_s`` from the vehicle's first frame (see the
+    module). `update(now_s)` returns ``"before"``, ``"in"`` or ``"after"``; ``start_s`` is
+    the estimated time of the vehicle's first frame (None before it)."""
+
+    def __init__(self, rt, duration_s: float, guard_s: float = RUN_END_GUARD_S) -> None:
+        self.rt = rt
+        self.duration_s = float(duration_s)
+        self.guard_s = guard_s
+        self.start_s: float | None = None
+        self.end_s: float | None = None
+        self.closed = False
+        self._vehicle: list | None = None
+
+    def attach(self, rt) -> "RunWindow":
+        """The runtime of this power cycle (a UDS ECUReset builds a new one; the run goes on)."""
+        self.rt, self._vehicle = rt, None
+        rt.run_window = self
+        if self.closed:
+            rt.dtc.setting_enabled = False
+            rt.mode.frozen = True
+        return self
+
+    def _vehicle_messages(self) -> list:
+        rx, db = self.rt.rx, self.rt.db
+        out = []
+        for rm in rx.messages():
+            senders = db.get_message_by_name(rm.name).senders
+            if senders and not set(senders) & set(ECU_NODES):
+                out.append(rm)
+        return out
+
+    def update(self, now_s: float) -> str:
+        if self.closed:
+            return AFTER
+        if self.start_s is None:
+            if self._vehicle is None:
+                self._vehicle = self._vehicle_messages()
+            first = [rm.last_rx_s - (rm.rx_count - 1) * (rm.cycle_s or 0.0)
+                     for rm in self._vehicle if rm.rx_count and rm.last_rx_s is not None]
+            if not first:
+                return BEFORE
+            self.start_s = min(first)
+            self.end_s = self.start_s + self.duration_s - self.guard_s
+            self.rt.event("run_start", start_s=self.start_s, end_s=self.end_s)
+        if now_s < self.end_s:
+            return IN_RUN
+        self.closed = True                       # the operation cycle ends: statuses and mode freeze
+        self.rt.dtc.setting_enabled = False
+        self.rt.mode.frozen = True
+        self.rt.event("run_end", end_s=self.end_s)
+        return AFTER
 
 
 @dataclass(frozen=True)
@@ -58,9 +129,16 @@ class RxDiagnostics:
                        rt.dtc.define(d.invalid_code, dtc_description(d.invalid_code)))
                       for d in self.table]
         self._rows: list | None = None
+        self.window: RunWindow | None = getattr(rt, "run_window", None)
 
     def update(self, now_s: float) -> None:
         """Set/clear each message's DTCs and mode request from its RX status now."""
+        if self.window is not None:
+            if self.window.update(now_s) != IN_RUN:
+                self.faulty = set()
+                return
+            if self._t0 is None:
+                self._t0 = self.window.start_s      # the start-up grace counts from the run's start
         if self._t0 is None:
             self._t0 = now_s
         in_grace = now_s - self._t0 < self.grace_s

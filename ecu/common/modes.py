@@ -39,6 +39,7 @@ class ModeManager:
         self.on_change = on_change
         self.transitions = 0
         self._batch = 0
+        self.frozen = False        # the run has ended (ecu.common.diagnostics.RunWindow): no more changes
 
     @property
     def level(self) -> int:
@@ -83,7 +84,7 @@ class ModeManager:
                 self._evaluate(now_s)
 
     def _evaluate(self, now_s: float) -> str:
-        if self._batch:
+        if self._batch or self.frozen:
             return self.mode
         level = max((_LEVEL[m] for m in self._reasons.values()), default=0)
         if self._latched:

@@ -43,6 +43,9 @@ def add_common_arguments(parser: argparse.ArgumentParser) -> None:
                              "wall: free running (socketcan, hardware) (default: %(default)s)")
     parser.add_argument("--until", type=float, default=None, metavar="S",
                         help="stop at this time [s] (default: run until SIGTERM or bus loss)")
+    parser.add_argument("--run-duration", type=float, default=None, metavar="S",
+                        help="wall clock: the run is S seconds from the vehicle's first frame; DTCs and "
+                             "modes are monitored only within it (ecu.common.diagnostics.RunWindow)")
     parser.add_argument("--rx-timeout-cycles", type=float, default=3.0, metavar="K",
                         help="RX timeout in cycle times (default: %(default)s)")
     parser.add_argument("--nvm", metavar="FILE", default=None,
@@ -86,6 +89,13 @@ def run_ecu(args: argparse.Namespace, node: str, prog: str,
         except ValueError as exc:
             raise CommandError(str(exc)) from None
         resets = 0
+        window = None
+        if getattr(args, "run_duration", None) is not None:
+            from ecu.common.diagnostics import RunWindow
+
+            if not args.run_duration > 0.0:
+                raise CommandError(f"--run-duration {args.run_duration:g}: expected a duration > 0 s")
+            window = RunWindow(None, args.run_duration)
         while True:
             # one pass per power cycle: a UDS ECUReset ends the runtime with "ecu_reset" and the
             # ECU is built anew on the same bus and clock (its NVM store outlives the runtime)
@@ -94,6 +104,8 @@ def run_ecu(args: argparse.Namespace, node: str, prog: str,
             # keep their schedule exactly; on the wall clock an overloaded sender skips releases)
             rt = Runtime(node, bus, clock, db, rx_timeout_factor=args.rx_timeout_cycles, rx_error_debounce=1,
                          rx_max_latency_cycles=MAX_LATENCY_CYCLES if clock.kind == "virtual" else None)
+            if window is not None:
+                window.attach(rt)            # before setup: the RX diagnostics take it
             setup(rt)
             # receive only the supervised messages and the diagnostic requests (hilsim filters
             # in the server, socketcan in the kernel): the ECU parses a fraction of the bus

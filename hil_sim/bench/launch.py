@@ -144,6 +144,11 @@ class Launch:
             # outlives the plant and logs its silence as lost communication (a clean run
             # stores no DTC); on the wall clock the supervisor stops them
             common += ["--until", repr(cfg.scenario.duration_s)]
+        elif name != "plant":
+            # wall clock: the ECUs start before the plant and outlive it; their run is the
+            # manoeuvre's duration from the vehicle's first frame, and they monitor only within
+            # it (ecu.common.diagnostics.RunWindow): a clean run stores no DTC here either
+            common += ["--run-duration", repr(cfg.scenario.duration_s)]
         if name == "plant":          # the plant's part of the scenario, written by write_plant_setup()
             argv = py + ["plant", "--setup", str(self.out / PLANT_SETUP_FILE)] + common
             for f in cfg.faults:
@@ -250,22 +255,24 @@ class Launch:
         return self.cfg.clock == "wall" and self.cfg.interface == "hilsim"
 
     def _wait_ecus_on_bus(self, timeout_s: float = 60.0) -> None:
-        """Wall clock: wait until the VCU and both MCUs are clients of the bus server."""
+        """Wall clock: wait until the VCU and both MCUs are clients of the bus server and each
+        has sent frames (an ECU joins the bus before it builds its controller, which takes
+        seconds under load: its partners must hear it before the vehicle's run starts)."""
         from hil_sim.bus.control import Control
 
         want = {NODE_OF[n] for n in PARTICIPANTS if n != "plant"}
         deadline = time.monotonic() + timeout_s
         with Control(self.cfg.channel) as ctl:
             while time.monotonic() < deadline:
-                nodes = {c.get("node") for c in ctl.stats()["clients"]}
-                if want <= nodes:
+                sending = {c.get("node") for c in ctl.stats()["clients"] if c.get("tx_frames", 0) > 0}
+                if want <= sending:
                     return
                 for name, child in self.children.items():
                     if not child.alive():
                         raise BenchFailure(f"process '{name}' exited at start (code {child.proc.returncode}); "
                                            f"last log lines:\n" + child.tail())
                 time.sleep(0.05)
-        raise BenchFailure(f"the ECUs did not join the bus within {timeout_s:g} s")
+        raise BenchFailure(f"the ECUs did not join the bus and send within {timeout_s:g} s")
 
     def _start_fault_timer(self, faults: list, apply_fault: Callable) -> None:
         import can
