@@ -9,6 +9,8 @@ from __future__ import annotations
 import pytest
 from benchrun import bench_many
 
+from hil_sim.recording import read_recording
+
 MU_M_G = 0.3 * 1371.0 * 9.81          # launch-low-mu: mu 0.3, calibration mass
 
 
@@ -39,3 +41,21 @@ def test_a_launch_on_the_wall_clock_is_slip_limited_and_pulls(wall_runs):
     assert s["max_slip_front"] <= 0.5 and s["max_slip_rear"] <= 0.5, s
     assert s["mean_traction_force_n"] >= 0.75 * MU_M_G, s
     assert s["final_speed_kph"] >= 10.0, s
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("run", ["launch", "dlc"])
+def test_a_clean_wall_clock_run_stores_no_dtc_and_ends_in_normal_mode(wall_runs, run):
+    """Issue 11 item 3 on the wall clock: the ECUs start seconds before the plant and outlive
+    it; neither the start-up nor the plant leaving first is lost communication (the ECUs
+    monitor within the run only, ecu.common.diagnostics.RunWindow)."""
+    _, s = wall_runs[run]
+    events = read_recording(s["recording"]).events
+    dtcs = [(e.get("node"), e.get("code"), e.get("t_s")) for e in events if e.get("kind") == "dtc"]
+    assert dtcs == []
+    for node in ("VCU", "MCU_F", "MCU_R"):
+        modes = [e["mode"] for e in events if e.get("kind") == "mode" and e.get("node") == node]
+        assert not modes or modes[-1] == "normal", (node, modes)
+        assert any(e.get("kind") == "run_end" and e.get("node") == node for e in events), node
+    stops = [e for e in events if e.get("kind") == "task_stats"]
+    assert len(stops) == 3 and all(e["dtcs"] == [] for e in stops)
