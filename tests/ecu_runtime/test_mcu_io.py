@@ -87,3 +87,43 @@ def test_lost_request_asks_for_safe(db, bus_pair, clock):
     assert rt.mode.mode == "safe"
     d = rt.dtc.get("U0100")
     assert d.first_s == pytest.approx(0.06) and d.count == 1
+
+
+def test_a_run_window_monitors_only_from_the_vehicles_first_frame_to_its_end(db, bus_pair, clock):
+    """Wall clock (ecu.common.diagnostics.RunWindow): an MCU that hears its VCU long before
+    the vehicle stores nothing for the vehicle's silence; the start-up grace of a message
+    never received counts from the vehicle's first frame; at the run's end the DTC setting
+    and the mode freeze, so the vehicle (and the VCU) leaving is no lost communication."""
+    from ecu.common.diagnostics import RunWindow
+
+    a, b = bus_pair
+    rt = Runtime("MCU_R", b, clock, db, handle_signals=False)
+    window = RunWindow(None, 1.0, guard_s=0.1).attach(rt)
+    side = McuInputSide(rt, "rear", grace_s=0.05)
+    vcu, plant = TxLayer(db, a, "VCU"), TxLayer(db, a, "plant")
+
+    def tick(t, vehicle=True, vcu_on=True):
+        if vcu_on:
+            vcu.send("VCU_AxleReq_R", {"ReqMode": 1})
+            vcu.send("VCU_Status", {"VcuMode": 1})
+        if vehicle:
+            plant.send("ESC_WheelSpeeds_R", {"WheelSpeedL": 50.0, "WheelSpeedR": 50.0})
+            plant.send("INV_R_Fb", {"InvState": 1})
+        drain(b, rt.rx, t)
+        rt.rx.update(t)
+        side.read(t)
+
+    for k in range(100):                      # 1 s of the VCU alone: the vehicle is not there yet
+        tick(k * 0.01, vehicle=False)
+    assert rt.dtc.active() == [] and window.start_s is None
+    for k in range(100, 150):                 # the vehicle's run starts at 1.0 s (INV_R_Fb2 never comes)
+        tick(k * 0.01)
+    assert window.start_s == pytest.approx(1.0)
+    assert rt.dtc.active() == ["U0163"]       # never received: after the grace from the run's start
+    assert rt.dtc.get("U0163").first_s == pytest.approx(1.06, abs=0.011)
+    for k in range(150, 190):
+        tick(k * 0.01)
+    for k in range(190, 260):                 # the run ended at 1.9 s: the vehicle, then the VCU leave
+        tick(k * 0.01, vehicle=False, vcu_on=k < 220)
+    assert rt.dtc.active() == ["U0163"] and window.closed
+    assert rt.mode.frozen and rt.dtc.setting_enabled is False
