@@ -17,7 +17,11 @@ torque to zero, never steps):
   torques ramp to zero (the motor speed needed by the observer and the power
   limit is unknown).
 - wheel speeds (ESC) invalid: McuMode Degraded; the traction torque is the
-  static feed-forward tau = n r F (no dynamic compensation), TV off (ramped).
+  static feed-forward tau = n r F (no dynamic compensation), the TV torque the
+  static feed-forward tau_TV = r F_TV / g_TV (the TV gear, 20 N m -> 3636 N), so
+  the VCU's yaw control, which needs no wheel speeds, keeps its actuator (with the
+  TV ramped out instead the car was TV-less: |beta| 9.6 deg on dlc-low-mu with
+  busoff:ESC, against 2.0 deg clean).
 - measurements arrive every 10 ms (ESC, INV_x_Fb) or 100 ms (TvSpeed), the
   task runs every 10 ms: a `FreshnessDetector` per channel tells the
   observers which values are new; held values are not corrected on again.
@@ -143,11 +147,15 @@ class McuController:
                 out.mcu_mode = MCU_NORMAL
                 out.inv_mode = INV_RAMPDOWN if ramping else INV_STANDBY
         elif not inp.esc_valid:
-            # no wheel speeds: static feed-forward through the gear, TV ramped out
+            # no wheel speeds: static feed-forward through the gears (traction and TV)
             lim = self.trac.limiter
             tau_ff = self.n * self.r_w * inp.trac_force_target_n
             self.trac_cmd_nm = lim.limit(tau_ff, inp.trac_speed_rad_s, inp.trac_torque_limit_nm)
-            self.tv_cmd_nm = _towards_zero(self.tv_cmd_nm, self.cal.mcu.tv_ramp_down_nm_s * self.ts_s)
+            if inp.tv_enable:
+                tau_tv = self.r_w * inp.tv_force_target_n / self.cal.drivetrain.tv_gear_ratio
+                self.tv_cmd_nm = self.tv.limiter.limit(tau_tv, inp.tv_speed_rad_s)
+            else:
+                self.tv_cmd_nm = _towards_zero(self.tv_cmd_nm, self.cal.mcu.tv_ramp_down_nm_s * self.ts_s)
             self.trac.commit(self.trac_cmd_nm)
             self.tv.commit(self.tv_cmd_nm)
             out.mcu_mode, out.inv_mode = MCU_DEGRADED, INV_TORQUE

@@ -17,9 +17,11 @@ inverter torque, its own Vx estimate) and tell sensor faults from physics:
   each while the driver also steers; both r and Ay/Vx for the steering wheel, over
   ``steering_stuck_window_s``). A wheel is stuck when it repeats its value (within
   ``wheel_stuck_band_steps``) for ``wheel_stuck_window_s`` while at least two of the other
-  three wheels each move by more than ``wheel_stuck_motion_rad_s``: a rolling wheel never
-  holds its speed to the last bit while its neighbours change, in a corner (left and right
-  wheels part) or a speed change; two witnesses, so that one spinning wheel is not one.
+  three wheels each move by more than ``wheel_stuck_motion_rad_s``, one of them the other
+  wheel of its axle: a rolling wheel never holds its speed to the last bit while its
+  neighbours change, in a corner (left and right wheels part) or a speed change; two
+  witnesses, so that one spinning wheel is not one, and its axle partner, so that an axle
+  whose torque holds while the other axle's changes is not one either.
 * noise: at least ``rough_count`` of the last ``rough_samples`` second differences
   ``x[k] - 2 x[k-1] + x[k-2]`` beyond what the vehicle's dynamics make (per sensor
   thresholds), each at a reversal of the signal's direction: motion is smooth at 10 ms,
@@ -280,7 +282,8 @@ class Plausibility:
 
     def _stuck_wheel(self, w: str, ws: dict, t: float, band: float) -> None:
         """Wheel ``w`` holds its value (within ``band``) for ``wheel_stuck_window_s`` while two
-        other wheels each move by more than ``wheel_stuck_motion_rad_s`` since the hold began."""
+        other wheels, its axle partner one of them, each move by more than
+        ``wheel_stuck_motion_rad_s`` since the hold began."""
         c = self.cal
         hold = self._hold.get(w)
         if hold is None or abs(ws[w] - hold["value"]) > band:
@@ -292,8 +295,13 @@ class Plausibility:
         for o in lo:
             lo[o] = min(lo[o], ws[o])
             hi[o] = max(hi[o], ws[o])
-        witnesses = sum(1 for o in lo if hi[o] - lo[o] > c.wheel_stuck_motion_rad_s)
-        if t - hold["t0"] >= c.wheel_stuck_window_s - 1e-9 and abs(ws[w]) > c.wheel_min_rad_s and witnesses >= 2:
+        moved = {o for o in lo if hi[o] - lo[o] > c.wheel_stuck_motion_rad_s}
+        partner = {"fl": "fr", "fr": "fl", "rl": "rr", "rr": "rl"}[w]
+        # one witness the other wheel of its own axle: both share the axle's torque, so an axle
+        # whose torque holds keeps both its wheels to the bit while the other axle's change (the
+        # front MCU safe on dlc-low-mu: its wheels slow by 0.3 rad/s, the rear ones hold)
+        if (t - hold["t0"] >= c.wheel_stuck_window_s - 1e-9 and abs(ws[w]) > c.wheel_min_rad_s
+                and len(moved) >= 2 and partner in moved):
             self._flag(f"wheel_speed_{w}", t, "stuck")
 
     def _wheels(self, p: PlausibilityInputs, t: float) -> None:

@@ -273,3 +273,16 @@ def test_an_ay_offset_mid_manoeuvre_is_beyond_the_linear_tyres_and_the_limit_is_
     p = _run_with_model(_single_track_car(ay_offset_from=2.0))                 # mid lane change, turning left
     assert set(p.faults) == {"ay"} and p.reasons["ay"] == "lateral acceleration beyond the linear tyres"
     assert 2.0 + CAL.plausibility.ay_excess_window_s - 0.02 <= p.faults["ay"] <= 2.0 + 0.5
+
+
+def test_an_axle_holding_its_speed_while_the_other_axle_slows_is_not_a_stuck_wheel():
+    """dlc-low-mu with the front MCU safe (freeze:VCU_AxleReq_F): the front axle's torque
+    ramps to zero, both its wheels slow by 0.3 rad/s, and the rear wheels hold their speed
+    to the bit. Two witnesses, but neither is the held wheel's axle partner: physics."""
+    def fn(t):
+        front = 101.24 - min(max(t - 2.0, 0.0), 0.1) * 3.5
+        return PlausibilityInputs(t_s=t, vx_m_s=33.3, yaw_rate_rad_s=0.0, ay_m_s2=0.0,
+                                  steering_wheel_angle_rad=0.0, pedal_pct=30.0,
+                                  wheel_rad_s={"fl": front, "fr": front, "rl": 101.24, "rr": 101.24},
+                                  axle_torque_nm={"F": 0.0, "R": 20.0})
+    assert run(fn, t_end=3.0).faults == {}
