@@ -84,6 +84,16 @@ def test_esc_invalid_degraded_feedforward(cal):
     out = _run(mcu, _inputs(esc_valid=False, trac_force_target_n=3000.0), 50)[-1]
     assert out.mcu_mode == MCU_DEGRADED and not out.fb_valid
     assert out.trac_torque_cmd_nm == pytest.approx(cal.drivetrain.sun_to_carrier * 0.33 * 3000.0)
+    # the TV too: tau_TV = r F_TV / g_TV, so the VCU's yaw control keeps its actuator
+    r_w, g_tv = cal.vehicle.wheel_radius_m, cal.drivetrain.tv_gear_ratio
+    assert out.tv_torque_cmd_nm == pytest.approx(r_w * 1000.0 / g_tv)
+    tv = _run(mcu, _inputs(esc_valid=False, tv_force_target_n=-3000.0), 50)[-1].tv_torque_cmd_nm
+    assert tv == pytest.approx(-r_w * 3000.0 / g_tv)
+    # within the TV motor's torque limit, and ramped out when the VCU disables the TV
+    big = _run(mcu, _inputs(esc_valid=False, tv_force_target_n=1e5), 50)[-1].tv_torque_cmd_nm
+    assert big == pytest.approx(cal.motor_limits.tv_max_torque_nm)
+    off = _run(mcu, _inputs(esc_valid=False, tv_enable=False), 200)[-1].tv_torque_cmd_nm
+    assert off == 0.0
 
 
 def test_speed_hold_pi_holds_latched_wheel_speed(cal):
