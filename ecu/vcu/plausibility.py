@@ -40,7 +40,7 @@ inverter torque, its own Vx estimate) and tell sensor faults from physics:
   (``vehicle``: `ecu.control.calibration.VehicleCal`).
 
 * a yaw-rate step: the car's yaw inertia bounds its yaw acceleration (clean shipped
-  manoeuvres change r by at most 0.03 rad/s per 10 ms task), so r changing by more than
+  manoeuvres change r by at most 0.04 rad/s per 10 ms task), so r changing by more than
   ``yaw_step_rad_s`` from one task to the next, and staying shifted by half of that for
   ``yaw_step_hold_s``, is the sensor (an offset appearing), not the car. The kinematic
   side-slip bound sees the same offset later, and later still in closed loop: the yaw

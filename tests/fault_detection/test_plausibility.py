@@ -104,16 +104,16 @@ def test_a_one_task_yaw_rate_spike_and_the_fastest_physical_yaw_change_are_not_f
     c = CAL.plausibility
     # a spike of 0.5 rad/s for one task: back at once, not an offset
     assert offset_run(lambda t: 0.5 if abs(t - 2.0) < 0.005 else 0.0).faults == {}
-    # the fastest clean change of r (0.03 rad/s per task, iso3888-1), sustained over 0.3 s,
+    # the fastest clean change of r (0.04 rad/s per task, FLC on iso3888-1), sustained over 0.3 s,
     # with Ay following it (a real yaw motion): not a step
     def fn(t):
         s = cornering(t)
-        extra = 3.0 * min(max(t - 2.0, 0.0), 0.3)
+        extra = 4.0 * min(max(t - 2.0, 0.0), 0.3)
         s.yaw_rate_rad_s += extra
         s.ay_m_s2 += s.vx_m_s * extra
         return s
     p = run(fn, t_end=2.6)
-    assert "yaw_rate" not in p.faults and c.yaw_step_rad_s > 3.0 * 0.03
+    assert "yaw_rate" not in p.faults and c.yaw_step_rad_s > 3.0 * 0.04
 
 
 def test_stuck_yaw_rate_while_cornering_is_found_within_the_window():
