@@ -141,3 +141,31 @@ def test_limited_reference_keeps_side_slip_low_on_low_mu():
     b_lim = np.max(np.abs(limited.beta_rad))
     assert b_lim < 0.5 * b_un
     assert math.degrees(b_lim) < 3.0
+
+
+def test_steering_lost_the_side_slip_damper_takes_over_and_hands_back_without_a_step():
+    """SAS lost, IMU valid: Mz = K (Ay/Vx - r) (the kinematic side-slip rate needs no driver
+    intent), faded in from the controller's moment and out to it again over mz_ramp_time_s."""
+    k = CAL.lateral.sideslip_damping_nm_s
+    assert k > 0.0
+    ch = LateralChain(CAL, LateralOptions(controller="wosa"))
+    for _ in range(60):
+        r = ch.step(inputs(), 30.0)
+    mz = [r.mz_cmd_nm]
+    vx, wz, ay = 30.0, 0.2, 30.0 * 0.2 - 3.0        # Ay/Vx - r = -0.1 rad/s: the car over-rotates
+    for _ in range(60):
+        r = ch.step(inputs(sas=False, wz=wz, ay=ay), vx)
+        mz.append(r.mz_cmd_nm)
+        assert r.lat_ctrl_state == LAT_STATE_INHIBITED
+    assert r.mz_cmd_nm == pytest.approx(k * (ay / vx - wz))        # counter-yaw, within |Mz| max
+    step_max = 2.0 * CAL.lateral.mz_max_nm * TS / CAL.lateral.mz_ramp_time_s
+    assert max(abs(np.diff(mz))) <= step_max                        # faded, never a step
+    back = [r.mz_cmd_nm]
+    for _ in range(60):
+        r = ch.step(inputs(), 30.0)
+        back.append(r.mz_cmd_nm)
+    assert r.lat_ctrl_state == LAT_STATE_ACTIVE and max(abs(np.diff(back))) <= step_max
+    # the IMU lost as well: nothing to damp with, the moment ramps out
+    for _ in range(60):
+        r = ch.step(inputs(sas=False, imu=False, wz=wz, ay=ay), vx)
+    assert r.mz_cmd_nm == 0.0

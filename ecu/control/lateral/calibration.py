@@ -34,6 +34,7 @@ class LateralCal(Config):
     min_speed_off_m_s: NonNegative
     mz_ramp_time_s: NonNegative
     mz_max_nm: Positive
+    sideslip_damping_nm_s: NonNegative = 0.0   # steering lost, IMU valid: Mz = this (Ay/Vx - r)
 
     def __post_init__(self):
         if self.min_speed_off_m_s > self.min_speed_on_m_s:

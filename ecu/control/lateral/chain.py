@@ -16,7 +16,11 @@ Supervision: lateral control is Active only with a valid steering angle
 ``min_speed_on_m_s`` (off again below ``min_speed_off_m_s``). Otherwise it is
 Inhibited: the last moment is ramped to zero over ``mz_ramp_time_s`` (never a
 step), the controller is reset, and on re-activation the moment is ramped in
-over the same time. ``controller = "off"`` gives state Off and Mz = 0.
+over the same time. With the steering lost but the IMU valid, a side-slip
+damper takes over instead of the ramp to zero (``sideslip_damping_nm_s`` > 0):
+Mz = K (Ay/Vx - r), the kinematic side-slip rate of the lateral force balance
+Ay = Vx (beta' + r), which needs no driver intent; faded in and out over
+``mz_ramp_time_s``. ``controller = "off"`` gives state Off and Mz = 0.
 Pure: no I/O, no clock (the runtime times the task; the NLMPC reports iterations).
 """
 from __future__ import annotations
@@ -113,6 +117,7 @@ class LateralChain:
         self.v_on_m_s = float(lat.min_speed_on_m_s)
         self.v_off_m_s = float(lat.min_speed_off_m_s)
         self.ramp_time_s = float(lat.mz_ramp_time_s)
+        self.damping_nm_s = float(lat.sideslip_damping_nm_s)
         self.controller = make_controller(o.controller, self.cal)
         self.reference = YawReference(self.cal, o.yaw_ref_limit_mode)
         self.observer = VyObserver(self.cal)
@@ -129,6 +134,9 @@ class LateralChain:
         self._blend = 0.0
         self._mz_hold_nm = 0.0
         self._delta_rad = 0.0
+        self._damping = False           # the side-slip damper acts (steering lost)
+        self._returning = False         # the controller takes over from the damper (fading)
+        self._fade_from = self._fade = 0.0
 
     def step(self, inputs: VcuInputs, vx_est_m_s: float, axle_available: dict | None = None
              ) -> LateralResult:
@@ -160,6 +168,8 @@ class LateralChain:
             self.observer.reset()
 
         enabled = self.controller is not None and sensors_ok and self._speed_ok
+        damping = self._damping
+        self._damping = False
         if enabled:
             if not self._active:
                 self.controller.reset()
@@ -171,11 +181,31 @@ class LateralChain:
                                  delta_rad=delta, ts_s=ts, ay_m_s2=inputs.ay_m_s2)
             mz = self.controller.step(state)
             mz = max(-self.mz_max_nm, min(self.mz_max_nm, mz))                 # (6.17)
+            if damping:                            # back from the side-slip damper: fade over
+                self._fade_from, self._fade, self._returning = self._blend * self._mz_hold_nm, 0.0, True
+            if self._returning:
+                self._fade = min(1.0, self._fade + ts / self.ramp_time_s) if self.ramp_time_s > 0 else 1.0
+                self._returning = self._fade < 1.0
+                mz = (1.0 - self._fade) * self._fade_from + self._fade * mz
             self._mz_hold_nm = mz
             self._blend = min(1.0, self._blend + ts / self.ramp_time_s) if self.ramp_time_s > 0 else 1.0
             res.lat_ctrl_state = LAT_STATE_ACTIVE
             res.solve_iterations = self.controller.last_iterations
             res.solve_status = _STATUS_CODES.get(self.controller.last_status, SOLVE_OK)
+        elif (self.controller is not None and self.damping_nm_s > 0.0 and inputs.imu_valid
+              and not inputs.sas_valid and self._speed_ok):
+            # the steering lost, the IMU valid: no driver intent for a yaw reference, but the
+            # kinematic side-slip rate Ay/Vx - r (the lateral force balance Ay = Vx (beta' + r))
+            # needs none. The fallback damps it (Mz turns the car towards the way it moves),
+            # faded in from the moment it takes over over mz_ramp_time_s: never a step.
+            damper = self.damping_nm_s * (inputs.ay_m_s2 / max(vx, 1.0) - inputs.yaw_rate_rad_s)
+            if not damping:
+                self._fade_from, self._fade = self._blend * self._mz_hold_nm, 0.0
+            self._damping, self._returning = True, False
+            self._fade = min(1.0, self._fade + ts / self.ramp_time_s) if self.ramp_time_s > 0 else 1.0
+            mz = (1.0 - self._fade) * self._fade_from + self._fade * damper
+            self._mz_hold_nm, self._blend = max(-self.mz_max_nm, min(self.mz_max_nm, mz)), 1.0
+            res.lat_ctrl_state = LAT_STATE_INHIBITED
         else:
             self._blend = max(0.0, self._blend - ts / self.ramp_time_s) if self.ramp_time_s > 0 else 0.0
             if self._blend == 0.0:
