@@ -17,9 +17,11 @@ inverter torque, its own Vx estimate) and tell sensor faults from physics:
   each while the driver also steers; both r and Ay/Vx for the steering wheel, over
   ``steering_stuck_window_s``). A wheel is stuck when it repeats its value (within
   ``wheel_stuck_band_steps``) for ``wheel_stuck_window_s`` while at least two of the other
-  three wheels each move by more than ``wheel_stuck_motion_rad_s``: a rolling wheel never
-  holds its speed to the last bit while its neighbours change, in a corner (left and right
-  wheels part) or a speed change; two witnesses, so that one spinning wheel is not one.
+  three wheels each move by more than ``wheel_stuck_motion_rad_s``, one of them the other
+  wheel of its axle: a rolling wheel never holds its speed to the last bit while its
+  neighbours change, in a corner (left and right wheels part) or a speed change; two
+  witnesses, so that one spinning wheel is not one, and its axle partner, so that an axle
+  whose torque holds while the other axle's changes is not one either.
 * noise: at least ``rough_count`` of the last ``rough_samples`` second differences
   ``x[k] - 2 x[k-1] + x[k-2]`` beyond what the vehicle's dynamics make (per sensor
   thresholds), each at a reversal of the signal's direction: motion is smooth at 10 ms,
@@ -36,6 +38,13 @@ inverter torque, its own Vx estimate) and tell sensor faults from physics:
   ``ay_excess_window_s`` is not physics: Ay is off (an offset mid-manoeuvre, which the
   side-slip bound sees only once the car is straight again). Needs the vehicle model
   (``vehicle``: `ecu.control.calibration.VehicleCal`).
+
+* a yaw-rate step: the car's yaw inertia bounds its yaw acceleration (clean shipped
+  manoeuvres change r by at most 0.04 rad/s per 10 ms task), so r changing by more than
+  ``yaw_step_rad_s`` from one task to the next, and staying shifted by half of that for
+  ``yaw_step_hold_s``, is the sensor (an offset appearing), not the car. The kinematic
+  side-slip bound sees the same offset later, and later still in closed loop: the yaw
+  controller acts on the false r and yaws the car, so Ay/Vx follows part of the offset.
 
 * driving straight (r and the steering wheel near zero for
   ``straight_window_s``) Ay must be near zero too: beyond ``straight_ay_limit_m_s2`` the
@@ -139,6 +148,8 @@ class Plausibility:
         self.reasons: dict[str, str] = {}
         self._low_since: dict[str, float] = {}
         self._hold: dict[str, dict] = {}          # wheel -> its current hold (stuck check)
+        self._r_prev: float | None = None         # r of the previous task (yaw-rate step)
+        self._r_step: tuple | None = None         # (r before the step, its sign, time) while it holds
 
     def _flag(self, sensor: str, t_s: float, why: str) -> None:
         if sensor not in self.faults:
@@ -162,6 +173,10 @@ class Plausibility:
         if esc_ok:
             for w in WHEELS:
                 h[w].append(p.wheel_rad_s[w])
+        if imu_ok:
+            self._yaw_rate_step(p.yaw_rate_rad_s, t)
+        else:
+            self._r_prev = self._r_step = None
         # -- noise: second differences --------------------------------------------------------
         for key, sensor, thr in (("r", "yaw_rate", c.rough_yaw_rate_rad_s), ("ay", "ay", c.rough_ay_m_s2),
                                  ("sw", "steering_wheel_angle", c.rough_steering_rad),
@@ -223,6 +238,22 @@ class Plausibility:
             self._hold.clear()                  # a hold counts only while the checks run
         return dict(self.faults)
 
+    def _yaw_rate_step(self, r: float, t: float) -> None:
+        """r jumped beyond the yaw inertia between two tasks and holds the shift (see the module)."""
+        c = self.cal
+        prev, self._r_prev = self._r_prev, r
+        if prev is None:
+            return
+        if self._r_step is None and abs(r - prev) > c.yaw_step_rad_s:
+            self._r_step = (prev, 1.0 if r > prev else -1.0, t)
+        if self._r_step is None:
+            return
+        base, sign, t0 = self._r_step
+        if sign * (r - base) <= 0.5 * c.yaw_step_rad_s:
+            self._r_step = None                    # back: a spike, not an offset
+        elif t - t0 >= c.yaw_step_hold_s - 1e-9:
+            self._flag("yaw_rate", t, "step beyond the yaw inertia")
+
     def _ay_beyond_linear_tyres(self, p: PlausibilityInputs, t: float) -> None:
         """|Ay| above what linear tyres make for the measured r, steering and Vx (see the module)."""
         if self.model is None:
@@ -251,7 +282,8 @@ class Plausibility:
 
     def _stuck_wheel(self, w: str, ws: dict, t: float, band: float) -> None:
         """Wheel ``w`` holds its value (within ``band``) for ``wheel_stuck_window_s`` while two
-        other wheels each move by more than ``wheel_stuck_motion_rad_s`` since the hold began."""
+        other wheels, its axle partner one of them, each move by more than
+        ``wheel_stuck_motion_rad_s`` since the hold began."""
         c = self.cal
         hold = self._hold.get(w)
         if hold is None or abs(ws[w] - hold["value"]) > band:
@@ -263,8 +295,13 @@ class Plausibility:
         for o in lo:
             lo[o] = min(lo[o], ws[o])
             hi[o] = max(hi[o], ws[o])
-        witnesses = sum(1 for o in lo if hi[o] - lo[o] > c.wheel_stuck_motion_rad_s)
-        if t - hold["t0"] >= c.wheel_stuck_window_s - 1e-9 and abs(ws[w]) > c.wheel_min_rad_s and witnesses >= 2:
+        moved = {o for o in lo if hi[o] - lo[o] > c.wheel_stuck_motion_rad_s}
+        partner = {"fl": "fr", "fr": "fl", "rl": "rr", "rr": "rl"}[w]
+        # one witness the other wheel of its own axle: both share the axle's torque, so an axle
+        # whose torque holds keeps both its wheels to the bit while the other axle's change (the
+        # front MCU safe on dlc-low-mu: its wheels slow by 0.3 rad/s, the rear ones hold)
+        if (t - hold["t0"] >= c.wheel_stuck_window_s - 1e-9 and abs(ws[w]) > c.wheel_min_rad_s
+                and len(moved) >= 2 and partner in moved):
             self._flag(f"wheel_speed_{w}", t, "stuck")
 
     def _wheels(self, p: PlausibilityInputs, t: float) -> None:
