@@ -8,8 +8,12 @@ gets it from one of these clocks:
   the tick the server opened; every frame delivered at or before that tick is
   then readable with ``recv(timeout=0)``. Frame timestamps are virtual seconds.
 - `WallClock`: free running on ``time.monotonic``; waiting sleeps (or, in the
-  runtime, blocks in ``bus.recv`` until the deadline). Frames are stamped on
-  arrival, since backend timestamps (socketcan: epoch) are another time base.
+  runtime, blocks in ``bus.recv`` until the deadline). A frame is stamped with its
+  reception time when the backend gives one in epoch seconds (python-can's convention:
+  hilsim's delivery time, socketcan's kernel stamp), converted to this clock; a stamp
+  that is not recent epoch time (another time base) gives the time it was read. So a
+  process that was descheduled and reads three frames at once sees them 10 ms apart,
+  as they were on the bus, not together.
 
 Times are seconds as float; the wall clock starts near 0 at construction.
 """
@@ -81,10 +85,11 @@ class WallClock:
 
     kind = "wall"
 
-    def __init__(self, bus=None, *, monotonic=time.monotonic, sleep=time.sleep) -> None:
+    def __init__(self, bus=None, *, monotonic=time.monotonic, sleep=time.sleep, epoch=time.time) -> None:
         self._monotonic = monotonic
         self._sleep = sleep
         self._t0 = monotonic()
+        self._epoch_t0 = epoch() - (monotonic() - self._t0)     # epoch time of this clock's 0
 
     def now_s(self) -> float:
         return self._monotonic() - self._t0
@@ -97,7 +102,16 @@ class WallClock:
             self._sleep(remaining)
 
     def frame_time(self, msg: can.Message) -> float:
-        return self.now_s()
+        now = self.now_s()
+        ts = msg.timestamp
+        if ts:
+            t = ts - self._epoch_t0
+            if now - EPOCH_STAMP_WINDOW_S <= t <= now + EPOCH_STAMP_WINDOW_S:
+                return min(t, now)        # a stamp microseconds ahead: the two clocks' readings
+        return now
+
+
+EPOCH_STAMP_WINDOW_S = 1.0      # a reception stamp further than this from now is another time base
 
 
 def make_clock(kind: str, bus=None) -> Clock:

@@ -68,6 +68,20 @@ def test_wall_clock_sleeps_until_deadline():
     assert clk.frame_time(can.Message(timestamp=5.0)) == clk.now_s()
 
 
+def test_wall_clock_frame_time_is_the_backends_epoch_reception_stamp():
+    t = [100.0]
+    clk = WallClock(monotonic=lambda: t[0], sleep=lambda dt: None, epoch=lambda: 1.7e9 + t[0])
+    t[0] += 0.050                                         # 50 ms into the run
+    # three frames delivered 10 ms apart, read together by a process that woke up late
+    stamps = [1.7e9 + 100.020, 1.7e9 + 100.030, 1.7e9 + 100.040]
+    assert [clk.frame_time(can.Message(timestamp=ts)) for ts in stamps] == \
+        [pytest.approx(0.020), pytest.approx(0.030), pytest.approx(0.040)]
+    assert clk.frame_time(can.Message(timestamp=1.7e9 + 100.0502)) == pytest.approx(0.050)   # never ahead
+    assert clk.frame_time(can.Message(timestamp=1.7e9 + 90.0)) == pytest.approx(0.050)   # 10 s old: not one
+    assert clk.frame_time(can.Message(timestamp=12.5)) == pytest.approx(0.050)       # device time base
+    assert clk.frame_time(can.Message(timestamp=0.0)) == pytest.approx(0.050)        # no stamp
+
+
 def test_make_clock_rejects_unknown():
     with pytest.raises(ValueError, match="expected 'virtual' or 'wall'"):
         make_clock("sundial", None)
