@@ -156,11 +156,13 @@ class SlipCal(Config):
     preview: bool = False                 # front-to-rear friction preview (ecu.vcu.control)
     preview_rise: bool = False            # ... and of a friction rise (the front's grip, ecu.vcu.control)
     preview_rise_ratio: float = 1.3       # ... once the front's mu estimate exceeds the rear's by this factor
+    preview_rise_hold_s: float = 0.0      # ... then the rear's grip ramp runs this long unless it slides (0: off)
     preview_lead_s: float = 0.0           # ... applied this much earlier than one wheelbase / Vx
     grip_error: float = -1e9              # under this error for grip_time_s: more grip than known,
     grip_time_s: float = 0.0              # the limiter raises the allowed force fast (0: off)
     grip_exit_error: float | None = None  # ... and goes on while under this error (None: grip_error)
     grip_rate_1_s: float = 0.0            # ... at this rate per capacity
+    grip_pause_s: float = 0.0             # ... pausing at most this long near the exit error (0: ends there)
     # walking pace: the engaged limiter holds the wheels' speed (SlipLimiter._launch_regulation_n)
     launch_regulation_speed_m_s: NonNegative = 0.0   # below this Vx (0: off)
     launch_regulation_time_s: Positive = 0.025       # time constant of the wheel-speed error

@@ -238,6 +238,8 @@ class SlipLimiter:
         self.engaged_once = False
         self.sliding = False                                  # over target past the feed-forward error
         self.grip_s = 0.0                                     # time far under target while engaged
+        self.grip_hold_s = 0.0                                # grip ramp held on after a rise preview
+        self.grip_pause_s = 0.0                               # grip ramp paused (error near the exit)
 
     @property
     def active(self) -> bool:
@@ -324,10 +326,15 @@ class SlipLimiter:
         # delay before the excess force is large.
         # once found, the grip ramp goes on while the slip stays under grip_exit_error (hysteresis:
         # the target rises with the capacity, so the error hovers near grip_error during a rise)
+        # after a rise preview (the front found the grip of the road the rear meets now, preview_grip)
+        # the ramp goes on for preview_rise_hold_s unless the wheels slide past the feed-forward
+        # error: the rear's slip swings through the grip band while its force rises (tyre
+        # relaxation), which would stop the ramp and start the 80 ms search again
         exit_err = c.grip_error if c.grip_exit_error is None else max(c.grip_exit_error, c.grip_error)
-        found = c.grip_time_s > 0.0 and self.grip_s >= c.grip_time_s - 1e-9
-        self.grip_s = self.grip_s + self.ts_s if err < (exit_err if found else c.grip_error) else 0.0
-        if c.grip_time_s > 0.0 and self.grip_s >= c.grip_time_s - 1e-9:
+        if self.grip_hold_s > 0.0:
+            self.grip_hold_s -= self.ts_s
+            exit_err = max(exit_err, c.feedforward_error)
+        if self._grip_phase(err, exit_err):
             if c.grip_rate_1_s > 0.0:
                 self.allowed_n += c.grip_rate_1_s * cap * self.ts_s
             else:                                            # 0: hand the demand back at once
@@ -340,6 +347,34 @@ class SlipLimiter:
         self.factor = self.state = _clamp(self.allowed_n / demand, c.factor_min, 1.0)
         return self.factor
 
+
+    def _grip_phase(self, err: float, exit_err: float) -> bool:
+        """Advance the grip phase (more grip than the capacity says) by one task; True: ramp now.
+
+        Found after ``grip_time_s`` under ``grip_error``; the ramp then runs while the error stays
+        under ``exit_err``. Between ``exit_err`` and the target it pauses, for at most
+        ``grip_pause_s``, and goes on once the error is back under ``grip_error`` (no new
+        ``grip_time_s`` search): the ramp's own slip (the slip rate in the prediction and the tyre's
+        relaxation, about +0.25 on the relative error at 8 capacity/s) puts the error near
+        ``exit_err`` during a rise, and each new 80 ms search stalled the torque for ~0.1 s with a
+        timing-dependent count of stalls. Over the target the phase ends at once."""
+        c = self.c
+        if c.grip_time_s <= 0.0:
+            return False
+        ts, eps = self.ts_s, 1e-9
+        if self.grip_s < c.grip_time_s - eps:                # searching
+            self.grip_s = self.grip_s + ts if err < c.grip_error else 0.0
+            return self.grip_s >= c.grip_time_s - eps
+        if err < (c.grip_error if self.grip_pause_s > 0.0 else exit_err):
+            self.grip_s += ts
+            self.grip_pause_s = 0.0
+            return True
+        if err < 0.0 and self.grip_pause_s + ts <= c.grip_pause_s + eps:
+            self.grip_s += ts
+            self.grip_pause_s += ts
+            return False
+        self.grip_s = self.grip_pause_s = self.grip_hold_s = 0.0
+        return False
 
     @property
     def gripping(self) -> bool:
@@ -354,8 +389,18 @@ class SlipLimiter:
         feed-forward level of it (the fuzzy regulation goes on from there)."""
         if self.allowed_n == math.inf or not capacity_n > self.capacity_n:
             return
+        c = self.c
         self.capacity_n = capacity_n
-        self.allowed_n = max(self.allowed_n, self.c.feedforward_margin * capacity_n)
+        self.allowed_n = max(self.allowed_n, c.feedforward_margin * capacity_n)
+        if c.preview_rise_hold_s > 0.0 and c.grip_time_s > 0.0 and self.wheels_alike:
+            # the front has confirmed the grip: the rear's grip ramp starts now, held on for
+            # ``preview_rise_hold_s`` (see _step_force) instead of searching for it for grip_time_s.
+            # Only while both wheels slip alike (no TV limited-slip shift): on split friction the
+            # front's estimate is the gripping side's, and a held ramp spun the rear's ice wheel
+            # (split-mu-ice-left 4317 -> 4151 N)
+            self.grip_s = max(self.grip_s, c.grip_time_s)
+            self.grip_pause_s = 0.0
+            self.grip_hold_s = c.preview_rise_hold_s
 
     def preview_capacity(self, capacity_n: float) -> None:
         """The road ahead carries at most ``capacity_n`` (friction preview from the front axle,

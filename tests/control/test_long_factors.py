@@ -245,3 +245,76 @@ def test_slip_limiter_at_walking_pace_holds_the_wheel_speed(cal):
     for _ in range(5):
         s2.step(0.01, demand, carried)
     assert s2.step(0.2, demand, carried) * demand <= c.feedforward_margin * carried + 1.0
+
+
+def _gripping_on_ice(cal, vx_m_s=8.0):
+    """A limiter that learnt an ice capacity (~2000 N) and then found more grip (grip ramp on)."""
+    s = SlipLimiter(cal)
+    s.vx_m_s = vx_m_s
+    for _ in range(30):
+        s.step(0.6, 8000.0, 2000.0)                          # spinning: engages, learns ~2000 N
+    low = 0.3 * s.target                                     # far under target: more grip
+    for _ in range(int(round(cal.slip.grip_time_s / s.ts_s)) + 1):
+        s.step(low, 8000.0, 2000.0)
+    assert s.gripping
+    return s, low
+
+
+def test_grip_ramp_pauses_near_the_exit_and_goes_on_without_a_new_search(cal):
+    """Issue 15, friction rise: the ramp's own slip (slip rate, tyre relaxation) puts the error
+    near grip_exit_error; there the ramp pauses and goes on as soon as the error is back under
+    grip_error. Without the pause each such moment started the grip_time_s search again."""
+    from msgspec.structs import replace
+
+    c = replace(cal.slip, prediction_time_s=0.0)             # the error straight from the slip
+    cal = replace(cal, slip=c)
+    rate_n = c.grip_rate_1_s * 2000.0 * cal.tasks.vcu_period_s            # ramp step per task
+    steps = {}
+    for pause in (c.grip_pause_s, 0.0):
+        s, low = _gripping_on_ice(replace(cal, slip=replace(c, grip_pause_s=pause)))
+        near = (1.0 + 0.5 * (c.grip_exit_error + 0.0)) * s.target          # error between exit and 0
+        a0 = s.allowed_n
+        s.step(near, 8000.0, 2000.0)
+        s.step(near, 8000.0, 2000.0)
+        paused = s.allowed_n - a0
+        a1 = s.allowed_n
+        s.step(low, 8000.0, 2000.0)
+        steps[pause] = (paused, s.allowed_n - a1, s.gripping)
+    paused, resumed, gripping = steps[c.grip_pause_s]
+    assert c.grip_pause_s > 0.0 and gripping
+    assert paused < 0.5 * rate_n                             # no ramp while near the exit
+    assert resumed >= 0.9 * rate_n                           # on again at once
+    _, resumed_old, gripping_old = steps[0.0]
+    assert not gripping_old and resumed_old < 0.5 * rate_n   # without the pause: a new search
+    s, _ = _gripping_on_ice(cal)
+    s.step(1.2 * s.target, 8000.0, 2000.0)                   # over target: the phase ends at once
+    assert not s.gripping
+
+
+def test_rise_preview_starts_the_grip_ramp_and_holds_it_on(cal):
+    """Issue 15, friction rise: the front found the grip of the road the rear meets now
+    (preview_grip): the rear's allowed force jumps to the feed-forward level of it and its grip
+    ramp starts at once, going on through the slip swing of the rising force (under the
+    feed-forward error) for preview_rise_hold_s."""
+    from msgspec.structs import replace
+
+    c = replace(cal.slip, prediction_time_s=0.0)             # the error straight from the slip
+    cal = replace(cal, slip=c)
+    s = SlipLimiter(cal)
+    s.vx_m_s = 8.0
+    for _ in range(30):
+        s.step(0.6, 9000.0, 1800.0)                          # the rear on ice
+    s.preview_grip(5000.0)
+    assert s.capacity_n == 5000.0 and s.allowed_n >= c.feedforward_margin * 5000.0 and s.gripping
+    a0 = s.allowed_n
+    n = int(round(c.preview_rise_hold_s / s.ts_s))
+    for k in range(n):                                       # the force rises: slip up to 0.9 s*
+        s.step((0.3 + 0.6 * k / n) * s.target, 9000.0, 1800.0 + 3000.0 * k / n)
+    assert s.allowed_n - a0 >= 0.9 * n * c.grip_rate_1_s * 5000.0 * s.ts_s
+    s2 = SlipLimiter(cal)
+    s2.vx_m_s = 8.0
+    for _ in range(30):
+        s2.step(0.6, 9000.0, 1800.0)
+    s2.preview_grip(5000.0)
+    s2.step(0.6, 9000.0, 1800.0)                             # sliding past the feed-forward error
+    assert not s2.gripping
