@@ -240,6 +240,7 @@ class SlipLimiter:
         self.grip_s = 0.0                                     # time far under target while engaged
         self.grip_hold_s = 0.0                                # grip ramp held on after a rise preview
         self.grip_pause_s = 0.0                               # grip ramp paused (error near the exit)
+        self._grip_over = False                               # the last grip-phase task was over target
 
     @property
     def active(self) -> bool:
@@ -352,16 +353,22 @@ class SlipLimiter:
         """Advance the grip phase (more grip than the capacity says) by one task; True: ramp now.
 
         Found after ``grip_time_s`` under ``grip_error``; the ramp then runs while the error stays
-        under ``exit_err``. Between ``exit_err`` and the target it pauses, for at most
-        ``grip_pause_s``, and goes on once the error is back under ``grip_error`` (no new
-        ``grip_time_s`` search): the ramp's own slip (the slip rate in the prediction and the tyre's
-        relaxation, about +0.25 on the relative error at 8 capacity/s) puts the error near
-        ``exit_err`` during a rise, and each new 80 ms search stalled the torque for ~0.1 s with a
-        timing-dependent count of stalls. Over the target the phase ends at once."""
+        under ``exit_err``. Over it it pauses (over the target for one task only, a slip-rate
+        spike; two tasks over the target or one past the feed-forward error end the phase, as a
+        friction drop does), for at most ``grip_pause_s``, while the limiter's own regulation acts, and goes on
+        once the error is back under ``grip_error`` (no new ``grip_time_s`` search): the ramp's own
+        slip (the slip rate in the prediction and the tyre's relaxation, about +0.25 on the
+        relative error at 8 capacity/s; on the wall clock the phase drift adds slip-rate spikes)
+        puts the error near or over ``exit_err`` during a rise, and each new 80 ms search stalled
+        the torque for ~0.1 s with a timing-dependent count of stalls (or never came: near the
+        asphalt limit with the capacity under-learnt the error sits in the dead band). Only while
+        both wheels slip alike: on split friction (TV limited slip) the pause let the ramp go on
+        against the ice wheel (split-mu-ice-left 4317 -> 3868-4124 N)."""
         c = self.c
         if c.grip_time_s <= 0.0:
             return False
         ts, eps = self.ts_s, 1e-9
+        was_over, self._grip_over = self._grip_over, False
         if self.grip_s < c.grip_time_s - eps:                # searching
             self.grip_s = self.grip_s + ts if err < c.grip_error else 0.0
             return self.grip_s >= c.grip_time_s - eps
@@ -369,7 +376,9 @@ class SlipLimiter:
             self.grip_s += ts
             self.grip_pause_s = 0.0
             return True
-        if err < 0.0 and self.grip_pause_s + ts <= c.grip_pause_s + eps:
+        over = self._grip_over = err >= 0.0
+        if ((err < 0.0 or (over and not was_over and err < c.feedforward_error)) and self.wheels_alike
+                and self.grip_pause_s + ts <= c.grip_pause_s + eps):
             self.grip_s += ts
             self.grip_pause_s += ts
             return False

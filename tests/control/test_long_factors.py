@@ -287,7 +287,19 @@ def test_grip_ramp_pauses_near_the_exit_and_goes_on_without_a_new_search(cal):
     _, resumed_old, gripping_old = steps[0.0]
     assert not gripping_old and resumed_old < 0.5 * rate_n   # without the pause: a new search
     s, _ = _gripping_on_ice(cal)
-    s.step(1.2 * s.target, 8000.0, 2000.0)                   # over target: the phase ends at once
+    a0 = s.allowed_n
+    s.step(1.2 * s.target, 8000.0, 2000.0)                   # one task over target: paused
+    assert s.gripping and s.allowed_n <= a0
+    s.step(1.2 * s.target, 8000.0, 2000.0)                   # two: the phase ends (a drop)
+    assert not s.gripping
+    s, low = _gripping_on_ice(cal)
+    for _ in range(int(round(c.grip_pause_s / s.ts_s))):     # near the exit for grip_pause_s
+        s.step(near, 8000.0, 2000.0)
+    assert s.gripping
+    s.step(near, 8000.0, 2000.0)                             # no way back within grip_pause_s: ends
+    assert not s.gripping
+    s, _ = _gripping_on_ice(cal)
+    s.step((2.0 + c.feedforward_error) * s.target, 8000.0, 2000.0)   # sliding: ends at once
     assert not s.gripping
 
 
