@@ -12,7 +12,7 @@ import can
 from hil_sim.bus.client import HilSimBus
 from hil_sim.bus.control import Control
 
-from .helpers import HELPER, subprocess_env
+from .helpers import HELPER, default_sigint, subprocess_env
 
 PARTICIPANTS = [
     ("PLANT", "0x300", "0x301", 1),
@@ -113,7 +113,8 @@ def test_python_can_logger_captures_frames(make_server):
     env = subprocess_env()
     env["PYTHONUNBUFFERED"] = "1"                 # can.logger prints each frame as it gets it
     logger = subprocess.Popen([sys.executable, "-m", "can.logger", "-i", "hilsim", "-c", "tbus"],
-                              env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+                              env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                              preexec_fn=default_sigint)
     lines: list[str] = []
     reader = threading.Thread(target=lambda: lines.extend(iter(logger.stdout.readline, "")), daemon=True)
     reader.start()

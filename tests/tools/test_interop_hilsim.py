@@ -12,14 +12,14 @@ import can
 
 from hil_sim.core.dbc import dbc_path
 
-from tools_testlib import REPO, hil_sim_cmd, run_cli, wait_for_client
+from tools_testlib import REPO, default_sigint, hil_sim_cmd, run_cli, wait_for_client
 
 E2E_CMD = "050#00101027E803"          # MCU_F_InvCmd: InvMode Torque, 100 Nm, 1 Nm
 
 
 def start(args, env, **kw) -> subprocess.Popen:
     return subprocess.Popen(args, env=env, cwd=str(REPO), stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                            text=True, **kw)
+                            text=True, preexec_fn=default_sigint, **kw)
 
 
 def finish(proc: subprocess.Popen, timeout: float = 20.0) -> tuple[int, str, str]:

@@ -11,7 +11,7 @@ import time
 
 import can
 
-from tools_testlib import REPO
+from tools_testlib import REPO, default_sigint
 
 
 def _send(channel: str, ident: int) -> None:
@@ -35,7 +35,8 @@ def test_can_logger_survives_the_bench_end_and_stops_cleanly(hilsim, tmp_path):
     channel, env, server = hilsim
     log = tmp_path / "trace.log"
     proc = subprocess.Popen([sys.executable, "-m", "can.logger", "-i", "hilsim", "-c", channel, "-f", str(log)],
-                            env=env, cwd=str(REPO), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                            env=env, cwd=str(REPO), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            preexec_fn=default_sigint)
     second = None
     try:
         _wait_for_client(server, 1)

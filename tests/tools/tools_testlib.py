@@ -2,12 +2,21 @@
 so that it does not shadow the ``tools`` package)."""
 from __future__ import annotations
 
+import signal
 import subprocess
 import sys
 import time
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[2]
+
+
+def default_sigint() -> None:
+    """``preexec_fn`` of a tool the test stops with SIGINT, as Ctrl-C in a terminal would: the
+    child gets SIGINT's default action. A child inherits an ignored SIGINT (pytest started from
+    a non-interactive shell's background job, ``cmd &``), and Python then installs no
+    KeyboardInterrupt handler, so a stock tool (``can.logger``) would never see the signal."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
 
 
 def hil_sim_cmd(*args: str) -> list[str]:
