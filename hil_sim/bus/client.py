@@ -29,10 +29,12 @@ import logging
 import os
 import select
 import socket
+import struct
 import sys
 import threading
 import time
 from collections import deque
+from operator import index as _index
 
 import can
 from can.bus import CanProtocol
@@ -45,6 +47,7 @@ log = logging.getLogger("can.hilsim")
 _CAN_LOG = logging.getLogger("can.bus")       # where can.BusABC.recv logs what it received
 
 TX_BUFFER_MAX = 1 << 16     # a tick's buffered output is written early past this size
+TX_BUFFER_ITEMS = 2048      # ... on an in-process link's structured lane: past this many records
 _RECV_SIZE = 1 << 16        # larger recv() buffers cost an mmap per call
 
 
@@ -180,6 +183,8 @@ class HilSimBus(can.BusABC):
         self._lossless = bool(lossless) and self._monitor
         self._handshake_timeout_s = float(handshake_timeout_s)
         self._sock = self._connect(float(connect_timeout_s))
+        # an in-process link's structured lane: frames go as checked tuples, not packed records
+        self._lane = bool(getattr(self._sock, "lane", False))
         self._open_session(can_filters)
         super().__init__(channel=channel, can_filters=can_filters, **kwargs)
         self._filters_ready = True
@@ -298,7 +303,9 @@ class HilSimBus(can.BusABC):
         r, _, _ = select.select([self._sock], [], [], timeout)
         return bool(r)
 
-    def _parse(self, chunk: bytes, want_welcome: bool):
+    def _parse(self, chunk, want_welcome: bool):
+        if chunk.__class__ is list:
+            return self._parse_lane(chunk, want_welcome)
         try:
             records = self._reader.feed(chunk)
         except P.ProtocolError as exc:
@@ -332,6 +339,33 @@ class HilSimBus(can.BusABC):
                 welcome = P.unpack_json(body)
             elif rtype == P.BYE:
                 self._closed = True
+        if want_welcome:
+            return welcome
+        return True
+
+    def _parse_lane(self, items: list, want_welcome: bool):
+        """What an in-process link's structured lane delivered, in order: frame tuples
+        ``(timestamp_s, id, flags, dlc, sender, data)`` become messages as `_parse` makes them
+        from FRAME records; the other records (bytes) go through `_parse`."""
+        welcome = None
+        rx_append = self._rx.append
+        nodes = self._nodes
+        channel = self.channel
+        flag_fields = _FLAG_FIELDS
+        ts_offset = self._ts_offset
+        for item in items:
+            if item.__class__ is tuple:
+                ts, can_id, flags, dlc, snd, data = item
+                ext, rtr, err, fd, brs, esi, is_rx = flag_fields[flags]
+                m = HilSimMessage(ts + ts_offset, can_id, ext, rtr, err, channel, dlc, bytearray(data), fd,
+                                  is_rx, brs, esi)
+                m.sender = nodes.get(snd, "")
+                rx_append(m)
+            else:
+                got = self._parse(item, want_welcome)
+                if want_welcome and got is not None:
+                    welcome = got
+                ts_offset = self._ts_offset
         if want_welcome:
             return welcome
         return True
@@ -397,6 +431,7 @@ class HilSimBus(can.BusABC):
         except (NoServerError, SocketSecurityError, OSError):
             return False
         self._sock = sock
+        self._lane = False
         self._reader = P.RecordReader()
         for q in (self._rx, self._side, self._ticks, self._replies):
             q.clear()
@@ -435,6 +470,9 @@ class HilSimBus(can.BusABC):
 
     # ------------------------------------------------------------ writing
     def _send_raw(self, data: bytes, now: bool = False) -> None:
+        if self._lane:
+            self._send_items([data], now)
+            return
         # Virtual clock, inside a tick: everything this participant sends is queued at the
         # tick's time whether it reaches the server now or with DONE, so it is buffered and
         # goes out in one write with DONE (one wake-up of the server per tick, not per frame).
@@ -454,11 +492,48 @@ class HilSimBus(can.BusABC):
         except OSError as exc:
             raise can.CanOperationError(f"hilsim bus send failed: {exc.strerror or exc}") from None
 
-    def _take_txbuf(self) -> bytes:
+    def _take_txbuf(self):
+        """What this tick buffered: bytes, or on the lane the list of records and frame tuples."""
         with self._send_lock:
-            data = b"".join(self._txbuf)
+            buf = self._txbuf
             self._txbuf, self._txbuf_len = [], 0
-        return data
+        return buf if self._lane else b"".join(buf)
+
+    def _send_items(self, items: list, now: bool = False) -> None:
+        """`_send_raw` on an in-process link's structured lane: records (bytes) and frame tuples
+        ``(id, flags, dlc, data)``, buffered within a tick the same way, handed over in order."""
+        if now and self._txbuf:
+            items = self._take_txbuf() + items
+        elif self._in_tick and not now:
+            with self._send_lock:
+                self._txbuf.extend(items)
+                if len(self._txbuf) < TX_BUFFER_ITEMS:
+                    return
+                items, self._txbuf = self._txbuf, []
+        try:
+            with self._send_lock:
+                self._sock.send_items(items)
+        except OSError as exc:
+            raise can.CanOperationError(f"hilsim bus send failed: {exc.strerror or exc}") from None
+
+    @staticmethod
+    def _lane_item(msg: can.Message) -> tuple:
+        """``(id, flags, dlc, data)`` of a frame to send on the lane, checked as `_encode` checks
+        it (`P.check_frame`; a negative or non-integer id or dlc fails as struct packing does)."""
+        flags = ((P.F_EXT if msg.is_extended_id else 0) | (P.F_RTR if msg.is_remote_frame else 0)
+                 | (P.F_ERR if msg.is_error_frame else 0) | (P.F_FD if msg.is_fd else 0)
+                 | (P.F_BRS if msg.bitrate_switch else 0) | (P.F_ESI if msg.error_state_indicator else 0))
+        data = bytes(msg.data) if msg.data else b""
+        can_id, dlc = msg.arbitration_id, msg.dlc
+        if can_id.__class__ is not int or dlc.__class__ is not int or can_id < 0 or dlc < 0:
+            can_id, dlc = _index(can_id), _index(dlc)
+            if can_id < 0 or dlc < 0:
+                raise struct.error(f"hilsim bus: cannot send id {can_id} dlc {dlc}: out of range")
+        try:
+            P.check_frame(can_id, flags, dlc, len(data))
+        except P.ProtocolError as exc:
+            raise ValueError(f"hilsim bus: cannot send {can_id:#x}: {exc}") from None
+        return can_id, flags, dlc, data
 
     @staticmethod
     def _encode(msg: can.Message) -> bytes:
@@ -477,11 +552,17 @@ class HilSimBus(can.BusABC):
         if self._lost:
             raise can.CanOperationError(f"hilsim bus server on channel '{self.channel}' shut down "
                                         "(no server on the channel now)")
-        self._send_raw(self._encode(msg))
+        if self._lane:
+            self._send_items([self._lane_item(msg)])
+        else:
+            self._send_raw(self._encode(msg))
 
     def send_many(self, msgs) -> None:
         """Send several frames in one socket write (they are queued together, in this order)."""
-        self._send_raw(b"".join([self._encode(m) for m in msgs]))
+        if self._lane:
+            self._send_items([self._lane_item(m) for m in msgs])
+        else:
+            self._send_raw(b"".join([self._encode(m) for m in msgs]))
 
     def _apply_filters(self, filters) -> None:
         # The server pre-filters (python-can filters again); wait for its acknowledgement so
@@ -512,7 +593,11 @@ class HilSimBus(can.BusABC):
             raise ValueError(f"hilsim clock_wait({next_wake_s!r}): at most {P.MAX_TIME_NS / 1e9:g} s")
         wake = P.NO_WAKE if next_wake_s is None else max(0, int(round(next_wake_s * 1e9)))
         self._in_tick = False
-        self._send_raw(self._take_txbuf() + P.pack_i64(P.DONE, wake))
+        done = P.pack_i64(P.DONE, wake)
+        if self._lane:
+            self._send_items(self._take_txbuf() + [done])
+        else:
+            self._send_raw(self._take_txbuf() + done)
         self._wait_for(self._ticks, None)
         self._last_tick_ns = self._ticks.popleft()
         self._in_tick = True
@@ -556,8 +641,11 @@ class HilSimBus(can.BusABC):
             if not self._closed and not self._lost:
                 with self._send_lock:
                     self._in_tick = False
-                    pending, self._txbuf, self._txbuf_len = b"".join(self._txbuf), [], 0
-                    self._sock.sendall(pending + P.pack(P.BYE))
+                    pending, self._txbuf, self._txbuf_len = self._txbuf, [], 0
+                    if self._lane:
+                        self._sock.send_items(pending + [P.pack(P.BYE)])
+                    else:
+                        self._sock.sendall(b"".join(pending) + P.pack(P.BYE))
             self._sock.shutdown(socket.SHUT_RDWR)   # wakes a thread blocked in select/recv
         except OSError:
             pass

@@ -5,6 +5,8 @@
 frame (and once for the sender's own copy) and queued, in order, for the CAN clients
 whose filters take them (`_route`, cached per (ID, flags, sender) in ``_routes``); a
 client past its queue limit counts an overrun instead, a lossless one up to its hard limit.
+An in-process link's receiver (``Peer.lane``) gets the frame as a tuple of the same fields
+``(timestamp_s, id, flags, dlc, sender, data)`` instead of its packed record.
 """
 from __future__ import annotations
 
@@ -36,9 +38,18 @@ class DeliveryMixin:
             if not route:
                 continue
             data = f.data
-            rec = own = None
+            rec = own = tup = own_tup = None
             for c, is_own in route:
-                if is_own:
+                if c.lane:                   # in-process link: the record's fields, not its bytes
+                    if is_own:
+                        if own_tup is None:
+                            own_tup = (end_ns / 1e9, f.can_id, f.flags | P.F_OWN, f.dlc, f.sender, data)
+                        r = own_tup
+                    else:
+                        if tup is None:
+                            tup = (end_ns / 1e9, f.can_id, f.flags, f.dlc, f.sender, data)
+                        r = tup
+                elif is_own:
                     if own is None:
                         own = pack(size + len(data), P.FRAME, end_ns / 1e9, f.can_id, f.flags | P.F_OWN,
                                    f.dlc, f.sender) + data

@@ -4,9 +4,14 @@
 Unix socket for outside clients) with a second kind of connection: a node that runs in
 the server's own thread, as a greenlet (a "task", `HostedTask`), opens the ordinary
 python-can client (`HilSimBus`), whose ``_connect`` gets a `LocalSocket` instead of a
-Unix socket (`connect_local`). The records are the same bytes (hil_sim/bus/protocol.py):
-what the client sends is handled by the server at once (`BusServer._feed`), what the
-server sends lands in the link's buffer. A client that waits for data (``clock_wait``
+Unix socket (`connect_local`). The records are those of hil_sim/bus/protocol.py, handled
+by the same server code: what the client sends is handled by the server at once
+(`BusServer._feed`), what the server sends lands in the link's buffer. CAN frames take a
+structured lane (``lane``, the default): the client hands the server the checked fields
+``(id, flags, dlc, data)`` and each receiver gets ``(timestamp_s, id, flags, dlc, sender,
+data)``, the fields the FRAME record would carry, in the same order among the other records
+(which stay bytes), so no frame is packed and parsed twice per receiver; sockets (outside
+clients, the 5-process bench) keep the wire format. ``lane=False``: bytes only. A client that waits for data (``clock_wait``
 for its TICK) switches to the server's loop greenlet (the hub), which resumes it once
 data has arrived. So a tick costs no system call and no process wake-up, and the node
 code cannot tell the difference: only the transport under the client changed.
@@ -39,6 +44,7 @@ from .server import BusServer
 POLL_S = 0.005          # outside clients are served at least this often (wall seconds) while tasks run
 _DONTWAIT = int(socket.MSG_DONTWAIT)    # a plain int: ``IntFlag & x`` runs Python code on every recv
 
+LANE = True             # in-process links carry frames as tuples (tests switch it off to compare)
 _SERVERS: dict[str, "LocalServer"] = {}      # socket path -> the in-process server that serves it
 _LOCK = threading.Lock()
 
@@ -50,7 +56,7 @@ def connect_local(path) -> "LocalSocket | None":
         srv = _SERVERS.get(str(path))
     if srv is None or srv.hub is None or threading.current_thread() is not srv._loop_thread:
         return None
-    return LocalSocket(srv)
+    return LocalSocket(srv, lane=LANE)
 
 
 class LinkClosed(BrokenPipeError):
@@ -77,6 +83,17 @@ class _ServerEnd:
     def sendall(self, data) -> None:
         self.send(data)
 
+    def send_items(self, items: list) -> None:
+        """The structured lane: records (bytes) and frame tuples, as the `Peer` queued them."""
+        link = self.link
+        if link.gone:
+            raise LinkClosed(errno.EPIPE, "in-process link closed by the client")
+        if link.inbox:
+            link.inbox.extend(items)
+        else:
+            link.inbox = items
+        link.wake()
+
     def setblocking(self, flag: bool) -> None:
         pass
 
@@ -91,9 +108,10 @@ class _ServerEnd:
 class LocalSocket:
     """The client end of an in-process link (what `HilSimBus` uses instead of a socket)."""
 
-    def __init__(self, server: "LocalServer") -> None:
+    def __init__(self, server: "LocalServer", lane: bool = True) -> None:
         self.server = server
-        self.inbox: list[bytes] = []
+        self.lane = lane             # frames as tuples both ways (see the module docstring)
+        self.inbox: list = []        # bytes records (and, on the lane, frame tuples) from the server
         self.eof = False             # the server closed the connection
         self.gone = False            # the client closed it (or its task was killed)
         self.waiter = None           # the greenlet waiting for data
@@ -106,6 +124,7 @@ class LocalSocket:
         if peer is None:
             raise ConnectionRefusedError(errno.ECONNREFUSED, "refused by the bus server (see its log)")
         self.peer = peer
+        peer.lane = lane
         if self.task is not None:
             self.task.links.append(self)
 
@@ -124,8 +143,19 @@ class LocalSocket:
         self.sendall(data)
         return len(data)
 
+    def send_items(self, items: list) -> None:
+        """The structured lane: records (bytes) and frames as tuples ``(id, flags, dlc, data)``,
+        checked by the client, handled in this order (`BusServer._feed_items`)."""
+        srv, peer = self.server, self.peer
+        if self.gone or self.eof or peer.cid not in srv._clients:
+            raise LinkClosed(errno.EPIPE, "in-process bus connection closed")
+        srv._feed_items(peer, items)
+        srv._flush_all()
+
     # -- server -> client
-    def recv(self, n: int, flags: int = 0) -> bytes:
+    def recv(self, n: int, flags: int = 0):
+        """What the server sent: its bytes joined, or on the lane the list of records and frame
+        tuples as they came; b"" at the end of the connection."""
         if not self.inbox:
             if self.eof or self.gone:
                 return b""
@@ -135,9 +165,10 @@ class LocalSocket:
             if not self.inbox:
                 return b""
         inbox = self.inbox
-        data = inbox[0] if len(inbox) == 1 else b"".join(inbox)
         self.inbox = []
-        return data
+        if self.lane:
+            return inbox
+        return inbox[0] if len(inbox) == 1 else b"".join(inbox)
 
     def poll(self, timeout: float | None) -> bool:
         """Data (or the end of the connection) within ``timeout`` wall seconds."""

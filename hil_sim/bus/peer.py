@@ -10,12 +10,14 @@ class Peer:
     """A connected client as the server sees it.
 
     ``chunks`` are encoded records not yet handed to the kernel; ``head`` is the
-    unsent rest of the last partial write. :meth:`write` never blocks."""
+    unsent rest of the last partial write. :meth:`write` never blocks. ``lane``: an
+    in-process link (hil_sim/bus/local.py) whose ``chunks`` also hold frames as tuples
+    ``(timestamp_s, id, flags, dlc, sender, data)``, handed over as they are."""
 
     __slots__ = ("sock", "fd", "cid", "node", "role", "clocked", "monitor", "lossless", "receive_own",
                  "filters", "reader", "chunks", "head", "blocked", "overruns", "rx_frames", "tx_frames",
                  "seq", "hello", "pid", "wreg", "trusted", "uid", "hello_deadline", "limit", "hard",
-                 "side_bytes")
+                 "side_bytes", "lane")
 
     def __init__(self, sock: socket.socket, cid: int) -> None:
         self.sock = sock
@@ -38,6 +40,7 @@ class Peer:
         self.hello_deadline = float("inf")
         self.limit = self.hard = 10_000       # queue limit (records) and hard limit of a lossless client
         self.side_bytes = 0                   # bytes of records other than frames in ``chunks``
+        self.lane = False                     # an in-process link's structured lane (see the class)
 
     def matches(self, can_id: int, flags: int) -> bool:
         """Whether a frame passes this client's filters (``filters`` must not be None)."""
@@ -55,6 +58,12 @@ class Peer:
         """Hand queued records to the kernel; True when all went, False when the socket is full.
 
         Raises OSError when the peer is gone."""
+        if self.lane:                          # in-process: the records and frame tuples as they are
+            if self.chunks:
+                chunks, self.chunks = self.chunks, []
+                self.side_bytes = 0
+                self.sock.send_items(chunks)
+            return True
         while self.head is not None or self.chunks:
             if self.head is None:
                 chunks = self.chunks

@@ -29,10 +29,7 @@ class RequestsMixin:
             if c.role == "control":
                 raise P.ProtocolError("frame from a control connection")
             _, can_id, flags, dlc, _, data = P.unpack_frame(body)
-            c.seq += 1
-            c.tx_frames += 1
-            frame = BusFrame(can_id, flags & ~P.F_OWN, dlc, data, c.cid, c.node, c.seq)
-            self.medium.enqueue(frame, self._arrival_ns)    # _read set it: the open tick, or arrival
+            self._enqueue_frame(c, can_id, flags, dlc, data)
             return
         if rtype == P.DONE:
             self._on_done(c, P.unpack_done(body))
@@ -89,6 +86,22 @@ class RequestsMixin:
             self._drop(c, "said goodbye", clean=True)
         else:
             raise P.ProtocolError(f"unexpected {P.TYPE_NAMES.get(rtype, rtype)} record from a client")
+
+    def _enqueue_frame(self, c: Peer, can_id: int, flags: int, dlc: int, data: bytes) -> None:
+        """A client's validated frame to the medium, queued at ``_arrival_ns`` (`_feed` set it:
+        the open tick, or arrival)."""
+        c.seq += 1
+        c.tx_frames += 1
+        self.medium.enqueue(BusFrame(can_id, flags & ~P.F_OWN, dlc, data, c.cid, c.node, c.seq), self._arrival_ns)
+
+    def _lane_frame(self, c: Peer, can_id: int, flags: int, dlc: int, data: bytes) -> None:
+        """A frame from an in-process link's structured lane: the fields the client checked as
+        it checks a packed one (`P.check_frame`); the FRAME record's other checks, then the medium."""
+        if not c.hello:
+            raise P.ProtocolError("frame before HELLO")
+        if c.role == "control":
+            raise P.ProtocolError("frame from a control connection")
+        self._enqueue_frame(c, can_id, flags, dlc, data)
 
     def event(self, kind: str, t_ns: int | None = None, **fields) -> None:
         """Publish a bus event on ``/events`` to the monitors (and keep it for ``Control.events``)."""

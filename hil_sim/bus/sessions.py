@@ -64,6 +64,29 @@ class SessionMixin:
         except Exception as exc:  # any malformed content (wrong JSON types...) drops only this client
             self._drop(c, f"bad record: {type(exc).__name__}: {exc}")
 
+    def _feed_items(self, c: Peer, items: list) -> None:
+        """What an in-process link's structured lane sent, in order: records (bytes, as `_feed`
+        takes them) and frames as tuples ``(id, flags, dlc, data)`` the client checked."""
+        self._arrival_ns = self.wall_ns() if self.clock == "wall" else self.now_ns
+        reader = c.reader
+        try:
+            for item in items:
+                if c.cid not in self._clients:
+                    return
+                if item.__class__ is tuple:
+                    self._lane_frame(c, *item)
+                    continue
+                for rtype, body in reader.feed(item):
+                    if c.cid not in self._clients:
+                        return
+                    self._handle(c, rtype, body)
+                if reader.error:
+                    raise P.ProtocolError(reader.error)
+        except P.ProtocolError as exc:
+            self._drop(c, f"protocol error: {exc}")
+        except Exception as exc:  # as _feed: only this client is dropped
+            self._drop(c, f"bad record: {type(exc).__name__}: {exc}")
+
     def _reply(self, c: Peer, obj) -> None:
         self._push_control(c, P.pack_json(P.REPLY, obj))
 

@@ -58,3 +58,82 @@ def test_in_process_links_pass_admission_roles_token_and_record_limits(sockdir):
     assert srv.refused_connections == 1
     reasons = " ".join(d["reason"] for d in srv._dropped)
     assert "protocol error" in reasons and "refused" in reasons
+
+
+def _exchange(monkeypatch, channel: str, lane: bool) -> tuple[dict, list, dict]:
+    """Two clocked nodes and a lossless monitor on an in-process server, ``lane`` on or off:
+    what each received (every field a python-can message carries), the links' kind, the bus
+    statistics. Node A sends classic, extended, FD and remote frames and gets its own copies;
+    a medium fault corrupts one ID."""
+    import time
+
+    import can
+
+    from hil_sim.bus import local
+
+    monkeypatch.setattr(local, "LANE", lane)
+    srv = LocalServer(channel=channel, expect_participants=2, name_to_id={}).start_thread()
+    got: dict[str, list] = {"A": [], "B": [], "MON": []}
+    lanes: list = []
+
+    def fields(m) -> tuple:
+        return (m.timestamp, m.arbitration_id, m.is_extended_id, m.is_remote_frame, m.is_error_frame,
+                m.is_fd, m.bitrate_switch, m.error_state_indicator, m.dlc, bytes(m.data), m.is_rx,
+                m.sender, m.channel)
+
+    def node(name: str):
+        def main() -> None:
+            bus = can.Bus(interface="hilsim", channel=channel, node=name, clocked=True,
+                          receive_own_messages=name == "A")
+            lanes.append(bus._lane)
+            t = bus.clock_wait(0.0)
+            for k in range(6):
+                if name == "A":
+                    bus.send(can.Message(arbitration_id=0x100 + k, data=bytes([k] * k), is_extended_id=False))
+                    bus.send_many([can.Message(arbitration_id=0x1ABCDE0 + k, data=b"\x01\x02"),
+                                   can.Message(arbitration_id=0x200, data=bytes(range(12)), is_fd=True,
+                                               bitrate_switch=True, is_extended_id=False)])
+                    bus.send(can.Message(arbitration_id=0x300, is_remote_frame=True, dlc=4, is_extended_id=False))
+                else:
+                    bus.send(can.Message(arbitration_id=0x050, data=bytes([0xF0 + k] * 8), is_extended_id=False))
+                t = bus.clock_wait(t + 0.002)
+                while (m := bus.recv(0)) is not None:
+                    got[name].append(fields(m))
+            bus.shutdown()
+        return main
+
+    def start() -> None:
+        mon = can.Bus(interface="hilsim", channel=channel, node="MON", monitor=True, lossless=True)
+        srv.pollers.append(lambda: got["MON"].extend(fields(m) for m in iter(lambda: mon.recv(0), None)))
+        for name in ("A", "B"):
+            srv.spawn(name, node(name))
+
+    try:
+        srv.set_faults([{"kind": "corrupt", "target": 0x050, "start_s": 0.004, "end_s": 0.007}])
+        srv._in_loop(start)
+        deadline = time.monotonic() + 20.0
+        while time.monotonic() < deadline and any(t.alive for t in srv.tasks):
+            time.sleep(0.01)
+        time.sleep(0.05)
+        stats = srv.snapshot()["bus"]
+    finally:
+        srv.stop()
+    return got, lanes, stats
+
+
+def test_structured_lane_delivers_the_frames_of_the_byte_path(sockdir, monkeypatch):
+    """In-process links carry frames as tuples (no packing and parsing per receiver): every
+    receiver, the monitor included, gets the same messages, fields and times as over the
+    bytes of the wire format, and the medium (timing, faults, statistics) sees the same bus."""
+    lane, lanes_on, stats_on = _exchange(monkeypatch, "tlane1", lane=True)
+    wire, lanes_off, stats_off = _exchange(monkeypatch, "tlane2", lane=False)
+    assert lanes_on == [True, True] and lanes_off == [False, False]
+    assert len(lane["A"]) >= 6 * 5 and len(lane["B"]) >= 6 * 4 and len(lane["MON"]) >= 6 * 5
+    assert any(not m[10] for m in lane["A"]), "A receives its own frames (is_rx False)"
+    assert {m[1] for m in lane["B"]} >= {0x100, 0x1ABCDE0, 0x200, 0x300}
+    corrupted = [m for m in lane["MON"] if m[1] == 0x050 and m[9] != bytes([m[9][0]] * 8)]
+    assert corrupted, "the medium fault acts on the lane"
+    for name in ("A", "B", "MON"):
+        assert [m[:-1] for m in lane[name]] == [m[:-1] for m in wire[name]], name
+    assert stats_on["frames"] == stats_off["frames"] and stats_on["bits"] == stats_off["bits"]
+    assert stats_on["per_id"] == stats_off["per_id"]
