@@ -119,13 +119,14 @@ class IsoTpLink:
     def _idle(self) -> bool:
         """True when can-isotp's ``process`` would change nothing: no frame queued, both state
         machines idle with nothing to send or hand out, no flow control pending, no timer
-        running, no rate limit (it would then only read its empty input; the UDS task runs
-        every few ms and is idle nearly always)."""
+        running (it would only read its empty input and prune its rate limiter's window, which
+        the next pass that runs prunes before it transmits: the same window then). The UDS
+        task runs every 10 ms and is idle nearly always."""
         s = self.stack
         return (not self._rxq and s.rx_state is s.RxState.IDLE and s.tx_state is s.TxState.IDLE
                 and not s.pending_flow_control_tx and s.last_flow_control_frame is None
                 and s.timer_rx_cf.start_time is None and s.timer_rx_fc.start_time is None
-                and not s.rate_limiter.enabled and s.tx_queue.empty() and s.rx_queue.empty())
+                and s.tx_queue.empty() and s.rx_queue.empty())
 
     def process(self) -> list[bytes]:
         """Run the ISO-TP state machines; returns the complete requests received."""
