@@ -175,6 +175,7 @@ class HilSimBus(can.BusABC):
         self._ticks: deque[int] = deque()
         self._replies: deque = deque()
         self._nodes: dict[int, str] = {}
+        self._frame_sink = None             # set_frame_sink: the lane's frames go there, not to recv
         self._closed = False
         self._last_tick_ns = 0
         self._filters_ready = False
@@ -353,10 +354,14 @@ class HilSimBus(can.BusABC):
         channel = self.channel
         flag_fields = _FLAG_FIELDS
         ts_offset = self._ts_offset
+        sink = self._frame_sink
         for item in items:
             if item.__class__ is tuple:
                 ts, can_id, flags, dlc, snd, data = item
                 ext, rtr, err, fd, brs, esi, is_rx = flag_fields[flags]
+                if sink is not None:
+                    sink(ts + ts_offset, can_id, ext, rtr, err, fd, dlc, data, nodes.get(snd, ""))
+                    continue
                 m = HilSimMessage(ts + ts_offset, can_id, ext, rtr, err, channel, dlc, bytearray(data), fd,
                                   is_rx, brs, esi)
                 m.sender = nodes.get(snd, "")
@@ -368,6 +373,17 @@ class HilSimBus(can.BusABC):
                 ts_offset = self._ts_offset
         if want_welcome:
             return welcome
+        return True
+
+    def set_frame_sink(self, sink) -> bool:
+        """In-process monitors (the bench's recorder): hand every frame the structured lane
+        delivers to ``sink(timestamp_s, id, is_extended_id, is_remote_frame, is_error_frame,
+        is_fd, dlc, data, sender)`` as it is read, in delivery order, instead of queueing a
+        message for `recv` (no message objects). False (nothing set) on a socket or with
+        filters: frames then come from `recv` as usual."""
+        if not self._lane or self._filters is not None:
+            return False
+        self._frame_sink = sink
         return True
 
     def _wait_for(self, queue: deque, timeout: float | None) -> bool:

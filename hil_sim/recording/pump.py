@@ -52,9 +52,10 @@ class RecorderThread(threading.Thread):
         at most ``MAX_FRAMES_PER_ROUND``), then all queued side records. True when
         anything was recorded. (Each empty ``recv`` asks the socket again; taking the
         queued frames in a row asks once per round, not once per frame.)"""
-        got = False
+        frames_before = self.frames            # take_frame's, while the bus reads
         write_frame, sender_of = self.recorder.write_frame, self.sender_of
         msg = self.bus.recv(timeout=timeout)
+        got = self.frames != frames_before
         n = 0
         while msg is not None:
             write_frame(msg, sender_of(msg))
@@ -82,6 +83,15 @@ class RecorderThread(threading.Thread):
         if got:
             self._last_data = time.monotonic()
         return got
+
+    def take_frame(self, t_s: float, can_id: int, extended: bool, remote: bool, error: bool, fd: bool,
+                   dlc: int, data: bytes, sender: str) -> None:
+        """A frame's fields straight from an in-process bus (``bus.set_frame_sink``): recorded
+        as `_pump` records a received message (the default ``sender_of``: its sender)."""
+        self.recorder.write_fields(t_s, can_id, extended, remote, error, fd, dlc, data, sender)
+        self.frames += 1
+        if t_s and t_s > self.sim_time_s:
+            self.sim_time_s = float(t_s)
 
     def drain(self, timeout_s: float = 0.5, quiet_s: float = 0.05) -> bool:
         """Wait (in the caller) until the pump has had nothing to record for ``quiet_s``,

@@ -264,31 +264,33 @@ class Recorder:
         ``sender``: the process (bus client) that sent it; the record's ``sender`` is the
         message's transmitter by the DBC, ``process`` this name (`senders`).
         Never raises for a frame that does not decode; those are counted."""
+        self.write_fields(float(msg.timestamp or 0.0), int(msg.arbitration_id), bool(msg.is_extended_id),
+                          bool(msg.is_remote_frame), bool(msg.is_error_frame), bool(msg.is_fd), int(msg.dlc),
+                          bytes(msg.data or b""), str(sender or ""))
+
+    def write_fields(self, t: float, can_id: int, extended: bool, remote: bool, error: bool, fd: bool,
+                     dlc: int, data: bytes, process: str) -> None:
+        """`write_frame` from the frame's fields: time [s] (float), id, flags as bools, dlc,
+        payload (bytes) and the sending process's name (str)."""
         with self._lock:
             if self._closed:
                 return
-            data = bytes(msg.data or b"")
-            t = float(msg.timestamp or 0.0)
             log_ns = self._ns(t)
             # the record {"timestamp", "id", "extended", "dlc", "data", "sender", "error_frame",
             # "remote_frame", "fd", "process"} as dumps writes it
-            process = str(sender or "")
-            node = process if msg.is_error_frame else self._senders.node_of(
-                msg.arbitration_id, msg.is_extended_id, process)
+            node = process if error else self._senders.node_of(can_id, extended, process)
             self._add(self._frame_channel, log_ns, self._frame_json(
-                t, int(msg.arbitration_id), bool(msg.is_extended_id), int(msg.dlc), data.hex(),
-                node, bool(msg.is_error_frame), bool(msg.is_remote_frame),
-                bool(msg.is_fd), process))
+                t, can_id, extended, dlc, data.hex(), node, error, remote, fd, process))
             self.frames += 1
-            if msg.is_error_frame:
+            if error:
                 self.error_frames += 1
                 return
-            if msg.is_remote_frame or self._decoder is None:
+            if remote or self._decoder is None:
                 return
             if self._deferred is not None:
-                self._deferred.append((t, log_ns, int(msg.arbitration_id), bool(msg.is_extended_id), data))
+                self._deferred.append((t, log_ns, can_id, extended, data))
                 return
-            self._write_decoded(t, log_ns, int(msg.arbitration_id), bool(msg.is_extended_id), data)
+            self._write_decoded(t, log_ns, can_id, extended, data)
 
     def _write_decoded(self, t: float, log_ns: int, can_id: int, extended: bool, data: bytes) -> None:
         decoded = self._decoder.decode(t, can_id, extended, data)

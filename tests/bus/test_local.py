@@ -73,7 +73,7 @@ def _exchange(monkeypatch, channel: str, lane: bool) -> tuple[dict, list, dict]:
 
     monkeypatch.setattr(local, "LANE", lane)
     srv = LocalServer(channel=channel, expect_participants=2, name_to_id={}).start_thread()
-    got: dict[str, list] = {"A": [], "B": [], "MON": []}
+    got: dict[str, list] = {"A": [], "B": [], "MON": [], "SINK": []}
     lanes: list = []
 
     def fields(m) -> tuple:
@@ -105,6 +105,9 @@ def _exchange(monkeypatch, channel: str, lane: bool) -> tuple[dict, list, dict]:
     def start() -> None:
         mon = can.Bus(interface="hilsim", channel=channel, node="MON", monitor=True, lossless=True)
         srv.pollers.append(lambda: got["MON"].extend(fields(m) for m in iter(lambda: mon.recv(0), None)))
+        sink = can.Bus(interface="hilsim", channel=channel, node="SINK", monitor=True, lossless=True)
+        if sink.set_frame_sink(lambda *f: got["SINK"].append(f)):
+            srv.pollers.append(lambda: sink.recv(0))
         for name in ("A", "B"):
             srv.spawn(name, node(name))
 
@@ -124,7 +127,8 @@ def _exchange(monkeypatch, channel: str, lane: bool) -> tuple[dict, list, dict]:
 def test_structured_lane_delivers_the_frames_of_the_byte_path(sockdir, monkeypatch):
     """In-process links carry frames as tuples (no packing and parsing per receiver): every
     receiver, the monitor included, gets the same messages, fields and times as over the
-    bytes of the wire format, and the medium (timing, faults, statistics) sees the same bus."""
+    bytes of the wire format, and the medium (timing, faults, statistics) sees the same bus;
+    a monitor's frame sink gets the same frames' fields without messages."""
     lane, lanes_on, stats_on = _exchange(monkeypatch, "tlane1", lane=True)
     wire, lanes_off, stats_off = _exchange(monkeypatch, "tlane2", lane=False)
     assert lanes_on == [True, True] and lanes_off == [False, False]
@@ -135,5 +139,8 @@ def test_structured_lane_delivers_the_frames_of_the_byte_path(sockdir, monkeypat
     assert corrupted, "the medium fault acts on the lane"
     for name in ("A", "B", "MON"):
         assert [m[:-1] for m in lane[name]] == [m[:-1] for m in wire[name]], name
+    # a monitor's frame sink (the in-process recorder) gets the fields of the messages, in order
+    assert wire["SINK"] == [], "no sink on the byte path: its frames come from recv"
+    assert lane["SINK"] == [(m[0], m[1], m[2], m[3], m[4], m[5], m[8], m[9], m[11]) for m in lane["MON"]]
     assert stats_on["frames"] == stats_off["frames"] and stats_on["bits"] == stats_off["bits"]
     assert stats_on["per_id"] == stats_off["per_id"]
