@@ -129,6 +129,8 @@ class RxDiagnostics:
                        rt.dtc.define(d.invalid_code, dtc_description(d.invalid_code)))
                       for d in self.table]
         self._rows: list | None = None
+        # the codes this table monitors, one tuple (FaultMemory.tests_completed knows it again)
+        self._codes = tuple(c for d in self.table for c in (d.lost_code, d.invalid_code))
         self.window: RunWindow | None = getattr(rt, "run_window", None)
 
     def update(self, now_s: float) -> None:
@@ -163,4 +165,4 @@ class RxDiagnostics:
             for reason, (messages, level) in self.groups.items():
                 mode.request(reason, level, all(m in self.faulty for m in messages), now_s)
         if not in_grace and dtc.untested:      # every monitor has a result now (ISO 14229 TNC bits)
-            dtc.tests_completed([c for d in self.table for c in (d.lost_code, d.invalid_code)], now_s)
+            dtc.tests_completed(self._codes, now_s)

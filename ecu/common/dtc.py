@@ -129,6 +129,7 @@ class FaultMemory:
         self.aging_cycles = int(aging_cycles)
         self.setting_enabled = True        # ControlDTCSetting: off freezes every status
         self._untested = False             # some defined DTC has no test result this cycle
+        self._completed = None             # the codes tests_completed last completed (see there)
 
     # -- definition and monitoring ------------------------------------------------------------
 
@@ -137,7 +138,7 @@ class FaultMemory:
         d = self._dtcs.get(code)
         if d is None:
             d = self._dtcs[code] = Dtc(code, description)
-            self._untested = True
+            self._untested, self._completed = True, None
         elif description:
             d.description = description
         return d
@@ -183,8 +184,10 @@ class FaultMemory:
 
     def tests_completed(self, codes, now_s: float) -> None:
         """The monitors of ``codes`` produced a result this cycle: clear their
-        testNotCompleted bits. Cheap after the first call of a cycle."""
-        if not self._untested or not self.setting_enabled:
+        testNotCompleted bits. Cheap after the first call of a cycle: the same ``codes``
+        object again, with no testNotCompleted bit set since (a new DTC, a new operation
+        cycle, a clear, a load), is done already (its DTCs' bits are clear; `set` only clears them)."""
+        if not self._untested or not self.setting_enabled or codes is self._completed:
             return
         changed = False
         for code in codes:
@@ -193,6 +196,7 @@ class FaultMemory:
                 d.status_byte &= ~(TNCSLC | TNCTOC)
                 changed = True
         self._untested = any(d.status_byte & TNCTOC for d in self._dtcs.values())
+        self._completed = codes
         if changed:
             self._save()
 
@@ -213,7 +217,7 @@ class FaultMemory:
                         s &= ~CDTC
             d.status_byte = (s & ~(TF | TFTOC)) | TNCTOC
             d.active = False
-        self._untested = bool(self._dtcs)
+        self._untested, self._completed = bool(self._dtcs), None
         self._save()
 
     def clear(self) -> None:
@@ -233,7 +237,7 @@ class FaultMemory:
         for code in targets:
             self._dtcs[code]._reset()
         if targets:
-            self._untested = True
+            self._untested, self._completed = True, None
             self._save()
         return targets
 
@@ -283,6 +287,7 @@ class FaultMemory:
                     setattr(d, k, fields[k])
             d.status_byte = int(d.status_byte) & 0xFF
             d.count, d.aging = int(d.count), int(d.aging)
+            self._completed = None
 
     def _save(self) -> None:
         if self.store is not None:
