@@ -49,6 +49,7 @@ _CAN_LOG = logging.getLogger("can.bus")       # where can.BusABC.recv logs what 
 TX_BUFFER_MAX = 1 << 16     # a tick's buffered output is written early past this size
 TX_BUFFER_ITEMS = 2048      # ... on an in-process link's structured lane: past this many records
 _RECV_SIZE = 1 << 16        # larger recv() buffers cost an mmap per call
+MAX_FILTER_CACHE = 4096     # remembered filter results (ID, extended); cleared when full
 
 
 class HilSimMessage(can.Message):
@@ -176,6 +177,8 @@ class HilSimBus(can.BusABC):
         self._replies: deque = deque()
         self._nodes: dict[int, str] = {}
         self._frame_sink = None             # set_frame_sink: the lane's frames go there, not to recv
+        self._match_cache: dict = {}        # (id, extended) -> passes the filters (_filter_match)
+        self._match_for = None              # the filter list the cache is for
         self._closed = False
         self._last_tick_ns = 0
         self._filters_ready = False
@@ -408,11 +411,27 @@ class HilSimBus(can.BusABC):
         rx = self._rx
         while rx:
             msg = rx.popleft()
-            if self._filters is None or self._matches_filters(msg):
+            if self._filters is None or self._filter_match(msg):
                 if _CAN_LOG.isEnabledFor(self.RECV_LOGGING_LEVEL):
                     _CAN_LOG.log(self.RECV_LOGGING_LEVEL, "Received: %s", msg)
                 return msg
         return super().recv(timeout)
+
+    def _filter_match(self, msg) -> bool:
+        """`_matches_filters`, remembered per (ID, extended), on which alone it depends (an ECU
+        has a filter per supervised message and tests every frame against them in turn);
+        forgotten when the filters change (`set_filters`, a new ``_filters`` list)."""
+        cache = self._match_cache
+        if self._match_for is not self._filters:
+            cache.clear()
+            self._match_for = self._filters
+        key = (msg.arbitration_id, msg.is_extended_id)
+        hit = cache.get(key)
+        if hit is None:
+            if len(cache) >= MAX_FILTER_CACHE:
+                cache.clear()
+            hit = cache[key] = self._matches_filters(msg)
+        return hit
 
     def _recv_internal(self, timeout: float | None):
         rx = self._rx
@@ -581,6 +600,7 @@ class HilSimBus(can.BusABC):
             self._send_raw(b"".join([self._encode(m) for m in msgs]))
 
     def _apply_filters(self, filters) -> None:
+        self._match_cache.clear()
         # The server pre-filters (python-can filters again); wait for its acknowledgement so
         # that every frame sent after set_filters() returns is filtered the new way.
         if self._filters_ready:

@@ -483,3 +483,20 @@ def test_server_survives_random_garbage(make_server):
     finally:
         rx.shutdown()
         tx.shutdown()
+
+
+def test_remembered_filter_results_follow_the_filters(make_server):
+    """recv's filter test is remembered per (ID, extended) and follows every filter change."""
+    make_server()
+    bus = HilSimBus("tbus", node="FILT", can_filters=[{"can_id": 0x100, "can_mask": 0x7F0, "extended": False}])
+    try:
+        std = [can.Message(arbitration_id=i, is_extended_id=False) for i in (0x105, 0x200, 0x105)]
+        ext = can.Message(arbitration_id=0x105, is_extended_id=True)
+        want = [bus._matches_filters(m) for m in std + [ext]]
+        assert [bus._filter_match(m) for m in std + [ext]] == want == [True, False, True, False]
+        bus.set_filters([{"can_id": 0x200, "can_mask": 0x7FF}])
+        assert [bus._filter_match(m) for m in std + [ext]] == [False, True, False, False]
+        bus._filters = [{"can_id": 0x105, "can_mask": 0x7FF}]          # a new list, set directly
+        assert [bus._filter_match(m) for m in std + [ext]] == [True, False, True, True]
+    finally:
+        bus.shutdown()
