@@ -11,6 +11,8 @@ clock, arbitration and faults are the process bench's code. Nothing of a node's 
 copied and nothing in a node knows the mode, so a run gives the same frames, timestamps,
 ``/plant/truth`` and metrics as the 5-process bench (tests/bench/test_inprocess.py).
 Outside clients (hil-sim dump / inject, python-can tools) attach to the same Unix socket.
+The recorder is a lossless monitor on an in-process link whose frames go from the link's
+structured lane straight to the MCAP writer (`HilSimBus.set_frame_sink`).
 
 Process faults: ``kill`` drops the task's connections and never runs it again (its state
 is gone); ``restart`` then runs the node's main afresh, so its state is rebuilt as a new
