@@ -281,6 +281,8 @@ class TvLsdCal(Config):
     lateral_opposing_share: Fraction = 1.0   # the lateral chain's F_TV against the shift counts this much
     lateral_priority_speed_m_s: NonNegative = 1e9   # ... up to this speed, then rising to 1 over
     lateral_priority_ramp_m_s: Positive = 10.0      # ... this speed range
+    low_speed_m_s: NonNegative = 0.0      # walking pace (below): the shift bounded, held, never reversed (0: off)
+    axle_force_share: Fraction = 1.0      # ... |F_TV shift| <= this x the axle force there
 
 
 class Calibration(Config):

@@ -27,6 +27,20 @@ authority, `axle_slip`) uses the high-friction wheel. The force adds to the late
 F_TV target (the yaw-moment controller sees the shift's yaw moment as a disturbance and the
 driver steers against it); both together stay within the TV capacity. The VCU runs it only
 while the axle is slip-limited and the car drives straight (ecu.vcu.control).
+
+Walking pace (|Vx| < ``low_speed_m_s``): the slip difference is then a wheel-speed difference of a
+few cm/s (the slip's floor speed: s* max(Vx, v_floor) m/s), and the relative error swings to its
+clamp on every wheel oscillation. Wheel dynamics (4.19)-(4.20) with the shift (5.33): the slipping
+wheel's shaft force is (F_axle - |F_TV|) / 2, so a shift above the axle force brakes that wheel
+backwards; the slip difference then reads the other way, the P action reversed the shift and the
+other wheel spun up: a 4-5 Hz limit cycle of reversing sign that timing decided (on the wall clock
+4 of 11 split-friction launches stayed in it, ~1 kN). So below that speed (a) the shift is bounded
+by ``axle_force_share`` of the axle force (the slipping wheel keeps a positive shaft force, its
+tyre holds it near the car's speed), the integral with it (no wind-up), (b) it never reverses:
+a slip difference against the shift is the shift's own braking, not another road, so the shift
+holds (no growth, no P action that way), and (c) inside the dead band it holds instead of
+returning to 0 (uniform friction at walking pace gives no shift to start with; at speed the
+return to 0 is as before).
 """
 from __future__ import annotations
 
@@ -85,7 +99,9 @@ class TvLimitedSlip:
         return capacity_n + self.weight * abs(self.shift_n)
 
     def step(self, s_l: float, s_r: float, target: float, vx_m_s: float, yaw_rate_rad_s: float,
-             active: bool) -> float:
+             active: bool, axle_force_n: float = math.inf) -> float:
+        """``axle_force_n``: the axle's drive force this task (the request, at most what the tyres
+        carry), for the walking-pace bound of the shift."""
         c = self.c
         if not (c.enable and active):                     # ramp out, never a step
             step = self.f_tv_max_n * self.ts_s / max(c.release_time_s, 1e-6)
@@ -104,15 +120,22 @@ class TvLimitedSlip:
         self.error = (abs(d_p) - s_star) / s_star
         rate = float(self.table(self.error))                 # per capacity [1/s]
         sign = -math.copysign(1.0, d_p)     # d > 0 (left slips more) -> F_xL - F_xR down
-        if self.error > 0.0:                # grow towards the wheel with less slip
+        walking = abs(vx_m_s) < c.low_speed_m_s
+        lim = self.f_tv_max_n
+        if walking:
+            # the slipping wheel's shaft force (F_axle - |F_TV|) / 2 stays positive, (4.19)-(4.20)
+            lim = min(lim, c.axle_force_share * max(axle_force_n, 0.0))
+            against = self.integral_n * sign < 0.0      # the shift's own braking: hold, never reverse
+        else:
+            against = False
+        if self.error > 0.0 and not against:        # grow towards the wheel with less slip
             self.integral_n += sign * (-rate) * c.rate_scale_n * self.ts_s
-        else:                               # the difference is gone: back towards 0
+        elif not walking:                   # the difference is gone: back towards 0
             step = max(rate, 0.0) * c.rate_scale_n * self.ts_s
             self.integral_n -= math.copysign(min(abs(self.integral_n), step), self.integral_n)
-        lim = self.f_tv_max_n
         self.integral_n = max(-lim, min(lim, self.integral_n))
         # P action on the part of the error over the dead band (the wheel's speed integrates the
         # force excess: integral action alone through the TV loop delay limit-cycles)
-        p = sign * c.proportional_n * min(max(self.error, 0.0), c.error_max)
+        p = 0.0 if against else sign * c.proportional_n * min(max(self.error, 0.0), c.error_max)
         self.shift_n = max(-lim, min(lim, self.integral_n + p))
         return self.shift_n

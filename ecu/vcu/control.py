@@ -305,7 +305,8 @@ class VcuController:
                     # yaw-control tool, the slip difference TV makes in a lane change stays TV's
                     lim = self.slip[a]
                     slipping = lim.allowed_n != math.inf or max(slips[a]) > lim.target
-                    sh = self.lsd[a].step(*slips[a], lim.target, vx, r, lsd_on[a] and slipping)
+                    sh = self.lsd[a].step(*slips[a], lim.target, vx, r, lsd_on[a] and slipping,
+                                         axle_force_n=min(self.last_force_n[a], fx_est[a]))
                     f_max = self.lsd[a].f_tv_max_n
                     # the yaw controller's F_TV against the shift counts only in part: it saw the
                     # shift's yaw moment as a disturbance and took back half the shift (the shift
