@@ -224,6 +224,7 @@ class McuCal(Config):
 
 class VcuCal(Config):
     axle_handover_time_s: NonNegative
+    max_step_gap_s: Positive = 0.12       # the Vx estimate integrates over at most this since the last step
 
 
 class PlausibilityCal(Config):

@@ -529,15 +529,18 @@ class CooVx:
         self.fx_hat_n = 0.0
 
     def step(self, ax_m_s2: float, wheel_speeds_rad_s, pedal_pct: float = 0.0, ax_valid: bool = True,
-             braking: bool = False, coasting: bool = False) -> float:
+             braking: bool = False, coasting: bool = False, dt_s: float | None = None) -> float:
         """`braking`: drive force < 0 (wheels may be slower than the car);
-        `coasting`: drive force about 0 (all wheels roll freely)."""
+        `coasting`: drive force about 0 (all wheels roll freely); `dt_s`: the time since the last
+        step (default the task period): a task skipped or late on the wall clock is integrated
+        over, (4.30) with F_hat / m over dt instead of one period."""
         c = self.c
+        n = 1.0 if dt_s is None or dt_s == self.ts_s else dt_s / self.ts_s
         w = [abs(x) for x in wheel_speeds_rad_s]
         if not w:                          # no valid wheel speed: (4.30) alone
             if ax_valid:
                 self.fx_hat_n = float(self.wosa.control([self.vx_m_s], [ax_m_s2])[0])
-                self.vx_m_s = max(float(self.wosa.predict_state([self.vx_m_s], [self.fx_hat_n])[0]), 0.0)
+                self.vx_m_s = max(self._integrate(self.fx_hat_n, n), 0.0)
             return self.vx_m_s
         if max(w) < c.standstill_wheel_speed_rad_s and pedal_pct < c.standstill_pedal_pct:
             self.vx_m_s = 0.0
@@ -550,13 +553,18 @@ class CooVx:
         if ax_valid:
             u = float(self.wosa.control([self.vx_m_s], [ax_m_s2])[0])                  # (4.30)
             self.fx_hat_n = u
-            self.vx_m_s = float(self.wosa.predict_state([self.vx_m_s], [u])[0])
+            self.vx_m_s = self._integrate(u, n)
         v_slow = self.r_w * min(wheel_speeds_rad_s)
         if c.wheel_correction_gain_1_s > 0.0:
             slip_slow = (v_slow - self.vx_m_s) / max(abs(self.vx_m_s), self.floor)
             if ((self.vx_m_s > v_slow and not braking) or abs(slip_slow) < c.wheel_correction_max_slip
                     or coasting or not ax_valid):
                 gain = c.wheel_correction_gain_1_s if ax_valid else 1.0 / max(self.ts_s * 20, 1e-3)
-                self.vx_m_s += _clamp(gain * self.ts_s, 0.0, 1.0) * (v_slow - self.vx_m_s)
+                self.vx_m_s += _clamp(gain * self.ts_s * n, 0.0, 1.0) * (v_slow - self.vx_m_s)
         self.vx_m_s = max(self.vx_m_s, 0.0)
         return self.vx_m_s
+
+    def _integrate(self, fx_hat_n: float, periods: float) -> float:
+        """Vx after ``periods`` task periods of F_hat (A = 0 in (4.29): the one-period step scaled)."""
+        x1 = float(self.wosa.predict_state([self.vx_m_s], [fx_hat_n])[0])
+        return x1 if periods == 1.0 else self.vx_m_s + periods * (x1 - self.vx_m_s)
