@@ -48,3 +48,49 @@ def test_the_shift_ramps_out_when_not_active(lsd):
         prev, n = lsd.shift_n, n + 1
         assert n < 100
     assert lsd.axle_slip(0.3, 0.0) == 0.3
+
+
+def test_walking_pace_shift_is_bounded_by_the_axle_force(lsd):
+    """Below ``low_speed_m_s`` the shift never exceeds ``axle_force_share`` x the axle force (the
+    slipping wheel keeps a driving shaft force, (4.19)-(4.20) with (5.33)); at speed the TV capacity
+    bounds it as before."""
+    c = lsd.c
+    vx = 0.5 * c.low_speed_m_s
+    for f_axle in (0.0, 400.0, 800.0, 1200.0, 600.0):   # the bound follows the axle force down too
+        for _ in range(30):
+            shift = lsd.step(0.01, 0.4, 0.03, vx, 0.0, True, axle_force_n=f_axle)
+            assert 0.0 <= shift <= c.axle_force_share * f_axle + 1e-9
+        assert shift == pytest.approx(c.axle_force_share * f_axle)   # it grows to the bound
+    fast = TvLimitedSlip(load_calibration())
+    for _ in range(100):
+        shift = fast.step(0.01, 0.4, 0.03, 2.0 * c.low_speed_m_s, 0.0, True, axle_force_n=800.0)
+    assert shift == pytest.approx(fast.f_tv_max_n)
+
+
+def test_walking_pace_shift_never_reverses_and_holds(lsd):
+    """Below ``low_speed_m_s`` a slip difference against the shift (the slipping wheel braked by it)
+    holds the shift's integral part: no growth the other way, and the P action, which flipped it,
+    drops out; inside the dead band it holds too. At speed the same inputs reverse the shift (another
+    road) and return it to 0."""
+    vx = 0.5 * lsd.c.low_speed_m_s
+    for _ in range(8):
+        lsd.step(0.01, 0.4, 0.03, vx, 0.0, True, axle_force_n=3000.0)
+    held = lsd.integral_n
+    assert held > lsd.c.engage_n and lsd.shift_n > held                   # integral + P
+    # the slipping (right) wheel braked backwards, then reading faster than the other, then alike
+    # (each phase entered as a step: the first tasks of a phase see the predicted difference
+    # d + T_p dd/dt swing through; then the shift sits still)
+    for phase in ([(0.01, -0.5)] * 20, [(0.4, 0.01)] * 20, [(0.02, 0.02)] * 20):
+        shifts = []
+        for s_l, s_r in phase:
+            shifts.append(lsd.step(s_l, s_r, 0.03, vx, 0.0, True, axle_force_n=3000.0))
+            assert lsd.integral_n >= held - 1e-9 and shifts[-1] >= held - 1e-9    # never back, never reversed
+            held = lsd.integral_n
+        assert shifts[-10:] == pytest.approx([lsd.integral_n] * 10)       # holding, without P action
+    fast = TvLimitedSlip(load_calibration())
+    for _ in range(20):
+        fast.step(0.01, 0.4, 0.03, 10.0, 0.0, True)
+    assert fast.shift_n > 0.0
+    for _ in range(40):
+        fast.step(0.4, 0.01, 0.03, 10.0, 0.0, True)
+    assert fast.shift_n < 0.0                                             # at speed it follows the road
