@@ -162,3 +162,27 @@ def test_driver_request_is_arbitrated_against_the_available_force(cal):
     for _ in range(60):
         out = vcu.step(_inputs(pedal=100.0, v=30.0))
     assert out.fx_target_n == pytest.approx(cal.pedal.max_force_n, rel=1e-6)
+
+
+def test_vx_estimate_integrates_over_a_skipped_task(cal):
+    """The Vx estimate (4.30) integrates over the time measured since the last step: a task skipped on
+    the wall clock (t_s 20 ms after the last one) counts twice, late starts (13 ms, then 7 ms) add up;
+    on the virtual clock's 10 ms grid (float differences) the outputs are those of a caller whose
+    t_s stays 0, bit for bit."""
+    def run(times, ax=2.0):
+        vcu = _vcu(cal)
+        vcu.coo_vx.reset(5.0)                  # known start (else from the slowest wheel)
+        for t in times:
+            inp = _inputs(v=5.0)
+            inp.ax_m_s2, inp.t_s = ax, t
+            for a in "FR":                     # the wheels spin: no pull towards them, (4.30) alone
+                inp.axle[a].wheel_speed_l_rad_s = inp.axle[a].wheel_speed_r_rad_s = 20.0 / R_W
+            out = vcu.step(inp)
+        return out
+    grid = [k * 0.01 for k in range(1, 31)]
+    ref, zero = run(grid), run([0.0] * 30)
+    assert ref.vx_est_m_s == zero.vx_est_m_s and ref.axle["F"].trac_force_target_n == zero.axle["F"].trac_force_target_n
+    skipped = run(grid[:20] + grid[21:])          # one release without a run (one period per step: 0.02 m/s low)
+    assert skipped.vx_est_m_s == pytest.approx(ref.vx_est_m_s, abs=1e-9)
+    late = run(grid[:20] + [grid[20] + 0.003] + grid[21:])
+    assert late.vx_est_m_s == pytest.approx(ref.vx_est_m_s, abs=1e-9)
