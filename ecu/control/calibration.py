@@ -224,6 +224,7 @@ class McuCal(Config):
 
 class VcuCal(Config):
     axle_handover_time_s: NonNegative
+    max_step_gap_s: Positive = 0.12       # the Vx estimate integrates over at most this since the last step
 
 
 class PlausibilityCal(Config):
@@ -281,6 +282,8 @@ class TvLsdCal(Config):
     lateral_opposing_share: Fraction = 1.0   # the lateral chain's F_TV against the shift counts this much
     lateral_priority_speed_m_s: NonNegative = 1e9   # ... up to this speed, then rising to 1 over
     lateral_priority_ramp_m_s: Positive = 10.0      # ... this speed range
+    low_speed_m_s: NonNegative = 0.0      # walking pace (below): the shift bounded, held, never reversed (0: off)
+    axle_force_share: Fraction = 1.0      # ... |F_TV shift| <= this x the axle force there
 
 
 class Calibration(Config):
