@@ -1,7 +1,8 @@
-"""Run the campaign's jobs: each run in its own fresh process and folder, locally or on Dask.
+"""Run the campaign's jobs: each run in its own process and folder, locally or on Dask.
 
-`run_job` is the unit of work of both executors: it starts one fresh Python process that
-runs the bench through the API (`hil_sim.campaign.runs.run_bench`) and evaluates it
+`run_job` is the unit of work of both executors: it starts one process of its own (forked
+from a warmed zygote, `hil_sim.campaign.zygote`, or a fresh interpreter) that runs the bench
+through the API (`hil_sim.campaign.runs.run_bench`) and evaluates it
 (`hil_sim.campaign.expect.evaluate`), and returns the run's row (a dict). A run whose
 process dies, or whose bench fails, is a row saying so; it never stops the campaign. On Dask
 the same function runs on a worker: the run folder is written there, the row comes back.
@@ -126,40 +127,79 @@ def _scenario_dict(out: Path) -> dict | None:
 
 
 def run_job(job_d: dict, run_dir: str, processes: bool = False, input_hash: str = "") -> dict:
-    """One run in a fresh Python process; returns its row (a crash is a row saying so)."""
+    """One run in its own process; returns its row (a crash is a row saying so).
+
+    An in-process run is forked from a warmed zygote of this process (`hil_sim.campaign.zygote`:
+    the imports, DBC, tables and compiled plant paid once per worker) where fork is available;
+    else, and for ``processes`` (the 5-process bench), a fresh interpreter runs it."""
+    from hil_sim.campaign.zygote import POOL, fork_available
+
     out = Path(run_dir)
     out.mkdir(parents=True, exist_ok=True)
     (out / RESULT_FILE).unlink(missing_ok=True)
     channel = f"cmp-{uuid.uuid4().hex[:12]}"
-    # a fresh interpreter (a subprocess, not multiprocessing: Dask's worker processes are
-    # daemonic and may not fork children of multiprocessing) that calls `_child`
-    code = "import json, sys; from hil_sim.campaign.execute import _child; _child(*json.loads(sys.argv[1]))"
+    args = [job_d, str(out), channel, processes]
+    log_path = out / "campaign-run.log"
+    zygote = POOL.take() if not processes and fork_available() else None
     t0 = time.monotonic()
-    with open(out / "campaign-run.log", "wb") as log:
+    with _RUNNING_LOCK:
+        if _STOPPING.is_set():
+            if zygote is not None:
+                POOL.give(zygote)
+            row = _row_base(Job.from_dict(job_d), out)
+            row.update(status="stopped", passed=False, finished=False, why="the campaign was stopped")
+            return row
+        p = zygote.start_run(args, str(log_path)) if zygote is not None else None
+        if p is None:
+            p = _fresh_interpreter(args, log_path)
+        _RUNNING.add(p)
+    if zygote is not None and p.__class__ is subprocess.Popen:
+        POOL.discard(zygote)                # it could not fork: of no further use
+        zygote = None
+    try:
+        exitcode = p.wait() if zygote is None else p.follow()
+    finally:
         with _RUNNING_LOCK:
-            if _STOPPING.is_set():
-                row = _row_base(Job.from_dict(job_d), out)
-                row.update(status="stopped", passed=False, finished=False, why="the campaign was stopped")
-                return row
-            p = subprocess.Popen([sys.executable, "-c", code, json.dumps([job_d, str(out), channel, processes])],
-                                 stdin=subprocess.DEVNULL, stdout=log, stderr=subprocess.STDOUT)
-            _RUNNING.add(p)
-        try:
-            exitcode = p.wait()
-        finally:
-            with _RUNNING_LOCK:
-                _RUNNING.discard(p)
+            _RUNNING.discard(p)
+    if zygote is not None:
+        if p.zygote_lost:
+            POOL.discard(zygote)
+        else:
+            POOL.give(zygote)
     try:
         row = json.loads((out / RESULT_FILE).read_text())["row"]
     except (OSError, ValueError, KeyError):
         row = _row_base(Job.from_dict(job_d), out)
-        row.update(status="crashed", passed=False, exit_code=exitcode,
-                   why=f"the run's process ended with exit code {exitcode} and no result",
+        if exitcode is None:
+            why = "the campaign's fork server died during the run, which left no result"
+        elif exitcode < 0:
+            why = f"the run's process was killed by {_signal_name(-exitcode)} and left no result"
+        else:
+            why = f"the run's process ended with exit code {exitcode} and no result"
+        row.update(status="crashed", passed=False, exit_code=exitcode, why=why,
                    wall_s=round(time.monotonic() - t0, 2))
     row["input_hash"] = input_hash
     row["finished"] = row.get("status") == "ok"     # a crash or bench failure runs again on --resume
     (out / RESULT_FILE).write_text(json.dumps({"row": row}, default=str) + "\n")
     return row
+
+
+def _fresh_interpreter(args: list, log_path: Path) -> subprocess.Popen:
+    """The run in a fresh interpreter (a subprocess, not multiprocessing: Dask's worker processes
+    are daemonic and may not fork children of multiprocessing) that calls `_child`."""
+    code = "import json, sys; from hil_sim.campaign.execute import _child; _child(*json.loads(sys.argv[1]))"
+    with open(log_path, "wb") as log:
+        return subprocess.Popen([sys.executable, "-c", code, json.dumps(args)],
+                                stdin=subprocess.DEVNULL, stdout=log, stderr=subprocess.STDOUT)
+
+
+def _signal_name(num: int) -> str:
+    import signal
+
+    try:
+        return signal.Signals(num).name
+    except ValueError:
+        return f"signal {num}"
 
 
 def failed_row(job: Job, run_dir: Path, why: str) -> dict:
@@ -187,8 +227,16 @@ def run_local(tasks: list, jobs: int, on_done) -> None:
         # ones; leaving the pool's `with` would have waited for every queued run
         pool.shutdown(wait=False, cancel_futures=True)
         stop_running()
+        _close_zygotes()
         raise
     pool.shutdown(wait=True)
+    _close_zygotes()
+
+
+def _close_zygotes() -> None:
+    from hil_sim.campaign.zygote import POOL
+
+    POOL.close()
 
 
 def connect_dask(scheduler: str | None, jobs: int):
