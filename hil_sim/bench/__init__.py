@@ -7,6 +7,6 @@
 """
 from __future__ import annotations
 
-from hil_sim.bench.command import BenchConfig, BenchInputError, add_arguments, make_config, run
+from hil_sim.bench.command import BenchConfig, BenchInputError, add_arguments, make_bench, make_config, run
 
-__all__ = ["BenchConfig", "BenchInputError", "add_arguments", "make_config", "run"]
+__all__ = ["BenchConfig", "BenchInputError", "add_arguments", "make_bench", "make_config", "run"]

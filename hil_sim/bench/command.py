@@ -86,13 +86,17 @@ def run(args: argparse.Namespace) -> int:
     except BenchInputError as exc:
         print(f"hil-sim bench: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
+    return make_bench(cfg).run()
+
+
+def make_bench(cfg: BenchConfig):
+    """The bench of ``cfg``: ``.run()`` returns the exit status and leaves ``.recording``
+    (the recording read back for the summary, or None)."""
     if cfg.in_process:
         from hil_sim.inprocess import InProcessBench as Bench
     else:
         from hil_sim.bench.supervise import Bench
-
-    bench = Bench(cfg)
-    return bench.run()
+    return Bench(cfg)
 
 
 class BenchInputError(ValueError):

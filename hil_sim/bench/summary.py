@@ -8,11 +8,18 @@ from pathlib import Path
 from hil_sim.core.jsonsafe import json_default
 
 
-def write_summary(cfg, out: Path, *, wall_s: float, run_wall_s: float | None, failure: str | None,
-                  stop_reason: str | None, cpu_processes_s: float, cpu_recorder_s: float,
-                  signal_name: str | None = None, sim_time_s: float | None = None,
-                  mode: str = "processes", cpu_run_s: float | None = None) -> dict:
-    """The summary of one run (written to ``<out>/summary.json`` and returned).
+def write_summary(cfg, out: Path, **kwargs) -> dict:
+    """The summary of one run (written to ``<out>/summary.json`` and returned); see `score`."""
+    return score(cfg, out, **kwargs)[0]
+
+
+def score(cfg, out: Path, *, wall_s: float, run_wall_s: float | None, failure: str | None,
+          stop_reason: str | None, cpu_processes_s: float, cpu_recorder_s: float,
+          signal_name: str | None = None, sim_time_s: float | None = None,
+          mode: str = "processes", cpu_run_s: float | None = None):
+    """``(summary, recording)``: the summary of one run (written to ``<out>/summary.json``) and
+    the recording it was scored on, read once (`hil_sim.recording.Recording`, with its
+    ``trace_sha256``; None when it was not read: a signal, or unreadable).
 
     ``wall_s``: the whole run; ``run_wall_s``: first simulated tick to the plant's end
     (None when the simulation never started); ``cpu_processes_s``: CPU seconds of the
@@ -51,11 +58,12 @@ def write_summary(cfg, out: Path, *, wall_s: float, run_wall_s: float | None, fa
         summary["sim_time_s"] = round(sim_time_s, 4) if sim_time_s else None    # as the recorder saw it
         summary["criteria"] = []
         (out / "summary.json").write_text(json.dumps(summary, indent=2, default=json_default) + "\n")
-        return summary
+        return summary, None
     metrics = {}
     rows = []
+    rec = None
     try:
-        rec = read_recording(out / "recording.mcap")
+        rec = read_recording(out / "recording.mcap", trace_hash=True)
         metrics = compute_metrics(rec, sc)
         sim_t = metrics.get("sim_time_s") or rec.sim_time_s
         summary["sim_time_s"] = round(sim_t, 4) if sim_t else sim_t
@@ -73,10 +81,11 @@ def write_summary(cfg, out: Path, *, wall_s: float, run_wall_s: float | None, fa
             summary["plots"] = [str(p) for p in make_plots(rec, out)]
     except RecordingError as exc:
         summary["failure"] = summary["failure"] or f"recording unreadable: {exc}"
+        rec = None
     summary.update({k: v for k, v in metrics.items() if k not in summary})
     summary["criteria"] = rows
     (out / "summary.json").write_text(json.dumps(summary, indent=2, default=json_default) + "\n")
-    return summary
+    return summary, rec
 
 
 def task_timing(events) -> dict:

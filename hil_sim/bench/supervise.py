@@ -18,7 +18,7 @@ import threading
 import time
 
 from hil_sim.bench.launch import NODE_OF, BenchFailure, Child, Launch
-from hil_sim.bench.summary import write_summary
+from hil_sim.bench.summary import score
 from hil_sim.core.exitcodes import EXIT_BAD_INPUT, EXIT_ERROR, EXIT_FAIL, EXIT_OK, EXIT_STOPPED
 from hil_sim.core.jsonsafe import json_default
 
@@ -45,6 +45,7 @@ class Bench:
         self.t_run_start: float | None = None      # wall time of the first simulated tick
         self.t_run_end: float | None = None
         self.cpu_run_s: float | None = None        # in-process: CPU of the run itself (summary)
+        self.recording = None                      # after `run`: the recording as scored (or None)
 
     # -------------------------------------------------------------------- run
     def run(self) -> int:
@@ -101,7 +102,7 @@ class Bench:
         if self.t_run_start is not None:
             run_wall = (self.t_run_end or time.monotonic()) - self.t_run_start
         ru1 = resource.getrusage(resource.RUSAGE_CHILDREN)
-        summary = write_summary(
+        summary, self.recording = score(
             self.cfg, self.out, wall_s=wall, run_wall_s=run_wall, failure=failure, stop_reason=self.stop_reason,
             cpu_processes_s=(ru1.ru_utime - ru0.ru_utime) + (ru1.ru_stime - ru0.ru_stime),
             cpu_recorder_s=time.process_time() - cpu0,       # recorder thread + supervision

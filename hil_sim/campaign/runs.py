@@ -2,7 +2,7 @@
 
 `run_bench` builds the bench's own configuration (`hil_sim.bench.add_arguments` /
 `make_config` validate scenario, faults and overrides exactly as ``hil-sim bench`` does) and
-runs it with `hil_sim.bench.run` in this process; the in-process lockstep bench (issue 12) is
+runs it with `hil_sim.bench.make_bench` in this process; the in-process lockstep bench (issue 12) is
 used when the bench offers ``--in-process`` and ``processes`` is false. `BenchRun` gives the
 summary, the ``/events``, decoded signals, the plant truth and `trace_sha256`.
 """
@@ -67,8 +67,7 @@ def run_bench(scenario: str | os.PathLike, *, out_dir: str | os.PathLike, channe
     ``overrides``: scenario overrides of `hil_sim.scenario.apply_overrides` (mu, noise,
     slip_control, ...): the overridden scenario is written to ``out_dir/scenario.toml``.
     Raises `RunError` for bad input (the bench's one-line message)."""
-    from hil_sim.bench import BenchInputError, make_config
-    from hil_sim.bench import run as bench_run
+    from hil_sim.bench import BenchInputError, make_bench, make_config
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -85,11 +84,12 @@ def run_bench(scenario: str | os.PathLike, *, out_dir: str | os.PathLike, channe
     except SystemExit:
         raise RunError(f"bad bench arguments: {' '.join(argv)}") from None
     try:
-        make_config(args)               # the bench's own validation, one line
+        cfg = make_config(args)         # the bench's own validation, one line
     except BenchInputError as exc:
         raise RunError(str(exc)) from None
-    code = bench_run(args)
-    return BenchRun(out, exit_code=code)
+    bench = make_bench(cfg)
+    code = bench.run()
+    return BenchRun(out, exit_code=code, recording=bench.recording)
 
 
 def write_overridden_scenario(scenario, overrides: dict, path: Path) -> Path:
@@ -159,11 +159,13 @@ def trace_sha256(recording: str | os.PathLike) -> str:
 class BenchRun:
     """A finished run folder: ``summary``, ``events()``, ``signal()``, ``truth()``, ``recording``."""
 
-    def __init__(self, out_dir: str | os.PathLike, exit_code: int | None = None):
+    def __init__(self, out_dir: str | os.PathLike, exit_code: int | None = None, recording=None):
+        """``recording``: the run's `hil_sim.recording.Recording` when already read (the bench's
+        summary reads it): then the file is not read again."""
         self.out_dir = Path(out_dir)
         self.exit_code = exit_code
         self.recording = self.out_dir / "recording.mcap"
-        self._rec = None
+        self._rec = recording
 
     def __repr__(self) -> str:
         return f"BenchRun({str(self.out_dir)!r}, exit_code={self.exit_code})"
@@ -233,4 +235,6 @@ class BenchRun:
 
     @functools.cached_property
     def trace_sha256(self) -> str:
+        if self._rec is not None and self._rec.trace_sha256:
+            return self._rec.trace_sha256        # computed as the file was read (the same value)
         return trace_sha256(self.recording)

@@ -9,6 +9,7 @@ validates.
 """
 from __future__ import annotations
 
+import hashlib
 import heapq
 import json
 import os
@@ -110,6 +111,7 @@ class Recording:
     recorder_stats: dict = field(default_factory=dict)
     truncated: bool = False            # read with allow_truncated from a file without footer
     truncation_reason: str = ""
+    trace_sha256: str | None = None    # with read_recording(trace_hash=True): see there
 
     def message(self, name: str) -> Table:
         try:
@@ -256,8 +258,13 @@ def _log_time(item) -> int:
 
 
 def read_recording(path: str | os.PathLike, *, require_truth: bool = True,
-                   allow_truncated: bool = False, channel: str | None = None) -> Recording:
+                   allow_truncated: bool = False, channel: str | None = None,
+                   trace_hash: bool = False) -> Recording:
     """Read a bench recording into column arrays.
+
+    ``trace_hash``: also compute ``Recording.trace_sha256`` in the same pass, the sha256 of the
+    raw CAN frames of every ``/can/`` topic in log-time order (log time in ns, ID, payload: the
+    value `hil_sim.campaign.runs.trace_sha256` gives for the file).
 
     Raises ``RecordingError`` (one line naming the file) for a missing file, a file
     that is not MCAP, a truncated file (unless ``allow_truncated``), a CRC error, or
@@ -306,12 +313,13 @@ def read_recording(path: str | os.PathLike, *, require_truth: bool = True,
             raise RecordingError(f"{p}: truncated MCAP (no footer: the recorder did not finish); "
                                  f"recover the complete chunks with 'hil-sim convert --repair {p} OUT.mcap'")
         msgs, reason, metadata = _iter_salvaged(p)
+    # the hash only from the indexed read, the one `hil_sim.campaign.runs.trace_sha256` makes
     return _assemble(p, msgs, metadata, require_truth=require_truth, channel=channel,
-                     truncated=truncated, reason=reason)
+                     truncated=truncated, reason=reason, trace_hash=trace_hash and summary is not None)
 
 
 def _assemble(p: Path, msgs: list, metadata: list, *, require_truth: bool, channel: str | None,
-              truncated: bool, reason: str) -> Recording:
+              truncated: bool, reason: str, trace_hash: bool = False) -> Recording:
     topics: dict[str, int] = defaultdict(int)
     for _s, ch, _m in msgs:
         topics[ch.topic] += 1
@@ -329,14 +337,23 @@ def _assemble(p: Path, msgs: list, metadata: list, *, require_truth: bool, chann
     meta: dict = {}
     side: dict[str, list[dict]] = defaultdict(list)
     loads = json.loads
+    trace = hashlib.sha256() if trace_hash else None
     for _schema, ch, m in msgs:
         topic = ch.topic
+        body = None
+        if trace is not None and topic.startswith("/can/"):
+            try:
+                body = loads(m.data)
+                trace.update(f"{m.log_time} {body['id']:x} {body['data']}\n".encode())
+            except (ValueError, KeyError, TypeError):
+                trace = body = None      # a frame the hash cannot take: no trace_sha256 from this read
         if ch.message_encoding != "json":
             continue
-        try:
-            body = loads(m.data)
-        except ValueError:
-            raise RecordingError(f"{p}: message on {topic} at {m.log_time / 1e9:.6f} s is not JSON") from None
+        if body is None:
+            try:
+                body = loads(m.data)
+            except ValueError:
+                raise RecordingError(f"{p}: message on {topic} at {m.log_time / 1e9:.6f} s is not JSON") from None
         t_log = m.log_time / 1e9
         if topic == frame_topic:
             f_t.append(float(body.get("timestamp", t_log)))
@@ -402,4 +419,5 @@ def _assemble(p: Path, msgs: list, metadata: list, *, require_truth: bool, chann
     truth = _table(TOPIC_TRUTH, truth_rows, truth_times)
     return Recording(path=p, channel=channel, frames=frames, messages=messages, truth=truth,
                      events=events, meta=meta, topics=dict(topics), side=dict(side),
-                     recorder_stats=stats, truncated=truncated, truncation_reason=reason)
+                     recorder_stats=stats, truncated=truncated, truncation_reason=reason,
+                     trace_sha256=trace.hexdigest() if trace is not None else None)
