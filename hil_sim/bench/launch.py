@@ -295,9 +295,12 @@ class Launch:
     def _server_answers(self) -> bool:
         import can
 
+        # one attempt, no wait: a server that answers has its socket file, and a bench on the
+        # same channel is kept out by the channel claim before this (the 0.2 s the client would
+        # wait for a socket to appear was every run's start-up)
         try:
             can.Bus(interface="hilsim", channel=self.cfg.channel, node="BENCH-PROBE",
-                    connect_timeout_s=0.2).shutdown()
+                    connect_timeout_s=0.0).shutdown()
             return True
         except can.CanError:
             return False
