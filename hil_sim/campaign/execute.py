@@ -21,6 +21,7 @@ from concurrent.futures import ThreadPoolExecutor, as_completed
 from pathlib import Path
 
 from hil_sim.campaign.matrix import Job
+from hil_sim.core.exitcodes import EXIT_STOPPED
 
 RESULT_FILE = "result.json"
 COLUMNS = ("scenario", "controller", "seed", "fault", "detected", "detection_ms", "dtc", "reaction_ok",
@@ -83,6 +84,9 @@ def _child(job_d: dict, run_dir: str, channel: str, processes: bool) -> None:
             row.update(status="bad input", why=str(exc))
             return
         row["exit_code"] = run.exit_code
+        if run.exit_code == EXIT_STOPPED:       # SIGINT/SIGTERM: not a result (--resume runs it again)
+            row.update(status="stopped", why="the run was stopped by a signal")
+            return
         s = run.summary
         if spec is not None and not applies_to(exp, _scenario_dict(out)):
             from dataclasses import replace

@@ -307,6 +307,7 @@ def _run_child(args: list, log_path: str, zygote_pid: int, proto_fds: tuple) -> 
         for fd in (log, null) + tuple(proto_fds):
             if fd > 2:
                 os.close(fd)
+        print(f"--- run forked from the campaign's fork server (pid {zygote_pid})", flush=True)
         from hil_sim.campaign.execute import _child
 
         _child(*args)

@@ -1,0 +1,91 @@
+"""The campaign's fork server (hil_sim/campaign/zygote.py): runs forked from one warmed zygote
+give the rows of fresh-interpreter runs, a killed run is one 'crashed' row and the zygote serves
+the next, a stopped campaign stops its forked runs, and closing the pool ends the zygotes."""
+from __future__ import annotations
+
+import os
+import signal
+import threading
+
+import pytest
+
+from hil_sim.campaign import execute
+from hil_sim.campaign.matrix import Job
+from hil_sim.campaign.runs import trace_sha256
+from hil_sim.campaign.zygote import POOL, ForkedRun, fork_available
+
+pytestmark = pytest.mark.skipif(not fork_available(), reason="no os.fork here")
+
+SAME = ("scenario", "controller", "seed", "fault", "detected", "detection_ms", "dtc", "reaction_ok", "completed",
+        "max_abs_beta_deg", "max_abs_lateral_deviation_m", "passed", "trace_sha256", "dtc_node", "limit_ms",
+        "within_limit", "safe_state", "safe_ok", "expectation", "status", "exit_code", "why")
+
+
+def _job(index: int, fault: str = "drop:VCU_AxleReq_F@0.5", duration_s: float = 1.0) -> dict:
+    from hil_sim.scenario import resolve_scenario_path
+
+    return Job(index, "launch-high-mu", str(resolve_scenario_path("launch-high-mu")), "wosa", 1, fault,
+               duration_s).to_dict()
+
+
+def _forked_run(timeout_s: float = 120.0) -> ForkedRun:
+    """The forked run under way in another thread (its zygote has reported the child's pid)."""
+    done = threading.Event()
+    while not done.wait(0.01):
+        with execute._RUNNING_LOCK:
+            runs = [p for p in execute._RUNNING if isinstance(p, ForkedRun) and p.pid]
+        if runs:
+            return runs[0]
+        timeout_s -= 0.01
+        assert timeout_s > 0, "no forked run started"
+
+
+def test_runs_through_the_zygote_give_the_fresh_interpreter_row(tmp_path, monkeypatch):
+    a = execute.run_job(_job(0), str(tmp_path / "a"))
+    zygote = POOL._idle[-1]
+    b = execute.run_job(_job(0), str(tmp_path / "b"))
+    assert POOL._idle[-1] is zygote                     # the same zygote served both
+    monkeypatch.setenv("HILSIM_CAMPAIGN_FORK", "0")
+    assert not fork_available()
+    fresh = execute.run_job(_job(0), str(tmp_path / "fresh"))
+    assert fresh["status"] == "ok" and fresh["passed"] is True and fresh["dtc"] == "U0100", fresh
+    for row in (a, b):
+        assert {k: row[k] for k in SAME} == {k: fresh[k] for k in SAME}
+    # the hash the run computed while its summary read the recording is the file's
+    assert fresh["trace_sha256"] == trace_sha256(tmp_path / "a" / "recording.mcap")
+    assert "forked" in (tmp_path / "a" / "campaign-run.log").read_text()
+
+
+def test_a_killed_run_is_a_crashed_row_and_the_zygote_serves_the_next(tmp_path):
+    rows = {}
+    t = threading.Thread(target=lambda: rows.update(k=execute.run_job(_job(0, duration_s=3.0), str(tmp_path / "k"))))
+    t.start()
+    run = _forked_run()
+    zygote = run.zygote
+    os.kill(run.pid, signal.SIGKILL)
+    t.join(120)
+    row = rows["k"]
+    assert row["status"] == "crashed" and row["passed"] is False and "SIGKILL" in row["why"], row
+    assert zygote.alive()
+    nxt = execute.run_job(_job(1, fault=""), str(tmp_path / "n"))
+    assert nxt["status"] == "ok" and nxt["passed"] is True, nxt
+    assert POOL._idle[-1] is zygote
+
+
+def test_stop_running_stops_a_forked_run_and_closing_the_pool_ends_the_zygotes(tmp_path):
+    rows = {}
+    t = threading.Thread(target=lambda: rows.update(s=execute.run_job(_job(0, duration_s=30.0), str(tmp_path / "s"))))
+    t.start()
+    run = _forked_run()
+    try:
+        execute.stop_running(timeout_s=20.0)
+        t.join(60)
+        assert not t.is_alive()
+        assert run.returncode is not None and rows["s"]["passed"] is False
+        assert rows["s"]["status"] in ("stopped", "crashed") and rows["s"]["finished"] is False, rows["s"]
+    finally:
+        execute._STOPPING.clear()
+    zygotes = list(POOL._all)
+    assert zygotes
+    POOL.close()
+    assert all(not z.alive() for z in zygotes)
