@@ -9,7 +9,11 @@ step times), bench (launch-low-mu end to end: real-time factor, VCU step p99),
 modes (the 5-process and the in-process bench side by side on launch-low-mu and
 dlc-high-mu, alternating, ``--repeats N`` each (default 3): real-time factors, their
 medians and the ratio in-process / processes; CPU seconds per simulated second
-of each mode without start-up, from a full and a 0.5 s run).
+of each mode without start-up, from a full and a 0.5 s run), campaign (the 8-run campaign
+scenarios/campaigns/throughput-8.toml, 8 s manoeuvres, with ``--jobs 2`` in-process, the
+default, and with ``--processes``, alternating, ``--repeats N`` each (default 1), plus the
+in-process runs in fresh interpreters (``HILSIM_CAMPAIGN_FORK=0``, no fork server): wall
+time, CPU seconds, simulated seconds per wall second and the ratios in-process / processes).
 Figures are measured on this machine in this run; speed is reported, never
 asserted by the tests.
 """
@@ -151,8 +155,87 @@ def bench_modes(scenarios=("launch-low-mu", "dlc-high-mu"), repeats: int = 3) ->
     return out
 
 
+CAMPAIGN_MATRIX = ROOT / "scenarios" / "campaigns" / "throughput-8.toml"
+CAMPAIGN_MODES = {                   # name -> (extra arguments, extra environment)
+    "in-process": ([], {}),
+    "processes": (["--processes"], {}),
+    "in-process, fresh interpreters": ([], {"HILSIM_CAMPAIGN_FORK": "0"}),
+}
+
+
+def _run_campaign(mode: str, out: Path, jobs: int) -> dict:
+    """One campaign in ``mode``; wall and CPU (the campaign and every process under it)."""
+    import csv
+    import os
+    import resource
+
+    extra, env_add = CAMPAIGN_MODES[mode]
+    argv = [sys.executable, "-m", "hil_sim", "campaign", str(CAMPAIGN_MATRIX), "--out", str(out), "--jobs",
+            str(jobs), "--quiet", *extra]
+    ru0 = resource.getrusage(resource.RUSAGE_CHILDREN)
+    t0 = time.monotonic()
+    proc = subprocess.run(argv, capture_output=True, text=True, cwd=ROOT, env={**os.environ, **env_add})
+    wall = time.monotonic() - t0
+    ru1 = resource.getrusage(resource.RUSAGE_CHILDREN)
+    cpu = (ru1.ru_utime - ru0.ru_utime) + (ru1.ru_stime - ru0.ru_stime)
+    try:
+        with open(out / "campaign.csv") as f:
+            rows = list(csv.DictReader(f))
+    except OSError:
+        return {"error": f"campaign exited {proc.returncode}: {proc.stderr.strip()[-300:]}"}
+    sim_s = 0.0
+    for r in rows:
+        try:
+            sim_s += float(json.loads(Path(r["run_dir"], "summary.json").read_text()).get("sim_time_s") or 0.0)
+        except (OSError, ValueError):
+            pass
+    return {"exit": proc.returncode, "runs": len(rows), "passed": sum(r["passed"] == "True" for r in rows),
+            "wall_s": round(wall, 1), "cpu_s": round(cpu, 1), "sim_s": round(sim_s, 2),
+            "sim_s_per_wall_s": round(sim_s / wall, 3) if wall > 0 else None,
+            "cpu_s_per_run": round(cpu / len(rows), 2) if rows else None,
+            "traces": [r["trace_sha256"] for r in rows]}
+
+
+def bench_campaign(repeats: int = 1, jobs: int = 2) -> dict:
+    """The campaign in each mode, alternating (so that all see the same load), in one sitting."""
+    from statistics import median
+
+    runs: dict[str, list] = {m: [] for m in CAMPAIGN_MODES}
+    with tempfile.TemporaryDirectory() as tmp:
+        for i in range(repeats):
+            for mode in CAMPAIGN_MODES:
+                r = _run_campaign(mode, Path(tmp) / f"{i}-{mode.split(',')[0]}", jobs)
+                runs[mode].append(r)
+                print(f"  campaign {mode:32s} {i + 1}: {r.get('wall_s')} s wall, {r.get('cpu_s')} CPU-s, "
+                      f"{r.get('sim_s_per_wall_s')} simulated s per wall s, {r.get('passed')}/{r.get('runs')} passed"
+                      f"{'' if 'error' not in r else ' ' + r['error']}", flush=True)
+    ok = {m: [r for r in rs if "error" not in r] for m, rs in runs.items()}
+    med = {m: {k: median([r[k] for r in rs]) for k in ("wall_s", "cpu_s", "sim_s_per_wall_s", "cpu_s_per_run")}
+           if rs else None for m, rs in ok.items()}
+    traces = {m: rs[0]["traces"] for m, rs in ok.items() if rs}
+    ref = traces.get("processes")
+
+    def ratio(a: str, b: str, key: str, inverse: bool = False):
+        if not (med.get(a) and med.get(b) and med[a][key] and med[b][key]):
+            return None
+        return round(med[b][key] / med[a][key] if inverse else med[a][key] / med[b][key], 2)
+    pairs = [a["sim_s_per_wall_s"] / b["sim_s_per_wall_s"] for a, b in zip(ok["in-process"], ok["processes"])
+             if a["sim_s_per_wall_s"] and b["sim_s_per_wall_s"]]
+    out = {"matrix": str(CAMPAIGN_MATRIX.relative_to(ROOT)), "jobs": jobs, "repeats": repeats, "median": med,
+           "throughput_ratio_in_process_over_processes": ratio("in-process", "processes", "sim_s_per_wall_s"),
+           "median_pair_throughput_ratio": round(median(pairs), 2) if pairs else None,
+           "cpu_ratio_processes_over_in_process": ratio("in-process", "processes", "cpu_s", inverse=True),
+           "fork_server_throughput_gain": ratio("in-process", "in-process, fresh interpreters", "sim_s_per_wall_s"),
+           "same_traces_in_every_mode": bool(ref) and all(t == ref for t in traces.values())}
+    print(f"  campaign: throughput in-process / processes {out['throughput_ratio_in_process_over_processes']} "
+          f"(pairs: {out['median_pair_throughput_ratio']}); CPU processes / in-process "
+          f"{out['cpu_ratio_processes_over_in_process']}; fork server vs fresh interpreters "
+          f"{out['fork_server_throughput_gain']}; same traces: {out['same_traces_in_every_mode']}", flush=True)
+    return out
+
+
 def main(argv: list[str]) -> int:
-    repeats = 3
+    repeats = None
     if "--repeats" in argv:
         i = argv.index("--repeats")
         try:
@@ -161,7 +244,7 @@ def main(argv: list[str]) -> int:
             print("--repeats takes a number", file=sys.stderr)
             return 2
         argv = argv[:i] + argv[i + 2:]
-    wanted = argv or list(SECTIONS) + ["vcu", "bench", "modes"]
+    wanted = argv or list(SECTIONS) + ["vcu", "bench", "modes", "campaign"]
     results = {}
     for name in wanted:
         print(f"== {name}", flush=True)
@@ -171,12 +254,14 @@ def main(argv: list[str]) -> int:
             elif name == "vcu":
                 res = bench_vcu_task()
             elif name == "modes":
-                res = bench_modes(repeats=repeats)
+                res = bench_modes(repeats=repeats or 3)
+            elif name == "campaign":
+                res = bench_campaign(repeats=repeats or 1)
             else:
                 mod_name, fn = SECTIONS[name]
                 res = getattr(importlib.import_module(mod_name), fn)()
         except KeyError:
-            print(f"unknown section {name!r}; expected {', '.join(list(SECTIONS) + ['vcu', 'bench', 'modes'])}",
+            print(f"unknown section {name!r}; expected {', '.join(list(SECTIONS) + ['vcu', 'bench', 'modes', 'campaign'])}",
                   file=sys.stderr)
             return 2
         except Exception as exc:  # noqa: BLE001 - report and go on with the others
