@@ -257,6 +257,66 @@ def _log_time(item) -> int:
     return item[2].log_time
 
 
+def _indexed_messages(f, summary) -> list:
+    """Every message of an indexed file as ``(schema, channel, message)``, in the order of mcap's
+    ``SeekingReader.iter_messages(log_time_order=False)`` (the summary's chunk indexes in turn,
+    each chunk's messages in file order) with the same `mcap.records.Message` records and chunk
+    CRCs validated alike; a chunk's records are split with `struct` where mcap's reader makes a
+    dozen Python calls per message (tests/recording/test_reader_fast.py compares the two)."""
+    import zlib
+
+    from mcap import stream_reader
+    from mcap.data_stream import ReadDataStream
+    from mcap.exceptions import UnsupportedCompressionError
+    from mcap.records import Chunk, Message
+    from mcap.stream_reader import CRCValidationError
+
+    channels, schemas = summary.channels, summary.schemas
+    unpack_from = struct.unpack_from
+    out: list = []
+    append = out.append
+    chan_of: dict = {}
+    for index in summary.chunk_indexes:
+        f.seek(index.chunk_start_offset + 1 + 8)
+        chunk = Chunk.read(ReadDataStream(f))
+        if chunk.compression == "zstd":
+            if stream_reader.zstandard is None:
+                raise UnsupportedCompressionError("zstandard")
+            data = stream_reader.zstandard.decompress(chunk.data, chunk.uncompressed_size)
+        elif chunk.compression == "lz4":
+            if stream_reader.lz4 is None:
+                raise UnsupportedCompressionError("lz4")
+            data = stream_reader.lz4.decompress(chunk.data)
+        else:
+            data = chunk.data
+        if chunk.uncompressed_crc != 0:
+            crc = zlib.crc32(data)
+            if crc != chunk.uncompressed_crc:
+                raise CRCValidationError(expected=chunk.uncompressed_crc, actual=crc, record=chunk)
+        pos, end = 0, len(data)
+        while pos < end:
+            if pos + 9 > end:
+                raise ValueError("a record cut short in a chunk")
+            opcode = data[pos]
+            length = unpack_from("<Q", data, pos + 1)[0]
+            body = pos + 9
+            pos = body + length
+            if pos > end:
+                raise ValueError("a record cut short in a chunk")
+            if opcode != 0x05:              # Opcode.MESSAGE; channels and schemas come from the summary
+                continue
+            if length < 22:
+                raise ValueError("a message record cut short in a chunk")
+            channel_id, sequence, log_time, publish_time = unpack_from("<HIQQ", data, body)
+            got = chan_of.get(channel_id)
+            if got is None:
+                channel = channels[channel_id]
+                got = chan_of[channel_id] = (None if channel.schema_id == 0 else schemas[channel.schema_id], channel)
+            append((got[0], got[1], Message(channel_id=channel_id, log_time=log_time, data=data[body + 22:pos],
+                                            publish_time=publish_time, sequence=sequence)))
+    return out
+
+
 def read_recording(path: str | os.PathLike, *, require_truth: bool = True,
                    allow_truncated: bool = False, channel: str | None = None,
                    trace_hash: bool = False) -> Recording:
@@ -293,7 +353,8 @@ def read_recording(path: str | os.PathLike, *, require_truth: bool = True,
                 # file order, then a stable sort on log time: the order of
                 # iter_messages(log_time_order=True) (log time, then position in the file),
                 # without the heap of Python-compared wrappers it merges the chunks with
-                msgs = list(reader.iter_messages(log_time_order=False))
+                msgs = _indexed_messages(f, summary) if summary.chunk_indexes else \
+                    list(reader.iter_messages(log_time_order=False))
                 msgs.sort(key=_log_time)
                 metadata = list(reader.iter_metadata())
     except CRCValidationError as exc:
