@@ -26,6 +26,8 @@ interpreter, as before.
 """
 from __future__ import annotations
 
+import atexit
+import gc
 import json
 import os
 import select
@@ -224,6 +226,7 @@ class ZygotePool:
 
 
 POOL = ZygotePool()
+atexit.register(POOL.close)          # a Dask worker or a script that called run_job: no zygote left behind
 
 
 # ---------------------------------------------------------------------- the zygote's side
@@ -321,8 +324,6 @@ def _run_child(args: list, log_path: str, zygote_pid: int, proto_fds: tuple) -> 
         code = 1
     finally:
         try:
-            import atexit
-
             atexit._run_exitfuncs()
             sys.stdout.flush()
             sys.stderr.flush()
@@ -356,6 +357,10 @@ def serve() -> None:
         say({"error": f"warm-up failed: {type(exc).__name__}: {exc}".splitlines()[0]})
         return
     _restore_env()
+    # the warmed objects to the permanent generation: a child's collections do not walk them
+    # (nor write to their pages, which the child would then copy)
+    gc.collect()
+    gc.freeze()
     n = os_threads()
     if n != 1:
         say({"error": f"{n} threads after the warm-up: forking is not safe"})
