@@ -261,7 +261,8 @@ def main(argv: list[str]) -> int:
                 mod_name, fn = SECTIONS[name]
                 res = getattr(importlib.import_module(mod_name), fn)()
         except KeyError:
-            print(f"unknown section {name!r}; expected {', '.join(list(SECTIONS) + ['vcu', 'bench', 'modes', 'campaign'])}",
+            known = list(SECTIONS) + ["vcu", "bench", "modes", "campaign"]
+            print(f"unknown section {name!r}; expected {', '.join(known)}",
                   file=sys.stderr)
             return 2
         except Exception as exc:  # noqa: BLE001 - report and go on with the others

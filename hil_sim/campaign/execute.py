@@ -155,11 +155,11 @@ def run_job(job_d: dict, run_dir: str, processes: bool = False, input_hash: str 
             return row
         p = zygote.start_run(args, str(log_path)) if zygote is not None else None
         if p is None:
+            if zygote is not None:          # it could not fork: of no further use (ended, with any child)
+                POOL.discard(zygote)
+                zygote = None
             p = _fresh_interpreter(args, log_path)
         _RUNNING.add(p)
-    if zygote is not None and p.__class__ is subprocess.Popen:
-        POOL.discard(zygote)                # it could not fork: of no further use
-        zygote = None
     try:
         exitcode = p.wait() if zygote is None else p.follow()
     finally:

@@ -39,6 +39,7 @@ import time
 
 ENV_SWITCH = "HILSIM_CAMPAIGN_FORK"
 READY_TIMEOUT_S = 300.0        # warming up: imports, tables, the compiled plant (a cold numba cache: ~15 s)
+START_TIMEOUT_S = 30.0         # a fork takes milliseconds: a zygote that does not answer is given up
 STOP_CHILD_WAIT_S = 10.0       # the zygote stopping: how long its child gets after SIGTERM
 STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
 # numpy's and scipy's OpenBLAS start a thread pool when they load: one thread each in the
@@ -61,7 +62,7 @@ class ZygoteError(RuntimeError):
 
 # ---------------------------------------------------------------------- the campaign's side
 class Zygote:
-    """The campaign's handle on one zygote process; serves one run at a time (`run`)."""
+    """The campaign's handle on one zygote process; serves one run at a time (`start_run`)."""
 
     def __init__(self) -> None:
         code = "from hil_sim.campaign.zygote import serve; serve()"
@@ -109,7 +110,7 @@ class Zygote:
         or None when the zygote could not fork it (the zygote is then of no further use)."""
         if not self.send({"run": args, "log": log_path}):
             return None
-        msg = self._read()
+        msg = self._read(START_TIMEOUT_S)
         if msg is None or "started" not in msg:
             return None
         run = ForkedRun(self)
@@ -127,8 +128,6 @@ class Zygote:
         except subprocess.TimeoutExpired:
             self.proc.kill()
             self.proc.wait()
-        if self.proc.stdout:
-            self.proc.stdout.close()
 
 
 class ForkedRun:
