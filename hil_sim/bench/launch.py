@@ -4,6 +4,7 @@ timer, and the plant, VCU and MCU processes, each with its log file in ``<out>/l
 """
 from __future__ import annotations
 
+import functools
 import json
 import os
 import signal
@@ -25,6 +26,26 @@ STOP_FAST_WAIT_S = 0.5          # a stop by signal: how long the processes get t
 PLANT_SETUP_FILE = "plant_setup.json"   # the plant's part of the scenario, in the run folder
 NODE_OF = {"plant": "PLANT", "vcu": "VCU", "mcu-front": "MCU_F", "mcu-rear": "MCU_R"}
 ROOT = Path(__file__).resolve().parents[2]      # the folder holding the hil_sim, ecu and plant packages
+
+
+@functools.lru_cache(maxsize=1)
+def package_versions() -> dict:
+    """Python's and the main packages' versions (for ``/bench/meta``), read once per process."""
+    import platform
+
+    from importlib.metadata import PackageNotFoundError, version
+
+    versions = {"python": platform.python_version()}
+    # from the installed distributions' metadata: importing casadi, scipy, skfuzzy here
+    # only for their versions cost seconds at start and again at exit (module teardown)
+    for key, dist in (("can", "python-can"), ("cantools", "cantools"), ("numpy", "numpy"),
+                      ("scipy", "scipy"), ("mcap", "mcap"), ("casadi", "casadi"),
+                      ("skfuzzy", "scikit-fuzzy"), ("eawd-hil-sim", "eawd-hil-sim")):
+        try:
+            versions[key] = version(dist)
+        except (PackageNotFoundError, ValueError):
+            pass
+    return versions
 
 
 class BenchFailure(RuntimeError):
@@ -346,20 +367,7 @@ class Launch:
 
     def meta(self) -> dict:
         """The ``/bench/meta`` record: scenario, calibration, versions, command line."""
-        import platform
-
-        from importlib.metadata import PackageNotFoundError, version
-
-        versions = {"python": platform.python_version()}
-        # from the installed distributions' metadata: importing casadi, scipy, skfuzzy here
-        # only for their versions cost seconds at start and again at exit (module teardown)
-        for key, dist in (("can", "python-can"), ("cantools", "cantools"), ("numpy", "numpy"),
-                          ("scipy", "scipy"), ("mcap", "mcap"), ("casadi", "casadi"),
-                          ("skfuzzy", "scikit-fuzzy"), ("eawd-hil-sim", "eawd-hil-sim")):
-            try:
-                versions[key] = version(dist)
-            except (PackageNotFoundError, ValueError):
-                pass
+        versions = package_versions()
         cal_path = ROOT / "ecu" / "data" / "calibration.toml"
         return {
             "scenario": self.cfg.scenario.to_dict(),
@@ -371,7 +379,7 @@ class Launch:
             "channel": self.cfg.channel,
             "faults": [f.to_dict() for f in self.cfg.faults],
             "calibration": cal_path.read_text() if cal_path.exists() else None,
-            "versions": versions,
+            "versions": dict(versions),
             "command": sys.argv,
         }
 

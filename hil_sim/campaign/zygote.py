@@ -243,8 +243,14 @@ def warm() -> None:
     from hil_sim.campaign.runs import _parser
     from hil_sim.core.dbc import load_dbc
 
+    import mcap.reader  # noqa: F401
+    import mcap.writer  # noqa: F401
+    import hil_sim.recording.writer  # noqa: F401
+    from hil_sim.bench.launch import package_versions
+
     load_dbc()
     _parser()
+    package_versions()
     import ecu.mcu.process  # noqa: F401
     import ecu.vcu.process  # noqa: F401
     import plant.process  # noqa: F401
@@ -312,6 +318,7 @@ def _run_child(args: list, log_path: str, zygote_pid: int, proto_fds: tuple) -> 
         print(f"--- run forked from the campaign's fork server (pid {zygote_pid})", flush=True)
         from hil_sim.campaign.execute import _child
 
+        sys.argv = ["-c", json.dumps(args)]     # what a fresh interpreter's run sees (/bench/meta)
         _child(*args)
         code = 0
     except SystemExit as exc:
