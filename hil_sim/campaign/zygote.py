@@ -296,12 +296,15 @@ def _die_with_parent() -> None:
         pass
 
 
+_CHILD_SIGINT = signal.default_int_handler
+
+
 def _run_child(args: list, log_path: str, zygote_pid: int, proto_fds: tuple) -> None:
     """In the forked child: become a run process as a fresh interpreter would be one, run, exit."""
     code = 1
     try:
         signal.set_wakeup_fd(-1)
-        signal.signal(signal.SIGINT, signal.default_int_handler)
+        signal.signal(signal.SIGINT, _CHILD_SIGINT)     # as a fresh interpreter would have it
         signal.signal(signal.SIGTERM, signal.SIG_DFL)
         signal.pthread_sigmask(signal.SIG_UNBLOCK, STOP_SIGNALS)
         _die_with_parent()
@@ -340,6 +343,9 @@ def _run_child(args: list, log_path: str, zygote_pid: int, proto_fds: tuple) -> 
 def serve() -> None:
     """The zygote's main: warm, then fork a child per request until end of input."""
     stop: list = []
+    global _CHILD_SIGINT
+    if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
+        _CHILD_SIGINT = signal.SIG_IGN          # started ignoring SIGINT (a background job): so is a run
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, lambda *_: stop.append(True))
     # the protocol's ends on their own descriptors: nothing the warm-up prints reaches them
