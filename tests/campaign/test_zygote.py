@@ -21,6 +21,14 @@ SAME = ("scenario", "controller", "seed", "fault", "detected", "detection_ms", "
         "within_limit", "safe_state", "safe_ok", "expectation", "status", "exit_code", "why")
 
 
+@pytest.fixture(autouse=True)
+def _not_stopping():
+    """A campaign stopped earlier in this process (test_matrix_input) leaves its stop flag set."""
+    execute._STOPPING.clear()
+    yield
+    execute._STOPPING.clear()
+
+
 def _job(index: int, fault: str = "drop:VCU_AxleReq_F@0.5", duration_s: float = 1.0) -> dict:
     from hil_sim.scenario import resolve_scenario_path
 
@@ -42,6 +50,7 @@ def _forked_run(timeout_s: float = 120.0) -> ForkedRun:
 
 def test_runs_through_the_zygote_give_the_fresh_interpreter_row(tmp_path, monkeypatch):
     a = execute.run_job(_job(0), str(tmp_path / "a"))
+    assert a["status"] == "ok", a
     zygote = POOL._idle[-1]
     b = execute.run_job(_job(0), str(tmp_path / "b"))
     assert POOL._idle[-1] is zygote                     # the same zygote served both
