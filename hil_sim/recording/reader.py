@@ -9,6 +9,7 @@ validates.
 """
 from __future__ import annotations
 
+import hashlib
 import heapq
 import json
 import os
@@ -110,6 +111,7 @@ class Recording:
     recorder_stats: dict = field(default_factory=dict)
     truncated: bool = False            # read with allow_truncated from a file without footer
     truncation_reason: str = ""
+    trace_sha256: str | None = None    # with read_recording(trace_hash=True): see there
 
     def message(self, name: str) -> Table:
         try:
@@ -255,9 +257,74 @@ def _log_time(item) -> int:
     return item[2].log_time
 
 
+def _indexed_messages(f, summary) -> list:
+    """Every message of an indexed file as ``(schema, channel, message)``, in the order of mcap's
+    ``SeekingReader.iter_messages(log_time_order=False)`` (the summary's chunk indexes in turn,
+    each chunk's messages in file order) with the same `mcap.records.Message` records and chunk
+    CRCs validated alike; a chunk's records are split with `struct` where mcap's reader makes a
+    dozen Python calls per message (tests/recording/test_reader_fast.py compares the two)."""
+    import zlib
+
+    from mcap import stream_reader
+    from mcap.data_stream import ReadDataStream
+    from mcap.exceptions import UnsupportedCompressionError
+    from mcap.records import Chunk, Message
+    from mcap.stream_reader import CRCValidationError
+
+    channels, schemas = summary.channels, summary.schemas
+    unpack_from = struct.unpack_from
+    out: list = []
+    append = out.append
+    chan_of: dict = {}
+    for index in summary.chunk_indexes:
+        f.seek(index.chunk_start_offset + 1 + 8)
+        chunk = Chunk.read(ReadDataStream(f))
+        if chunk.compression == "zstd":
+            if stream_reader.zstandard is None:
+                raise UnsupportedCompressionError("zstandard")
+            data = stream_reader.zstandard.decompress(chunk.data, chunk.uncompressed_size)
+        elif chunk.compression == "lz4":
+            if stream_reader.lz4 is None:
+                raise UnsupportedCompressionError("lz4")
+            data = stream_reader.lz4.decompress(chunk.data)
+        else:
+            data = chunk.data
+        if chunk.uncompressed_crc != 0:
+            crc = zlib.crc32(data)
+            if crc != chunk.uncompressed_crc:
+                raise CRCValidationError(expected=chunk.uncompressed_crc, actual=crc, record=chunk)
+        pos, end = 0, len(data)
+        while pos < end:
+            if pos + 9 > end:
+                raise ValueError("a record cut short in a chunk")
+            opcode = data[pos]
+            length = unpack_from("<Q", data, pos + 1)[0]
+            body = pos + 9
+            pos = body + length
+            if pos > end:
+                raise ValueError("a record cut short in a chunk")
+            if opcode != 0x05:              # Opcode.MESSAGE; channels and schemas come from the summary
+                continue
+            if length < 22:
+                raise ValueError("a message record cut short in a chunk")
+            channel_id, sequence, log_time, publish_time = unpack_from("<HIQQ", data, body)
+            got = chan_of.get(channel_id)
+            if got is None:
+                channel = channels[channel_id]
+                got = chan_of[channel_id] = (None if channel.schema_id == 0 else schemas[channel.schema_id], channel)
+            append((got[0], got[1], Message(channel_id=channel_id, log_time=log_time, data=data[body + 22:pos],
+                                            publish_time=publish_time, sequence=sequence)))
+    return out
+
+
 def read_recording(path: str | os.PathLike, *, require_truth: bool = True,
-                   allow_truncated: bool = False, channel: str | None = None) -> Recording:
+                   allow_truncated: bool = False, channel: str | None = None,
+                   trace_hash: bool = False) -> Recording:
     """Read a bench recording into column arrays.
+
+    ``trace_hash``: also compute ``Recording.trace_sha256`` in the same pass, the sha256 of the
+    raw CAN frames of every ``/can/`` topic in log-time order (log time in ns, ID, payload: the
+    value `hil_sim.campaign.runs.trace_sha256` gives for the file).
 
     Raises ``RecordingError`` (one line naming the file) for a missing file, a file
     that is not MCAP, a truncated file (unless ``allow_truncated``), a CRC error, or
@@ -286,7 +353,8 @@ def read_recording(path: str | os.PathLike, *, require_truth: bool = True,
                 # file order, then a stable sort on log time: the order of
                 # iter_messages(log_time_order=True) (log time, then position in the file),
                 # without the heap of Python-compared wrappers it merges the chunks with
-                msgs = list(reader.iter_messages(log_time_order=False))
+                msgs = _indexed_messages(f, summary) if summary.chunk_indexes else \
+                    list(reader.iter_messages(log_time_order=False))
                 msgs.sort(key=_log_time)
                 metadata = list(reader.iter_metadata())
     except CRCValidationError as exc:
@@ -306,12 +374,13 @@ def read_recording(path: str | os.PathLike, *, require_truth: bool = True,
             raise RecordingError(f"{p}: truncated MCAP (no footer: the recorder did not finish); "
                                  f"recover the complete chunks with 'hil-sim convert --repair {p} OUT.mcap'")
         msgs, reason, metadata = _iter_salvaged(p)
+    # the hash only from the indexed read, the one `hil_sim.campaign.runs.trace_sha256` makes
     return _assemble(p, msgs, metadata, require_truth=require_truth, channel=channel,
-                     truncated=truncated, reason=reason)
+                     truncated=truncated, reason=reason, trace_hash=trace_hash and summary is not None)
 
 
 def _assemble(p: Path, msgs: list, metadata: list, *, require_truth: bool, channel: str | None,
-              truncated: bool, reason: str) -> Recording:
+              truncated: bool, reason: str, trace_hash: bool = False) -> Recording:
     topics: dict[str, int] = defaultdict(int)
     for _s, ch, _m in msgs:
         topics[ch.topic] += 1
@@ -329,14 +398,23 @@ def _assemble(p: Path, msgs: list, metadata: list, *, require_truth: bool, chann
     meta: dict = {}
     side: dict[str, list[dict]] = defaultdict(list)
     loads = json.loads
+    trace = hashlib.sha256() if trace_hash else None
     for _schema, ch, m in msgs:
         topic = ch.topic
+        body = None
+        if trace is not None and topic.startswith("/can/"):
+            try:
+                body = loads(m.data)
+                trace.update(f"{m.log_time} {body['id']:x} {body['data']}\n".encode())
+            except (ValueError, KeyError, TypeError):
+                trace = body = None      # a frame the hash cannot take: no trace_sha256 from this read
         if ch.message_encoding != "json":
             continue
-        try:
-            body = loads(m.data)
-        except ValueError:
-            raise RecordingError(f"{p}: message on {topic} at {m.log_time / 1e9:.6f} s is not JSON") from None
+        if body is None:
+            try:
+                body = loads(m.data)
+            except ValueError:
+                raise RecordingError(f"{p}: message on {topic} at {m.log_time / 1e9:.6f} s is not JSON") from None
         t_log = m.log_time / 1e9
         if topic == frame_topic:
             f_t.append(float(body.get("timestamp", t_log)))
@@ -402,4 +480,5 @@ def _assemble(p: Path, msgs: list, metadata: list, *, require_truth: bool, chann
     truth = _table(TOPIC_TRUTH, truth_rows, truth_times)
     return Recording(path=p, channel=channel, frames=frames, messages=messages, truth=truth,
                      events=events, meta=meta, topics=dict(topics), side=dict(side),
-                     recorder_stats=stats, truncated=truncated, truncation_reason=reason)
+                     recorder_stats=stats, truncated=truncated, truncation_reason=reason,
+                     trace_sha256=trace.hexdigest() if trace is not None else None)
