@@ -9,8 +9,7 @@ and one log line.
 """
 from __future__ import annotations
 
-import contextlib
-from typing import Callable, Iterator
+from typing import Callable
 
 MODES = ("normal", "degraded", "safe")
 _LEVEL = {m: i for i, m in enumerate(MODES)}
@@ -52,14 +51,14 @@ class ModeManager:
 
     def request(self, reason: str, mode: str, active: bool, now_s: float) -> str:
         """Request (``active``) or withdraw ``mode`` for ``reason``; returns the mode."""
-        mode_level(mode)
-        if active:
-            if mode == "normal":
-                self._reasons.pop(reason, None)
-            else:
-                self._reasons[reason] = mode
+        if mode not in _LEVEL:
+            mode_level(mode)                     # raises the ValueError
+        if active and mode != "normal":
+            self._reasons[reason] = mode
         else:
             self._reasons.pop(reason, None)
+        if self._batch or self.frozen:           # what _evaluate would return (the hot path: a batch)
+            return self.mode
         return self._evaluate(now_s)
 
     def clear(self, reason: str, now_s: float) -> str:
@@ -72,21 +71,16 @@ class ModeManager:
         self._latched = False
         return self._evaluate(now_s)
 
-    @contextlib.contextmanager
-    def batch(self, now_s: float) -> Iterator["ModeManager"]:
-        """Apply several requests as one change (one event listing all reasons)."""
-        self._batch += 1
-        try:
-            yield self
-        finally:
-            self._batch -= 1
-            if self._batch == 0:
-                self._evaluate(now_s)
+    def batch(self, now_s: float) -> "_Batch":
+        """Apply several requests as one change (one event listing all reasons):
+        ``with mode.batch(now_s): ...``."""
+        return _Batch(self, now_s)
 
     def _evaluate(self, now_s: float) -> str:
         if self._batch or self.frozen:
             return self.mode
-        level = max((_LEVEL[m] for m in self._reasons.values()), default=0)
+        reasons = self._reasons
+        level = max(map(_LEVEL.__getitem__, reasons.values())) if reasons else 0
         if self._latched:
             level = _LEVEL["safe"]
         new = MODES[level]
@@ -100,6 +94,25 @@ class ModeManager:
             if self.on_change is not None:
                 self.on_change(old, new, self.reasons, now_s)
         return self.mode
+
+
+class _Batch:
+    """The context of `ModeManager.batch` (a class, not a generator: it runs every control step)."""
+
+    __slots__ = ("manager", "now_s")
+
+    def __init__(self, manager: ModeManager, now_s: float) -> None:
+        self.manager, self.now_s = manager, now_s
+
+    def __enter__(self) -> ModeManager:
+        self.manager._batch += 1
+        return self.manager
+
+    def __exit__(self, *exc) -> None:
+        m = self.manager
+        m._batch -= 1
+        if m._batch == 0:
+            m._evaluate(self.now_s)
 
 
 # The DBC's mode codes (VcuMode / McuMode): 0 Init, 1 Normal, 2 Degraded, 3 Safe.

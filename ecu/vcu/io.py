@@ -42,6 +42,9 @@ RX_GROUPS = {
 PLAUSIBILITY_DTCS = {"yaw_rate": "C0196", "ay": "C0186", "steering_wheel_angle": "C0455", "pedal": "P2138",
                      "wheel_speed_fl": "C0035", "wheel_speed_fr": "C0040", "wheel_speed_rl": "C0045",
                      "wheel_speed_rr": "C0050"}
+# (sensor, axle) of the wheel-speed faults, and each sensor's mode reason, built once
+_WHEEL_FAULTS = (("wheel_speed_fl", "F"), ("wheel_speed_fr", "F"), ("wheel_speed_rl", "R"), ("wheel_speed_rr", "R"))
+_PLAUSIBILITY_REASON = {sensor: f"plausibility_{sensor}" for sensor in PLAUSIBILITY_DTCS}
 
 
 class VcuInputSide:
@@ -55,11 +58,17 @@ class VcuInputSide:
     def __init__(self, rt, grace_s: float = 0.3, cal=None) -> None:
         self.rt = rt
         self._m = dict(zip(RX_MESSAGES, rt.rx.supervise(RX_MESSAGES)))
+        m = self._m
+        # per axle: (axle, its inverter feedback, its MCU status, its wheel speeds), looked up once
+        self._axles = tuple((a, m[f"INV_{a}_Fb"], m[f"MCU_{a}_Status"], m[f"ESC_WheelSpeeds_{a}"])
+                            for a in AXLES)
         self.diagnostics = RxDiagnostics(rt, RX_DIAGNOSTICS, grace_s=grace_s, groups=RX_GROUPS)
         self.vx_ref_m_s = 0.0
         self.plausibility = None
         if cal is not None and cal.plausibility is not None:
-            from ecu.vcu.plausibility import Plausibility
+            from ecu.vcu.plausibility import Plausibility, PlausibilityInputs
+
+            self._inputs_cls = PlausibilityInputs
             from hil_sim.core.dtc_table import dtc_description
 
             db = rt.db
@@ -97,21 +106,19 @@ class VcuInputSide:
         inp.yaw_rate_rad_s = float(s["YawRate"])
         inp.imu_valid = imu.valid and int(s["ImuStatus"]) == SENSOR_OK
 
-        for a in AXLES:
-            fb = inp.axle[a]
-            inv = m[f"INV_{a}_Fb"]
+        axle = inp.axle
+        for a, inv, mcu, esc in self._axles:
+            fb = axle[a]
             s = inv.signals
             fb.trac_torque_act_nm = float(s["TracTorqueAct"])
             fb.tv_torque_act_nm = float(s["TvTorqueAct"])
             fb.trac_speed_rad_s = float(s["TracSpeed"]) * RPM_TO_RAD_S
             fb.inv_state = int(s["InvState"])
             fb.inv_valid = inv.valid
-            mcu = m[f"MCU_{a}_Status"]
             s = mcu.signals
             fb.mcu_mode = int(s["McuMode"])
             fb.avail_trac_torque_nm = float(s["AvailTracTorque"])
             fb.mcu_valid = mcu.valid
-            esc = m[f"ESC_WheelSpeeds_{a}"]
             s = esc.signals
             fb.wheel_speed_l_rad_s = float(s["WheelSpeedL"])
             fb.wheel_speed_r_rad_s = float(s["WheelSpeedR"])
@@ -121,10 +128,8 @@ class VcuInputSide:
         return inp
 
     def _plausibility(self, inp: VcuInputs, now_s: float) -> None:
-        from ecu.vcu.plausibility import PlausibilityInputs
-
         fb = inp.axle
-        p = PlausibilityInputs(
+        p = self._inputs_cls(
             t_s=now_s, vx_m_s=self.vx_ref_m_s, yaw_rate_rad_s=inp.yaw_rate_rad_s, ay_m_s2=inp.ay_m_s2,
             steering_wheel_angle_rad=inp.steering_wheel_angle_rad, pedal_pct=inp.pedal_pct,
             wheel_rad_s={"fl": fb["F"].wheel_speed_l_rad_s, "fr": fb["F"].wheel_speed_r_rad_s,
@@ -139,15 +144,15 @@ class VcuInputSide:
             code = PLAUSIBILITY_DTCS[sensor]
             if not dtc.is_active(code):
                 dtc.set(code, True, now_s)
-                mode.request(f"plausibility_{sensor}", "degraded", True, now_s)
+                mode.request(_PLAUSIBILITY_REASON[sensor], "degraded", True, now_s)
         if "yaw_rate" in faults or "ay" in faults:
             inp.imu_valid = False
         if "steering_wheel_angle" in faults:
             inp.sas_valid = False
         if "pedal" in faults:
             inp.pedal_valid = False
-        for w, a in (("fl", "F"), ("fr", "F"), ("rl", "R"), ("rr", "R")):
-            if f"wheel_speed_{w}" in faults:
+        for sensor, a in _WHEEL_FAULTS:
+            if sensor in faults:
                 fb[a].esc_valid = False
 
 

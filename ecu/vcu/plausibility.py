@@ -59,9 +59,21 @@ from __future__ import annotations
 import math
 from collections import deque
 from dataclasses import dataclass, field
+from itertools import islice
 
 WHEELS = ("fl", "fr", "rl", "rr")
 SENSORS = ("yaw_rate", "ay", "steering_wheel_angle", "pedal") + tuple(f"wheel_speed_{w}" for w in WHEELS)
+# per wheel, built once (not per task): its sensor name, its axle, its axle partner, the other three
+_WHEEL_SENSOR = {w: f"wheel_speed_{w}" for w in WHEELS}
+_WHEEL_AXLE = {w: "F" if w[0] == "f" else "R" for w in WHEELS}
+_PARTNER = {"fl": "fr", "fr": "fl", "rl": "rr", "rr": "rl"}
+_OTHERS = {w: tuple(o for o in WHEELS if o != w) for w in WHEELS}
+
+
+def _tail(d: deque, n: int):
+    """The last ``n`` items of ``d`` in order (``list(d)[-n:]`` without copying the rest)."""
+    k = len(d) - n
+    return islice(d, k, None) if k > 0 else iter(d)
 
 
 @dataclass
@@ -162,7 +174,8 @@ class Plausibility:
         moving = p.vx_m_s > c.min_speed_m_s
         esc_ok = p.esc_valid.get("F", False) and p.esc_valid.get("R", False)
         imu_ok = p.imu_valid and "yaw_rate" not in self.faults and "ay" not in self.faults
-        esc_ok = esc_ok and not any(f"wheel_speed_{w}" in self.faults for w in WHEELS)
+        faults = self.faults
+        esc_ok = esc_ok and not any(_WHEEL_SENSOR[w] in faults for w in WHEELS)
         if p.imu_valid:
             h["r"].append(p.yaw_rate_rad_s)
             h["ay"].append(p.ay_m_s2)
@@ -183,13 +196,13 @@ class Plausibility:
                                  ("pedal", "pedal", c.rough_pedal_pct)):
             if key in ("r", "ay") and not imu_ok:
                 continue
-            if len(h[key]) >= self.n_rough and rough(list(h[key])[-self.n_rough:], thr, c.rough_count):
+            if len(h[key]) >= self.n_rough and rough(_tail(h[key], self.n_rough), thr, c.rough_count):
                 self._flag(sensor, t, "noise")
         if esc_ok:
             for w in WHEELS:
-                if len(h[w]) >= self.n_rough and rough(list(h[w])[-self.n_rough:], c.rough_wheel_rad_s,
+                if len(h[w]) >= self.n_rough and rough(_tail(h[w], self.n_rough), c.rough_wheel_rad_s,
                                                        c.rough_count):
-                    self._flag(f"wheel_speed_{w}", t, "noise")
+                    self._flag(_WHEEL_SENSOR[w], t, "noise")
         # -- motion-based checks ---------------------------------------------------------------
         if not moving or not imu_ok:
             self.beta_kin_rad = 0.0
@@ -212,25 +225,25 @@ class Plausibility:
             # stuck: the partner signal moves, and the driver steers (an independent witness
             # that the car's yaw motion changes, not a fault of the partner)
             if len(h["r_ay"]) >= n and p.sas_valid and len(h["sw"]) >= n \
-                    and span(list(h["sw"])[-n:]) > c.stuck_steering_motion_rad:
+                    and span(_tail(h["sw"], n)) > c.stuck_steering_motion_rad:
                 band_r = c.stuck_band_steps * self.res["yaw_rate"]
                 band_a = c.stuck_band_steps * self.res["ay"]
-                if span(list(h["r"])[-n:]) <= band_r and span(list(h["r_ay"])[-n:]) > c.stuck_yaw_motion_rad_s:
+                if span(_tail(h["r"], n)) <= band_r and span(_tail(h["r_ay"], n)) > c.stuck_yaw_motion_rad_s:
                     self._flag("yaw_rate", t, "stuck")
-                if span(list(h["ay"])[-n:]) <= band_a and span(list(h["vx_r"])[-n:]) > c.stuck_ay_motion_m_s2:
+                if span(_tail(h["ay"], n)) <= band_a and span(_tail(h["vx_r"], n)) > c.stuck_ay_motion_m_s2:
                     self._flag("ay", t, "stuck")
             self._ay_beyond_linear_tyres(p, t)
             ns = self.n_straight      # longer than a lane change's r zero crossing (Ay lags r there)
             if (p.sas_valid and len(h["sw"]) >= ns and len(h["r_ay"]) >= ns
-                    and max(abs(x) for x in list(h["r"])[-ns:]) < c.straight_yaw_rate_rad_s
-                    and max(abs(x) for x in list(h["sw"])[-ns:]) < c.straight_steering_rad
-                    and min(abs(x) for x in list(h["ay"])[-ns:]) > c.straight_ay_limit_m_s2):
+                    and max(map(abs, _tail(h["r"], ns))) < c.straight_yaw_rate_rad_s
+                    and max(map(abs, _tail(h["sw"], ns))) < c.straight_steering_rad
+                    and min(map(abs, _tail(h["ay"], ns))) > c.straight_ay_limit_m_s2):
                 self._flag("ay", t, "lateral acceleration driving straight")
             m = self.n_steer
             if p.sas_valid and len(h["sw"]) >= m and len(h["r_ay"]) >= m:
                 band = c.stuck_band_steps * self.res["steering_wheel_angle"]
-                if (span(list(h["sw"])[-m:]) <= band and span(list(h["r"])[-m:]) > c.steering_stuck_motion_rad_s
-                        and span(list(h["r_ay"])[-m:]) > c.steering_stuck_motion_rad_s):
+                if (span(_tail(h["sw"], m)) <= band and span(_tail(h["r"], m)) > c.steering_stuck_motion_rad_s
+                        and span(_tail(h["r_ay"], m)) > c.steering_stuck_motion_rad_s):
                     self._flag("steering_wheel_angle", t, "stuck")
             if esc_ok:
                 self._wheels(p, t)
@@ -288,21 +301,20 @@ class Plausibility:
         hold = self._hold.get(w)
         if hold is None or abs(ws[w] - hold["value"]) > band:
             # a new hold: its value, its start, and the range of every other wheel since
-            others = {o: ws[o] for o in WHEELS if o != w}
+            others = {o: ws[o] for o in _OTHERS[w]}
             self._hold[w] = {"value": ws[w], "t0": t, "lo": dict(others), "hi": dict(others)}
             return
         lo, hi = hold["lo"], hold["hi"]
         for o in lo:
             lo[o] = min(lo[o], ws[o])
             hi[o] = max(hi[o], ws[o])
-        moved = {o for o in lo if hi[o] - lo[o] > c.wheel_stuck_motion_rad_s}
-        partner = {"fl": "fr", "fr": "fl", "rl": "rr", "rr": "rl"}[w]
         # one witness the other wheel of its own axle: both share the axle's torque, so an axle
         # whose torque holds keeps both its wheels to the bit while the other axle's change (the
         # front MCU safe on dlc-low-mu: its wheels slow by 0.3 rad/s, the rear ones hold)
-        if (t - hold["t0"] >= c.wheel_stuck_window_s - 1e-9 and abs(ws[w]) > c.wheel_min_rad_s
-                and len(moved) >= 2 and partner in moved):
-            self._flag(f"wheel_speed_{w}", t, "stuck")
+        if t - hold["t0"] >= c.wheel_stuck_window_s - 1e-9 and abs(ws[w]) > c.wheel_min_rad_s:
+            moved = {o for o in lo if hi[o] - lo[o] > c.wheel_stuck_motion_rad_s}
+            if len(moved) >= 2 and _PARTNER[w] in moved:
+                self._flag(_WHEEL_SENSOR[w], t, "stuck")
 
     def _wheels(self, p: PlausibilityInputs, t: float) -> None:
         c = self.cal
@@ -311,15 +323,14 @@ class Plausibility:
         ws = p.wheel_rad_s
         for w in WHEELS:
             self._stuck_wheel(w, ws, t, band)
-            axle = "F" if w[0] == "f" else "R"
+            o1, o2, o3 = _OTHERS[w]
+            low = ws[w] < min(ws[o1], ws[o2], ws[o3]) - (c.wheel_low_margin_rad_s + kin)
+            axle = _WHEEL_AXLE[w]
             # a TV motor at work drives one wheel of its axle and brakes the other: slower is physics
-            driving = (p.axle_torque_nm.get(axle, 0.0) >= 0.0
-                       and abs(p.axle_tv_torque_nm.get(axle, 0.0)) <= c.wheel_low_tv_max_nm)
-            others = [p.wheel_rad_s[o] for o in WHEELS if o != w]
-            low = p.wheel_rad_s[w] < min(others) - (c.wheel_low_margin_rad_s + kin)
-            if low and driving:
+            if low and (p.axle_torque_nm.get(axle, 0.0) >= 0.0
+                        and abs(p.axle_tv_torque_nm.get(axle, 0.0)) <= c.wheel_low_tv_max_nm):
                 since = self._low_since.setdefault(w, t)
                 if t - since >= c.wheel_low_time_s - 1e-9:
-                    self._flag(f"wheel_speed_{w}", t, "slower than the other wheels")
+                    self._flag(_WHEEL_SENSOR[w], t, "slower than the other wheels")
             else:
                 self._low_since.pop(w, None)
