@@ -38,6 +38,7 @@ from hil_sim.core.e2e import E2eChecker, E2eStatus, SequenceTracker
 OK, NEVER, TIMEOUT, CRC, SEQUENCE, REPEATED = "ok", "never", "timeout", "crc", "sequence", "repeated"
 _E2E_TO_STATUS = {E2eStatus.WRONG_CRC: CRC, E2eStatus.WRONG_SEQUENCE: SEQUENCE,
                   E2eStatus.REPEATED: REPEATED}
+_E2E_OK = E2eStatus.OK     # the common result: usable, one counter step, nothing lost
 
 
 
@@ -214,18 +215,21 @@ class RxLayer:
         if checker is not None:
             st = checker.check(data)
             rm.last_e2e = st
-            if st is E2eStatus.WRONG_SEQUENCE and rm.status in (TIMEOUT, NEVER):
+            if st is _E2E_OK:
+                step = 1                    # what the branch below gives for OK, without its tests
+            elif st is E2eStatus.WRONG_SEQUENCE and rm.status in (TIMEOUT, NEVER):
                 st = E2eStatus.INITIAL      # after a timeout the counter resynchronises: no error
-            if not st.data_usable:
-                kind = _E2E_TO_STATUS[st]
-                rm.errors[kind] += 1
-                if kind == CRC:
-                    self.bad_frames += 1
-                self._bad(rm, kind, t_s)
-                return rm
-            if st is E2eStatus.OK_SOME_LOST:
-                rm.lost_frames += checker.lost
-            step = None if st is E2eStatus.INITIAL else 1 + (checker.lost if st is E2eStatus.OK_SOME_LOST else 0)
+            if st is not _E2E_OK:
+                if not st.data_usable:
+                    kind = _E2E_TO_STATUS[st]
+                    rm.errors[kind] += 1
+                    if kind == CRC:
+                        self.bad_frames += 1
+                    self._bad(rm, kind, t_s)
+                    return rm
+                if st is E2eStatus.OK_SOME_LOST:
+                    rm.lost_frames += checker.lost
+                step = None if st is E2eStatus.INITIAL else 1 + (checker.lost if st is E2eStatus.OK_SOME_LOST else 0)
         try:
             values = rm._codec.decode(data)
         except Exception:     # noqa: BLE001 - garbage must never take the ECU down
