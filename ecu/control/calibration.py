@@ -183,6 +183,11 @@ class CooVxCal(Config):
     wheel_correction_gain_1_s: NonNegative
     wheel_correction_max_slip: NonNegative
     coast_force_n: NonNegative
+    # recovery after a stall (a measured VCU step gap over stall_gap_s; 0: off), CooVx._stall_recovery
+    stall_gap_s: NonNegative = 0.0
+    stall_recovery_s: NonNegative = 1.0
+    stall_recovery_gain_1_s: NonNegative = 5.0
+    stall_accel_margin_m_s2: NonNegative = 0.5
 
 
 class McuTracCal(Config):

@@ -33,7 +33,9 @@ Each piece is a small class with ``reset()`` and ``step(...)``; all run in the
   standstill with the pedal released it holds 0; started while moving it
   starts from the slowest wheel; a gentle correction towards the slowest
   wheel when it rolls freely (coasting, or its slip small) or when the
-  estimate exceeds it under drive bounds accelerometer drift.
+  estimate exceeds it under drive bounds accelerometer drift. After a stall
+  (a measured step gap over ``stall_gap_s``, wall clock only) a bounded
+  recovery pulls it up to the slowest wheel (`CooVx._stall_recovery`).
 """
 from __future__ import annotations
 
@@ -521,21 +523,36 @@ class CooVx:
         self.vx_m_s = 0.0
         self.fx_hat_n = 0.0
         self._init = False
+        self.ax_prev_m_s2 = 0.0
+        self.recovery_left_s = 0.0          # time left of the recovery after a stall
+        self.recovery_budget_m_s = 0.0      # upward correction it may still make
 
     def reset(self, vx_m_s: float | None = None) -> None:
         """Forget the estimate; with `vx_m_s` start from it, else from the wheels at the next step."""
         self.vx_m_s = 0.0 if vx_m_s is None else vx_m_s
         self._init = vx_m_s is not None
         self.fx_hat_n = 0.0
+        self.ax_prev_m_s2 = 0.0
+        self.recovery_left_s = 0.0
+        self.recovery_budget_m_s = 0.0
 
     def step(self, ax_m_s2: float, wheel_speeds_rad_s, pedal_pct: float = 0.0, ax_valid: bool = True,
-             braking: bool = False, coasting: bool = False, dt_s: float | None = None) -> float:
+             braking: bool = False, coasting: bool = False, dt_s: float | None = None,
+             gap_s: float | None = None) -> float:
         """`braking`: drive force < 0 (wheels may be slower than the car);
         `coasting`: drive force about 0 (all wheels roll freely); `dt_s`: the time since the last
         step (default the task period): a task skipped or late on the wall clock is integrated
-        over, (4.30) with F_hat / m over dt instead of one period."""
+        over, (4.30) with F_hat / m over dt instead of one period; `gap_s`: the measured time
+        since the last step before any cap (default `dt_s`): over ``stall_gap_s`` it starts the
+        recovery after a stall."""
         c = self.c
         n = 1.0 if dt_s is None or dt_s == self.ts_s else dt_s / self.ts_s
+        gap = dt_s if gap_s is None else gap_s
+        if gap is not None and c.stall_gap_s > 0.0 and gap > c.stall_gap_s:
+            self._start_recovery(gap, ax_m_s2 if ax_valid else self.ax_prev_m_s2,
+                                 (ax_m_s2 * self.ts_s * n) if ax_valid else 0.0)
+        if ax_valid:
+            self.ax_prev_m_s2 = ax_m_s2
         w = [abs(x) for x in wheel_speeds_rad_s]
         if not w:                          # no valid wheel speed: (4.30) alone
             if ax_valid:
@@ -555,14 +572,47 @@ class CooVx:
             self.fx_hat_n = u
             self.vx_m_s = self._integrate(u, n)
         v_slow = self.r_w * min(wheel_speeds_rad_s)
+        recovering = self.recovery_left_s > 0.0
+        if recovering:
+            self._stall_recovery(v_slow, self.ts_s * n if gap is None else max(gap, self.ts_s), braking)
         if c.wheel_correction_gain_1_s > 0.0:
             slip_slow = (v_slow - self.vx_m_s) / max(abs(self.vx_m_s), self.floor)
-            if ((self.vx_m_s > v_slow and not braking) or abs(slip_slow) < c.wheel_correction_max_slip
-                    or coasting or not ax_valid):
+            # the pull down under drive bounds accelerometer drift (slow): held while recovering,
+            # when the slowest wheel may be one the TV motor brakes below the car's speed
+            if ((self.vx_m_s > v_slow and not braking and not recovering)
+                    or abs(slip_slow) < c.wheel_correction_max_slip or coasting or not ax_valid):
                 gain = c.wheel_correction_gain_1_s if ax_valid else 1.0 / max(self.ts_s * 20, 1e-3)
                 self.vx_m_s += _clamp(gain * self.ts_s * n, 0.0, 1.0) * (v_slow - self.vx_m_s)
         self.vx_m_s = max(self.vx_m_s, 0.0)
         return self.vx_m_s
+
+    def _start_recovery(self, gap_s: float, ax_m_s2: float, integrated_m_s: float) -> None:
+        """A stall (VCU step gap ``gap_s`` over ``stall_gap_s``): (4.30) integrated the gap with
+        one IMU sample (at most ``[vcu] max_step_gap_s`` of it: ``integrated_m_s``), while the
+        car gained at most gap x A, A = max |Ax| around the gap + stall_accel_margin_m_s2: during
+        the gap the axle forces were held or cut (commands held, or lost and ramped down by the
+        MCUs), so the acceleration stayed within the measured one plus what a change of road or
+        torque can add. gap x A - integrated_m_s is the most the car can be faster than the
+        estimate, so the most the recovery may raise it by."""
+        c = self.c
+        a_m_s2 = max(abs(ax_m_s2), abs(self.ax_prev_m_s2)) + c.stall_accel_margin_m_s2
+        budget = max(a_m_s2 * gap_s - integrated_m_s, 0.0)
+        self.recovery_budget_m_s = max(self.recovery_budget_m_s, budget)
+        self.recovery_left_s = c.stall_recovery_s
+
+    def _stall_recovery(self, v_slow_m_s: float, dt_s: float, braking: bool) -> None:
+        """After a stall: pull the estimate up towards the slowest wheel (under drive the car is
+        no faster than it, (4.2)) at ``stall_recovery_gain_1_s``, by at most the budget the gap can
+        explain (`_start_recovery`), so wheels spinning on ice lift it by no more than that."""
+        c = self.c
+        if not braking and v_slow_m_s > self.vx_m_s:
+            up = _clamp(c.stall_recovery_gain_1_s * dt_s, 0.0, 1.0) * (v_slow_m_s - self.vx_m_s)
+            up = min(up, self.recovery_budget_m_s)
+            self.vx_m_s += up
+            self.recovery_budget_m_s -= up
+        self.recovery_left_s = max(self.recovery_left_s - dt_s, 0.0)
+        if self.recovery_left_s <= 0.0:
+            self.recovery_budget_m_s = 0.0
 
     def _integrate(self, fx_hat_n: float, periods: float) -> float:
         """Vx after ``periods`` task periods of F_hat (A = 0 in (4.29): the one-period step scaled)."""

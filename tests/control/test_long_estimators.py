@@ -1,4 +1,5 @@
 """COO of the axle tyre forces (4.25)-(4.28), COO of Vx (4.29)-(4.30), slip (4.2)/(4.3)."""
+import msgspec
 import numpy as np
 import pytest
 
@@ -96,3 +97,60 @@ def test_slip_definitions_and_floor():
     # (4.2) is bounded by 1 when driving, the Vx-denominator form is not
     assert slip_ratio(300.0, 2.0, r, floor, "dissertation") < 1.0
     assert slip_ratio(300.0, 2.0, r, floor, "sae") > 40.0
+
+
+def _run_with_stall(cal, coo, gap_s, wheels_of, t_end_s, a_m_s2=2.0, v0_m_s=8.0, t_stall_s=1.0):
+    """The VCU's calls to CooVx on the wall clock: one step every task period, but no step for
+    ``gap_s`` at ``t_stall_s`` (a machine stall), dt capped at ``[vcu] max_step_gap_s`` like
+    VcuControl._elapsed_s. The car accelerates at a_m_s2, the IMU reads it; ``wheels_of(t, v)``
+    gives the wheel speeds. Returns (t, estimate, true speed) after each step."""
+    ts = cal.tasks.vcu_period_s
+    coo.reset(v0_m_s)
+    t, t_prev, out = 0.0, 0.0, []
+    while t < t_end_s:
+        v = v0_m_s + a_m_s2 * (t + ts)          # the first step integrates one period from v0
+        gap = t - t_prev if out else ts
+        est = coo.step(a_m_s2, wheels_of(t, v), pedal_pct=60.0,
+                       dt_s=min(gap, cal.vcu.max_step_gap_s), gap_s=gap)
+        out.append((t, est, v))
+        t_prev = t
+        t = t + gap_s if t < t_stall_s <= t + ts else t + ts
+    return np.array(out)
+
+
+@pytest.mark.parametrize("gap_s", [0.1, 0.25, 0.4])
+def test_coo_vx_returns_after_a_stall(cal, gap_s):
+    """After a 0.1-0.4 s stall (the capped integration loses up to 0.56 m/s at 2 m/s2) with the
+    wheels rolling at the car's speed (+0.5 % slip) and one of them braked by the TV motor to
+    60 % of it for 0.3 s after the stall (the wall run that stayed 0.7 m/s low), the estimate is
+    within 1 % of the car's speed 0.5 s after the braked wheel rolls again (0.8 s after the
+    stall; there the gentle pull towards the wheels, ``wheel_correction_max_slip``, goes on)
+    and stays there."""
+    r = cal.vehicle.wheel_radius_m
+
+    def wheels(t, v):
+        w = 1.005 * v / r
+        return [w, w, w, 0.6 * w if 1.0 < t < 1.0 + gap_s + 0.3 else w]
+
+    res = _run_with_stall(cal, CooVx(cal), gap_s, wheels, 3.0)
+    t, est, v = res.T
+    assert est[t < 1.0] == pytest.approx(v[t < 1.0], abs=0.02)            # before: (4.30) tracks it
+    late = t >= 1.0 + gap_s + 0.3 + 0.5
+    assert (np.abs(est - v) / v)[late].max() < 0.01      # inside the wheel correction's 1 % again
+    # without the recovery (stall_gap_s = 0: off) it stays low: the test can fail
+    cal_off = msgspec.structs.replace(cal, coo_vx=msgspec.structs.replace(cal.coo_vx, stall_gap_s=0.0))
+    t2, est2, v2 = _run_with_stall(cal_off, CooVx(cal_off), gap_s, wheels, 3.0).T
+    assert (v2 - est2)[-1] > 0.1
+
+
+def test_coo_vx_after_a_stall_does_not_follow_wheels_spinning_on_ice(cal):
+    """On ice (Ax 1.2 m/s2) all four wheels spin 3 m/s over the car's speed through a 0.4 s stall
+    and after it: the estimate rises by at most the recovery's bound, gap x (|Ax| + margin), over
+    the car's speed, and never towards the wheels beyond it."""
+    r = cal.vehicle.wheel_radius_m
+    gap_s, a = 0.4, 1.2
+    res = _run_with_stall(cal, CooVx(cal), gap_s, lambda t, v: [(v + 3.0) / r] * 4, 3.0, a_m_s2=a)
+    t, est, v = res.T
+    over = gap_s * cal.coo_vx.stall_accel_margin_m_s2        # gap x (|Ax| + margin) less the integrated
+    assert (est - v).max() <= over + 0.01
+    assert est[-1] == pytest.approx(v[-1], abs=over + 0.01)   # the wheels stay 3 m/s over
