@@ -188,6 +188,7 @@ class CooVxCal(Config):
     stall_recovery_s: NonNegative = 1.0
     stall_recovery_gain_1_s: NonNegative = 5.0
     stall_accel_margin_m_s2: NonNegative = 0.5
+    stall_integrate_max_s: NonNegative = 0.5
 
 
 class McuTracCal(Config):

@@ -548,9 +548,8 @@ class CooVx:
         c = self.c
         n = 1.0 if dt_s is None or dt_s == self.ts_s else dt_s / self.ts_s
         gap = dt_s if gap_s is None else gap_s
-        if gap is not None and c.stall_gap_s > 0.0 and gap > c.stall_gap_s:
-            self._start_recovery(gap, ax_m_s2 if ax_valid else self.ax_prev_m_s2,
-                                 (ax_m_s2 * self.ts_s * n) if ax_valid else 0.0)
+        stall = gap is not None and c.stall_gap_s > 0.0 and gap > c.stall_gap_s
+        ax_before_m_s2 = self.ax_prev_m_s2
         if ax_valid:
             self.ax_prev_m_s2 = ax_m_s2
         w = [abs(x) for x in wheel_speeds_rad_s]
@@ -572,9 +571,12 @@ class CooVx:
             self.fx_hat_n = u
             self.vx_m_s = self._integrate(u, n)
         v_slow = self.r_w * min(wheel_speeds_rad_s)
+        if stall:
+            self._start_recovery(gap, self.ts_s * n, ax_before_m_s2, ax_m_s2 if ax_valid else None)
         recovering = self.recovery_left_s > 0.0
         if recovering:
             self._stall_recovery(v_slow, self.ts_s * n if gap is None else max(gap, self.ts_s), braking)
+            recovering = self.recovery_left_s > 0.0
         if c.wheel_correction_gain_1_s > 0.0:
             slip_slow = (v_slow - self.vx_m_s) / max(abs(self.vx_m_s), self.floor)
             # the pull down under drive bounds accelerometer drift (slow): held while recovering,
@@ -586,24 +588,31 @@ class CooVx:
         self.vx_m_s = max(self.vx_m_s, 0.0)
         return self.vx_m_s
 
-    def _start_recovery(self, gap_s: float, ax_m_s2: float, integrated_m_s: float) -> None:
-        """A stall (VCU step gap ``gap_s`` over ``stall_gap_s``): (4.30) integrated the gap with
-        one IMU sample (at most ``[vcu] max_step_gap_s`` of it: ``integrated_m_s``), while the
-        car gained at most gap x A, A = max |Ax| around the gap + stall_accel_margin_m_s2: during
-        the gap the axle forces were held or cut (commands held, or lost and ramped down by the
-        MCUs), so the acceleration stayed within the measured one plus what a change of road or
-        torque can add. gap x A - integrated_m_s is the most the car can be faster than the
-        estimate, so the most the recovery may raise it by."""
+    def _start_recovery(self, gap_s: float, integrated_s: float, ax_before_m_s2: float,
+                        ax_after_m_s2: float | None) -> None:
+        """A stall (VCU step gap ``gap_s`` over ``stall_gap_s``): (4.30) integrated
+        ``integrated_s`` of it (at most ``[vcu] max_step_gap_s``) with the sample after it; the
+        rest, up to ``stall_integrate_max_s``, is integrated here with the mean of the IMU samples
+        either side (the trapezoid of (4.30)). During the gap the axle forces were held or cut
+        (commands held, or lost and ramped down by the MCUs), so the acceleration stayed between
+        the two samples plus what a change of road or torque adds (stall_accel_margin_m_s2): the
+        car's speed is within gap x (margin + |Ax_after - Ax_before| / 2) of the estimate, the
+        most the recovery may raise it by (`_stall_recovery`)."""
         c = self.c
-        a_m_s2 = max(abs(ax_m_s2), abs(self.ax_prev_m_s2)) + c.stall_accel_margin_m_s2
-        budget = max(a_m_s2 * gap_s - integrated_m_s, 0.0)
+        if ax_after_m_s2 is None:                   # no IMU now: (4.30) did not integrate
+            ax_after_m_s2, integrated_s = ax_before_m_s2, 0.0
+        rest_s = max(min(gap_s, c.stall_integrate_max_s) - integrated_s, 0.0)
+        self.vx_m_s = max(self.vx_m_s + rest_s * 0.5 * (ax_before_m_s2 + ax_after_m_s2), 0.0)   # (4.30)
+        budget = gap_s * (c.stall_accel_margin_m_s2 + 0.5 * abs(ax_after_m_s2 - ax_before_m_s2))
         self.recovery_budget_m_s = max(self.recovery_budget_m_s, budget)
         self.recovery_left_s = c.stall_recovery_s
 
     def _stall_recovery(self, v_slow_m_s: float, dt_s: float, braking: bool) -> None:
         """After a stall: pull the estimate up towards the slowest wheel (under drive the car is
-        no faster than it, (4.2)) at ``stall_recovery_gain_1_s``, by at most the budget the gap can
-        explain (`_start_recovery`), so wheels spinning on ice lift it by no more than that."""
+        no faster than it, (4.2)) at ``stall_recovery_gain_1_s``, by at most the budget the gap
+        leaves open (`_start_recovery`), so wheels spinning on ice lift it by no more than that.
+        Ends after ``stall_recovery_s`` or once the slowest wheel is within
+        ``wheel_correction_max_slip`` of the estimate (the gentle pull goes on from there)."""
         c = self.c
         if not braking and v_slow_m_s > self.vx_m_s:
             up = _clamp(c.stall_recovery_gain_1_s * dt_s, 0.0, 1.0) * (v_slow_m_s - self.vx_m_s)
@@ -611,6 +620,8 @@ class CooVx:
             self.vx_m_s += up
             self.recovery_budget_m_s -= up
         self.recovery_left_s = max(self.recovery_left_s - dt_s, 0.0)
+        if abs(v_slow_m_s - self.vx_m_s) < c.wheel_correction_max_slip * max(self.vx_m_s, self.floor):
+            self.recovery_left_s = 0.0
         if self.recovery_left_s <= 0.0:
             self.recovery_budget_m_s = 0.0
 
