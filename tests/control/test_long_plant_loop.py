@@ -49,6 +49,47 @@ def _q(name, x):
     return round(x / res) * res
 
 
+def vcu_inputs(t_s: float, s: dict, mcu_out: dict, q=_q) -> VcuInputs:
+    """The VCU's inputs as its frames deliver them: the plant's frame signals ``s`` (imu, ped, sas,
+    and per axle (wheel speeds, inverter feedback)), the MCU outputs that carried MCU_Status per
+    axle (None: none yet); ``q`` quantises a signal to its DBC resolution."""
+    imu, ped = s["imu"], s["ped"]
+    inp = VcuInputs(t_s=t_s, pedal_pct=ped["PedalPosition"], pedal_valid=True, ax_m_s2=imu["Ax"],
+                    ay_m_s2=imu["Ay"], yaw_rate_rad_s=imu["YawRate"], imu_valid=True, sas_valid=True,
+                    steering_wheel_angle_rad=math.radians(s["sas"]["SteeringWheelAngle"]),
+                    steering_wheel_rate_rad_s=math.radians(s["sas"]["SteeringWheelRate"]))
+    for a in "FR":
+        w, iv = s[a]
+        mo = mcu_out[a]
+        inp.axle[a] = AxleFeedback(
+            trac_torque_act_nm=q("TracTorqueAct", iv["TracTorqueAct"]),
+            tv_torque_act_nm=q("TracTorqueAct", iv["TvTorqueAct"]),
+            trac_speed_rad_s=q("TracSpeed", iv["TracSpeed"]) * RPM,
+            inv_state=iv["InvState"], inv_valid=True, mcu_mode=mo.mcu_mode if mo else 0,
+            mcu_valid=mo is not None,
+            avail_trac_torque_nm=q("AvailTracTorque", mo.avail_trac_torque_nm) if mo else 0.0,
+            wheel_speed_l_rad_s=w["WheelSpeedL"], wheel_speed_r_rad_s=w["WheelSpeedR"], esc_valid=True)
+    return inp
+
+
+def mcu_inputs(t_s: float, rq, w: dict, iv: dict, tv_speed_rpm: float, vx_out, q=_q) -> McuInputs:
+    """An MCU's inputs as its frames deliver them: the VCU's axle request ``rq`` (None: none yet),
+    the ESC wheel speeds ``w``, the inverter feedback ``iv`` and TV motor speed, the VCU output
+    that carried VxEst (None: none yet); ``q`` quantises a signal to its DBC resolution."""
+    return McuInputs(
+        t_s=t_s, req_valid=rq is not None, req_mode=rq.req_mode if rq else 0,
+        trac_force_target_n=q("TracForceTarget", rq.trac_force_target_n) if rq else 0.0,
+        tv_force_target_n=q("TvForceTarget", rq.tv_force_target_n) if rq else 0.0,
+        trac_torque_limit_nm=q("TracTorqueLimit", rq.trac_torque_limit_nm) if rq else 0.0,
+        tv_enable=rq.tv_enable if rq else False,
+        wheel_speed_l_rad_s=w["WheelSpeedL"], wheel_speed_r_rad_s=w["WheelSpeedR"],
+        esc_valid=True, trac_torque_act_nm=q("TracTorqueAct", iv["TracTorqueAct"]),
+        trac_speed_rad_s=q("TracSpeed", iv["TracSpeed"]) * RPM,
+        tv_speed_rad_s=q("TvSpeed", tv_speed_rpm) * RPM, inv_state=iv["InvState"],
+        inv_valid=True, vx_est_m_s=q("VxEst", vx_out.vx_est_m_s) if vx_out else 0.0,
+        vx_valid=vx_out is not None)
+
+
 def run_scenario(name: str, t_end_s: float, bus: bool = False, seed: int | None = None, options: dict | None = None,
                  noise: bool | None = None, mu: float | None = None, cal=None, vcu_phase_ms: int = 0,
                  lateral: bool = False):
@@ -93,23 +134,7 @@ def run_scenario(name: str, t_end_s: float, bus: bool = False, seed: int | None 
             else:
                 k_mo = ((k - 1) // mcu_ms) * mcu_ms                            # the last MCU task before t
                 mo_hist = {a: mcu_hist[a].get(k_mo) if k >= 1 else None for a in "FR"}
-            imu, ped = s["imu"], s["ped"]
-            inp = VcuInputs(t_s=t, pedal_pct=ped["PedalPosition"], pedal_valid=True, ax_m_s2=imu["Ax"],
-                            ay_m_s2=imu["Ay"], yaw_rate_rad_s=imu["YawRate"], imu_valid=True, sas_valid=True,
-                            steering_wheel_angle_rad=math.radians(s["sas"]["SteeringWheelAngle"]),
-                            steering_wheel_rate_rad_s=math.radians(s["sas"]["SteeringWheelRate"]))
-            for a in "FR":
-                w, iv = s[a]
-                mo = mo_hist[a]
-                inp.axle[a] = AxleFeedback(
-                    trac_torque_act_nm=q("TracTorqueAct", iv["TracTorqueAct"]),
-                    tv_torque_act_nm=q("TracTorqueAct", iv["TvTorqueAct"]),
-                    trac_speed_rad_s=q("TracSpeed", iv["TracSpeed"]) * RPM,
-                    inv_state=iv["InvState"], inv_valid=True, mcu_mode=mo.mcu_mode if mo else 0,
-                    mcu_valid=mo is not None,
-                    avail_trac_torque_nm=q("AvailTracTorque", mo.avail_trac_torque_nm) if mo else 0.0,
-                    wheel_speed_l_rad_s=w["WheelSpeedL"], wheel_speed_r_rad_s=w["WheelSpeedR"], esc_valid=True)
-            vout = vcu.step(inp)
+            vout = vcu.step(vcu_inputs(t, s, mo_hist, q))
             vcu_hist[k] = vout
             tr = sim.truth()
             rows.append([t, tr["pedal_pct"], tr["fx_total_n"], vout.fx_target_n, vout.fx_est_n,
@@ -132,18 +157,7 @@ def run_scenario(name: str, t_end_s: float, bus: bool = False, seed: int | None 
             for a in "FR":
                 w, iv = s[a]
                 rq = v_req.axle[a] if v_req is not None else None
-                mo = mcu[a].step(McuInputs(
-                    t_s=t, req_valid=rq is not None, req_mode=rq.req_mode if rq else 0,
-                    trac_force_target_n=q("TracForceTarget", rq.trac_force_target_n) if rq else 0.0,
-                    tv_force_target_n=q("TvForceTarget", rq.tv_force_target_n) if rq else 0.0,
-                    trac_torque_limit_nm=q("TracTorqueLimit", rq.trac_torque_limit_nm) if rq else 0.0,
-                    tv_enable=rq.tv_enable if rq else False,
-                    wheel_speed_l_rad_s=w["WheelSpeedL"], wheel_speed_r_rad_s=w["WheelSpeedR"],
-                    esc_valid=True, trac_torque_act_nm=q("TracTorqueAct", iv["TracTorqueAct"]),
-                    trac_speed_rad_s=q("TracSpeed", iv["TracSpeed"]) * RPM,
-                    tv_speed_rad_s=q("TvSpeed", s["fb2"][a]["TvSpeed"]) * RPM, inv_state=iv["InvState"],
-                    inv_valid=True, vx_est_m_s=q("VxEst", v_st.vx_est_m_s) if v_st else 0.0,
-                    vx_valid=v_st is not None))
+                mo = mcu[a].step(mcu_inputs(t, rq, w, iv, s["fb2"][a]["TvSpeed"], v_st, q))
                 mcu_hist[a][k] = mo
                 sim.inverters[a].receive(t, q("TracTorqueCmd", mo.trac_torque_cmd_nm),
                                          q("TvTorqueCmd", mo.tv_torque_cmd_nm), mo.inv_mode, True)

@@ -10,7 +10,6 @@ VCU, MCUs and plant. Without the walking-pace rules of the limited slip (``[tv_l
 mean traction, 30-44 reversals; the bench's failing wall runs: 1054-1081 N, 30-34 reversals), the
 others escape it late (2278-3899 N); with them 3650-4679 N, no reversal, the bound held.
 """
-import math
 import sys
 from pathlib import Path
 
@@ -19,12 +18,10 @@ import pytest
 
 from ecu.control.calibration import load_calibration
 from ecu.mcu.control import McuController
-from ecu.mcu.state import McuInputs
 from ecu.vcu.control import VcuController, VcuOptions
-from ecu.vcu.state import AxleFeedback, VcuInputs
 
 sys.path.insert(0, str(Path(__file__).parent))
-from test_long_plant_loop import RPM, _q  # noqa: E402
+from test_long_plant_loop import _q, mcu_inputs, vcu_inputs  # noqa: E402
 
 # split-mu-ice-left-tv-off on the bench (its [pass] comment): the issue's target is 1.8x this
 TV_OFF_TRACTION_N = 1914.0
@@ -84,23 +81,7 @@ def run_with_task_timing(name: str, t_end_s: float, timing_seed: int, cal=None):
             cmds.remove(c)
         if k in vcu_starts:
             s = samples[max(((k - 1) // 10) * 10, 0)]          # frames delivered ~1 ms after sampling
-            imu, ped = s["imu"], s["ped"]
-            inp = VcuInputs(t_s=t, pedal_pct=ped["PedalPosition"], pedal_valid=True, ax_m_s2=imu["Ax"],
-                            ay_m_s2=imu["Ay"], yaw_rate_rad_s=imu["YawRate"], imu_valid=True, sas_valid=True,
-                            steering_wheel_angle_rad=math.radians(s["sas"]["SteeringWheelAngle"]),
-                            steering_wheel_rate_rad_s=math.radians(s["sas"]["SteeringWheelRate"]))
-            for a in "FR":
-                w, iv = s[a]
-                mo = latest(mcu_out[a], k)
-                inp.axle[a] = AxleFeedback(
-                    trac_torque_act_nm=_q("TracTorqueAct", iv["TracTorqueAct"]),
-                    tv_torque_act_nm=_q("TracTorqueAct", iv["TvTorqueAct"]),
-                    trac_speed_rad_s=_q("TracSpeed", iv["TracSpeed"]) * RPM,
-                    inv_state=iv["InvState"], inv_valid=True, mcu_mode=mo.mcu_mode if mo else 0,
-                    mcu_valid=mo is not None,
-                    avail_trac_torque_nm=_q("AvailTracTorque", mo.avail_trac_torque_nm) if mo else 0.0,
-                    wheel_speed_l_rad_s=w["WheelSpeedL"], wheel_speed_r_rad_s=w["WheelSpeedR"], esc_valid=True)
-            out = vcu.step(inp)
+            out = vcu.step(vcu_inputs(t, s, {a: latest(mcu_out[a], k) for a in "FR"}))
             vcu_out = (vcu_out + [(k + 1, out)])[-8:]
             tr = sim.truth()
             rows.append([t, tr["pedal_pct"], tr["fx_total_n"], tr["vx_m_s"],
@@ -114,18 +95,7 @@ def run_with_task_timing(name: str, t_end_s: float, timing_seed: int, cal=None):
             v = latest(vcu_out, k)
             w, iv = samples[max(((k - 2) // 10) * 10, 0)][a]
             rq = v.axle[a] if v is not None else None
-            mo = mcu[a].step(McuInputs(
-                t_s=t, req_valid=rq is not None, req_mode=rq.req_mode if rq else 0,
-                trac_force_target_n=_q("TracForceTarget", rq.trac_force_target_n) if rq else 0.0,
-                tv_force_target_n=_q("TvForceTarget", rq.tv_force_target_n) if rq else 0.0,
-                trac_torque_limit_nm=_q("TracTorqueLimit", rq.trac_torque_limit_nm) if rq else 0.0,
-                tv_enable=rq.tv_enable if rq else False,
-                wheel_speed_l_rad_s=w["WheelSpeedL"], wheel_speed_r_rad_s=w["WheelSpeedR"],
-                esc_valid=True, trac_torque_act_nm=_q("TracTorqueAct", iv["TracTorqueAct"]),
-                trac_speed_rad_s=_q("TracSpeed", iv["TracSpeed"]) * RPM,
-                tv_speed_rad_s=_q("TvSpeed", samples[max(((k - 2) // 10) * 10, 0)]["fb2"][a]["TvSpeed"]) * RPM,
-                inv_state=iv["InvState"], inv_valid=True,
-                vx_est_m_s=_q("VxEst", v.vx_est_m_s) if v else 0.0, vx_valid=v is not None))
+            mo = mcu[a].step(mcu_inputs(t, rq, w, iv, samples[max(((k - 2) // 10) * 10, 0)]["fb2"][a]["TvSpeed"], v))
             mcu_out[a] = (mcu_out[a] + [(k + 1, mo)])[-8:]
             cmds.append((k + 1, a, _q("TracTorqueCmd", mo.trac_torque_cmd_nm),
                          _q("TvTorqueCmd", mo.tv_torque_cmd_nm), mo.inv_mode))
