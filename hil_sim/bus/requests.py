@@ -24,10 +24,7 @@ class RequestsMixin:
 
     def _handle(self, c: Peer, rtype: int, body: bytes) -> None:
         if rtype == P.FRAME:
-            if not c.hello:
-                raise P.ProtocolError("frame before HELLO")
-            if c.role == "control":
-                raise P.ProtocolError("frame from a control connection")
+            self._check_frame_sender(c)
             _, can_id, flags, dlc, _, data = P.unpack_frame(body)
             self._enqueue_frame(c, can_id, flags, dlc, data)
             return
@@ -87,6 +84,14 @@ class RequestsMixin:
         else:
             raise P.ProtocolError(f"unexpected {P.TYPE_NAMES.get(rtype, rtype)} record from a client")
 
+    @staticmethod
+    def _check_frame_sender(c: Peer) -> None:
+        """A client may send frames once it said HELLO, and not as a control connection."""
+        if not c.hello:
+            raise P.ProtocolError("frame before HELLO")
+        if c.role == "control":
+            raise P.ProtocolError("frame from a control connection")
+
     def _enqueue_frame(self, c: Peer, can_id: int, flags: int, dlc: int, data: bytes) -> None:
         """A client's validated frame to the medium, queued at ``_arrival_ns`` (`_feed` set it:
         the open tick, or arrival)."""
@@ -97,10 +102,7 @@ class RequestsMixin:
     def _lane_frame(self, c: Peer, can_id: int, flags: int, dlc: int, data: bytes) -> None:
         """A frame from an in-process link's structured lane: the fields the client checked as
         it checks a packed one (`P.check_frame`); the FRAME record's other checks, then the medium."""
-        if not c.hello:
-            raise P.ProtocolError("frame before HELLO")
-        if c.role == "control":
-            raise P.ProtocolError("frame from a control connection")
+        self._check_frame_sender(c)
         self._enqueue_frame(c, can_id, flags, dlc, data)
 
     def event(self, kind: str, t_ns: int | None = None, **fields) -> None:
