@@ -36,6 +36,7 @@ SECTIONS = {
     "fuzzy": ("tools.bench_fuzzy", "run_benchmark"),
     "nlmpc": ("tools.bench_nlmpc", "run_benchmarks"),
 }
+ALL_SECTIONS = list(SECTIONS) + ["vcu", "bench", "modes", "campaign"]     # in the order they run
 
 
 def bench_end_to_end(scenario: str = "launch-low-mu") -> dict:
@@ -215,16 +216,16 @@ def bench_campaign(repeats: int = 1, jobs: int = 2) -> dict:
     traces = {m: rs[0]["traces"] for m, rs in ok.items() if rs}
     ref = traces.get("processes")
 
-    def ratio(a: str, b: str, key: str, inverse: bool = False):
+    def ratio(a: str, b: str, key: str):
         if not (med.get(a) and med.get(b) and med[a][key] and med[b][key]):
             return None
-        return round(med[b][key] / med[a][key] if inverse else med[a][key] / med[b][key], 2)
+        return round(med[a][key] / med[b][key], 2)
     pairs = [a["sim_s_per_wall_s"] / b["sim_s_per_wall_s"] for a, b in zip(ok["in-process"], ok["processes"])
              if a["sim_s_per_wall_s"] and b["sim_s_per_wall_s"]]
     out = {"matrix": str(CAMPAIGN_MATRIX.relative_to(ROOT)), "jobs": jobs, "repeats": repeats, "median": med,
            "throughput_ratio_in_process_over_processes": ratio("in-process", "processes", "sim_s_per_wall_s"),
            "median_pair_throughput_ratio": round(median(pairs), 2) if pairs else None,
-           "cpu_ratio_processes_over_in_process": ratio("in-process", "processes", "cpu_s", inverse=True),
+           "cpu_ratio_processes_over_in_process": ratio("processes", "in-process", "cpu_s"),
            "fork_server_throughput_gain": ratio("in-process", "in-process, fresh interpreters", "sim_s_per_wall_s"),
            "same_traces_in_every_mode": bool(ref) and all(t == ref for t in traces.values())}
     print(f"  campaign: throughput in-process / processes {out['throughput_ratio_in_process_over_processes']} "
@@ -244,7 +245,7 @@ def main(argv: list[str]) -> int:
             print("--repeats takes a number", file=sys.stderr)
             return 2
         argv = argv[:i] + argv[i + 2:]
-    wanted = argv or list(SECTIONS) + ["vcu", "bench", "modes", "campaign"]
+    wanted = argv or ALL_SECTIONS
     results = {}
     for name in wanted:
         print(f"== {name}", flush=True)
@@ -261,7 +262,7 @@ def main(argv: list[str]) -> int:
                 mod_name, fn = SECTIONS[name]
                 res = getattr(importlib.import_module(mod_name), fn)()
         except KeyError:
-            known = list(SECTIONS) + ["vcu", "bench", "modes", "campaign"]
+            known = ALL_SECTIONS
             print(f"unknown section {name!r}; expected {', '.join(known)}",
                   file=sys.stderr)
             return 2

@@ -8,11 +8,6 @@ from pathlib import Path
 from hil_sim.core.jsonsafe import json_default
 
 
-def write_summary(cfg, out: Path, **kwargs) -> dict:
-    """The summary of one run (written to ``<out>/summary.json`` and returned); see `score`."""
-    return score(cfg, out, **kwargs)[0]
-
-
 def score(cfg, out: Path, *, wall_s: float, run_wall_s: float | None, failure: str | None,
           stop_reason: str | None, cpu_processes_s: float, cpu_recorder_s: float,
           signal_name: str | None = None, sim_time_s: float | None = None,

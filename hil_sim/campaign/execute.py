@@ -130,6 +130,12 @@ def _scenario_dict(out: Path) -> dict | None:
         return None
 
 
+def _stopped_row(job_d: dict, out: Path) -> dict:
+    row = _row_base(Job.from_dict(job_d), out)
+    row.update(status="stopped", passed=False, finished=False, why="the campaign was stopped")
+    return row
+
+
 def run_job(job_d: dict, run_dir: str, processes: bool = False, input_hash: str = "") -> dict:
     """One run in its own process; returns its row (a crash is a row saying so).
 
@@ -144,15 +150,15 @@ def run_job(job_d: dict, run_dir: str, processes: bool = False, input_hash: str 
     channel = f"cmp-{uuid.uuid4().hex[:12]}"
     args = [job_d, str(out), channel, processes]
     log_path = out / "campaign-run.log"
+    if _STOPPING.is_set():                  # no zygote warmed up for a run that will not start
+        return _stopped_row(job_d, out)
     zygote = POOL.take() if not processes and fork_available() else None
     t0 = time.monotonic()
     with _RUNNING_LOCK:
         if _STOPPING.is_set():
             if zygote is not None:
                 POOL.give(zygote)
-            row = _row_base(Job.from_dict(job_d), out)
-            row.update(status="stopped", passed=False, finished=False, why="the campaign was stopped")
-            return row
+            return _stopped_row(job_d, out)
         p = zygote.start_run(args, str(log_path)) if zygote is not None else None
         if p is None:
             if zygote is not None:          # it could not fork: of no further use (ended, with any child)
@@ -166,7 +172,7 @@ def run_job(job_d: dict, run_dir: str, processes: bool = False, input_hash: str 
         with _RUNNING_LOCK:
             _RUNNING.discard(p)
     if zygote is not None:
-        if p.zygote_lost:
+        if exitcode is None:                # the zygote died during the run
             POOL.discard(zygote)
         else:
             POOL.give(zygote)

@@ -143,6 +143,8 @@ def trace_sha256(recording: str | os.PathLike) -> str:
     value on any executor and channel)."""
     from mcap.reader import make_reader
 
+    from hil_sim.recording.reader import trace_line
+
     h = hashlib.sha256()
     with open(recording, "rb") as f:
         # the frames in file order, then a stable sort on log time: mcap's log_time_order=True
@@ -151,8 +153,7 @@ def trace_sha256(recording: str | os.PathLike) -> str:
                   if channel.topic.startswith("/can/")]
     frames.sort(key=lambda msg: msg.log_time)
     for msg in frames:
-        d = json.loads(msg.data)
-        h.update(f"{msg.log_time} {d['id']:x} {d['data']}\n".encode())
+        h.update(trace_line(msg.log_time, json.loads(msg.data)))
     return h.hexdigest()
 
 

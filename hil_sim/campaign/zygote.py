@@ -77,7 +77,6 @@ class Zygote:
             why = (msg or {}).get("error", "it exited at start" if self.proc.poll() is not None else "no answer")
             self.close()
             raise ZygoteError(f"the campaign's fork server did not start: {why}")
-        self.pid = self.proc.pid
 
     def alive(self) -> bool:
         return self.proc.poll() is None
@@ -137,13 +136,11 @@ class ForkedRun:
     def __init__(self, zygote: Zygote) -> None:
         self.zygote = zygote
         self.pid: int | None = None
-        self.returncode: int | None = None
-        self.zygote_lost = False
+        self.returncode: int | None = None          # None once done: the zygote died first
         self._done = threading.Event()
 
     def finish(self, code) -> None:
         self.returncode = code
-        self.zygote_lost = code is None
         self._done.set()
 
     def follow(self) -> int | None:
@@ -183,12 +180,21 @@ class ZygotePool:
         self.broken: str | None = None        # why no zygote starts here: runs use fresh interpreters
 
     def take(self) -> Zygote | None:
+        dead: list[Zygote] = []
         with self._lock:
             while self._idle:
                 z = self._idle.pop()
                 if z.alive():
-                    return z
+                    break
                 self._all.remove(z)
+                dead.append(z)
+            else:
+                z = None
+        for d in dead:                      # reaped, its pipes closed (it has exited: at once)
+            d.close()
+        if z is not None:
+            return z
+        with self._lock:
             if self.broken:
                 return None
         try:
@@ -202,11 +208,11 @@ class ZygotePool:
         return z
 
     def give(self, z: Zygote) -> None:
+        if not z.alive():
+            self.discard(z)
+            return
         with self._lock:
-            if z.alive():
-                self._idle.append(z)
-            elif z in self._all:
-                self._all.remove(z)
+            self._idle.append(z)
 
     def discard(self, z: Zygote) -> None:
         with self._lock:

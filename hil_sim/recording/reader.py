@@ -253,6 +253,13 @@ def _iter_salvaged(path: Path) -> tuple[list, str, list]:
     return msgs, got.reason, got.metadata
 
 
+def trace_line(log_time_ns: int, frame: dict) -> bytes:
+    """A recorded frame's line of the trace hash (``Recording.trace_sha256``,
+    `hil_sim.campaign.runs.trace_sha256`): log time [ns], ID (hex) and payload (hex) of its
+    ``/can/`` record ``frame`` (the decoded JSON body)."""
+    return f"{log_time_ns} {frame['id']:x} {frame['data']}\n".encode()
+
+
 def _log_time(item) -> int:
     return item[2].log_time
 
@@ -405,7 +412,7 @@ def _assemble(p: Path, msgs: list, metadata: list, *, require_truth: bool, chann
         if trace is not None and topic.startswith("/can/"):
             try:
                 body = loads(m.data)
-                trace.update(f"{m.log_time} {body['id']:x} {body['data']}\n".encode())
+                trace.update(trace_line(m.log_time, body))
             except (ValueError, KeyError, TypeError):
                 trace = body = None      # a frame the hash cannot take: no trace_sha256 from this read
         if ch.message_encoding != "json":
