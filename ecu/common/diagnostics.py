@@ -30,10 +30,11 @@ from dataclasses import dataclass
 
 from ecu.common.fault_reactions import rx_dtc_codes
 from ecu.common.rx import NEVER, OK, TIMEOUT
+from ecu.common.uds.tables import NODES as ECU_NODES
 from hil_sim.core.dtc_table import dtc_description
 
 
-ECU_NODES = ("VCU", "MCU_F", "MCU_R")     # the bench's ECU processes; every other sender is the vehicle
+_ECU_NODES = frozenset(ECU_NODES)         # the bench's ECU processes; every other sender is the vehicle
 RUN_END_GUARD_S = 0.25   # the window closes this long before the vehicle's end: its first frame may
                          # have been read that late by a loaded ECU (the estimate of the start is late)
 BEFORE, IN_RUN, AFTER = "before", "in", "after"
@@ -67,7 +68,7 @@ class RunWindow:
         out = []
         for rm in rx.messages():
             senders = db.get_message_by_name(rm.name).senders
-            if senders and not set(senders) & set(ECU_NODES):
+            if senders and _ECU_NODES.isdisjoint(senders):
                 out.append(rm)
         return out
 

@@ -268,6 +268,7 @@ class PlausibilityCal(Config):
     straight_ay_limit_m_s2: Positive
     yaw_step_rad_s: Positive = 0.15
     yaw_step_hold_s: Positive = 0.05
+    yaw_step_hold_share: Fraction = 0.5
 
 
 class TvLsdCal(Config):

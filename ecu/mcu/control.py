@@ -152,7 +152,8 @@ class McuController:
             tau_ff = self.n * self.r_w * inp.trac_force_target_n
             self.trac_cmd_nm = lim.limit(tau_ff, inp.trac_speed_rad_s, inp.trac_torque_limit_nm)
             if inp.tv_enable:
-                tau_tv = self.r_w * inp.tv_force_target_n / self.cal.drivetrain.tv_gear_ratio
+                d = self.cal.drivetrain
+                tau_tv = (self.r_w * inp.tv_force_target_n / d.tv_gear_ratio) * d.tv_kinematic_sign   # axle_model's c
                 self.tv_cmd_nm = self.tv.limiter.limit(tau_tv, inp.tv_speed_rad_s)
             else:
                 self.tv_cmd_nm = _towards_zero(self.tv_cmd_nm, self.cal.mcu.tv_ramp_down_nm_s * self.ts_s)

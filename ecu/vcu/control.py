@@ -93,22 +93,20 @@ class VcuController:
         self.spill_in_n = {a: 0.0 for a in AXLES}    # force taken over from the other (limited) axle
         self.heard_mcu = False
         self.t_prev_s = None                        # time of the last step (VcuInputs.t_s)
-        self.step_gap_s = self.ts_s                 # measured time since it, uncapped
 
-    def _elapsed_s(self, t_s: float) -> float:
-        """Time since the last step: the task period on the virtual clock (its float difference
-        snapped to it, so virtual runs repeat bit for bit) and for callers whose time does not
-        advance (t_s left at 0), the measured time on the wall clock, where a task starts late or
-        a loaded machine skips one (at most ``[vcu] max_step_gap_s``)."""
+    def _elapsed_s(self, t_s: float) -> tuple[float, float]:
+        """``(dt_s, gap_s)``: the time since the last step, capped at ``[vcu] max_step_gap_s``,
+        and uncapped (CooVx's stall recovery). The task period on the virtual clock (its float
+        difference snapped to it, so virtual runs repeat bit for bit) and for callers whose time
+        does not advance (t_s left at 0); the measured time on the wall clock, where a task starts
+        late or a loaded machine skips one."""
         prev, self.t_prev_s = self.t_prev_s, t_s
-        self.step_gap_s = self.ts_s                 # measured, uncapped (CooVx's stall recovery)
         if prev is None:
-            return self.ts_s
+            return self.ts_s, self.ts_s
         dt = t_s - prev
         if dt <= 0.0 or abs(dt - self.ts_s) <= 1e-9:
-            return self.ts_s
-        self.step_gap_s = dt
-        return min(dt, self.cal.vcu.max_step_gap_s)
+            return self.ts_s, self.ts_s
+        return min(dt, self.cal.vcu.max_step_gap_s), dt
 
     def _axle_available(self, fb) -> bool:
         return (fb.mcu_valid and fb.inv_valid and fb.inv_state not in (INVSTATE_RAMPDOWN, INVSTATE_TRIPPED)
@@ -206,9 +204,9 @@ class VcuController:
                   for w in (fb[a].wheel_speed_l_rad_s, fb[a].wheel_speed_r_rad_s)]
         braking = self.pedal.target_n < 0.0
         coasting = abs(self.pedal.target_n) < cal.coo_vx.coast_force_n
+        dt_s, gap_s = self._elapsed_s(inp.t_s)
         vx = self.coo_vx.step(inp.ax_m_s2, wheels, inp.pedal_pct if inp.pedal_valid else 0.0,
-                              inp.imu_valid, braking, coasting,
-                              dt_s=self._elapsed_s(inp.t_s), gap_s=self.step_gap_s)  # (4.29)-(4.30)
+                              inp.imu_valid, braking, coasting, dt_s=dt_s, gap_s=gap_s)  # (4.29)-(4.30)
         fx_est = {}
         for a in AXLES:
             if fb[a].esc_valid:

@@ -262,7 +262,7 @@ class Plausibility:
         if self._r_step is None:
             return
         base, sign, t0 = self._r_step
-        if sign * (r - base) <= 0.5 * c.yaw_step_rad_s:
+        if sign * (r - base) <= c.yaw_step_hold_share * c.yaw_step_rad_s:
             self._r_step = None                    # back: a spike, not an offset
         elif t - t0 >= c.yaw_step_hold_s - 1e-9:
             self._flag("yaw_rate", t, "step beyond the yaw inertia")

@@ -124,6 +124,10 @@ class LateralChain:
         self.allocator = TvAllocator(self.cal, surface=o.mz_ftv_surface)
         self.reset()
 
+    def _ramp_up(self, x: float, ts: float) -> float:
+        """A fade or blend factor one task further up its ramp (``ramp_time_s`` from 0 to 1)."""
+        return min(1.0, x + ts / self.ramp_time_s) if self.ramp_time_s > 0 else 1.0
+
     def reset(self) -> None:
         self.reference.reset()
         self.observer.reset()
@@ -184,11 +188,11 @@ class LateralChain:
             if damping:                            # back from the side-slip damper: fade over
                 self._fade_from, self._fade, self._returning = self._blend * self._mz_hold_nm, 0.0, True
             if self._returning:
-                self._fade = min(1.0, self._fade + ts / self.ramp_time_s) if self.ramp_time_s > 0 else 1.0
+                self._fade = self._ramp_up(self._fade, ts)
                 self._returning = self._fade < 1.0
                 mz = (1.0 - self._fade) * self._fade_from + self._fade * mz
             self._mz_hold_nm = mz
-            self._blend = min(1.0, self._blend + ts / self.ramp_time_s) if self.ramp_time_s > 0 else 1.0
+            self._blend = self._ramp_up(self._blend, ts)
             res.lat_ctrl_state = LAT_STATE_ACTIVE
             res.solve_iterations = self.controller.last_iterations
             res.solve_status = _STATUS_CODES.get(self.controller.last_status, SOLVE_OK)
@@ -202,7 +206,7 @@ class LateralChain:
             if not damping:
                 self._fade_from, self._fade = self._blend * self._mz_hold_nm, 0.0
             self._damping, self._returning = True, False
-            self._fade = min(1.0, self._fade + ts / self.ramp_time_s) if self.ramp_time_s > 0 else 1.0
+            self._fade = self._ramp_up(self._fade, ts)
             mz = (1.0 - self._fade) * self._fade_from + self._fade * damper
             self._mz_hold_nm, self._blend = max(-self.mz_max_nm, min(self.mz_max_nm, mz)), 1.0
             res.lat_ctrl_state = LAT_STATE_INHIBITED
