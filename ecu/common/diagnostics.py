@@ -13,7 +13,9 @@ vehicle's first frame (a frame of a supervised message whose DBC sender is not o
 ECUs). Before it the ECU is not yet in its operation cycle (DEM enable condition: no
 lost-communication monitoring, so the start-up of the others logs nothing); the start-up
 grace of a message never received counts from the run's start; at its end
-(``RUN_END_GUARD_S`` before the vehicle's last frame) the DTC setting and the mode freeze,
+(``RUN_END_GUARD_S`` before the vehicle's last frame) the fault memory's operation cycle
+closes (`FaultMemory.cycle_closed`, not the UDS DTC setting, which a tester's default
+session turns on again) and the mode freezes,
 so the vehicle leaving the bus, and the ECUs after it, is not lost communication. A message
 is supervised for timeouts only after its first frame (`ecu.common.rx`: ``never`` until
 then).
@@ -59,7 +61,7 @@ class RunWindow:
         self.rt, self._vehicle = rt, None
         rt.run_window = self
         if self.closed:
-            rt.dtc.setting_enabled = False
+            rt.dtc.cycle_closed = True
             rt.mode.frozen = True
         return self
 
@@ -88,7 +90,7 @@ class RunWindow:
         if now_s < self.end_s:
             return IN_RUN
         self.closed = True                       # the operation cycle ends: statuses and mode freeze
-        self.rt.dtc.setting_enabled = False
+        self.rt.dtc.cycle_closed = True        # not the tester's DTC setting: a session change keeps it
         self.rt.mode.frozen = True
         self.rt.event("run_end", end_s=self.end_s)
         return AFTER

@@ -127,7 +127,8 @@ class FaultMemory:
         self.store = store
         self.snapshot_fn = snapshot_fn
         self.aging_cycles = int(aging_cycles)
-        self.setting_enabled = True        # ControlDTCSetting: off freezes every status
+        self.setting_enabled = True        # UDS ControlDTCSetting (a tester's; the default session sets it again)
+        self.cycle_closed = False          # the operation cycle has ended (RunWindow): until the next power-up
         self._untested = False             # some defined DTC has no test result this cycle
         self._completed = None             # the codes tests_completed last completed (see there)
 
@@ -145,8 +146,8 @@ class FaultMemory:
 
     def set(self, code: str, active: bool, now_s: float, description: str | None = None) -> bool:
         """Report the fault condition of ``code``; returns True when its state changed.
-        While the DTC setting is off (ControlDTCSetting) nothing changes."""
-        if not self.setting_enabled:
+        While the memory is not `recording` nothing changes."""
+        if not self.recording:
             return False
         d = self._dtcs.get(code)
         if d is None:
@@ -178,6 +179,15 @@ class FaultMemory:
         return True
 
     @property
+    def recording(self) -> bool:
+        """Statuses may change: the DTC setting is on (UDS ControlDTCSetting) and the operation
+        cycle is open. Two flags, as they have two owners: a tester turns the DTC setting off and
+        on (and the default session turns it on again, ISO 14229-1), while the end of the bench's
+        run (`ecu.common.diagnostics.RunWindow`) closes the cycle for good; nothing a tester does
+        opens it again (a new power-up builds a new fault memory)."""
+        return self.setting_enabled and not self.cycle_closed
+
+    @property
     def untested(self) -> bool:
         """Some DTC has no test result in this operation cycle (see `tests_completed`)."""
         return self._untested
@@ -187,7 +197,7 @@ class FaultMemory:
         testNotCompleted bits. Cheap after the first call of a cycle: the same ``codes``
         object again, with no testNotCompleted bit set since (a new DTC, a new operation
         cycle, a clear, a load), is done already (its DTCs' bits are clear; `set` only clears them)."""
-        if not self._untested or not self.setting_enabled or codes is self._completed:
+        if not self._untested or not self.recording or codes is self._completed:
             return
         changed = False
         for code in codes:

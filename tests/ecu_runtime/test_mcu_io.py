@@ -126,4 +126,53 @@ def test_a_run_window_monitors_only_from_the_vehicles_first_frame_to_its_end(db,
     for k in range(190, 260):                 # the run ended at 1.9 s: the vehicle, then the VCU leave
         tick(k * 0.01, vehicle=False, vcu_on=k < 220)
     assert rt.dtc.active() == ["U0163"] and window.closed
-    assert rt.mode.frozen and rt.dtc.setting_enabled is False
+    assert rt.mode.frozen and rt.dtc.cycle_closed and not rt.dtc.recording
+
+
+def test_a_tester_reopens_no_closed_run_and_its_dtc_setting_off_still_freezes(db, bus_pair, clock):
+    """The run's end closes the fault memory's operation cycle (`FaultMemory.cycle_closed`), a
+    flag apart from the UDS DTC setting: after it, a tester's default session (ISO 14229-1: DTC
+    setting back on) and ControlDTCSetting(on) leave the memory frozen, so an inverter trip seen
+    then stores nothing. Within the run the tester's ControlDTCSetting(off) freezes it, (on)
+    releases it."""
+    from ecu.common.diagnostics import RunWindow
+    from ecu.common.uds.server import UdsServer
+    from ecu.common.uds.tables import load_uds_tables
+
+    a, b = bus_pair
+    rt = Runtime("MCU_R", b, clock, db, handle_signals=False)
+    window = RunWindow(None, 0.5, guard_s=0.1).attach(rt)
+    side = McuInputSide(rt, "rear", grace_s=0.05)
+    srv = UdsServer("MCU_R", load_uds_tables(), rt.dtc, read_did=lambda spec: 0, write_did=lambda spec, v: None,
+                    vehicle_speed=lambda: 0.0, on_reset=lambda: None, comm_control=lambda rx, tx: None)
+    vcu, plant = TxLayer(db, a, "VCU"), TxLayer(db, a, "plant")
+    inv = side.inverter_dtc
+
+    def ticks(k0, k1, inv_state=1):
+        for k in range(k0, k1):
+            t = k * 0.01
+            vcu.send("VCU_AxleReq_R", {"ReqMode": 1})
+            vcu.send("VCU_Status", {"VcuMode": 1})
+            plant.send("ESC_WheelSpeeds_R", {"WheelSpeedL": 50.0, "WheelSpeedR": 50.0})
+            plant.send("INV_R_Fb", {"InvState": inv_state})
+            drain(b, rt.rx, t)
+            rt.rx.update(t)
+            side.read(t)
+
+    def ask(hexstr, t):
+        return srv.handle(bytes.fromhex(hexstr), t).hex().upper()
+
+    ticks(0, 10)                                  # the run: from 0 s to 0.4 s (0.5 s less the guard)
+    assert ask("1003", 0.1).startswith("5003") and ask("8502", 0.1) == "C502"
+    ticks(10, 15, inv_state=4)                    # tripped while the tester has the DTC setting off
+    assert not rt.dtc.is_active(inv) and rt.dtc.get(inv).count == 0
+    assert ask("8501", 0.15) == "C501"
+    ticks(15, 20, inv_state=4)                    # the DTC setting on again: the trip stores
+    assert rt.dtc.is_active(inv) and rt.dtc.get(inv).count == 1
+    ticks(20, 45)                                 # it recovers; the run ends at 0.4 s
+    assert window.closed and rt.dtc.cycle_closed and not rt.dtc.is_active(inv)
+    assert ask("1001", 0.45).startswith("5001") and rt.dtc.setting_enabled    # the tester's flag: on
+    assert ask("1003", 0.46).startswith("5003") and ask("8501", 0.46) == "C501"
+    ticks(46, 60, inv_state=4)                    # a trip after the run: the memory stays frozen
+    assert not rt.dtc.is_active(inv) and rt.dtc.get(inv).count == 1
+    assert rt.dtc.cycle_closed and not rt.dtc.recording
