@@ -130,7 +130,7 @@ class FaultMemory:
         self.setting_enabled = True        # UDS ControlDTCSetting (a tester's; the default session sets it again)
         self.cycle_closed = False          # the operation cycle has ended (RunWindow): until the next power-up
         self._untested = False             # some defined DTC has no test result this cycle
-        self._completed = None             # the codes tests_completed last completed (see there)
+        self._completed: list = []         # the code collections tests_completed completed (see there)
 
     # -- definition and monitoring ------------------------------------------------------------
 
@@ -139,7 +139,7 @@ class FaultMemory:
         d = self._dtcs.get(code)
         if d is None:
             d = self._dtcs[code] = Dtc(code, description)
-            self._untested, self._completed = True, None
+            self._untested, self._completed = True, []
         elif description:
             d.description = description
         return d
@@ -194,11 +194,15 @@ class FaultMemory:
 
     def tests_completed(self, codes, now_s: float) -> None:
         """The monitors of ``codes`` produced a result this cycle: clear their
-        testNotCompleted bits. Cheap after the first call of a cycle: the same ``codes``
-        object again, with no testNotCompleted bit set since (a new DTC, a new operation
-        cycle, a clear, a load), is done already (its DTCs' bits are clear; `set` only clears them)."""
-        if not self._untested or not self.recording or codes is self._completed:
+        testNotCompleted bits. Cheap after the first call of a cycle: a ``codes`` object
+        completed before, with no testNotCompleted bit set since (a new DTC, a new operation
+        cycle, a clear, a load), is done already (its DTCs' bits are clear; `set` only clears
+        them). Several monitors (RX supervision, plausibility) each pass their own object."""
+        if not self._untested or not self.recording:
             return
+        for done in self._completed:
+            if done is codes:
+                return
         changed = False
         for code in codes:
             d = self._dtcs.get(code)
@@ -206,7 +210,7 @@ class FaultMemory:
                 d.status_byte &= ~(TNCSLC | TNCTOC)
                 changed = True
         self._untested = any(d.status_byte & TNCTOC for d in self._dtcs.values())
-        self._completed = codes
+        self._completed.append(codes)
         if changed:
             self._save()
 
@@ -227,7 +231,7 @@ class FaultMemory:
                         s &= ~CDTC
             d.status_byte = (s & ~(TF | TFTOC)) | TNCTOC
             d.active = False
-        self._untested, self._completed = bool(self._dtcs), None
+        self._untested, self._completed = bool(self._dtcs), []
         self._save()
 
     def clear(self) -> None:
@@ -247,7 +251,7 @@ class FaultMemory:
         for code in targets:
             self._dtcs[code]._reset()
         if targets:
-            self._untested, self._completed = True, None
+            self._untested, self._completed = True, []
             self._save()
         return targets
 
@@ -297,7 +301,7 @@ class FaultMemory:
                     setattr(d, k, fields[k])
             d.status_byte = int(d.status_byte) & 0xFF
             d.count, d.aging = int(d.count), int(d.aging)
-            self._completed = None
+            self._completed = []
 
     def _save(self) -> None:
         if self.store is not None:

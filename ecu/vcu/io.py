@@ -81,6 +81,8 @@ class VcuInputSide:
                                              res, cal.tasks.vcu_period_s, vehicle=cal.vehicle)
             for code in PLAUSIBILITY_DTCS.values():
                 rt.dtc.define(code, dtc_description(code))
+        self._n_tested = 0
+        self._tested_codes: tuple = ()     # the DTCs of the sensors checked so far (a new tuple when more)
 
     def read(self, now_s: float) -> VcuInputs:
         """The inputs of one control step at ``now_s`` (also updates DTCs and modes)."""
@@ -140,6 +142,12 @@ class VcuInputSide:
             esc_valid={a: fb[a].esc_valid for a in AXLES})
         faults = self.plausibility.step(p)
         dtc, mode = self.rt.dtc, self.rt.mode
+        tested = self.plausibility.tested
+        if len(tested) != self._n_tested:
+            self._n_tested = len(tested)
+            self._tested_codes = tuple(PLAUSIBILITY_DTCS[s] for s in sorted(tested))
+        if self._tested_codes and dtc.untested:     # their test results this cycle (ISO 14229 TNC bits)
+            dtc.tests_completed(self._tested_codes, now_s)
         for sensor in faults:
             code = PLAUSIBILITY_DTCS[sensor]
             if not dtc.is_active(code):

@@ -53,6 +53,11 @@ inverter torque, its own Vx estimate) and tell sensor faults from physics:
 Checks that need motion run only above ``min_speed_m_s``. Once a sensor of a group
 (IMU: r and Ay; the four wheel speeds) is found implausible, the group's other checks
 stop: they would compare against the faulty signal.
+
+``tested``: the sensors checked since `reset` (the ISO 14229 "test completed" of their DTCs):
+a sensor counts once its noise check, which runs at any speed, has judged a full window
+(``rough_samples``) while the sensor's current value is valid; a sensor found implausible
+counts too. The fault memory's testNotCompleted bits follow it (`ecu.vcu.io`).
 """
 from __future__ import annotations
 
@@ -157,6 +162,7 @@ class Plausibility:
         self.ay_lin_m_s2 = 0.0
         self._excess: deque = deque(maxlen=self.n_excess)
         self.faults: dict[str, float] = {}       # sensor -> detection time [s]
+        self.tested: set[str] = set()             # sensors checked on valid input (see the module)
         self.reasons: dict[str, str] = {}
         self._low_since: dict[str, float] = {}
         self._hold: dict[str, dict] = {}          # wheel -> its current hold (stuck check)
@@ -167,6 +173,7 @@ class Plausibility:
         if sensor not in self.faults:
             self.faults[sensor] = t_s
             self.reasons[sensor] = why
+            self.tested.add(sensor)
 
     def step(self, p: PlausibilityInputs) -> dict[str, float]:
         """One task; returns every sensor found implausible so far -> its detection time."""
@@ -191,18 +198,25 @@ class Plausibility:
         else:
             self._r_prev = self._r_step = None
         # -- noise: second differences --------------------------------------------------------
-        for key, sensor, thr in (("r", "yaw_rate", c.rough_yaw_rate_rad_s), ("ay", "ay", c.rough_ay_m_s2),
-                                 ("sw", "steering_wheel_angle", c.rough_steering_rad),
-                                 ("pedal", "pedal", c.rough_pedal_pct)):
+        tested = self.tested
+        for key, sensor, thr, valid in (("r", "yaw_rate", c.rough_yaw_rate_rad_s, imu_ok),
+                                        ("ay", "ay", c.rough_ay_m_s2, imu_ok),
+                                        ("sw", "steering_wheel_angle", c.rough_steering_rad, p.sas_valid),
+                                        ("pedal", "pedal", c.rough_pedal_pct, p.pedal_valid)):
             if key in ("r", "ay") and not imu_ok:
                 continue
-            if len(h[key]) >= self.n_rough and rough(_tail(h[key], self.n_rough), thr, c.rough_count):
-                self._flag(sensor, t, "noise")
+            if len(h[key]) >= self.n_rough:
+                if rough(_tail(h[key], self.n_rough), thr, c.rough_count):
+                    self._flag(sensor, t, "noise")
+                elif valid:
+                    tested.add(sensor)        # a full window judged, its current value valid
         if esc_ok:
             for w in WHEELS:
-                if len(h[w]) >= self.n_rough and rough(_tail(h[w], self.n_rough), c.rough_wheel_rad_s,
-                                                       c.rough_count):
-                    self._flag(_WHEEL_SENSOR[w], t, "noise")
+                if len(h[w]) >= self.n_rough:
+                    if rough(_tail(h[w], self.n_rough), c.rough_wheel_rad_s, c.rough_count):
+                        self._flag(_WHEEL_SENSOR[w], t, "noise")
+                    else:
+                        tested.add(_WHEEL_SENSOR[w])
         # -- motion-based checks ---------------------------------------------------------------
         if not moving or not imu_ok:
             self.beta_kin_rad = 0.0

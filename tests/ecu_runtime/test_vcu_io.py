@@ -146,3 +146,59 @@ def test_sensor_status_fault_and_lost_imu(db, bus_pair, clock):
     assert rt.rx.get("IMU_Data").status == "timeout"
     assert rt.dtc.active() == ["U0125"]
     assert rt.mode.mode == "degraded" and "IMU_Data" in rt.mode.reasons
+
+
+def test_plausibility_dtcs_complete_their_tests_as_uds_reports_them(db, bus_pair, clock):
+    """ISO 14229-1 status bits of the plausibility DTCs as ReadDTCInformation 0x19 0x02 reports
+    them: testNotCompletedThisOperationCycle (0x40) and ...SinceLastClear (0x10) clear once the
+    plausibility has checked the sensor on valid input (an IMU that reports a fault is not
+    checked: its two codes stay untested); a ClearDiagnosticInformation starts them again (0x50),
+    the next clean stretch completes them again."""
+    from ecu.common.dtc import TNCSLC, TNCTOC, dtc_number
+    from ecu.common.uds.server import UdsServer
+    from ecu.common.uds.tables import load_uds_tables
+    from ecu.control.calibration import load_calibration
+    from ecu.vcu.io import PLAUSIBILITY_DTCS
+    from hil_sim.core.tx import TxLayer
+
+    a, b = bus_pair
+    rt = Runtime("VCU", b, clock, db, handle_signals=False)
+    side = VcuInputSide(rt, grace_s=0.1, cal=load_calibration())
+    side.vx_ref_m_s = 20.0                                      # driving straight at 20 m/s
+    srv = UdsServer("VCU", load_uds_tables(), rt.dtc, read_did=lambda spec: 0, write_did=lambda spec, v: None,
+                    vehicle_speed=lambda: 20.0, on_reset=lambda: None, comm_control=lambda rx, tx: None)
+    tx = TxLayer(db, a, "plant")
+    w = 20.0 / load_calibration().vehicle.wheel_radius_m
+    clean = {"APP_Pedal": {"PedalPosition": 20.0}, "SAS_Data": {"SteeringWheelAngle": 0.0, "SteeringWheelRate": 0.0},
+             "IMU_Data": {"Ax": 0.0, "Ay": 0.0, "YawRate": 0.0},
+             "ESC_WheelSpeeds_F": {"WheelSpeedL": w, "WheelSpeedR": w},
+             "ESC_WheelSpeeds_R": {"WheelSpeedL": w, "WheelSpeedR": w}}
+
+    def drive(k0, k1, **over):
+        for k in range(k0, k1):
+            t = k * 0.01
+            _send_sensors(tx, **{**clean, **over})
+            drain(b, rt.rx, t)
+            rt.rx.update(t)
+            side.read(t)
+
+    def statuses(t):
+        rsp = srv.handle(bytes.fromhex("1902FF"), t)
+        assert rsp[:2] == b"\x59\x02"
+        by_number = {int.from_bytes(rsp[i:i + 3], "big"): rsp[i + 3] for i in range(3, len(rsp), 4)}
+        return {sensor: by_number.get(dtc_number(code), 0) for sensor, code in PLAUSIBILITY_DTCS.items()}
+
+    not_completed = TNCSLC | TNCTOC
+    assert set(statuses(0.0).values()) == {not_completed}      # 0x50: nothing checked yet
+    drive(0, 50, IMU_Data={"ImuStatus": 2})                     # 0.5 s, the IMU reports a fault
+    st = statuses(0.5)
+    assert st["yaw_rate"] == st["ay"] == not_completed
+    assert all(st[s] == 0 for s in PLAUSIBILITY_DTCS if s not in ("yaw_rate", "ay")), st
+    drive(50, 100)                                              # the IMU is fine again
+    assert set(statuses(1.0).values()) == {0}, statuses(1.0)
+    assert rt.dtc.active() == []
+    assert srv.handle(bytes.fromhex("14FFFFFF"), 1.0) == bytes.fromhex("7F1478")
+    assert srv.poll(1.0 + srv.erase_s) == [b"\x54"]
+    assert set(statuses(1.0 + srv.erase_s).values()) == {not_completed}    # cleared: untested again
+    drive(101, 120)
+    assert set(statuses(1.2).values()) == {0}
