@@ -215,11 +215,11 @@ class RxLayer:
         if checker is not None:
             st = checker.check(data)
             rm.last_e2e = st
-            if st is _E2E_OK:
-                step = 1                    # what the branch below gives for OK, without its tests
-            elif st is E2eStatus.WRONG_SEQUENCE and rm.status in (TIMEOUT, NEVER):
-                st = E2eStatus.INITIAL      # after a timeout the counter resynchronises: no error
-            if st is not _E2E_OK:
+            if st is _E2E_OK:               # the common result: one counter step, nothing lost
+                step = 1
+            else:
+                if st is E2eStatus.WRONG_SEQUENCE and rm.status in (TIMEOUT, NEVER):
+                    st = E2eStatus.INITIAL  # after a timeout the counter resynchronises: no error
                 if not st.data_usable:
                     kind = _E2E_TO_STATUS[st]
                     rm.errors[kind] += 1
@@ -229,7 +229,8 @@ class RxLayer:
                     return rm
                 if st is E2eStatus.OK_SOME_LOST:
                     rm.lost_frames += checker.lost
-                step = None if st is E2eStatus.INITIAL else 1 + (checker.lost if st is E2eStatus.OK_SOME_LOST else 0)
+                    step = 1 + checker.lost
+                # INITIAL (the only other usable result): no step, `step` stays None
         try:
             values = rm._codec.decode(data)
         except Exception:     # noqa: BLE001 - garbage must never take the ECU down
