@@ -36,7 +36,14 @@ class ExecutorError(RuntimeError):
 
 _RUNNING: set = set()               # the run processes of this process's executor threads
 _RUNNING_LOCK = threading.Lock()
-_STOPPING = threading.Event()       # set by stop_running: no run process starts any more
+_STOPPING = threading.Event()       # set by stop_running: no run process starts any more (this campaign)
+
+
+def _campaign_starts() -> None:
+    """A new campaign in this process: a stop of an earlier one (its SIGINT/SIGTERM) is over.
+    Both executors call it first; on Dask the flag matters for workers in this process
+    (an in-process cluster), whose `run_job` would otherwise return every row "stopped"."""
+    _STOPPING.clear()
 
 
 def stop_running(timeout_s: float = 5.0) -> None:
@@ -221,7 +228,7 @@ def failed_row(job: Job, run_dir: Path, why: str) -> dict:
 # ------------------------------------------------------------------ executors
 def run_local(tasks: list, jobs: int, on_done) -> None:
     """``tasks``: [(job, run_dir, processes, input_hash)]; ``on_done(job, row)`` per finished run."""
-    _STOPPING.clear()
+    _campaign_starts()
     pool = ThreadPoolExecutor(max_workers=max(1, jobs))
     try:
         futs = {pool.submit(run_job, j.to_dict(), str(d), proc, h): (j, d) for j, d, proc, h in tasks}
@@ -277,6 +284,7 @@ def run_dask(tasks: list, client, on_done, fn=None) -> None:
     """``fn``: the unit of work (default `run_job`, same arguments)."""
     from distributed import as_completed as dask_completed
 
+    _campaign_starts()
     futs = {}
     for j, d, proc, h in tasks:
         f = client.submit(fn or run_job, j.to_dict(), str(d), proc, h, key=f"run-{j.key}-{uuid.uuid4().hex[:6]}",

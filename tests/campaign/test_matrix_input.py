@@ -1,6 +1,7 @@
 """hil-sim campaign: bad matrices exit 2 with one line naming the key; --dry-run lists the runs."""
 from __future__ import annotations
 
+import json
 import subprocess
 import sys
 from pathlib import Path
@@ -120,8 +121,52 @@ def test_a_stopped_local_campaign_starts_no_further_run_and_stops_the_running_on
         raise Stop()
 
     monkeypatch.setattr(execute, "run_job", fake_run_job)
+    monkeypatch.setattr(execute, "_STOPPING", threading.Event())    # the stop stays in this test
     job = type("J", (), {"to_dict": lambda self: {}})()
     with pytest.raises(Stop):
         execute.run_local([(job, f"d{i}", False, "") for i in range(10)], 2, on_done)
     assert procs[0].wait(10) is not None                # terminated, not left running
     assert len(started) <= 3                            # the queue was cancelled
+    assert execute._STOPPING.is_set()
+
+
+def _stand_in_run(args, log_path):
+    """`execute._fresh_interpreter` without a bench: the run's process writes an ok row."""
+    import subprocess
+
+    out = Path(args[1])
+    (out / "result.json").write_text(json.dumps({"row": {"status": "ok", "passed": True, "run_dir": str(out)}}))
+    return subprocess.Popen(["true"])
+
+
+def test_a_campaign_after_a_stopped_one_runs_local_and_on_an_in_process_dask(monkeypatch, tmp_path):
+    """A campaign run through the Python API after a stopped one (`stop_running`, as its SIGINT
+    does) runs every run: the stop flag is reset when a campaign starts, for the local executor
+    and for Dask workers in this process (before, their `run_job` returned "stopped" rows)."""
+    import threading
+
+    from distributed import Client
+
+    from hil_sim.campaign import execute
+    from hil_sim.campaign.matrix import Job
+    from hil_sim.scenario import resolve_scenario_path
+
+    monkeypatch.setattr(execute, "_STOPPING", threading.Event())
+    monkeypatch.setattr(execute, "_fresh_interpreter", _stand_in_run)
+    path = str(resolve_scenario_path("launch-high-mu"))
+    jobs = [Job(i, "launch-high-mu", path, "wosa", i + 1, "", 1.0) for i in range(3)]
+
+    def campaign(executor, where):
+        rows = {}
+        tasks = [(j, tmp_path / where / j.key, True, "") for j in jobs]     # processes: no zygote
+        execute.stop_running()                          # the campaign before this one was stopped
+        assert execute._STOPPING.is_set()
+        executor(tasks, lambda job, row: rows.__setitem__(job.index, row))
+        return [rows[j.index]["status"] for j in jobs]
+
+    assert campaign(lambda tasks, done: execute.run_local(tasks, 2, done), "local") == ["ok"] * 3
+    client = Client(processes=False, n_workers=1, threads_per_worker=1, dashboard_address=None)
+    try:
+        assert campaign(lambda tasks, done: execute.run_dask(tasks, client, done), "dask") == ["ok"] * 3
+    finally:
+        client.close()
