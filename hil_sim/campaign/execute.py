@@ -86,7 +86,7 @@ def _child(job_d: dict, run_dir: str, channel: str, processes: bool) -> None:
         try:
             run = run_bench(job.scenario_path, out_dir=out, channel=channel, faults=[job.fault] if job.fault else [],
                             duration_s=job.duration_s, controller=job.controller, seed=job.seed,
-                            processes=processes)
+                            processes=processes, **job.overrides)
         except RunError as exc:
             row.update(status="bad input", why=str(exc))
             return

@@ -6,6 +6,8 @@
     seeds = [1]                     # optional (default: the scenario's own seed)
     duration_s = 8.0                # optional override
     baseline = true                 # optional: one run without faults per scenario
+    overrides = { noise = true }    # optional: scenario overrides of every run
+                                    # (hil_sim.campaign.runs.SCENARIO_OVERRIDES: noise, mu, ...)
     [[fault]]
     spec = "drop:VCU_AxleReq_F@2.0-2.5"
     # expect = {...}                # optional override of the reaction table's row
@@ -20,7 +22,7 @@ import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 
-TOP_KEYS = ("name", "scenarios", "controllers", "seeds", "duration_s", "baseline", "fault")
+TOP_KEYS = ("name", "scenarios", "controllers", "seeds", "duration_s", "baseline", "overrides", "fault")
 FAULT_KEYS = ("spec", "expect")
 
 
@@ -38,6 +40,7 @@ class Job:
     fault: str                      # "" = baseline
     duration_s: float | None
     expect: dict = field(default_factory=dict)
+    overrides: dict = field(default_factory=dict)     # scenario overrides (runs.run_bench's keywords)
 
     @property
     def key(self) -> str:
@@ -47,12 +50,13 @@ class Job:
         return f"{self.index:03d}-{Path(self.scenario).stem}-{self.controller}-s{self.seed}-{safe}"[:120]
 
     def dry_run_line(self) -> str:
-        return f"{self.scenario} {self.controller} {self.seed} {self.fault or '-'}"
+        over = "".join(f" {k}={json.dumps(v)}" for k, v in sorted(self.overrides.items()))
+        return f"{self.scenario} {self.controller} {self.seed} {self.fault or '-'}{over}"
 
     def to_dict(self) -> dict:
         return {"index": self.index, "scenario": self.scenario, "scenario_path": self.scenario_path,
                 "controller": self.controller, "seed": self.seed, "fault": self.fault,
-                "duration_s": self.duration_s, "expect": self.expect}
+                "duration_s": self.duration_s, "expect": self.expect, "overrides": self.overrides}
 
     @classmethod
     def from_dict(cls, d: dict) -> "Job":
@@ -90,7 +94,8 @@ def parse_matrix(data: dict, path: Path) -> Matrix:
     from ecu.vcu.options import CONTROLLERS
     from hil_sim.core.dbc import load_dbc
     from hil_sim.core.faults import FaultError, FaultSpec
-    from hil_sim.scenario import ScenarioError, load_scenario, resolve_scenario_path
+    from hil_sim.campaign.runs import SCENARIO_OVERRIDES
+    from hil_sim.scenario import ScenarioError, apply_overrides, load_scenario, resolve_scenario_path
 
     from hil_sim.campaign.expect import ExpectationError, apply_override, Expectation
 
@@ -118,6 +123,12 @@ def parse_matrix(data: dict, path: Path) -> Matrix:
     baseline = data.get("baseline", False)
     if not isinstance(baseline, bool):
         raise MatrixError(f"{where}: baseline: expected true or false")
+    overrides = data.get("overrides", {})
+    if not isinstance(overrides, dict):
+        raise MatrixError(f"{where}: overrides: expected a table, e.g. overrides = {{ noise = true }}")
+    bad = sorted(set(overrides) - set(SCENARIO_OVERRIDES))
+    if bad:
+        raise MatrixError(f"{where}: overrides: unknown key {bad[0]!r}; expected {', '.join(SCENARIO_OVERRIDES)}")
     faults_raw = data.get("fault", [])
     if not isinstance(faults_raw, list):
         raise MatrixError(f"{where}: fault: expected [[fault]] tables")
@@ -154,11 +165,16 @@ def parse_matrix(data: dict, path: Path) -> Matrix:
             sc = load_scenario(sp)
         except ScenarioError as exc:
             raise MatrixError(f"{where}: scenarios: {exc}") from None
+        try:
+            apply_overrides(sc, **overrides)          # the run's own check, once here
+        except (ScenarioError, TypeError) as exc:
+            raise MatrixError(f"{where}: overrides: {exc}") from None
         for spec, expect in variants:
             for ctl in controllers or [sc.ecu.controller]:
                 for seed in seeds if seeds is not None else [sc.seed]:
                     jobs.append(Job(len(jobs), sname, str(sp), ctl, int(seed), spec,
-                                    float(duration) if duration is not None else None, dict(expect)))
+                                    float(duration) if duration is not None else None, dict(expect),
+                                    dict(overrides)))
     if not jobs:
         raise MatrixError(f"{where}: controllers/seeds: an empty list gives an empty product")
     return Matrix(name, jobs, path)

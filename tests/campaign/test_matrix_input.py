@@ -38,6 +38,9 @@ def write(tmp_path: Path, text: str) -> Path:
     ('scenarios = ["launch-low-mu"]\n[[fault]]\nspec = "drop:APP_Pedal@1"\nexpect = { dtcs = "U0100" }\n',
      "fault[0]: expect: unknown key 'dtcs'"),
     ('scenarios = "launch-low-mu"\nbaseline = true\n', "scenarios: expected a list"),
+    ('scenarios = ["launch-low-mu"]\nbaseline = true\noverrides = { sensor_noise = true }\n',
+     "overrides: unknown key 'sensor_noise'"),
+    ('scenarios = ["launch-low-mu"]\nbaseline = true\noverrides = { mu = "wet" }\n', "overrides: "),
 ])
 def test_bad_matrix_exits_2_with_one_line(tmp_path, text, needle):
     r = campaign(write(tmp_path, text), "--out", tmp_path / "out")
@@ -58,6 +61,9 @@ def test_dry_run_lists_runs_with_scenario_seed_and_dash(tmp_path):
     assert lines[3] == "launch-low-mu smc 1 drop:APP_Pedal@1"
     r = campaign(write(tmp_path, 'scenarios = ["launch-low-mu"]\nseeds = [4, 5]\nbaseline = true\n'), "--dry-run")
     assert r.stdout.splitlines() == ["launch-low-mu wosa 4 -", "launch-low-mu wosa 5 -"]
+    r = campaign(write(tmp_path, 'scenarios = ["launch-low-mu"]\nseeds = [4]\nbaseline = true\n'
+                                 'overrides = { noise = true, mu = 0.5 }\n'), "--dry-run")
+    assert r.stdout.splitlines() == ["launch-low-mu wosa 4 - mu=0.5 noise=true"]
 
 
 def test_shipped_matrix_covers_every_kind_on_three_manoeuvres():
