@@ -127,9 +127,10 @@ class FaultMemory:
         self.store = store
         self.snapshot_fn = snapshot_fn
         self.aging_cycles = int(aging_cycles)
-        self.setting_enabled = True        # ControlDTCSetting: off freezes every status
+        self.setting_enabled = True        # UDS ControlDTCSetting (a tester's; the default session sets it again)
+        self.cycle_closed = False          # the operation cycle has ended (RunWindow): until the next power-up
         self._untested = False             # some defined DTC has no test result this cycle
-        self._completed = None             # the codes tests_completed last completed (see there)
+        self._completed: list = []         # the code collections tests_completed completed (see there)
 
     # -- definition and monitoring ------------------------------------------------------------
 
@@ -138,15 +139,15 @@ class FaultMemory:
         d = self._dtcs.get(code)
         if d is None:
             d = self._dtcs[code] = Dtc(code, description)
-            self._untested, self._completed = True, None
+            self._untested, self._completed = True, []
         elif description:
             d.description = description
         return d
 
     def set(self, code: str, active: bool, now_s: float, description: str | None = None) -> bool:
         """Report the fault condition of ``code``; returns True when its state changed.
-        While the DTC setting is off (ControlDTCSetting) nothing changes."""
-        if not self.setting_enabled:
+        While the memory is not `recording` nothing changes."""
+        if not self.recording:
             return False
         d = self._dtcs.get(code)
         if d is None:
@@ -178,17 +179,30 @@ class FaultMemory:
         return True
 
     @property
+    def recording(self) -> bool:
+        """Statuses may change: the DTC setting is on (UDS ControlDTCSetting) and the operation
+        cycle is open. Two flags, as they have two owners: a tester turns the DTC setting off and
+        on (and the default session turns it on again, ISO 14229-1), while the end of the bench's
+        run (`ecu.common.diagnostics.RunWindow`) closes the cycle for good; nothing a tester does
+        opens it again (a new power-up builds a new fault memory)."""
+        return self.setting_enabled and not self.cycle_closed
+
+    @property
     def untested(self) -> bool:
         """Some DTC has no test result in this operation cycle (see `tests_completed`)."""
         return self._untested
 
     def tests_completed(self, codes, now_s: float) -> None:
         """The monitors of ``codes`` produced a result this cycle: clear their
-        testNotCompleted bits. Cheap after the first call of a cycle: the same ``codes``
-        object again, with no testNotCompleted bit set since (a new DTC, a new operation
-        cycle, a clear, a load), is done already (its DTCs' bits are clear; `set` only clears them)."""
-        if not self._untested or not self.setting_enabled or codes is self._completed:
+        testNotCompleted bits. Cheap after the first call of a cycle: a ``codes`` object
+        completed before, with no testNotCompleted bit set since (a new DTC, a new operation
+        cycle, a clear, a load), is done already (its DTCs' bits are clear; `set` only clears
+        them). Several monitors (RX supervision, plausibility) each pass their own object."""
+        if not self._untested or not self.recording:
             return
+        for done in self._completed:
+            if done is codes:
+                return
         changed = False
         for code in codes:
             d = self._dtcs.get(code)
@@ -196,7 +210,7 @@ class FaultMemory:
                 d.status_byte &= ~(TNCSLC | TNCTOC)
                 changed = True
         self._untested = any(d.status_byte & TNCTOC for d in self._dtcs.values())
-        self._completed = codes
+        self._completed.append(codes)
         if changed:
             self._save()
 
@@ -217,7 +231,7 @@ class FaultMemory:
                         s &= ~CDTC
             d.status_byte = (s & ~(TF | TFTOC)) | TNCTOC
             d.active = False
-        self._untested, self._completed = bool(self._dtcs), None
+        self._untested, self._completed = bool(self._dtcs), []
         self._save()
 
     def clear(self) -> None:
@@ -237,7 +251,7 @@ class FaultMemory:
         for code in targets:
             self._dtcs[code]._reset()
         if targets:
-            self._untested, self._completed = True, None
+            self._untested, self._completed = True, []
             self._save()
         return targets
 
@@ -287,7 +301,7 @@ class FaultMemory:
                     setattr(d, k, fields[k])
             d.status_byte = int(d.status_byte) & 0xFF
             d.count, d.aging = int(d.count), int(d.aging)
-            self._completed = None
+            self._completed = []
 
     def _save(self) -> None:
         if self.store is not None:
