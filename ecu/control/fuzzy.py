@@ -241,8 +241,10 @@ def _check_coverage(v: Variable, where: str) -> None:
         raise FuzzyDefinitionError(f"{where}: no set covers {v.name} = {bad:g}")
 
 
-def load_rule_set(path: str | Path) -> FuzzyRuleSet:
-    """Read a rule-set TOML file (schema in the module docstring)."""
+def load_rule_set(path: str | Path, *, check_coverage: bool = True) -> FuzzyRuleSet:
+    """Read a rule-set TOML file (schema in the module docstring). ``check_coverage=False``:
+    without the check that the input sets cover their universes (scikit-fuzzy's membership
+    functions: its import alone costs half a second), for a file already checked."""
     p = Path(path)
     try:
         d = convert(read_toml(p, "fuzzy rule-set file"), RuleSetFile, str(p))
@@ -270,7 +272,7 @@ def load_rule_set(path: str | Path) -> FuzzyRuleSet:
         rules.append((labels, rhs))
     if not rules:
         raise FuzzyDefinitionError(f"{p}: no rules")
-    for v in inputs:
+    for v in inputs if check_coverage else ():
         _check_coverage(v, f"{p}: inputs '{v.name}'")
     return FuzzyRuleSet(name, d.description, inputs, output, rules, defuzz, d.lut_points, source=str(p))
 
@@ -292,11 +294,16 @@ def cache_dir() -> Path | None:
 
 def _cache_key(path: Path, n_points: int | None) -> str:
     import hashlib
+    from importlib.metadata import PackageNotFoundError, version
 
-    import skfuzzy
+    try:
+        skfuzzy_version = version("scikit-fuzzy")     # without importing it (see compile_cached)
+    except PackageNotFoundError:
+        import skfuzzy
 
+        skfuzzy_version = skfuzzy.__version__
     h = hashlib.sha256(path.read_bytes())
-    h.update(f"|n={n_points}|skfuzzy={skfuzzy.__version__}|numpy={np.__version__}|v1".encode())
+    h.update(f"|n={n_points}|skfuzzy={skfuzzy_version}|numpy={np.__version__}|v1".encode())
     return h.hexdigest()[:20]
 
 
@@ -305,9 +312,12 @@ def compile_cached(path: str | Path, n_points: int | None = None) -> LookupTable
     very same file (content hash, grid size and library versions in the key).
 
     The table is still what scikit-fuzzy computes; the cache only saves the
-    seconds that evaluating skfuzzy over the grid costs at every ECU start."""
+    seconds that evaluating skfuzzy over the grid costs at every ECU start. The file is
+    always parsed and its rules checked; the coverage check (scikit-fuzzy's membership
+    functions) runs when the table is compiled: a cached table is of a file that passed it
+    (the key is the file's content), so a cache hit does not import scikit-fuzzy."""
     path = Path(path)
-    rule_set = load_rule_set(path)           # always parsed and validated
+    rule_set = load_rule_set(path, check_coverage=False)
     folder = cache_dir()
     file = None
     if folder is not None:
@@ -318,6 +328,7 @@ def compile_cached(path: str | Path, n_points: int | None = None) -> LookupTable
                 return LookupTable(rule_set.name, grids, z["values"])
         except (OSError, KeyError, ValueError):
             pass
+    rule_set = load_rule_set(path)           # with the coverage check, before it is compiled and cached
     table = rule_set.compile(n_points)
     if file is not None:
         try:

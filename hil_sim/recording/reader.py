@@ -16,9 +16,11 @@ import os
 import struct
 from collections import defaultdict
 from dataclasses import dataclass, field
+from operator import itemgetter
 from pathlib import Path
 from typing import Iterable, Iterator, Mapping
 
+import msgspec
 import numpy as np
 
 from hil_sim.recording.salvage import salvage
@@ -185,13 +187,18 @@ def _column(values: list) -> np.ndarray:
 def _table(name: str, rows: list[dict], times: list[float]) -> Table:
     keys: dict[str, None] = {}
     for r in rows:
-        for k in r:
-            keys.setdefault(k, None)
+        if r.keys() != keys.keys():      # a row of other fields (rare): their union, first seen first
+            for k in r:
+                keys.setdefault(k, None)
     cols: dict[str, np.ndarray] = {"t_s": np.asarray(times, dtype=float)}
-    for k in keys:
-        if k in ("t_s", "timestamp"):
-            continue
-        cols[k] = _column([r.get(k) for r in rows])
+    names = [k for k in keys if k not in ("t_s", "timestamp")]
+    try:                                 # every row has every field: the columns in one C pass
+        values = list(zip(*map(itemgetter(*names), rows))) if len(names) > 1 else \
+            [[r[names[0]] for r in rows]] if names else []
+    except KeyError:
+        values = [[r.get(k) for r in rows] for k in names]
+    for k, v in zip(names, values):
+        cols[k] = _column(list(v))
     return Table(name, cols)
 
 
@@ -257,7 +264,20 @@ def trace_line(log_time_ns: int, frame: dict) -> bytes:
     """A recorded frame's line of the trace hash (``Recording.trace_sha256``,
     `hil_sim.campaign.runs.trace_sha256`): log time [ns], ID (hex) and payload (hex) of its
     ``/can/`` record ``frame`` (the decoded JSON body)."""
-    return f"{log_time_ns} {frame['id']:x} {frame['data']}\n".encode()
+    return _trace_bytes(log_time_ns, frame["id"], frame["data"])
+
+
+_FAST_JSON = msgspec.json.Decoder()
+
+
+def _loads(data: bytes):
+    """``json.loads(data)``, by msgspec's decoder (5x faster; the same values, floats to the bit:
+    tests/recording/test_reader_fast.py); what it refuses (NaN tokens, lone surrogates, huge
+    exponents, text) goes to `json.loads`, which decides as before."""
+    try:
+        return _FAST_JSON.decode(data)
+    except (ValueError, TypeError):
+        return json.loads(data)
 
 
 def _log_time(item) -> int:
@@ -386,6 +406,76 @@ def read_recording(path: str | os.PathLike, *, require_truth: bool = True,
                      truncated=truncated, reason=reason, trace_hash=trace_hash and summary is not None)
 
 
+class _FrameRecord(msgspec.Struct):
+    """A ``/can/`` record as the recorder writes it (`hil_sim.recording.schema.FRAME_SCHEMA`)."""
+
+    id: int
+    timestamp: float | None = None       # None: the record's log time
+    extended: bool = False
+    dlc: int | None = None               # None: the payload's length
+    data: str = ""
+    sender: str = ""
+    error_frame: bool = False
+    remote_frame: bool = False
+    fd: bool = False
+    process: str | None = None
+
+
+_FRAME_JSON = msgspec.json.Decoder(_FrameRecord)
+
+
+def _frame_records(items: list) -> list | None:
+    """``(log time [ns], _FrameRecord)`` of every item, or None when one is not such a record
+    (another writer's fields or types: `_frame_bodies` reads those)."""
+    dec = _FRAME_JSON.decode
+    try:
+        return [(m.log_time, dec(m.data)) for is_json, m in items if is_json]
+    except (ValueError, TypeError):      # msgspec's DecodeError and ValidationError are ValueErrors
+        return None
+
+
+def _frame_bodies(p: Path, topic: str, items: list, *, strict: bool) -> list | None:
+    """``(log time [ns], _FrameRecord)`` from any JSON object with an ``id``, converted as
+    ``int``/``bool``/``str`` would (a frame record of another writer). A record that is no frame:
+    a `RecordingError` when ``strict`` (the channel read), else None."""
+    out = []
+    for is_json, m in items:
+        if not is_json:
+            continue
+        where = f"{p}: message on {topic} at {m.log_time / 1e9:.6f} s"
+        try:
+            body = _loads(m.data)
+        except ValueError:
+            raise RecordingError(f"{where} is not JSON") from None
+        try:
+            t, dlc = body.get("timestamp"), body.get("dlc")
+            out.append((m.log_time, _FrameRecord(
+                id=int(body["id"]), timestamp=None if t is None else float(t), extended=bool(body.get("extended", False)),
+                dlc=None if dlc is None else int(dlc), data=str(body.get("data", "")), sender=str(body.get("sender", "")),
+                error_frame=bool(body.get("error_frame", False)), remote_frame=bool(body.get("remote_frame", False)),
+                fd=bool(body.get("fd", False)), process=None if body.get("process") is None else str(body["process"]))))
+        except (AttributeError, KeyError, TypeError, ValueError) as exc:
+            if strict:
+                raise RecordingError(f"{where} is not a CAN frame record ({one_line(exc)})") from None
+            return None
+    return out
+
+
+def _trace_bytes(log_time_ns: int, can_id: int, data_hex: str) -> bytes:
+    return f"{log_time_ns} {can_id:x} {data_hex}\n".encode()
+
+
+def _frame_columns(records: list) -> tuple:
+    """The frame columns (lists) of ``(log time, _FrameRecord)``: t, id, extended, dlc, data, sender,
+    error, remote, fd, process."""
+    f_data = [bytes.fromhex(r.data) for _lt, r in records]
+    return ([r.timestamp if r.timestamp is not None else lt / 1e9 for lt, r in records],
+            [r.id for _lt, r in records], [r.extended for _lt, r in records],
+            [r.dlc if r.dlc is not None else len(d) for (_lt, r), d in zip(records, f_data)], f_data,
+            [r.sender for _lt, r in records], [r.error_frame for _lt, r in records],
+            [r.remote_frame for _lt, r in records], [r.fd for _lt, r in records], [r.process for _lt, r in records])
+
+
 def _assemble(p: Path, msgs: list, metadata: list, *, require_truth: bool, channel: str | None,
               truncated: bool, reason: str, trace_hash: bool = False) -> Recording:
     topics: dict[str, int] = defaultdict(int)
@@ -396,7 +486,15 @@ def _assemble(p: Path, msgs: list, metadata: list, *, require_truth: bool, chann
         channel = can_topics[0][5:] if can_topics else DEFAULT_CHANNEL
     frame_topic, prefix = can_topic(channel), f"/{channel}/"
 
-    f_t, f_id, f_ext, f_dlc, f_data, f_snd, f_err, f_rtr, f_fd, f_proc = ([] for _ in range(10))
+    # the messages by topic, each topic's in log-time order (a topic's rows never depend on another's)
+    by_topic: dict[str, list] = defaultdict(list)
+    can_order: list[str] = []                # the /can/ topic of each frame in log-time order (trace hash)
+    for _s, ch, m in msgs:
+        if ch.message_encoding == "json" or ch.topic.startswith("/can/"):
+            by_topic[ch.topic].append((ch.message_encoding == "json", m))
+            if trace_hash and ch.topic.startswith("/can/"):
+                can_order.append(ch.topic)
+
     msg_rows: dict[str, list[dict]] = defaultdict(list)
     msg_times: dict[str, list[float]] = defaultdict(list)
     truth_rows: list[dict] = []
@@ -404,62 +502,64 @@ def _assemble(p: Path, msgs: list, metadata: list, *, require_truth: bool, chann
     events: list[dict] = []
     meta: dict = {}
     side: dict[str, list[dict]] = defaultdict(list)
-    loads = json.loads
-    trace = hashlib.sha256() if trace_hash else None
-    for _schema, ch, m in msgs:
-        topic = ch.topic
-        body = None
-        if trace is not None and topic.startswith("/can/"):
+    frame_cols = None                        # the frame topic's columns (`_frame_columns`)
+    can_keys: dict[str, list] = {}           # per /can/ topic: (log time, id, data hex) of each frame
+    trace_ok = trace_hash
+    for topic, items in by_topic.items():
+        if topic.startswith("/can/"):
+            records = _frame_records(items) if topic == frame_topic or trace_hash else None
+            if records is None:              # not all typed frame records: the JSON bodies as read
+                records = _frame_bodies(p, topic, items, strict=topic == frame_topic)
+            if records is None:              # another channel's records that are no frames
+                trace_ok = False             # a frame the hash cannot take: no trace_sha256 from this read
+            elif trace_hash:
+                can_keys[topic] = [(lt, r.id, r.data) for lt, r in records]
+            if topic == frame_topic:
+                frame_cols = _frame_columns(records)
+            continue                 # another channel's frames: read with channel=...
+        rows = []
+        for _j, m in items:
             try:
-                body = loads(m.data)
-                trace.update(trace_line(m.log_time, body))
-            except (ValueError, KeyError, TypeError):
-                trace = body = None      # a frame the hash cannot take: no trace_sha256 from this read
-        if ch.message_encoding != "json":
-            continue
-        if body is None:
-            try:
-                body = loads(m.data)
+                rows.append(_loads(m.data))
             except ValueError:
                 raise RecordingError(f"{p}: message on {topic} at {m.log_time / 1e9:.6f} s is not JSON") from None
-        t_log = m.log_time / 1e9
-        if topic == frame_topic:
-            f_t.append(float(body.get("timestamp", t_log)))
-            f_id.append(int(body["id"]))
-            f_ext.append(bool(body.get("extended", False)))
-            data = bytes.fromhex(body.get("data", ""))
-            f_dlc.append(int(body.get("dlc", len(data))))
-            f_data.append(data)
-            f_snd.append(str(body.get("sender", "")))
-            f_err.append(bool(body.get("error_frame", False)))
-            f_rtr.append(bool(body.get("remote_frame", False)))
-            f_fd.append(bool(body.get("fd", False)))
-            f_proc.append(body.get("process"))
-        elif topic.startswith(prefix):
+        if topic.startswith(prefix):
             name = topic[len(prefix):]
-            msg_rows[name].append(body)
-            msg_times[name].append(float(body.get("timestamp", t_log)))
+            msg_rows[name] = rows
+            msg_times[name] = [float(b.get("timestamp", m.log_time / 1e9)) for (_j, m), b in zip(items, rows)]
         elif topic == TOPIC_TRUTH:
-            truth_rows.append(body)
-            t = body.get("t_s")
-            truth_times.append(float(t) if isinstance(t, (int, float)) else t_log)
+            truth_rows = rows
+            for (_j, m), b in zip(items, rows):
+                t = b.get("t_s")
+                truth_times.append(float(t) if isinstance(t, (int, float)) else m.log_time / 1e9)
         elif topic == TOPIC_EVENTS:
-            body.setdefault("t_s", t_log)
-            events.append(body)
+            for (_j, m), b in zip(items, rows):
+                b.setdefault("t_s", m.log_time / 1e9)
+            events = rows
         elif topic == TOPIC_META:
-            if isinstance(body, dict):
-                meta.update(body)
-        elif topic.startswith("/can/"):
-            continue   # another channel's frames: read with channel=...
+            for b in rows:
+                if isinstance(b, dict):
+                    meta.update(b)
         else:
-            if isinstance(body, dict):
-                body.setdefault("t_s", t_log)
-            side[topic].append(body)
+            for (_j, m), b in zip(items, rows):
+                if isinstance(b, dict):
+                    b.setdefault("t_s", m.log_time / 1e9)
+            side[topic] = rows
+
+    trace = None
+    if trace_ok:
+        trace = hashlib.sha256()
+        pos = dict.fromkeys(can_keys, 0)
+        for topic in can_order:
+            i = pos[topic]
+            pos[topic] = i + 1
+            trace.update(_trace_bytes(*can_keys[topic][i]))
 
     if require_truth and not truth_rows:
         raise RecordingError(f"{p}: no {TOPIC_TRUTH} records (not a bench run, or the plant never published)")
 
-    if f_t:
+    if frame_cols is not None and frame_cols[0]:
+        f_t, f_id, f_ext, f_dlc, f_data, f_snd, f_err, f_rtr, f_fd, f_proc = frame_cols
         f_snd, f_proc = _senders(f_snd, f_proc, f_id, f_ext, f_err)
         frames = Frames(np.asarray(f_t, float), np.asarray(f_id, np.int64), np.asarray(f_ext, bool),
                         np.asarray(f_dlc, np.int64), f_data, np.asarray(f_snd, dtype=object),

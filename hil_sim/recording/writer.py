@@ -21,7 +21,7 @@ from typing import Any, Mapping
 from hil_sim.recording.decoding import DbcMessage, FrameDecoder
 from hil_sim.recording.schema import (BENCH_METADATA, DEFAULT_CHANNEL, DEFAULT_CHUNK_SIZE, FRAME_SCHEMA,
                                       FRAME_SCHEMA_NAME, META_SCHEMA, META_SCHEMA_NAME, PROFILE,
-                                      RECORDER_METADATA, TOPIC_META, FrameJson, can_topic, dumps,
+                                      RECORDER_METADATA, TOPIC_META, FrameJson, can_topic, dumps, dumps_row,
                                       message_schema, side_schema)
 
 
@@ -297,7 +297,7 @@ class Recorder:
         if decoded is None:
             return
         entry, row = decoded
-        self._add(self._message_channel(entry), log_ns, dumps(row))
+        self._add(self._message_channel(entry), log_ns, dumps_row(row))
         self.decoded += 1
 
     def write_side(self, topic: str, t_s: float, payload: Mapping) -> None:

@@ -31,3 +31,30 @@ def test_cache_can_be_disabled(tmp_path, monkeypatch):
     assert fuzzy.cache_dir() is None
     table = fuzzy.compile_cached(fuzzy.FUZZY_DIR / "split_ax.toml", 21)
     assert table.values.shape == (21,)
+
+
+def test_a_cache_hit_loads_no_scikit_fuzzy_and_a_gap_is_never_cached(tmp_path, monkeypatch):
+    """The coverage check runs when a table is compiled (then cached); a cache hit of the same
+    content skips it and so never imports scikit-fuzzy (half a second of every ECU start). A
+    rule set whose sets leave a gap is refused whether a cache is there or not."""
+    import os
+    import subprocess
+    import sys
+
+    import pytest
+
+    env = dict(os.environ, HILSIM_CACHE_DIR=str(tmp_path / "cache"))
+    code = ("import sys; from ecu.control.fuzzy import load_table; load_table('split_ax'); "
+            "print('skfuzzy' in sys.modules)")
+    run = lambda: subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True,
+                                 check=True).stdout.strip()
+    assert run() == "True"           # compiled: scikit-fuzzy's inference and the coverage check
+    assert run() == "False"          # the cached table: no scikit-fuzzy at all
+    gap = tmp_path / "gap.toml"
+    text = (fuzzy.FUZZY_DIR / "split_ax.toml").read_text()
+    gap.write_text(text.replace("universe = [-8.0, 8.0]", "universe = [-80.0, 80.0]", 1))
+    monkeypatch.setenv("HILSIM_CACHE_DIR", str(tmp_path / "cache"))
+    for _ in range(2):               # the first call must not have cached it for the second
+        with pytest.raises(fuzzy.FuzzyDefinitionError, match="no set covers"):
+            fuzzy.compile_cached(gap, 21)
+    assert not list((tmp_path / "cache").glob("**/gap-*.npz"))
