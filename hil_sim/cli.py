@@ -49,7 +49,10 @@ class HelpFormatter(argparse.RawDescriptionHelpFormatter):
 _Formatter = HelpFormatter
 
 
-def build_parser() -> argparse.ArgumentParser:
+def build_parser(only: str | None = None) -> argparse.ArgumentParser:
+    """The whole command line; ``only``: the arguments of that one subcommand only (``""``: of
+    none); the others are listed, their modules not imported (``hil-sim dump`` need not import
+    the bench)."""
     parser = argparse.ArgumentParser(
         prog="hil-sim",
         description="eAWD software-in-the-loop bench: VCU and two MCU ECU processes and a vehicle "
@@ -69,14 +72,18 @@ def build_parser() -> argparse.ArgumentParser:
     for name, (module, help_text) in COMMANDS.items():
         p = sub.add_parser(name, help=help_text, description=help_text, formatter_class=_Formatter)
         p.set_defaults(_module=module)
-        importlib.import_module(module).add_arguments(p)
+        if only is None or only == name:
+            importlib.import_module(module).add_arguments(p)
         p.formatter_class = _Formatter         # one help style; a module's own choice is replaced
     parser._subcommands = sub.choices          # name -> subparser, for errors in its own usage
     return parser
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = build_parser()
+    words = sys.argv[1:] if argv is None else list(argv)
+    # only the named subcommand's module is imported (a second or so of imports for the others);
+    # none named (--help, a typo): none, the list of commands is all the help and error need
+    parser = build_parser(only=words[0] if words and words[0] in COMMANDS else "")
     args, extra = parser.parse_known_args(argv)
     if extra:
         # argparse reports a subcommand's surplus arguments with the top-level usage;
