@@ -538,13 +538,16 @@ class CooVx:
 
     def step(self, ax_m_s2: float, wheel_speeds_rad_s, pedal_pct: float = 0.0, ax_valid: bool = True,
              braking: bool = False, coasting: bool = False, dt_s: float | None = None,
-             gap_s: float | None = None) -> float:
+             gap_s: float | None = None, reference_wheels_rad_s=None) -> float:
         """`braking`: drive force < 0 (wheels may be slower than the car);
         `coasting`: drive force about 0 (all wheels roll freely); `dt_s`: the time since the last
         step (default the task period): a task skipped or late on the wall clock is integrated
         over, (4.30) with F_hat / m over dt instead of one period; `gap_s`: the measured time
         since the last step before any cap (default `dt_s`): over ``stall_gap_s`` it starts the
-        recovery after a stall."""
+        recovery after a stall; `reference_wheels_rad_s`: the wheels the pull towards the slowest
+        wheel (and the stall recovery) may use (default all): under drive a wheel is slower than
+        the car only while something brakes it, e.g. the wheel a TV limited-slip shift takes drive
+        force from (ecu.vcu.control leaves it out)."""
         c = self.c
         n = 1.0 if dt_s is None or dt_s == self.ts_s else dt_s / self.ts_s
         gap = dt_s if gap_s is None else gap_s
@@ -570,7 +573,8 @@ class CooVx:
             u = float(self.wosa.control([self.vx_m_s], [ax_m_s2])[0])                  # (4.30)
             self.fx_hat_n = u
             self.vx_m_s = self._integrate(u, n)
-        v_slow = self.r_w * min(wheel_speeds_rad_s)
+        ref = wheel_speeds_rad_s if not reference_wheels_rad_s else reference_wheels_rad_s
+        v_slow = self.r_w * min(ref)
         if stall:
             self._start_recovery(gap, self.ts_s * n, ax_before_m_s2, ax_m_s2 if ax_valid else None)
         recovering = self.recovery_left_s > 0.0

@@ -108,6 +108,25 @@ class VcuController:
             return self.ts_s, self.ts_s
         return min(dt, self.cal.vcu.max_step_gap_s), dt
 
+    def _reference_wheels(self, fb) -> list:
+        """The wheel speeds the V_x estimate may pull towards (CooVx): every valid one but the wheel
+        an axle's TV limited-slip shift (last task's, at least ``[tv_lsd] engage_n``) takes drive
+        force from. That wheel's shaft force is (F_axle - |F_TV|) / 2 ((4.19)-(4.20) with (5.33)):
+        the shift brakes it below the car's speed (slip -0.1 to -0.3 on ice at the TV capacity), and
+        the drift pull-down under drive followed it: a split-mu-ice-left wall run's estimate fell
+        0.55 m/s behind the car in 0.5 s at 16 m/s with no stall, both limiters then read slip
+        0.03-0.05 on rolling wheels and held their floor to the end (1800 N instead of ~4500 N)."""
+        out = []
+        for a in AXLES:
+            if not fb[a].esc_valid:
+                continue
+            sh = self.lsd[a].shift_n if self.lsd is not None else 0.0
+            if self.lsd is None or abs(sh) < self.cal.tv_lsd.engage_n:
+                out += [fb[a].wheel_speed_l_rad_s, fb[a].wheel_speed_r_rad_s]
+            else:       # F_TV = F_xL - F_xR < 0: the left wheel is the braked one
+                out.append(fb[a].wheel_speed_r_rad_s if sh < 0.0 else fb[a].wheel_speed_l_rad_s)
+        return out
+
     def _axle_available(self, fb) -> bool:
         return (fb.mcu_valid and fb.inv_valid and fb.inv_state not in (INVSTATE_RAMPDOWN, INVSTATE_TRIPPED)
                 and fb.mcu_mode != MCU_SAFE)
@@ -206,7 +225,8 @@ class VcuController:
         coasting = abs(self.pedal.target_n) < cal.coo_vx.coast_force_n
         dt_s, gap_s = self._elapsed_s(inp.t_s)
         vx = self.coo_vx.step(inp.ax_m_s2, wheels, inp.pedal_pct if inp.pedal_valid else 0.0,
-                              inp.imu_valid, braking, coasting, dt_s=dt_s, gap_s=gap_s)  # (4.29)-(4.30)
+                              inp.imu_valid, braking, coasting, dt_s=dt_s, gap_s=gap_s,
+                              reference_wheels_rad_s=self._reference_wheels(fb))  # (4.29)-(4.30)
         fx_est = {}
         for a in AXLES:
             if fb[a].esc_valid:

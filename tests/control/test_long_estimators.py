@@ -154,3 +154,44 @@ def test_coo_vx_after_a_stall_does_not_follow_wheels_spinning_on_ice(cal):
     over = gap_s * cal.coo_vx.stall_accel_margin_m_s2        # gap x (|Ax| + margin) less the integrated
     assert (est - v).max() <= over + 0.01
     assert est[-1] == pytest.approx(v[-1], abs=over + 0.01)   # the wheels stay 3 m/s over
+
+
+def test_coo_vx_pull_down_leaves_out_a_wheel_the_tv_shift_brakes(cal):
+    """Under drive a wheel is slower than the car only while something brakes it: the TV limited
+    slip's shift takes drive force from the ice wheel and brakes it below the car's speed. Pulled
+    towards all four wheels the estimate follows that wheel down (the drift pull-down, 0.5/s);
+    with the braked wheel left out of the reference wheels it stays on the car (a split-mu-ice-left
+    wall run fell 0.55 m/s low without a stall and both limiters held their floor to the end)."""
+    r, ts = cal.vehicle.wheel_radius_m, cal.tasks.vcu_period_s
+    errors = {}
+    for leave_out in (False, True):
+        coo = CooVx(cal)
+        coo.reset(15.0)
+        v = 15.0
+        for _ in range(100):                             # 1 s at 1 m/s2
+            v += 1.0 * ts
+            driven = v * 1.04 / r                          # gripping wheels at 4 % slip
+            braked = v * 0.8 / r                           # the ice wheel the shift brakes
+            wheels = [braked, driven, driven * 1.2, driven]  # FL braked (F_TV < 0), RL spinning
+            ref = [driven, driven * 1.2, driven] if leave_out else None
+            est = coo.step(1.0, wheels, pedal_pct=50.0, reference_wheels_rad_s=ref)
+        errors[leave_out] = est - v
+    assert errors[False] < -0.5                          # followed the braked wheel down
+    assert abs(errors[True]) < 0.02
+
+
+def test_vcu_reference_wheels_leave_out_the_wheel_the_shift_brakes(cal):
+    """The VCU gives the V_x estimate every valid wheel but the one an axle's TV shift (at least
+    ``[tv_lsd] engage_n``) takes force from: F_TV = F_xL - F_xR < 0 brakes the left wheel."""
+    from ecu.vcu.control import VcuController
+    from ecu.vcu.state import AxleFeedback
+    vcu = VcuController(cal, lateral=None)
+    fb = {a: AxleFeedback(wheel_speed_l_rad_s=10.0 + i, wheel_speed_r_rad_s=20.0 + i, esc_valid=True)
+          for i, a in enumerate("FR")}
+    assert vcu._reference_wheels(fb) == [10.0, 20.0, 11.0, 21.0]
+    vcu.lsd["F"].shift_n = -2.0 * cal.tv_lsd.engage_n       # the front's left wheel braked
+    vcu.lsd["R"].shift_n = 0.5 * cal.tv_lsd.engage_n        # too small to brake a wheel
+    assert vcu._reference_wheels(fb) == [20.0, 11.0, 21.0]
+    vcu.lsd["R"].shift_n = 3.0 * cal.tv_lsd.engage_n        # the rear's right wheel braked
+    fb["F"].esc_valid = False
+    assert vcu._reference_wheels(fb) == [11.0]
