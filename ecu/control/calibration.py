@@ -291,6 +291,8 @@ class TvLsdCal(Config):
     lateral_priority_ramp_m_s: Positive = 10.0      # ... this speed range
     low_speed_m_s: NonNegative = 0.0      # walking pace (below): the shift bounded, held, never reversed (0: off)
     axle_force_share: Fraction = 1.0      # ... |F_TV shift| <= this x the axle force there
+    braked_slip_share: NonNegative = 0.5  # ... turned (wrong way) only with the braked wheel's slip >= -this x s* ...
+    wrong_way_time_s: NonNegative = 0.1   # ... and the favoured wheel spinning past it by s* this long on end
 
 
 class Calibration(Config):

@@ -36,9 +36,14 @@ backwards; the slip difference then reads the other way, the P action reversed t
 other wheel spun up: a 4-5 Hz limit cycle of reversing sign that timing decided (on the wall clock
 4 of 11 split-friction launches stayed in it, ~1 kN). So below that speed (a) the shift is bounded
 by ``axle_force_share`` of the axle force (the slipping wheel keeps a positive shaft force, its
-tyre holds it near the car's speed), the integral with it (no wind-up), (b) it never reverses:
-a slip difference against the shift is the shift's own braking, not another road, so the shift
-holds (no growth, no P action that way), and (c) inside the dead band it holds instead of
+tyre holds it near the car's speed), the integral with it (no wind-up), (b) it never reverses
+on a slip difference against it: that is the shift's own braking, not another road, so the shift
+holds (no growth, no P action that way); unless for ``wrong_way_time_s`` on end the favoured
+wheel spins past the other by more than s* with that one rolling (slip at least
+-``braked_slip_share`` s*): then the shift started the wrong way (the first transient of a launch
+could: a split-mu-ice-left launch under task jitter held +270 N on the front, favouring its ice
+wheel, on the open differential's ~550 N to 3 m/s: 2976 N mean traction) and turns, on the fuzzy
+rate alone (the wheel/TV oscillation at 10-15 Hz swings single readings through it), and (c) inside the dead band it holds instead of
 returning to 0 (uniform friction at walking pace gives no shift to start with; at speed the
 return to 0 is as before).
 """
@@ -69,6 +74,7 @@ class TvLimitedSlip:
         self.error = -1.0
         self.d_prev = None
         self.d_rate_1_s = 0.0
+        self.wrong_way_s = 0.0                    # walking pace: the favoured wheel spinning this long
 
     @property
     def authority(self) -> float:
@@ -125,9 +131,19 @@ class TvLimitedSlip:
         if walking:
             # the slipping wheel's shaft force (F_axle - |F_TV|) / 2 stays positive, (4.19)-(4.20)
             lim = min(lim, c.axle_force_share * max(axle_force_n, 0.0))
-            against = self.integral_n * sign < 0.0      # the shift's own braking: hold, never reverse
+            # a difference against the shift is its own braking (hold, never reverse) unless, for
+            # ``wrong_way_time_s`` on end, the favoured wheel spins past the other by over s* with
+            # that one rolling (slip >= -braked_slip_share s*): the shift started the wrong way.
+            # Measured slips, not the prediction (the wheel/TV oscillation swings d_p through s*)
+            fav, braked = (s_l, s_r) if self.integral_n > 0.0 else (s_r, s_l)   # F_TV > 0 favours the left
+            wrong = (self.integral_n != 0.0 and fav - braked > s_star
+                     and braked >= -c.braked_slip_share * s_star)
+            self.wrong_way_s = self.wrong_way_s + self.ts_s if wrong else 0.0
+            reversing = self.integral_n * sign < 0.0
+            against = reversing and self.wrong_way_s < c.wrong_way_time_s - 1e-9
         else:
-            against = False
+            against = reversing = False
+            self.wrong_way_s = 0.0
         if self.error > 0.0 and not against:        # grow towards the wheel with less slip
             self.integral_n += sign * (-rate) * c.rate_scale_n * self.ts_s
         elif not walking:                   # the difference is gone: back towards 0
@@ -136,6 +152,7 @@ class TvLimitedSlip:
         self.integral_n = max(-lim, min(lim, self.integral_n))
         # P action on the part of the error over the dead band (the wheel's speed integrates the
         # force excess: integral action alone through the TV loop delay limit-cycles)
-        p = 0.0 if against else sign * c.proportional_n * min(max(self.error, 0.0), c.error_max)
+        # (at walking pace a shift turning the wrong way round turns on the fuzzy rate alone)
+        p = 0.0 if reversing else sign * c.proportional_n * min(max(self.error, 0.0), c.error_max)
         self.shift_n = max(-lim, min(lim, self.integral_n + p))
         return self.shift_n

@@ -68,19 +68,19 @@ def test_walking_pace_shift_is_bounded_by_the_axle_force(lsd):
 
 
 def test_walking_pace_shift_never_reverses_and_holds(lsd):
-    """Below ``low_speed_m_s`` a slip difference against the shift (the slipping wheel braked by it)
-    holds the shift's integral part: no growth the other way, and the P action, which flipped it,
-    drops out; inside the dead band it holds too. At speed the same inputs reverse the shift (another
-    road) and return it to 0."""
+    """Below ``low_speed_m_s`` a slip difference against the shift while the wheel it brakes is driven
+    backwards (the shift's own braking) holds the shift's integral part: no growth the other way, and
+    the P action, which flipped it, drops out; inside the dead band it holds too. At speed the same
+    inputs reverse the shift (another road) and return it to 0."""
     vx = 0.5 * lsd.c.low_speed_m_s
     for _ in range(8):
         lsd.step(0.01, 0.4, 0.03, vx, 0.0, True, axle_force_n=3000.0)
     held = lsd.integral_n
     assert held > lsd.c.engage_n and lsd.shift_n > held                   # integral + P
-    # the slipping (right) wheel braked backwards, then reading faster than the other, then alike
+    # the slipping (right) wheel braked backwards, the other one spinning up while it is, then alike
     # (each phase entered as a step: the first tasks of a phase see the predicted difference
     # d + T_p dd/dt swing through; then the shift sits still)
-    for phase in ([(0.01, -0.5)] * 20, [(0.4, 0.01)] * 20, [(0.02, 0.02)] * 20):
+    for phase in ([(0.01, -0.5)] * 20, [(0.4, -0.1)] * 20, [(0.02, 0.02)] * 20):
         shifts = []
         for s_l, s_r in phase:
             shifts.append(lsd.step(s_l, s_r, 0.03, vx, 0.0, True, axle_force_n=3000.0))
@@ -94,3 +94,27 @@ def test_walking_pace_shift_never_reverses_and_holds(lsd):
     for _ in range(40):
         fast.step(0.4, 0.01, 0.03, 10.0, 0.0, True)
     assert fast.shift_n < 0.0                                             # at speed it follows the road
+
+
+def test_walking_pace_shift_started_the_wrong_way_turns(lsd):
+    """Below ``low_speed_m_s`` a shift that favours the wheel spinning while the wheel it takes force
+    from rolls (slip over -``braked_slip_share`` s*) started the wrong way (a launch transient): it
+    turns towards the gripping wheel, within the walking-pace bound, instead of holding there (a
+    split-mu-ice-left launch under task jitter held +270 N on the front to 3 m/s, 2976 N)."""
+    c = lsd.c
+    vx, f_axle = 0.5 * c.low_speed_m_s, 800.0
+    for _ in range(8):                                  # the right wheel spins first: shift > 0
+        lsd.step(0.01, 0.4, 0.03, vx, 0.0, True, axle_force_n=f_axle)
+    assert lsd.shift_n > c.engage_n
+    shifts = [lsd.step(0.4, 0.005, 0.03, vx, 0.0, True, axle_force_n=f_axle) for _ in range(40)]
+    assert shifts[-1] < -c.engage_n                     # now towards the (gripping) right wheel
+    assert all(abs(x) <= c.axle_force_share * f_axle + 1e-9 for x in shifts)
+    # the same difference with the right wheel driven backwards by the shift: held
+    held = TvLimitedSlip(load_calibration())
+    for _ in range(8):
+        held.step(0.01, 0.4, 0.03, vx, 0.0, True, axle_force_n=f_axle)
+    base = held.integral_n
+    for _ in range(40):
+        held.step(0.4, -c.braked_slip_share * 0.03 - 0.01, 0.03, vx, 0.0, True, axle_force_n=f_axle)
+    assert held.integral_n >= base - 1e-9 and held.shift_n > 0.0
+
