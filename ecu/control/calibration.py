@@ -293,6 +293,8 @@ class TvLsdCal(Config):
     axle_force_share: Fraction = 1.0      # ... |F_TV shift| <= this x the axle force there
     braked_slip_share: NonNegative = 0.5  # ... turned (wrong way) only with the braked wheel's slip >= -this x s* ...
     wrong_way_time_s: NonNegative = 0.1   # ... and the favoured wheel spinning past it by s* this long on end
+    request_feedforward: NonNegative = 0.0   # at speed: this share of each change of the axle request goes to the shift (0: off)
+    feedforward_release_error: NonNegative = 0.5   # ... while the relative error is over -this (not returning to 0)
 
 
 class Calibration(Config):

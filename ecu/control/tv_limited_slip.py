@@ -75,6 +75,7 @@ class TvLimitedSlip:
         self.d_prev = None
         self.d_rate_1_s = 0.0
         self.wrong_way_s = 0.0                    # walking pace: the favoured wheel spinning this long
+        self.request_prev_n = None                # the axle request of the last task (feed-forward)
 
     @property
     def authority(self) -> float:
@@ -105,15 +106,17 @@ class TvLimitedSlip:
         return capacity_n + self.weight * abs(self.shift_n)
 
     def step(self, s_l: float, s_r: float, target: float, vx_m_s: float, yaw_rate_rad_s: float,
-             active: bool, axle_force_n: float = math.inf) -> float:
+             active: bool, axle_force_n: float = math.inf, axle_request_n: float | None = None) -> float:
         """``axle_force_n``: the axle's drive force this task (the request, at most what the tyres
-        carry), for the walking-pace bound of the shift."""
+        carry), for the walking-pace bound of the shift; ``axle_request_n``: the axle's force
+        request this task (the feed-forward of its changes at speed)."""
         c = self.c
         if not (c.enable and active):                     # ramp out, never a step
             step = self.f_tv_max_n * self.ts_s / max(c.release_time_s, 1e-6)
             self.integral_n = self.shift_n - math.copysign(min(abs(self.shift_n), step), self.shift_n)
             self.shift_n = self.integral_n              # the P part too: from where the shift is
             self.error, self.d_prev, self.d_rate_1_s = -1.0, None, 0.0
+            self.request_prev_n = None
             return self.shift_n
         d = s_l - s_r + self.track_m * yaw_rate_rad_s / max(abs(vx_m_s), self.floor_speed_m_s)
         # loop-delay compensation as in the axle limiter: d_p = d + T_p dd/dt (filtered rate)
@@ -149,6 +152,17 @@ class TvLimitedSlip:
         elif not walking:                   # the difference is gone: back towards 0
             step = max(rate, 0.0) * c.rate_scale_n * self.ts_s
             self.integral_n -= math.copysign(min(abs(self.integral_n), step), self.integral_n)
+        # feed-forward of the axle request's rises at speed: with the low wheel at its limit F_low
+        # the balance is |F_TV| = F_axle - 2 F_low ((4.19)-(4.20) with (5.33)), so a rise of the axle
+        # request goes to the gripping wheel in the same task (on the fuzzy rate alone every rise
+        # spun the ice wheel up). A cut is not taken back here: it is the axle limiter's answer to
+        # slip, while the shift spins the slipping wheel down (the TV motor's 18 kg m2 in the
+        # difference mode); the regulator returns the shift once that wheel is under target
+        prev, self.request_prev_n = self.request_prev_n, axle_request_n
+        if (not walking and c.request_feedforward > 0.0 and axle_request_n is not None and prev is not None
+                and abs(self.integral_n) >= c.engage_n and self.error > -c.feedforward_release_error):
+            self.integral_n += math.copysign(c.request_feedforward * max(axle_request_n - prev, 0.0),
+                                             self.integral_n)
         self.integral_n = max(-lim, min(lim, self.integral_n))
         # P action on the part of the error over the dead band (the wheel's speed integrates the
         # force excess: integral action alone through the TV loop delay limit-cycles)

@@ -342,7 +342,8 @@ class VcuController:
                     lim = self.slip[a]
                     slipping = lim.allowed_n != math.inf or max(slips[a]) > lim.target
                     sh = self.lsd[a].step(*slips[a], lim.target, vx, r, lsd_on[a] and slipping,
-                                         axle_force_n=min(self.last_force_n[a], fx_est[a]))
+                                         axle_force_n=min(self.last_force_n[a], fx_est[a]),
+                                         axle_request_n=self.last_force_n[a])
                     f_max = self.lsd[a].f_tv_max_n
                     # the yaw controller's F_TV against the shift counts only in part: it saw the
                     # shift's yaw moment as a disturbance and took back half the shift (the shift
