@@ -36,9 +36,14 @@ backwards; the slip difference then reads the other way, the P action reversed t
 other wheel spun up: a 4-5 Hz limit cycle of reversing sign that timing decided (on the wall clock
 4 of 11 split-friction launches stayed in it, ~1 kN). So below that speed (a) the shift is bounded
 by ``axle_force_share`` of the axle force (the slipping wheel keeps a positive shaft force, its
-tyre holds it near the car's speed), the integral with it (no wind-up), (b) it never reverses:
-a slip difference against the shift is the shift's own braking, not another road, so the shift
-holds (no growth, no P action that way), and (c) inside the dead band it holds instead of
+tyre holds it near the car's speed), the integral with it (no wind-up), (b) it never reverses
+on a slip difference against it: that is the shift's own braking, not another road, so the shift
+holds (no growth, no P action that way); unless for ``wrong_way_time_s`` on end the favoured
+wheel spins past the other by more than s* with that one rolling (slip at least
+-``braked_slip_share`` s*): then the shift started the wrong way (the first transient of a launch
+could: a split-mu-ice-left launch under task jitter held +270 N on the front, favouring its ice
+wheel, on the open differential's ~550 N to 3 m/s: 2976 N mean traction) and turns, on the fuzzy
+rate alone (the wheel/TV oscillation at 10-15 Hz swings single readings through it), and (c) inside the dead band it holds instead of
 returning to 0 (uniform friction at walking pace gives no shift to start with; at speed the
 return to 0 is as before).
 """
@@ -69,6 +74,8 @@ class TvLimitedSlip:
         self.error = -1.0
         self.d_prev = None
         self.d_rate_1_s = 0.0
+        self.wrong_way_s = 0.0                    # walking pace: the favoured wheel spinning this long
+        self.request_prev_n = None                # the axle request of the last task (feed-forward)
 
     @property
     def authority(self) -> float:
@@ -99,15 +106,17 @@ class TvLimitedSlip:
         return capacity_n + self.weight * abs(self.shift_n)
 
     def step(self, s_l: float, s_r: float, target: float, vx_m_s: float, yaw_rate_rad_s: float,
-             active: bool, axle_force_n: float = math.inf) -> float:
+             active: bool, axle_force_n: float = math.inf, axle_request_n: float | None = None) -> float:
         """``axle_force_n``: the axle's drive force this task (the request, at most what the tyres
-        carry), for the walking-pace bound of the shift."""
+        carry), for the walking-pace bound of the shift; ``axle_request_n``: the axle's force
+        request this task (the feed-forward of its changes at speed)."""
         c = self.c
         if not (c.enable and active):                     # ramp out, never a step
             step = self.f_tv_max_n * self.ts_s / max(c.release_time_s, 1e-6)
             self.integral_n = self.shift_n - math.copysign(min(abs(self.shift_n), step), self.shift_n)
             self.shift_n = self.integral_n              # the P part too: from where the shift is
             self.error, self.d_prev, self.d_rate_1_s = -1.0, None, 0.0
+            self.request_prev_n = None
             return self.shift_n
         d = s_l - s_r + self.track_m * yaw_rate_rad_s / max(abs(vx_m_s), self.floor_speed_m_s)
         # loop-delay compensation as in the axle limiter: d_p = d + T_p dd/dt (filtered rate)
@@ -125,17 +134,39 @@ class TvLimitedSlip:
         if walking:
             # the slipping wheel's shaft force (F_axle - |F_TV|) / 2 stays positive, (4.19)-(4.20)
             lim = min(lim, c.axle_force_share * max(axle_force_n, 0.0))
-            against = self.integral_n * sign < 0.0      # the shift's own braking: hold, never reverse
+            # a difference against the shift is its own braking (hold, never reverse) unless, for
+            # ``wrong_way_time_s`` on end, the favoured wheel spins past the other by over s* with
+            # that one rolling (slip >= -braked_slip_share s*): the shift started the wrong way.
+            # Measured slips, not the prediction (the wheel/TV oscillation swings d_p through s*)
+            fav, braked = (s_l, s_r) if self.integral_n > 0.0 else (s_r, s_l)   # F_TV > 0 favours the left
+            wrong = (self.integral_n != 0.0 and fav - braked > s_star
+                     and braked >= -c.braked_slip_share * s_star)
+            self.wrong_way_s = self.wrong_way_s + self.ts_s if wrong else 0.0
+            reversing = self.integral_n * sign < 0.0
+            against = reversing and self.wrong_way_s < c.wrong_way_time_s - 1e-9
         else:
-            against = False
+            against = reversing = False
+            self.wrong_way_s = 0.0
         if self.error > 0.0 and not against:        # grow towards the wheel with less slip
             self.integral_n += sign * (-rate) * c.rate_scale_n * self.ts_s
         elif not walking:                   # the difference is gone: back towards 0
             step = max(rate, 0.0) * c.rate_scale_n * self.ts_s
             self.integral_n -= math.copysign(min(abs(self.integral_n), step), self.integral_n)
+        # feed-forward of the axle request's rises at speed: with the low wheel at its limit F_low
+        # the balance is |F_TV| = F_axle - 2 F_low ((4.19)-(4.20) with (5.33)), so a rise of the axle
+        # request goes to the gripping wheel in the same task (on the fuzzy rate alone every rise
+        # spun the ice wheel up). A cut is not taken back here: it is the axle limiter's answer to
+        # slip, while the shift spins the slipping wheel down (the TV motor's 18 kg m2 in the
+        # difference mode); the regulator returns the shift once that wheel is under target
+        prev, self.request_prev_n = self.request_prev_n, axle_request_n
+        if (not walking and c.request_feedforward > 0.0 and axle_request_n is not None and prev is not None
+                and abs(self.integral_n) >= c.engage_n and self.error > -c.feedforward_release_error):
+            self.integral_n += math.copysign(c.request_feedforward * max(axle_request_n - prev, 0.0),
+                                             self.integral_n)
         self.integral_n = max(-lim, min(lim, self.integral_n))
         # P action on the part of the error over the dead band (the wheel's speed integrates the
         # force excess: integral action alone through the TV loop delay limit-cycles)
-        p = 0.0 if against else sign * c.proportional_n * min(max(self.error, 0.0), c.error_max)
+        # (at walking pace a shift turning the wrong way round turns on the fuzzy rate alone)
+        p = 0.0 if reversing else sign * c.proportional_n * min(max(self.error, 0.0), c.error_max)
         self.shift_n = max(-lim, min(lim, self.integral_n + p))
         return self.shift_n
