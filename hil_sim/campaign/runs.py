@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import argparse
 import functools
-import hashlib
 import json
 import math
 import os
@@ -140,21 +139,11 @@ def toml_dumps(data: dict, prefix: str = "") -> str:
 def trace_sha256(recording: str | os.PathLike) -> str:
     """sha256 of the raw CAN frames of a recording: log time (ns), ID and payload of every frame
     on a ``/can/`` topic, in log-time order (channel-independent: the same run gives the same
-    value on any executor and channel)."""
-    from mcap.reader import make_reader
+    value on any executor and channel). The value `read_recording(..., trace_hash=True)` gives,
+    from the frames alone (`hil_sim.recording.reader.frames_trace_sha256`)."""
+    from hil_sim.recording.reader import frames_trace_sha256
 
-    from hil_sim.recording.reader import trace_line
-
-    h = hashlib.sha256()
-    with open(recording, "rb") as f:
-        # the frames in file order, then a stable sort on log time: mcap's log_time_order=True
-        # order (log time, then position in the file) without its heap of Python-compared wrappers
-        frames = [msg for _schema, channel, msg in make_reader(f).iter_messages(log_time_order=False)
-                  if channel.topic.startswith("/can/")]
-    frames.sort(key=lambda msg: msg.log_time)
-    for msg in frames:
-        h.update(trace_line(msg.log_time, json.loads(msg.data)))
-    return h.hexdigest()
+    return frames_trace_sha256(recording)
 
 
 class BenchRun:

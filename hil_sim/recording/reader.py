@@ -344,6 +344,25 @@ def _indexed_messages(f, summary) -> list:
     return out
 
 
+def frames_trace_sha256(path: str | os.PathLike) -> str:
+    """``Recording.trace_sha256`` of a finished file without reading the rest of it: the ``/can/``
+    records of every chunk (the reader's own chunk parser, `_indexed_messages`; a file without
+    chunk indexes by mcap's reader), stable-sorted on log time, hashed as `trace_line` says."""
+    from mcap.reader import make_reader
+
+    with open(path, "rb") as f:
+        reader = make_reader(f, validate_crcs=True)
+        summary = reader.get_summary()
+        msgs = _indexed_messages(f, summary) if summary is not None and summary.chunk_indexes else \
+            list(reader.iter_messages(log_time_order=False))
+    frames = [m for _s, ch, m in msgs if ch.topic.startswith("/can/")]
+    frames.sort(key=lambda m: m.log_time)
+    h = hashlib.sha256()
+    for m in frames:
+        h.update(trace_line(m.log_time, _loads(m.data)))
+    return h.hexdigest()
+
+
 def read_recording(path: str | os.PathLike, *, require_truth: bool = True,
                    allow_truncated: bool = False, channel: str | None = None,
                    trace_hash: bool = False) -> Recording:
