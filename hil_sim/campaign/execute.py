@@ -147,7 +147,8 @@ def run_job(job_d: dict, run_dir: str, processes: bool = False, input_hash: str 
     """One run in its own process; returns its row (a crash is a row saying so).
 
     An in-process run is forked from a warmed zygote of this process (`hil_sim.campaign.zygote`:
-    the imports, DBC, tables and compiled plant paid once per worker) where fork is available;
+    the imports, DBC, tables and compiled plant paid once, one zygote for all workers) where fork
+    is available;
     else, and for ``processes`` (the 5-process bench), a fresh interpreter runs it."""
     from hil_sim.campaign.zygote import POOL, fork_available
 
@@ -168,8 +169,8 @@ def run_job(job_d: dict, run_dir: str, processes: bool = False, input_hash: str 
             return _stopped_row(job_d, out)
         p = zygote.start_run(args, str(log_path)) if zygote is not None else None
         if p is None:
-            if zygote is not None:          # it could not fork: of no further use (ended, with any child)
-                POOL.discard(zygote)
+            if zygote is not None:          # it did not fork this run: a fresh interpreter runs it
+                POOL.give(zygote)           # (a zygote that died is let go; one that lives serves others)
                 zygote = None
             p = _fresh_interpreter(args, log_path)
         _RUNNING.add(p)

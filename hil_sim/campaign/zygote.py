@@ -1,25 +1,27 @@
-"""A fork server (zygote) for the campaign's in-process runs: the start-up paid once per worker.
+"""A fork server (zygote) for the campaign's in-process runs: the start-up paid once per campaign.
 
 A fresh interpreter per run (`hil_sim.campaign.execute.run_job` without it) spends seconds of
 CPU before the bench's first tick: importing numpy, cantools, casadi, numba and the bench,
 loading the DBC, the fuzzy lookup tables and the compiled plant. A zygote is one fresh
-interpreter per campaign worker (a subprocess, so Dask's daemonic workers may start it) that
+interpreter per campaign process (a subprocess, so Dask's daemonic workers may start it) that
 does all of that once (`warm`: it starts no thread), then forks one child per run
-(``os.fork``). Each run is still its own process, as a fresh interpreter's: a crash or a kill
-is that run's row and the zygote serves the next run; the child's memory is a copy of the
-zygote's warmed state, so nothing one run does reaches another (the zygote never runs a
-bench itself). The same run gives the same ``trace_sha256`` as in a fresh interpreter
-(tests/campaign/test_zygote.py).
+(``os.fork``), as many at a time as the campaign has workers. Each run is still its own
+process, as a fresh interpreter's: a crash or a kill is that run's row and the zygote serves
+the next run; the child's memory is a copy of the zygote's warmed state, so nothing one run
+does reaches another (the zygote never runs a bench itself). The same run gives the same
+``trace_sha256`` as in a fresh interpreter (tests/campaign/test_zygote.py).
 
-Protocol: one JSON object a line. The zygote writes ``{"ready": PID}`` (or ``{"error": ...}``)
-when warm; the campaign writes ``{"run": [job, run_dir, channel, processes], "log": PATH}``; the
-zygote forks and writes ``{"started": PID}``; the campaign may write ``{"signal": N}`` while
-the run goes on (the zygote signals its child: no PID is reused before the zygote reaps
-it); the zygote writes ``{"exit": CODE}`` (``-N``: killed by signal N). End of input (the
-campaign ended, even by SIGKILL): the zygote stops its child with SIGTERM and exits; the
-child gets SIGTERM when its zygote dies (``PR_SET_PDEATHSIG``). The zygote ignores SIGINT
-(a terminal's Ctrl-C reaches the run itself, whose bench stops on it, and the campaign,
-which stops the runs); SIGTERM stops its child and then the zygote.
+Protocol: one JSON object a line; ``ID`` is the campaign's tag of one run. The zygote writes
+``{"ready": PID}`` (or ``{"error": ...}``) when warm; the campaign writes ``{"run": [job,
+run_dir, channel, processes], "log": PATH, "id": ID}``; the zygote forks and writes
+``{"started": PID, "id": ID}`` (``{"fork_error": ..., "id": ID}``); the campaign may write
+``{"signal": N, "id": ID}`` while the run goes on (the zygote signals that child: no PID is
+reused before the zygote reaps it); the zygote writes ``{"exit": CODE, "id": ID}`` (``-N``:
+killed by signal N). End of input (the campaign ended, even by SIGKILL): the zygote stops its
+children with SIGTERM (SIGKILL after `STOP_CHILD_WAIT_S`) and exits; a child gets SIGTERM when
+its zygote dies (``PR_SET_PDEATHSIG``). The zygote ignores SIGINT (a terminal's Ctrl-C reaches
+the runs themselves, whose benches stop on it, and the campaign, which stops the runs);
+SIGTERM stops its children and then the zygote.
 
 ``HILSIM_CAMPAIGN_FORK=0`` (or a platform without ``os.fork``): every run in a fresh
 interpreter, as before.
@@ -28,6 +30,7 @@ from __future__ import annotations
 
 import atexit
 import gc
+import itertools
 import json
 import os
 import select
@@ -62,7 +65,8 @@ class ZygoteError(RuntimeError):
 
 # ---------------------------------------------------------------------- the campaign's side
 class Zygote:
-    """The campaign's handle on one zygote process; serves one run at a time (`start_run`)."""
+    """The campaign's handle on one zygote process, which serves several runs at a time
+    (`start_run`): a thread reads its messages and hands each run its own."""
 
     def __init__(self) -> None:
         code = "from hil_sim.campaign.zygote import serve; serve()"
@@ -72,14 +76,19 @@ class Zygote:
         self.proc = subprocess.Popen([sys.executable, "-c", code], stdin=subprocess.PIPE, stdout=subprocess.PIPE,
                                      stderr=subprocess.DEVNULL, bufsize=0, env=env)
         self._write_lock = threading.Lock()
+        self._runs: dict[int, ForkedRun] = {}       # tag -> the run, until it has ended
+        self._runs_lock = threading.Lock()
+        self._tags = itertools.count(1)
+        self._gone = False                          # its messages ended: it died or was closed
         msg = self._read(READY_TIMEOUT_S)
         if msg is None or "ready" not in msg:
             why = (msg or {}).get("error", "it exited at start" if self.proc.poll() is not None else "no answer")
             self.close()
             raise ZygoteError(f"the campaign's fork server did not start: {why}")
+        threading.Thread(target=self._dispatch, name="zygote-messages", daemon=True).start()
 
     def alive(self) -> bool:
-        return self.proc.poll() is None
+        return not self._gone and self.proc.poll() is None
 
     def _read(self, timeout_s: float | None = None) -> dict | None:
         """The next message, or None at end of input (the zygote died) or after ``timeout_s``."""
@@ -96,6 +105,42 @@ class Zygote:
         except ValueError:
             return None
 
+    def _dispatch(self) -> None:
+        """The zygote's messages to their runs; at end of input every run still going ends with
+        None (the zygote died first)."""
+        while True:
+            try:
+                msg = self._read()
+            except (OSError, ValueError):
+                msg = None
+            if msg is None:
+                break
+            if not isinstance(msg, dict):
+                continue
+            with self._runs_lock:
+                run = self._runs.get(msg.get("id"))
+            if run is None:
+                continue
+            if "started" in msg:
+                run.pid = int(msg["started"])
+                run.started.set()
+            elif "fork_error" in msg:
+                self._forget(run)
+                run.started.set()
+            elif "exit" in msg:
+                self._forget(run)
+                run.finish(int(msg["exit"]))
+        self._gone = True
+        with self._runs_lock:
+            runs, self._runs = list(self._runs.values()), {}
+        for run in runs:
+            run.started.set()
+            run.finish(None)
+
+    def _forget(self, run: "ForkedRun") -> None:
+        with self._runs_lock:
+            self._runs.pop(run.tag, None)
+
     def send(self, msg: dict) -> bool:
         with self._write_lock:
             try:
@@ -106,18 +151,22 @@ class Zygote:
 
     def start_run(self, args: list, log_path: str) -> "ForkedRun | None":
         """Fork the run's child; returns its handle (``pid``, ``terminate``, ``kill``, ``wait``),
-        or None when the zygote could not fork it (the zygote is then of no further use)."""
-        if not self.send({"run": args, "log": log_path}):
+        or None when the zygote did not fork it."""
+        run = ForkedRun(self, next(self._tags))
+        with self._runs_lock:
+            if self._gone:
+                return None
+            self._runs[run.tag] = run
+        if not self.send({"run": args, "log": log_path, "id": run.tag}) or \
+                not run.started.wait(START_TIMEOUT_S) or run.pid is None:
+            self._forget(run)
+            if run.pid is not None:          # started after all, too late: not this campaign's run
+                run.kill()
             return None
-        msg = self._read(START_TIMEOUT_S)
-        if msg is None or "started" not in msg:
-            return None
-        run = ForkedRun(self)
-        run.pid = int(msg["started"])
         return run
 
     def close(self) -> None:
-        """End of input: the zygote stops its child (if any) and exits."""
+        """End of input: the zygote stops its children (if any) and exits."""
         try:
             self.proc.stdin.close()
         except OSError:
@@ -133,10 +182,12 @@ class ForkedRun:
     """A run forked by a zygote, with the interface of `subprocess.Popen` that
     `hil_sim.campaign.execute.stop_running` uses (``terminate``, ``kill``, ``wait``)."""
 
-    def __init__(self, zygote: Zygote) -> None:
+    def __init__(self, zygote: Zygote, tag: int) -> None:
         self.zygote = zygote
+        self.tag = tag
         self.pid: int | None = None
         self.returncode: int | None = None          # None once done: the zygote died first
+        self.started = threading.Event()            # the zygote answered the request
         self._done = threading.Event()
 
     def finish(self, code) -> None:
@@ -144,19 +195,13 @@ class ForkedRun:
         self._done.set()
 
     def follow(self) -> int | None:
-        """In the run's thread: read the zygote's messages until the child has ended; its exit
-        code (None: the zygote died first)."""
-        while not self._done.is_set():
-            msg = self.zygote._read()
-            if msg is None:
-                self.finish(None)
-            elif "exit" in msg:
-                self.finish(int(msg["exit"]))
+        """The run's exit code once it has ended (None: the zygote died first)."""
+        self._done.wait()
         return self.returncode
 
     def send_signal(self, sig: int) -> None:
         if not self._done.is_set() and self.pid is not None:
-            self.zygote.send({"signal": int(sig)})
+            self.zygote.send({"signal": int(sig), "id": self.tag})
 
     def terminate(self) -> None:
         self.send_signal(signal.SIGTERM)
@@ -171,53 +216,54 @@ class ForkedRun:
 
 
 class ZygotePool:
-    """Idle zygotes of this process (one per concurrent run); `take` one, `give` it back."""
+    """This process's zygote, one for all its concurrent runs: warmed once (the first `take`
+    starts it; the others wait for it), replaced when it has died."""
 
     def __init__(self) -> None:
-        self._idle: list[Zygote] = []
+        self._zygote: Zygote | None = None
         self._all: list[Zygote] = []
         self._lock = threading.Lock()
         self.broken: str | None = None        # why no zygote starts here: runs use fresh interpreters
 
+    @property
+    def current(self) -> Zygote | None:
+        return self._zygote
+
     def take(self) -> Zygote | None:
-        dead: list[Zygote] = []
         with self._lock:
-            while self._idle:
-                z = self._idle.pop()
-                if z.alive():
-                    break
+            z = self._zygote
+            if z is not None and z.alive():
+                return z
+            self._zygote = None
+            if z is not None:
                 self._all.remove(z)
-                dead.append(z)
-            else:
-                z = None
-        for d in dead:                      # reaped, its pipes closed (it has exited: at once)
-            d.close()
-        if z is not None:
-            return z
-        with self._lock:
             if self.broken:
-                return None
-        try:
-            z = Zygote()
-        except (ZygoteError, OSError) as exc:
-            with self._lock:
-                self.broken = str(exc)
-            return None
-        with self._lock:
-            self._all.append(z)
+                dead = z
+                z = None
+            else:
+                dead = z
+                try:
+                    z = Zygote()
+                except (ZygoteError, OSError) as exc:
+                    self.broken = str(exc)
+                    z = None
+                if z is not None:
+                    self._zygote = z
+                    self._all.append(z)
+        if dead is not None:                # reaped, its pipes closed (it has exited: at once)
+            dead.close()
         return z
 
     def give(self, z: Zygote) -> None:
+        """A run of ``z`` has ended (the zygote stays for the next; a dead one is let go)."""
         if not z.alive():
             self.discard(z)
-            return
-        with self._lock:
-            self._idle.append(z)
 
     def discard(self, z: Zygote) -> None:
+        """``z`` is of no further use: closed (a run it serves ends with it)."""
         with self._lock:
-            if z in self._idle:
-                self._idle.remove(z)
+            if self._zygote is z:
+                self._zygote = None
             if z in self._all:
                 self._all.remove(z)
         z.close()
@@ -225,7 +271,7 @@ class ZygotePool:
     def close(self) -> None:
         """Stop every zygote of this pool (the campaign's end)."""
         with self._lock:
-            zs, self._all, self._idle = list(self._all), [], []
+            zs, self._all, self._zygote = list(self._all), [], None
         for z in zs:
             z.close()
 
@@ -385,94 +431,98 @@ def serve() -> None:
         return
     zygote_pid = os.getpid()
     say({"ready": zygote_pid})
+    _serve_runs(rfd, wake_r, own_fds, zygote_pid, say, stop)
+
+
+class _Child:
+    """A run this zygote forked: its campaign tag, its pidfd (None without), when it was told to stop."""
+
+    __slots__ = ("tag", "pidfd", "term_since")
+
+    def __init__(self, tag, pid: int) -> None:
+        self.tag = tag
+        try:
+            self.pidfd = os.pidfd_open(pid)
+        except (AttributeError, OSError):
+            self.pidfd = None
+        self.term_since: float | None = None
+
+
+def _serve_runs(rfd: int, wake_r: int, own_fds: tuple, zygote_pid: int, say, stop: list) -> None:
+    """Fork a child per ``run`` request, several at a time, and report each one's end; pass on
+    the campaign's signals to the child they name. End of input or SIGTERM: SIGTERM to every
+    child, SIGKILL after `STOP_CHILD_WAIT_S`, and the zygote returns once all have ended."""
+    children: dict[int, _Child] = {}
     buf = b""
-
-    def next_line(timeout_s: float | None, also=()) -> bytes | None:
-        """A line; b"" at end of input or on SIGTERM; None when none came within ``timeout_s``
-        or one of ``also`` (the child's pidfd) is readable."""
-        nonlocal buf
-        while b"\n" not in buf:
-            if stop:
-                return b""
-            ready, _, _ = select.select([rfd, wake_r, *also], [], [], timeout_s)
-            if wake_r in ready:
-                try:
-                    os.read(wake_r, 512)
-                except BlockingIOError:
-                    pass
-                continue
-            if rfd not in ready:
-                return None
-            chunk = os.read(rfd, 65536)
-            if not chunk:
-                return b""
-            buf += chunk
-        line, buf = buf.split(b"\n", 1)
-        return line
-
-    while not stop:
-        line = next_line(None)
-        if line == b"":
-            break
-        try:
-            req = json.loads(line)
-        except ValueError:
-            continue
-        if "run" not in req:
-            continue                     # a signal for a run that has ended
-        sys.stdout.flush()
-        sys.stderr.flush()
-        # no stop signal between the fork and the child's own handlers (it unblocks them)
-        signal.pthread_sigmask(signal.SIG_BLOCK, STOP_SIGNALS)
-        try:
-            pid = os.fork()
-        except OSError as exc:
-            signal.pthread_sigmask(signal.SIG_UNBLOCK, STOP_SIGNALS)
-            say({"fork_error": str(exc)})
-            continue
-        if pid == 0:
-            _run_child(req["run"], req["log"], zygote_pid, own_fds)
-        signal.pthread_sigmask(signal.SIG_UNBLOCK, STOP_SIGNALS)
-        say({"started": pid})
-        say({"exit": _follow_child(pid, next_line, stop)})
-
-
-def _follow_child(pid: int, next_line, stop: list) -> int:
-    """Wait for the child ``pid``, passing on the signals the campaign sends for it; end of
-    input or SIGTERM: SIGTERM to the child, SIGKILL after `STOP_CHILD_WAIT_S`."""
-    try:
-        pidfd = os.pidfd_open(pid)
-    except (AttributeError, OSError):
-        pidfd = None
-    stopping_since = None
-    try:
-        while True:
-            got, status = os.waitpid(pid, os.WNOHANG)
-            if got == pid:
-                return os.waitstatus_to_exitcode(status)
-            if stop and stopping_since is None:
-                stopping_since = time.monotonic()
-                _signal(pid, signal.SIGTERM)
-            if stopping_since is not None:
-                if time.monotonic() - stopping_since > STOP_CHILD_WAIT_S:
+    eof = False
+    while children or not (stop or eof):
+        if stop or eof:
+            now = time.monotonic()
+            for pid, c in children.items():
+                if c.term_since is None:
+                    c.term_since = now
+                    _signal(pid, signal.SIGTERM)
+                elif now - c.term_since > STOP_CHILD_WAIT_S:
                     _signal(pid, signal.SIGKILL)
-                time.sleep(POLL_S)
-                continue
-            line = next_line(POLL_S if pidfd is None else None, () if pidfd is None else (pidfd,))
-            if line is None:
-                continue
-            if line == b"":                    # the campaign is gone, or SIGTERM
-                stop.append(True)
-                continue
+        pidfds = [c.pidfd for c in children.values() if c.pidfd is not None]
+        polling = stop or eof or len(pidfds) < len(children)
+        ready, _, _ = select.select(([] if eof else [rfd]) + [wake_r] + pidfds, [], [], POLL_S if polling else None)
+        if wake_r in ready:
             try:
-                msg = json.loads(line)
+                os.read(wake_r, 512)
+            except BlockingIOError:
+                pass
+        for pid in list(children):              # every ended child reaped and reported
+            try:
+                got, status = os.waitpid(pid, os.WNOHANG)
+            except ChildProcessError:
+                got, status = pid, 0
+            if got == pid:
+                c = children.pop(pid)
+                if c.pidfd is not None:
+                    os.close(c.pidfd)
+                say({"exit": os.waitstatus_to_exitcode(status), "id": c.tag})
+        if eof or rfd not in ready:
+            continue
+        chunk = os.read(rfd, 65536)
+        if not chunk:
+            eof = True                          # the campaign is gone: stop every child
+            continue
+        buf += chunk
+        while b"\n" in buf:
+            line, buf = buf.split(b"\n", 1)
+            try:
+                req = json.loads(line)
             except ValueError:
                 continue
-            if "signal" in msg:
-                _signal(pid, int(msg["signal"]))
-    finally:
-        if pidfd is not None:
-            os.close(pidfd)
+            if not isinstance(req, dict):
+                continue
+            tag = req.get("id")
+            if "signal" in req:
+                for pid, c in children.items():
+                    if c.tag == tag:
+                        _signal(pid, int(req["signal"]))
+                continue
+            if "run" not in req or stop:
+                continue
+            sys.stdout.flush()
+            sys.stderr.flush()
+            # no stop signal between the fork and the child's own handlers (it unblocks them)
+            signal.pthread_sigmask(signal.SIG_BLOCK, STOP_SIGNALS)
+            try:
+                pid = os.fork()
+            except OSError as exc:
+                signal.pthread_sigmask(signal.SIG_UNBLOCK, STOP_SIGNALS)
+                say({"fork_error": str(exc), "id": tag})
+                continue
+            if pid == 0:
+                for c in children.values():     # the siblings' descriptors are not the child's
+                    if c.pidfd is not None:
+                        os.close(c.pidfd)
+                _run_child(req["run"], req["log"], zygote_pid, own_fds)
+            signal.pthread_sigmask(signal.SIG_UNBLOCK, STOP_SIGNALS)
+            children[pid] = _Child(tag, pid)
+            say({"started": pid, "id": tag})
 
 
 def _signal(pid: int, sig: int) -> None:

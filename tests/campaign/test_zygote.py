@@ -51,9 +51,9 @@ def _forked_run(timeout_s: float = 120.0) -> ForkedRun:
 def test_runs_through_the_zygote_give_the_fresh_interpreter_row(tmp_path, monkeypatch):
     a = execute.run_job(_job(0), str(tmp_path / "a"))
     assert a["status"] == "ok", a
-    zygote = POOL._idle[-1]
+    zygote = POOL.current
     b = execute.run_job(_job(0), str(tmp_path / "b"))
-    assert POOL._idle[-1] is zygote                     # the same zygote served both
+    assert POOL.current is zygote                       # the same zygote served both
     monkeypatch.setenv("HILSIM_CAMPAIGN_FORK", "0")
     assert not fork_available()
     fresh = execute.run_job(_job(0), str(tmp_path / "fresh"))
@@ -78,7 +78,29 @@ def test_a_killed_run_is_a_crashed_row_and_the_zygote_serves_the_next(tmp_path):
     assert zygote.alive()
     nxt = execute.run_job(_job(1, fault=""), str(tmp_path / "n"))
     assert nxt["status"] == "ok" and nxt["passed"] is True, nxt
-    assert POOL._idle[-1] is zygote
+    assert POOL.current is zygote
+
+
+def test_concurrent_runs_fork_from_one_zygote(tmp_path):
+    """Two workers' runs at once: one zygote (warmed once) forks both, each its own process
+    with its own row; the killed one is a crashed row and the other finishes."""
+    import re
+
+    rows: dict = {}
+    threads = [threading.Thread(target=lambda k=k, d=d: rows.update({k: execute.run_job(_job(k, duration_s=d),
+                                                                                       str(tmp_path / str(k)))}))
+               for k, d in ((0, 1.0), (1, 120.0))]
+    for t in threads:
+        t.start()
+    threads[0].join(120)
+    run = _forked_run()                      # the long one, still going
+    os.kill(run.pid, signal.SIGKILL)
+    threads[1].join(120)
+    assert rows[0]["status"] == "ok" and rows[0]["passed"] is True, rows[0]
+    assert rows[1]["status"] == "crashed" and "SIGKILL" in rows[1]["why"], rows[1]
+    servers = {re.search(r"fork server \(pid (\d+)\)", (tmp_path / str(k) / "campaign-run.log").read_text()).group(1)
+               for k in (0, 1)}
+    assert len(servers) == 1 and len(POOL._all) == 1 and POOL.current.alive()
 
 
 def test_stop_running_stops_a_forked_run_and_closing_the_pool_ends_the_zygotes(tmp_path):
