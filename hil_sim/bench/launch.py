@@ -23,6 +23,10 @@ PARTICIPANTS = ("plant", "vcu", "mcu-front", "mcu-rear")
 END_MARGIN_S = 0.05   # the virtual clock stops here after the manoeuvre: a deterministic trace end
 PARTICIPANT_TIMEOUT_S = 45.0     # the server's per-tick limit on the virtual clock: a restart may come (default 10)
 STOP_FAST_WAIT_S = 0.5          # a stop by signal: how long the processes get to exit after SIGTERM
+# the run's end: how long the ECUs get to publish their task_stats / process_stop and exit after
+# SIGTERM (milliseconds normally; on a loaded 2-core machine 1 s was not always enough, and the
+# SIGKILL then lost an ECU's task statistics from the recording)
+STOP_WAIT_S = 5.0
 PLANT_SETUP_FILE = "plant_setup.json"   # the plant's part of the scenario, in the run folder
 NODE_OF = {"plant": "PLANT", "vcu": "VCU", "mcu-front": "MCU_F", "mcu-rear": "MCU_R"}
 ROOT = Path(__file__).resolve().parents[2]      # the folder holding the hil_sim, ecu and plant packages
@@ -398,7 +402,7 @@ class Launch:
             child.signal(signal.SIGCONT)
         # a signal: the processes have said goodbye to the bus within a few ms of SIGTERM;
         # what follows is their interpreter's teardown, which a stop by signal does not wait for
-        t_end = time.monotonic() + (STOP_FAST_WAIT_S if fast else 1.0)
+        t_end = time.monotonic() + (STOP_FAST_WAIT_S if fast else STOP_WAIT_S)
         for child in self.children.values():
             if child.proc is not None:
                 try:
