@@ -77,6 +77,8 @@ def run(args: argparse.Namespace) -> int:
             except (OSError, ValueError, KeyError):
                 pass
         tasks.append((job, d, bool(args.processes), h))
+    if tasks:
+        _prepare_in_background(fork_runs=client is None and not args.processes)
     t0 = time.monotonic()
     with _Bar(len(matrix.jobs), len(rows), enabled=not args.quiet) as bar:
         def done(job, row):
@@ -104,6 +106,33 @@ def run(args: argparse.Namespace) -> int:
     print(f"campaign {matrix.name}: {len(ordered)} runs, {n_pass} passed, {len(ordered) - n_pass} not; "
           f"wall {wall:.1f} s; {out / 'campaign.md'}")
     return EXIT_OK if n_pass == len(matrix.jobs) else EXIT_FAIL
+
+
+def _prepare_in_background(fork_runs: bool) -> None:
+    """What the campaign needs later, begun now on the core its set-up leaves idle: the fork
+    server's warm-up (`hil_sim.campaign.zygote.POOL`; the workers' first runs wait for it instead
+    of starting it) and this process's import of the heatmap's plotting library (a second of CPU
+    otherwise spent after the last run, when the other core is idle)."""
+    import threading
+
+    def warm_fork_server() -> None:
+        from hil_sim.campaign.zygote import POOL, fork_available
+
+        if fork_available():
+            POOL.take()
+
+    def import_plotting() -> None:
+        try:
+            import matplotlib
+
+            matplotlib.use("Agg")
+            import matplotlib.pyplot  # noqa: F401
+        except Exception:  # noqa: BLE001 - the heatmap reports any real problem itself
+            pass
+
+    jobs = ([warm_fork_server] if fork_runs else []) + [import_plotting]
+    for fn in jobs:
+        threading.Thread(target=fn, name=f"campaign-{fn.__name__}", daemon=True).start()
 
 
 class _Bar:
