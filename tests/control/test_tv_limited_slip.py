@@ -119,19 +119,30 @@ def test_walking_pace_shift_started_the_wrong_way_turns(lsd):
     assert held.integral_n >= base - 1e-9 and held.shift_n > 0.0
 
 
-def test_at_speed_a_change_of_the_axle_request_goes_to_the_gripping_wheel(lsd):
+def _feedforward_calibration(share: float = 1.0):
+    """The shipped calibration with ``[tv_lsd] request_feedforward`` = ``share`` (shipped: 0.0, off;
+    README (14))."""
+    from msgspec.structs import replace
+
+    cal = load_calibration()
+    return replace(cal, tv_lsd=replace(cal.tv_lsd, request_feedforward=share))
+
+
+def test_at_speed_a_change_of_the_axle_request_goes_to_the_gripping_wheel():
     """At speed, with the shift engaged (F_xL > F_xR towards the gripping left wheel), a rise of the
     axle request adds ``request_feedforward`` x the rise to the shift in the same task: with the low
     wheel at its limit the balance is |F_TV| = F_axle - 2 F_low ((4.19)-(4.20), (5.33)). A cut (the
     axle limiter's answer to slip) leaves it to the regulator. At walking pace, or without an
-    engaged shift, the request does not move it."""
+    engaged shift, the request does not move it. (The mechanism, at share 1.0; it ships off.)"""
+    cal = _feedforward_calibration(1.0)
+    lsd = TvLimitedSlip(cal)
     c = lsd.c
     assert c.request_feedforward > 0.0
     vx, s_l, s_r = 10.0, 0.01, 0.3                       # the right wheel slips: shift > 0
     for _ in range(10):
         lsd.step(s_l, s_r, 0.03, vx, 0.0, True, axle_request_n=2000.0)
     assert lsd.shift_n > c.engage_n
-    twin = TvLimitedSlip(load_calibration())            # the same without the request's change
+    twin = TvLimitedSlip(cal)                           # the same without the request's change
     for _ in range(10):
         twin.step(s_l, s_r, 0.03, vx, 0.0, True, axle_request_n=2000.0)
     up = lsd.step(s_l, s_r, 0.03, vx, 0.0, True, axle_request_n=2800.0)
@@ -140,14 +151,14 @@ def test_at_speed_a_change_of_the_axle_request_goes_to_the_gripping_wheel(lsd):
     down = lsd.step(s_l, s_r, 0.03, vx, 0.0, True, axle_request_n=2000.0)
     base = twin.step(s_l, s_r, 0.03, vx, 0.0, True, axle_request_n=2000.0)
     assert down - base == pytest.approx(c.request_feedforward * 800.0)   # the cut leaves it
-    slow = TvLimitedSlip(load_calibration())
-    slow_twin = TvLimitedSlip(load_calibration())
+    slow = TvLimitedSlip(cal)
+    slow_twin = TvLimitedSlip(cal)
     v_walk = 0.5 * c.low_speed_m_s
     for x in (slow, slow_twin):
         for _ in range(10):
             x.step(s_l, s_r, 0.03, v_walk, 0.0, True, axle_force_n=3000.0, axle_request_n=2000.0)
     assert (slow.step(s_l, s_r, 0.03, v_walk, 0.0, True, axle_force_n=3000.0, axle_request_n=2800.0)
             == slow_twin.step(s_l, s_r, 0.03, v_walk, 0.0, True, axle_force_n=3000.0, axle_request_n=2000.0))
-    idle = TvLimitedSlip(load_calibration())
+    idle = TvLimitedSlip(cal)
     idle.step(0.02, 0.02, 0.03, vx, 0.0, True, axle_request_n=2000.0)
     assert idle.step(0.02, 0.02, 0.03, vx, 0.0, True, axle_request_n=3000.0) == 0.0   # no shift: none
