@@ -272,23 +272,32 @@ def monitor(bus: can.BusABC, *, channel: str, bitrate: int, interval: float,
     total.add(frame)
     try:
         while stop is None or not stop.is_set():
-            now = clock.now()
-            boundary = t0 + interval
-            if end is not None and now >= end and end <= boundary:
-                break
-            if now >= boundary:
-                emit(t0, boundary, window)
-                window = StatsAccumulator(bitrate, nominal, window.last_seen)
-                t0 = boundary + math.floor((now - boundary) / interval) * interval
-                continue
-            limit = boundary if end is None else min(boundary, end)
-            wait = min(max(limit - now, 0.005), 0.25)
+            # a frame already waiting first: its own stamp places it (after this monitor was
+            # descheduled, the wall clock would close its window, or the run, before it)
             try:
-                msg = bus.recv(timeout=wait)
+                msg = bus.recv(timeout=0.0)
             except (can.CanError, OSError, ValueError) as exc:
                 error(PROG, f"bus '{channel}' went away: {one_line(exc)}")
                 rc = EXIT_ERROR
                 break
+            if msg is None:
+                now = clock.now()
+                boundary = t0 + interval
+                if end is not None and now >= end and end <= boundary:
+                    break
+                if now >= boundary:
+                    emit(t0, boundary, window)
+                    window = StatsAccumulator(bitrate, nominal, window.last_seen)
+                    t0 = boundary + math.floor((now - boundary) / interval) * interval
+                    continue
+                limit = boundary if end is None else min(boundary, end)
+                wait = min(max(limit - now, 0.005), 0.25)
+                try:
+                    msg = bus.recv(timeout=wait)
+                except (can.CanError, OSError, ValueError) as exc:
+                    error(PROG, f"bus '{channel}' went away: {one_line(exc)}")
+                    rc = EXIT_ERROR
+                    break
             if msg is None:
                 continue
             ts = float(msg.timestamp) if msg.timestamp is not None else clock.now()

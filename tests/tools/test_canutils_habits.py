@@ -193,6 +193,52 @@ def test_live_stats_count_from_the_first_frame(tmp_path):
     assert "idle: waiting for the first frame" in lines[0]      # it said it was waiting
 
 
+def test_live_stats_place_frames_waiting_after_a_stall_by_their_stamps(monkeypatch):
+    """A wall-clock monitor descheduled for 0.8 s (a loaded machine) while the bus queued its
+    frames: the frames already waiting go by their own stamps, none is dropped at the run's end
+    or put into the wrong window (before: the wall clock closed the window and the run first,
+    51 of 100 frames counted)."""
+    import types
+
+    import tools.stats as stats_mod
+    from hil_sim.bus.load import cycle_table
+    from hil_sim.core.dbc import load_dbc
+
+    offset = [0.0]
+    shim = types.SimpleNamespace(monotonic=lambda: time.monotonic() + offset[0], time=time.time, sleep=time.sleep)
+    monkeypatch.setattr(stats_mod, "time", shim)
+
+    seen = [0]
+    frame = stats_mod.BusClock.frame
+
+    def frame_then_stall(self, ts):                 # the 21st frame taken in: then 0.8 s away
+        shift = frame(self, ts)
+        seen[0] += 1
+        if seen[0] == 21:
+            offset[0] += 0.8
+        return shift
+
+    monkeypatch.setattr(stats_mod.BusClock, "frame", frame_then_stall)
+
+    msgs = [can.Message(arbitration_id=0x050, is_extended_id=False, data=bytes(6), timestamp=50.0 + i * 0.01)
+            for i in range(100)]
+    buf = io.StringIO()
+    bus = IdleThenTraffic(msgs, idle_s=0.0)
+    try:
+        rc = stats_mod.monitor(bus, channel="late", bitrate=500_000, interval=0.5, duration=1.0,
+                               nominal=cycle_table(load_dbc()), console=Console(file=buf, width=200, color_system=None))
+    finally:
+        bus.shutdown()
+    assert rc == 0
+    lines = buf.getvalue().splitlines()
+    windows = [ln for ln in lines if ln.startswith("late@500000  t ")]
+    assert windows[0].startswith("late@500000  t 0.000..0.500 s  frames 50 "), windows
+    assert windows[1].startswith("late@500000  t 0.500..1.000 s  frames 50 "), windows
+    title = next(i for i, ln in enumerate(lines) if "summary of the run" in ln)
+    assert [ln for ln in lines[:title] if ln.startswith("late@500000")][-1].startswith(
+        "late@500000  t 0.000..1.000 s  frames 100 ")          # the run's summary, as it is printed
+
+
 class StallingVirtualBus(can.BusABC):
     """A virtual-clock bench whose clock stalls (a process joining) for ``stall_s`` wall
     seconds after frame ``at``; frames then resume at the stalled time."""
