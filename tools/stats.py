@@ -252,6 +252,16 @@ def monitor(bus: can.BusABC, *, channel: str, bitrate: int, interval: float,
 
     rc = EXIT_OK
     first = None
+
+    def receive(timeout_s: float):
+        """The next frame within ``timeout_s`` (None: none); a bus gone sets ``rc`` (one line)."""
+        nonlocal rc
+        try:
+            return bus.recv(timeout=timeout_s)
+        except (can.CanError, OSError, ValueError) as exc:
+            error(PROG, f"bus '{channel}' went away: {one_line(exc)}")
+            rc = EXIT_ERROR
+            return None
     try:
         first = _first_frame(bus, duration, interval, idle, stop)
     except (can.CanError, OSError, ValueError) as exc:
@@ -274,13 +284,8 @@ def monitor(bus: can.BusABC, *, channel: str, bitrate: int, interval: float,
         while stop is None or not stop.is_set():
             # a frame already waiting first: its own stamp places it (after this monitor was
             # descheduled, the wall clock would close its window, or the run, before it)
-            try:
-                msg = bus.recv(timeout=0.0)
-            except (can.CanError, OSError, ValueError) as exc:
-                error(PROG, f"bus '{channel}' went away: {one_line(exc)}")
-                rc = EXIT_ERROR
-                break
-            if msg is None:
+            msg = receive(0.0)
+            if msg is None and rc == EXIT_OK:
                 now = clock.now()
                 boundary = t0 + interval
                 if end is not None and now >= end and end <= boundary:
@@ -291,13 +296,9 @@ def monitor(bus: can.BusABC, *, channel: str, bitrate: int, interval: float,
                     t0 = boundary + math.floor((now - boundary) / interval) * interval
                     continue
                 limit = boundary if end is None else min(boundary, end)
-                wait = min(max(limit - now, 0.005), 0.25)
-                try:
-                    msg = bus.recv(timeout=wait)
-                except (can.CanError, OSError, ValueError) as exc:
-                    error(PROG, f"bus '{channel}' went away: {one_line(exc)}")
-                    rc = EXIT_ERROR
-                    break
+                msg = receive(min(max(limit - now, 0.005), 0.25))
+            if rc != EXIT_OK:
+                break
             if msg is None:
                 continue
             ts = float(msg.timestamp) if msg.timestamp is not None else clock.now()

@@ -121,7 +121,7 @@ class VcuController:
             if not fb[a].esc_valid:
                 continue
             sh = self.lsd[a].shift_n if self.lsd is not None else 0.0
-            if self.lsd is None or abs(sh) < self.cal.tv_lsd.engage_n:
+            if abs(sh) < self.cal.tv_lsd.engage_n:
                 out += [fb[a].wheel_speed_l_rad_s, fb[a].wheel_speed_r_rad_s]
             else:       # F_TV = F_xL - F_xR < 0: the left wheel is the braked one
                 out.append(fb[a].wheel_speed_r_rad_s if sh < 0.0 else fb[a].wheel_speed_l_rad_s)

@@ -81,7 +81,6 @@ class VcuInputSide:
                                              res, cal.tasks.vcu_period_s, vehicle=cal.vehicle)
             for code in PLAUSIBILITY_DTCS.values():
                 rt.dtc.define(code, dtc_description(code))
-        self._n_tested = 0
         self._tested_codes: tuple = ()     # the DTCs of the sensors checked so far (a new tuple when more)
 
     def read(self, now_s: float) -> VcuInputs:
@@ -143,8 +142,7 @@ class VcuInputSide:
         faults = self.plausibility.step(p)
         dtc, mode = self.rt.dtc, self.rt.mode
         tested = self.plausibility.tested
-        if len(tested) != self._n_tested:
-            self._n_tested = len(tested)
+        if len(tested) != len(self._tested_codes):
             self._tested_codes = tuple(PLAUSIBILITY_DTCS[s] for s in sorted(tested))
         if self._tested_codes and dtc.untested:     # their test results this cycle (ISO 14229 TNC bits)
             dtc.tests_completed(self._tested_codes, now_s)

@@ -35,9 +35,7 @@ import json
 import re
 import struct
 
-import msgspec
-
-from hil_sim.core.jsonsafe import json_default
+from hil_sim.core.jsonsafe import json_default, loads
 
 MAX_BODY = 16 * 1024 * 1024             # any record a client accepts from its server
 
@@ -92,20 +90,11 @@ def pack_json(rtype: int, obj) -> bytes:
     return pack(rtype, json.dumps(obj, separators=(",", ":"), default=json_default).encode())
 
 
-_FAST_JSON = msgspec.json.Decoder()
-
-
 def unpack_json(body) -> object:
-    """The JSON value of a record's body: msgspec's decoder (the values `json.loads` gives, five
-    times faster); what it refuses (the NaN tokens `pack_side` writes for NaN, bad UTF-8, bad
-    JSON) is `json.loads`'s to decide."""
-    data = bytes(body)
+    """The JSON value of a record's body (`hil_sim.core.jsonsafe.loads`: msgspec, and `json.loads`
+    for the NaN tokens `pack_side` writes)."""
     try:
-        return _FAST_JSON.decode(data)
-    except ValueError:
-        pass
-    try:
-        return json.loads(data)
+        return loads(bytes(body))
     except (ValueError, UnicodeDecodeError) as exc:
         raise ProtocolError(f"bad JSON body: {exc}") from None
 

@@ -234,20 +234,15 @@ class ZygotePool:
             z = self._zygote
             if z is not None and z.alive():
                 return z
-            self._zygote = None
-            if z is not None:
-                self._all.remove(z)
-            if self.broken:
-                dead = z
-                z = None
-            else:
-                dead = z
+            dead, z, self._zygote = z, None, None
+            if dead is not None:
+                self._all.remove(dead)
+            if not self.broken:
                 try:
                     z = Zygote()
                 except (ZygoteError, OSError) as exc:
                     self.broken = str(exc)
-                    z = None
-                if z is not None:
+                else:
                     self._zygote = z
                     self._all.append(z)
         if dead is not None:                # reaped, its pipes closed (it has exited: at once)

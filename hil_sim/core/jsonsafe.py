@@ -9,10 +9,12 @@ has no number for.
 from __future__ import annotations
 
 import dataclasses
+import json
 import math
 from pathlib import Path
 from typing import Any
 
+import msgspec
 import numpy as np
 
 
@@ -51,3 +53,17 @@ def jsonable(obj: Any) -> Any:
         return [jsonable(v) for v in obj.tolist()]
     value = json_default(obj)
     return value if isinstance(value, str) else jsonable(value)
+
+
+_FAST_JSON = msgspec.json.Decoder()
+
+
+def loads(data: bytes) -> Any:
+    """``json.loads(data)`` by msgspec's decoder (about 5x faster, the same values, floats to the
+    bit: tests/recording/test_reader_decode.py); what msgspec refuses (the NaN tokens
+    ``json.dumps`` writes, lone surrogates, huge exponents, bad UTF-8) goes to `json.loads`,
+    which decides (and raises) as before."""
+    try:
+        return _FAST_JSON.decode(data)
+    except (ValueError, TypeError):
+        return json.loads(data)

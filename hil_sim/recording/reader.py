@@ -23,6 +23,7 @@ from typing import Iterable, Iterator, Mapping
 import msgspec
 import numpy as np
 
+from hil_sim.core.jsonsafe import loads
 from hil_sim.recording.salvage import salvage
 from hil_sim.recording.schema import (BENCH_METADATA, DEFAULT_CHANNEL, RECORDER_METADATA, TOPIC_EVENTS,
                                       TOPIC_META, TOPIC_TRUTH, RecordingError, can_topic, one_line)
@@ -267,19 +268,6 @@ def trace_line(log_time_ns: int, frame: dict) -> bytes:
     return _trace_bytes(log_time_ns, frame["id"], frame["data"])
 
 
-_FAST_JSON = msgspec.json.Decoder()
-
-
-def _loads(data: bytes):
-    """``json.loads(data)``, by msgspec's decoder (5x faster; the same values, floats to the bit:
-    tests/recording/test_reader_fast.py); what it refuses (NaN tokens, lone surrogates, huge
-    exponents, text) goes to `json.loads`, which decides as before."""
-    try:
-        return _FAST_JSON.decode(data)
-    except (ValueError, TypeError):
-        return json.loads(data)
-
-
 def _log_time(item) -> int:
     return item[2].log_time
 
@@ -344,6 +332,14 @@ def _indexed_messages(f, summary) -> list:
     return out
 
 
+def _file_order_messages(f, reader, summary) -> list:
+    """``(schema, channel, message)`` in file order: the reader's own chunk parser for an indexed
+    file, mcap's reader for one without chunk indexes."""
+    if summary is not None and summary.chunk_indexes:
+        return _indexed_messages(f, summary)
+    return list(reader.iter_messages(log_time_order=False))
+
+
 def frames_trace_sha256(path: str | os.PathLike) -> str:
     """``Recording.trace_sha256`` of a finished file without reading the rest of it: the ``/can/``
     records of every chunk (the reader's own chunk parser, `_indexed_messages`; a file without
@@ -352,14 +348,12 @@ def frames_trace_sha256(path: str | os.PathLike) -> str:
 
     with open(path, "rb") as f:
         reader = make_reader(f, validate_crcs=True)
-        summary = reader.get_summary()
-        msgs = _indexed_messages(f, summary) if summary is not None and summary.chunk_indexes else \
-            list(reader.iter_messages(log_time_order=False))
+        msgs = _file_order_messages(f, reader, reader.get_summary())
     frames = [m for _s, ch, m in msgs if ch.topic.startswith("/can/")]
     frames.sort(key=lambda m: m.log_time)
     h = hashlib.sha256()
     for m in frames:
-        h.update(trace_line(m.log_time, _loads(m.data)))
+        h.update(trace_line(m.log_time, loads(m.data)))
     return h.hexdigest()
 
 
@@ -399,8 +393,7 @@ def read_recording(path: str | os.PathLike, *, require_truth: bool = True,
                 # file order, then a stable sort on log time: the order of
                 # iter_messages(log_time_order=True) (log time, then position in the file),
                 # without the heap of Python-compared wrappers it merges the chunks with
-                msgs = _indexed_messages(f, summary) if summary.chunk_indexes else \
-                    list(reader.iter_messages(log_time_order=False))
+                msgs = _file_order_messages(f, reader, summary)
                 msgs.sort(key=_log_time)
                 metadata = list(reader.iter_metadata())
     except CRCValidationError as exc:
@@ -463,7 +456,7 @@ def _frame_bodies(p: Path, topic: str, items: list, *, strict: bool) -> list | N
             continue
         where = f"{p}: message on {topic} at {m.log_time / 1e9:.6f} s"
         try:
-            body = _loads(m.data)
+            body = loads(m.data)
         except ValueError:
             raise RecordingError(f"{where} is not JSON") from None
         try:
@@ -539,7 +532,7 @@ def _assemble(p: Path, msgs: list, metadata: list, *, require_truth: bool, chann
         rows = []
         for _j, m in items:
             try:
-                rows.append(_loads(m.data))
+                rows.append(loads(m.data))
             except ValueError:
                 raise RecordingError(f"{p}: message on {topic} at {m.log_time / 1e9:.6f} s is not JSON") from None
         if topic.startswith(prefix):
