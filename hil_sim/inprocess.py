@@ -195,7 +195,7 @@ class InProcessLaunch(Launch):
         from hil_sim.recording import Recorder, RecorderThread
 
         self.recorder = Recorder(self.out / "recording.mcap", load_dbc(), channel=self.cfg.channel,
-                                 decode="deferred")
+                                 decode="deferred", keep=True)
         self.recorder.write_meta(self.meta())
         self.rec_bus = self.local._in_loop(lambda: can.Bus(interface="hilsim", channel=self.cfg.channel,
                                                            node="RECORDER", monitor=True, lossless=True))

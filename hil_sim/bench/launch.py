@@ -354,7 +354,8 @@ class Launch:
         from hil_sim.recording import Recorder, RecorderThread
         from hil_sim.core.dbc import load_dbc
 
-        self.recorder = Recorder(self.out / "recording.mcap", load_dbc(), channel=self.cfg.channel, decode="deferred")
+        self.recorder = Recorder(self.out / "recording.mcap", load_dbc(), channel=self.cfg.channel, decode="deferred",
+                                 keep=True)        # scored from its own copy (hil_sim/recording/kept.py)
         self.recorder.write_meta(self.meta())
         kwargs = {}
         if self.cfg.interface == "hilsim":

@@ -11,7 +11,7 @@ from hil_sim.core.jsonsafe import json_default
 def score(cfg, out: Path, *, wall_s: float, run_wall_s: float | None, failure: str | None,
           stop_reason: str | None, cpu_processes_s: float, cpu_recorder_s: float,
           signal_name: str | None = None, sim_time_s: float | None = None,
-          mode: str = "processes", cpu_run_s: float | None = None):
+          mode: str = "processes", cpu_run_s: float | None = None, recorder=None):
     """``(summary, recording)``: the summary of one run (written to ``<out>/summary.json``) and
     the recording it was scored on, read once (`hil_sim.recording.Recording`, with its
     ``trace_sha256``; None when it was not read: a signal, or unreadable).
@@ -21,7 +21,9 @@ def score(cfg, out: Path, *, wall_s: float, run_wall_s: float | None, failure: s
     bus server, plant and ECU processes (start-up included); ``cpu_recorder_s``: of
     this process (recorder, supervision). ``signal_name``: the bench was stopped by that
     signal: ``stopped`` is ``"signal"`` and nothing is scored (reading back a long
-    recording takes seconds; ``hil-sim report`` scores it later)."""
+    recording takes seconds; ``hil-sim report`` scores it later). ``recorder``: the run's closed
+    `Recorder`; when it kept a copy (``keep=True``) the run is scored from that copy, which is
+    what reading the file gives (hil_sim/recording/kept.py), else the file is read."""
     from hil_sim.metrics import check_pass, compute_metrics
     from hil_sim.recording import RecordingError, read_recording
 
@@ -58,7 +60,11 @@ def score(cfg, out: Path, *, wall_s: float, run_wall_s: float | None, failure: s
     rows = []
     rec = None
     try:
-        rec = read_recording(out / "recording.mcap", trace_hash=True)
+        rec = recorder.recording(trace_hash=True) if recorder is not None else None
+        if recorder is not None:
+            recorder.drop_copy()
+        if rec is None:
+            rec = read_recording(out / "recording.mcap", trace_hash=True)
         metrics = compute_metrics(rec, sc)
         sim_t = metrics.get("sim_time_s") or rec.sim_time_s
         summary["sim_time_s"] = round(sim_t, 4) if sim_t else sim_t

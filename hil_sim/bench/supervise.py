@@ -106,7 +106,8 @@ class Bench:
             self.cfg, self.out, wall_s=wall, run_wall_s=run_wall, failure=failure, stop_reason=self.stop_reason,
             cpu_processes_s=(ru1.ru_utime - ru0.ru_utime) + (ru1.ru_stime - ru0.ru_stime),
             cpu_recorder_s=time.process_time() - cpu0,       # recorder thread + supervision
-            signal_name=self.signal_name, sim_time_s=self.sim_time_s, mode=self.mode, cpu_run_s=self.cpu_run_s)                    # a signal: no scoring, stop at once
+            signal_name=self.signal_name, sim_time_s=self.sim_time_s, mode=self.mode, cpu_run_s=self.cpu_run_s,
+            recorder=getattr(self.launch, "recorder", None))                    # a signal: no scoring, stop at once
         print_summary(summary, quiet=self.cfg.quiet)
         if failure:
             print(f"hil-sim bench: {failure}", file=sys.stderr)

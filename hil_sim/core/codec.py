@@ -6,6 +6,8 @@ layer, the ECUs' RX supervision, the plant and the recorder.
 """
 from __future__ import annotations
 
+import functools
+
 from cantools.database.conversion import (BaseConversion, IdentityConversion, LinearConversion,
                                           LinearIntegerConversion, NamedSignalConversion)
 
@@ -42,18 +44,26 @@ class FrameCodec:
     ``encode(values, scaling=True, padding=False, strict=False)`` and
     ``decode_simple(data, decode_choices=False, scaling=True)``.
 
-    For little-endian integer signals (`_fast_layout`) the shifts, masks, scales and
-    raw ranges are precomputed; anything else (another layout, a value that is not a
-    plain number, a raw value outside its bits, a payload of another length) goes
-    through cantools, so results and errors stay cantools' own."""
+    ``encode(values)``: the payload (bytearray) of ``values`` (every signal; physical units,
+    already in range). ``decode(data)``: the physical values of a payload (numbers, choices not
+    decoded), in DBC signal order.
 
-    __slots__ = ("message", "length", "_tx", "_rx")
+    For little-endian integer signals (`_fast_layout`) the shifts, masks, scales and raw
+    ranges are precomputed and compiled into one function per message and direction (the
+    loop over the signals unrolled, `_compile`: the same operations on the same values in the
+    same order, so the same bits); anything else (another layout, a value that is not a plain
+    number, a raw value outside its bits, a payload of another length) goes through cantools,
+    so results and errors stay cantools' own."""
+
+    __slots__ = ("message", "length", "_tx", "_rx", "encode", "decode")
 
     def __init__(self, message) -> None:
         self.message = message
         self.length = message.length
         self._tx: tuple = ()     # (name, start, mask, raw_lo, raw_hi, kind, scale, offset, to_raw)
         self._rx: tuple = ()     # (name, start, mask, sign_bit, scale (None: identity), offset)
+        self.encode = functools.partial(_cantools_encode, message)
+        self.decode = functools.partial(_cantools_decode, message)
         if not _fast_layout(message):
             return
         tx, rx = [], []
@@ -75,45 +85,68 @@ class FrameCodec:
             rx.append((sig.name, sig.start, mask, sign_bit,
                        None if kind == _IDENTITY else conv.scale, conv.offset))
         self._tx, self._rx = tuple(tx), tuple(rx)
+        self.encode, self.decode = _compile(message, self._tx, self._rx)
 
     @property
     def fast(self) -> bool:
         """True when the precomputed layout covers this message."""
         return bool(self._tx)
 
-    def encode(self, values: dict) -> bytearray:
-        """Payload of ``values`` (every signal; physical units, already in range)."""
-        if self._tx:
-            word = 0
-            try:
-                for name, start, mask, raw_lo, raw_hi, kind, scale, offset, to_raw in self._tx:
-                    v = values[name]
-                    # isinstance(v, (int, float)), with the two common classes tested first
-                    if v.__class__ is not float and v.__class__ is not int and not isinstance(v, _NUMBER):
-                        raise _NotFast
-                    if kind == _IDENTITY:
-                        raw = round(v)
-                    elif kind == _LINEAR:
-                        raw = round((v - offset) / scale)
-                    else:
-                        raw = to_raw(v)
-                    if raw.__class__ is not int or not raw_lo <= raw <= raw_hi:
-                        raise _NotFast
-                    word |= (raw & mask) << start
-                return bytearray(word.to_bytes(self.length, "little"))
-            except Exception:  # noqa: BLE001 - not covered: cantools gives the result or the error
-                pass
-        return bytearray(self.message.encode(values, scaling=True, padding=False, strict=False))
 
-    def decode(self, data) -> dict:
-        """Physical values of a payload (numbers, choices not decoded), in DBC signal order."""
-        if self._rx and len(data) == self.length:
-            word = int.from_bytes(data, "little")
-            out = {}
-            for name, start, mask, sign_bit, scale, offset in self._rx:
-                raw = (word >> start) & mask
-                if raw & sign_bit:
-                    raw -= mask + 1
-                out[name] = raw if scale is None else raw * scale + offset
-            return out
-        return self.message.decode_simple(data, decode_choices=False, scaling=True)
+def _cantools_encode(message, values: dict) -> bytearray:
+    return bytearray(message.encode(values, scaling=True, padding=False, strict=False))
+
+
+def _cantools_decode(message, data) -> dict:
+    return message.decode_simple(data, decode_choices=False, scaling=True)
+
+
+def _compile(message, tx: tuple, rx: tuple):
+    """``(encode, decode)`` of one fast layout: Python functions with the loop over the signals
+    unrolled. Per signal, encode tests the value's class, converts it to its raw integer
+    (identity ``round(v)``, linear ``round((v - offset) / scale)``, else the conversion's own
+    method), checks the raw range and ors it into the payload word; any exception hands the
+    values to cantools. Decode shifts and masks the payload word, sign-extends, and scales
+    (``raw * scale + offset``); a payload of another length goes to cantools. Scales, offsets
+    and conversion methods are the function's globals (the very objects, no printed copies)."""
+    length = message.length
+    ns: dict = {"_NotFast": _NotFast, "_NUMBER": _NUMBER, "_fallback_encode": _cantools_encode,
+                "_fallback_decode": _cantools_decode, "_message": message}
+    enc = ["def encode(values):", "    try:"]
+    for k, (name, start, mask, raw_lo, raw_hi, kind, scale, offset, to_raw) in enumerate(tx):
+        ns[f"_s{k}"], ns[f"_o{k}"], ns[f"_r{k}"] = scale, offset, to_raw
+        enc.append(f"        v = values[{name!r}]")
+        enc.append("        if v.__class__ is not float and v.__class__ is not int and not isinstance(v, _NUMBER):")
+        enc.append("            raise _NotFast")
+        if kind == _IDENTITY:
+            enc.append("        raw = round(v)")
+        elif kind == _LINEAR:
+            enc.append(f"        raw = round((v - _o{k}) / _s{k})")
+        else:
+            enc.append(f"        raw = _r{k}(v)")
+        enc.append(f"        if raw.__class__ is not int or not {raw_lo} <= raw <= {raw_hi}:")
+        enc.append("            raise _NotFast")
+        term = f"(raw & {mask}) << {start}" if start else f"raw & {mask}"
+        enc.append(f"        word {'=' if k == 0 else '|='} {term}")
+    enc.append(f"        return bytearray(word.to_bytes({length}, 'little'))")
+    enc.append("    except Exception:  # not covered: cantools gives the result or the error")
+    enc.append("        pass")
+    enc.append("    return _fallback_encode(_message, values)")
+
+    dec = ["def decode(data):", f"    if len(data) != {length}:", "        return _fallback_decode(_message, data)",
+           "    w = int.from_bytes(data, 'little')"]
+    items = []
+    for k, (name, start, mask, sign_bit, scale, offset) in enumerate(rx):
+        ns[f"_ds{k}"], ns[f"_do{k}"] = scale, offset
+        expr = f"(w >> {start}) & {mask}" if start else f"w & {mask}"
+        if sign_bit:
+            dec.append(f"    r{k} = {expr}")
+            dec.append(f"    if r{k} & {sign_bit}:")
+            dec.append(f"        r{k} -= {mask + 1}")
+            expr = f"r{k}"
+        elif scale is not None:
+            expr = f"({expr})"
+        items.append(f"{name!r}: {expr}" if scale is None else f"{name!r}: {expr} * _ds{k} + _do{k}")
+    dec.append("    return {" + ", ".join(items) + "}")
+    exec(compile("\n".join(enc + [""] + dec), f"<FrameCodec {message.name}>", "exec"), ns)
+    return ns["encode"], ns["decode"]

@@ -59,18 +59,23 @@ class FrameDecoder:
         if entry is None:
             self.unknown_ids += 1
             return None
+        codec = entry.codec
         try:
-            if entry.codec is not None and len(data) == entry.codec.length:
-                signals = entry.codec.decode(data)      # the same values, precomputed layout
+            if codec is not None and len(data) == codec.length:
+                signals = codec.decode(data)            # the same values, precomputed layout
             else:
                 signals = entry.message.decode(data, decode_choices=False, scaling=True)
+                codec = None
         except Exception as exc:  # noqa: BLE001 - any undecodable frame is only counted
             self.decode_errors += 1
             self.error_ids.setdefault(can_id, f"{type(exc).__name__}: {exc}")
             return None
         row: dict = {"timestamp": t}
-        for k, v in signals.items():
-            row[k] = v if isinstance(v, (int, float)) else float(v)
+        if codec is not None:
+            row.update(signals)                         # a fast layout's values are ints and floats
+        else:
+            for k, v in signals.items():
+                row[k] = v if isinstance(v, (int, float)) else float(v)
         if entry.e2e_data_id:
             row["e2e_ok"] = e2e_p01_ok(data, entry.e2e_data_id)
         return entry, row

@@ -489,8 +489,15 @@ def _frame_columns(records: list) -> tuple:
 
 
 def _assemble(p: Path, msgs: list, metadata: list, *, require_truth: bool, channel: str | None,
-              truncated: bool, reason: str, trace_hash: bool = False) -> Recording:
+              truncated: bool, reason: str, trace_hash: bool = False,
+              frames_given: tuple[str, list] | None = None) -> Recording:
+    """The `Recording` of ``msgs`` (``(schema, channel, message)`` in log-time order) and the
+    file's metadata records. ``frames_given``: ``(topic, records)``, one ``/can/`` topic's frames
+    as ``(log time [ns], _FrameRecord)`` in log-time order, already typed (the recorder's own
+    copy, `hil_sim.recording.kept`), which ``msgs`` then leaves out."""
     topics: dict[str, int] = defaultdict(int)
+    if frames_given is not None:
+        topics[frames_given[0]] = len(frames_given[1])
     for _s, ch, _m in msgs:
         topics[ch.topic] += 1
     if channel is None:
@@ -501,6 +508,11 @@ def _assemble(p: Path, msgs: list, metadata: list, *, require_truth: bool, chann
     # the messages by topic, each topic's in log-time order (a topic's rows never depend on another's)
     by_topic: dict[str, list] = defaultdict(list)
     can_order: list[str] = []                # the /can/ topic of each frame in log-time order (trace hash)
+    given_topic, given = frames_given if frames_given is not None else (None, None)
+    if given_topic is not None:
+        by_topic[given_topic] = []
+        if trace_hash:
+            can_order = [given_topic] * len(given)
     for _s, ch, m in msgs:
         if ch.message_encoding == "json" or ch.topic.startswith("/can/"):
             by_topic[ch.topic].append((ch.message_encoding == "json", m))
@@ -519,7 +531,10 @@ def _assemble(p: Path, msgs: list, metadata: list, *, require_truth: bool, chann
     trace_ok = trace_hash
     for topic, items in by_topic.items():
         if topic.startswith("/can/"):
-            records = _frame_records(items) if topic == frame_topic or trace_hash else None
+            if topic == given_topic:
+                records = given
+            else:
+                records = _frame_records(items) if topic == frame_topic or trace_hash else None
             if records is None:              # not all typed frame records: the JSON bodies as read
                 records = _frame_bodies(p, topic, items, strict=topic == frame_topic)
             if records is None:              # another channel's records that are no frames
@@ -538,7 +553,9 @@ def _assemble(p: Path, msgs: list, metadata: list, *, require_truth: bool, chann
         if topic.startswith(prefix):
             name = topic[len(prefix):]
             msg_rows[name] = rows
-            msg_times[name] = [float(b.get("timestamp", m.log_time / 1e9)) for (_j, m), b in zip(items, rows)]
+            # a frame without a finite timestamp was written with "timestamp": null: its log time
+            msg_times[name] = [float(ts) if isinstance(ts := b.get("timestamp"), (int, float)) else m.log_time / 1e9
+                               for (_j, m), b in zip(items, rows)]
         elif topic == TOPIC_TRUTH:
             truth_rows = rows
             for (_j, m), b in zip(items, rows):

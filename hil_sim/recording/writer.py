@@ -19,6 +19,7 @@ from pathlib import Path
 from typing import Any, Mapping
 
 from hil_sim.recording.decoding import DbcMessage, FrameDecoder
+from hil_sim.recording.kept import KeptCopy
 from hil_sim.recording.schema import (BENCH_METADATA, DEFAULT_CHANNEL, DEFAULT_CHUNK_SIZE, FRAME_SCHEMA,
                                       FRAME_SCHEMA_NAME, META_SCHEMA, META_SCHEMA_NAME, PROFILE,
                                       RECORDER_METADATA, TOPIC_META, FrameJson, can_topic, dumps, dumps_row,
@@ -158,7 +159,7 @@ class Recorder:
 
     def __init__(self, path: str | os.PathLike, db: Any = None, channel: str = DEFAULT_CHANNEL, *,
                  chunk_size: int = DEFAULT_CHUNK_SIZE, compression: str = "zstd",
-                 flush_interval_s: float = 1.0, decode: bool | str = True):
+                 flush_interval_s: float = 1.0, decode: bool | str = True, keep: bool = False):
         from mcap.writer import CompressionType, Writer
 
         comp = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4,
@@ -191,6 +192,10 @@ class Recorder:
         self._writer.start(profile=PROFILE, library="eawd-hil-sim recorder")
         self._append = _MessageAppender.for_writer(self._writer)
         self._topics: dict[str, int] = {}
+        # keep=True: a copy of every record for `recording()` (hil_sim/recording/kept.py)
+        self._kept = KeptCopy(can_topic(channel)) if keep else None
+        self._closed_ok = False
+        self._undecoded = 0
         self._frame_channel = self._channel_for(can_topic(channel), FRAME_SCHEMA_NAME, FRAME_SCHEMA)
         self._frame_json = FrameJson()
         from hil_sim.recording.senders import SenderMap, shipped_sender_map
@@ -213,6 +218,8 @@ class Recorder:
             sid = self._writer.register_schema(name=schema_name, encoding="jsonschema", data=schema)
             cid = self._writer.register_channel(topic=topic, message_encoding="json", schema_id=sid)
             self._topics[topic] = cid
+            if self._kept is not None:
+                self._kept.channel(cid, topic)
         return cid
 
     def _message_channel(self, entry: DbcMessage) -> int:
@@ -229,6 +236,8 @@ class Recorder:
 
     # -- writing ----------------------------------------------------------------------
     def _add(self, channel_id: int, log_ns: int, data: bytes) -> None:
+        if self._kept is not None and channel_id != self._frame_channel:
+            self._kept.message(channel_id, log_ns, data)
         if self._append is not None:
             self._append.add(channel_id, log_ns, data)
         else:
@@ -281,6 +290,8 @@ class Recorder:
             node = process if error else self._senders.node_of(can_id, extended, process)
             self._add(self._frame_channel, log_ns, self._frame_json(
                 t, can_id, extended, dlc, data.hex(), node, error, remote, fd, process))
+            if self._kept is not None:
+                self._kept.frame(log_ns, t, can_id, extended, dlc, data, node, error, remote, fd, process)
             self.frames += 1
             if error:
                 self.error_frames += 1
@@ -323,7 +334,7 @@ class Recorder:
             log_ns = self._ns(t_s) if t_s is not None else self._last_log_ns
             cid = self._channel_for(TOPIC_META, META_SCHEMA_NAME, META_SCHEMA)
             self._add(cid, log_ns, dumps(body))
-            self._writer.add_metadata(BENCH_METADATA, {str(k): dumps(v).decode() for k, v in body.items()})
+            self._add_metadata(BENCH_METADATA, {str(k): dumps(v).decode() for k, v in body.items()})
 
     def flush(self) -> None:
         """Close the open chunk now (it is on disk when this returns)."""
@@ -359,14 +370,38 @@ class Recorder:
                             self._write_decoded(*item)
                     else:
                         undecoded = len(deferred)
+                self._undecoded = undecoded
                 stats = self.stats
                 if undecoded:
                     stats["undecoded_frames"] = undecoded
-                self._writer.add_metadata(RECORDER_METADATA, {k: json.dumps(v) for k, v in stats.items()})
+                self._add_metadata(RECORDER_METADATA, {k: json.dumps(v) for k, v in stats.items()})
                 self._writer.finish()
                 self._file.fsync()
+                self._closed_ok = True
             finally:
                 self._file.close()
+
+    def _add_metadata(self, name: str, metadata: dict) -> None:
+        self._writer.add_metadata(name, metadata)
+        if self._kept is not None:
+            self._kept.add_metadata(name, metadata)
+
+    def recording(self, *, channel: str | None = None, require_truth: bool = True, trace_hash: bool = False):
+        """After a normal `close` of a recorder made with ``keep=True``: the `Recording`
+        ``read_recording(self.path, ...)`` gives for the file, from the recorder's own copy (no
+        file read). None when there is no copy (``keep=False``, a close that failed, too long a
+        run) or the file was closed without its deferred decoded topics: read the file."""
+        with self._lock:
+            kept = self._kept
+            if kept is None or not self._closed_ok or self._undecoded:
+                return None
+            return kept.recording(self.path, channel=channel, require_truth=require_truth, trace_hash=trace_hash)
+
+    def drop_copy(self) -> None:
+        """Free the kept copy (`recording` then returns None)."""
+        with self._lock:
+            if self._kept is not None:
+                self._kept.drop()
 
     @property
     def closed(self) -> bool:

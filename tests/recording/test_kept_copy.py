@@ -1,0 +1,129 @@
+"""The recorder's own copy (`Recorder(keep=True).recording()`, hil_sim/recording/kept.py) against
+`read_recording` of the finished file: the same `Recording`, column by column and bit for bit,
+for odd records (non-finite and out-of-order timestamps, error, remote, FD and unknown frames,
+NaN and None in side records, nested events, several meta records) and for a bench run with
+faults; and the cases in which there is no copy and the bench reads its file."""
+from __future__ import annotations
+
+import math
+
+import can
+import numpy as np
+import pytest
+
+from hil_sim.core.dbc import load_dbc
+from hil_sim.recording import Recorder, read_recording
+from hil_sim.recording.kept import KeptCopy
+
+
+def _same_array(a, b, where):
+    a, b = np.asarray(a), np.asarray(b)
+    assert a.dtype == b.dtype and a.shape == b.shape, (where, a.dtype, b.dtype, a.shape, b.shape)
+    if a.dtype.kind == "f":
+        assert a.tobytes() == b.tobytes(), where           # NaN payloads and signed zeros included
+    else:
+        assert a.tolist() == b.tolist(), where
+
+
+def assert_same_recording(got, want):
+    assert got.path == want.path and got.channel == want.channel
+    assert got.topics == want.topics
+    assert got.meta == want.meta and got.events == want.events and got.side == want.side
+    assert got.recorder_stats == want.recorder_stats
+    assert got.trace_sha256 == want.trace_sha256 and got.trace_sha256 is not None
+    assert (got.truncated, got.truncation_reason) == (want.truncated, want.truncation_reason)
+    for name in ("t_s", "id", "extended", "dlc", "sender", "error_frame", "remote_frame", "fd", "process"):
+        _same_array(getattr(got.frames, name), getattr(want.frames, name), f"frames.{name}")
+    assert got.frames.data == want.frames.data
+    assert sorted(got.messages) == sorted(want.messages)
+    for name, table in [("truth", None)] + sorted(want.messages.items()):
+        g = got.truth if table is None else got.messages[name]
+        w = want.truth if table is None else table
+        assert list(g) == list(w), name
+        for col in w:
+            _same_array(g[col], w[col], f"{name}.{col}")
+
+
+def _odd_recording(path, **kw):
+    db = load_dbc()
+    lat = db.get_message_by_name("VCU_Lateral")
+    rec = Recorder(path, db, "eawd0", keep=True, **kw)
+    rec.write_meta({"scenario": {"name": "odd"}, "argv": ["x"]}, t_s=0.0)
+    rec.write_meta({"controller": "wosa"})
+    data = lat.encode({"YawRateRef": 0.1, "MzCmd": 5.0, "SteerAngleFront": 0.0, "SolveIterCount": 1,
+                       "SolveStatus": 1, "DtcCount": 0})
+    for k, t in enumerate([0.01, 0.03, 0.02, 0.02, float("nan"), 0.05, float("inf"), 0.04]):
+        rec.write_frame(can.Message(timestamp=t, arbitration_id=lat.frame_id, data=data, is_extended_id=False),
+                        "VCU" if k % 2 else "replay")
+    rec.write_frame(can.Message(timestamp=0.06, arbitration_id=0x1ABCDE, data=b"\x01\x02", is_extended_id=True), "x")
+    rec.write_frame(can.Message(timestamp=0.07, arbitration_id=0x7FF, is_remote_frame=True, dlc=3), "")
+    rec.write_frame(can.Message(timestamp=0.08, is_error_frame=True, arbitration_id=0), "bus")
+    rec.write_frame(can.Message(timestamp=0.09, arbitration_id=0x123, data=bytes(range(12)), is_fd=True,
+                                dlc=12), "MCU_F")
+    rec.write_frame(can.Message(timestamp=0.095, arbitration_id=lat.frame_id, data=b"\x00"), "VCU")  # short: a decode error
+    for k in range(20):
+        t = 0.01 * k
+        rec.write_side("/plant/truth", t, {"t_s": t, "vx_m_s": np.float64(1.0 + t), "beta_rad": math.nan if k == 3 else -0.0,
+                                           "lateral_deviation_m": None, "done": k == 19, "n_int": k})
+    rec.write_side("/events", 0.015, {"kind": "fault_injected", "fault": {"spec": "drop:X@1-2", "args": (1, 2)}})
+    rec.write_side("events", 0.005, {"kind": "note", "text": "é ü", "nested": [{"a": 1}, None]})
+    rec.write_side("/diag/uds", 0.02, {"service": 0x19, "ok": True})
+    return rec
+
+
+@pytest.mark.parametrize("decode", [True, "deferred"])
+def test_the_copy_is_what_the_file_reads_back(tmp_path, decode):
+    rec = _odd_recording(tmp_path / "r.mcap", decode=decode)
+    rec.close()
+    got = rec.recording(trace_hash=True)
+    assert got is not None
+    want = read_recording(tmp_path / "r.mcap", trace_hash=True)
+    assert_same_recording(got, want)
+    assert len(got.frames) == 13 and got.recorder_stats["unknown_ids"] >= 1, got.recorder_stats
+
+
+def test_no_copy_when_not_kept_not_closed_cut_short_or_too_long(tmp_path):
+    rec = Recorder(tmp_path / "a.mcap", load_dbc(), "eawd0")
+    rec.write_side("/plant/truth", 0.0, {"t_s": 0.0})
+    rec.close()
+    assert rec.recording() is None                           # keep=False
+
+    rec = _odd_recording(tmp_path / "b.mcap", decode="deferred")
+    assert rec.recording() is None                           # still open
+    rec.close(decode_deferred=False)                         # a signal: the decoded topics left out
+    assert rec.recording() is None
+
+    rec = _odd_recording(tmp_path / "c.mcap")
+    rec._kept.limit = 10                                     # more records than the copy may hold
+    rec.write_side("/plant/truth", 1.0, {"t_s": 1.0})
+    rec.close()
+    assert rec.recording() is None and rec._kept.frames == [] and rec._kept.messages == []
+    read_recording(tmp_path / "c.mcap")                      # the file is whole
+
+    rec = _odd_recording(tmp_path / "d.mcap")
+    rec.close()
+    rec.drop_copy()
+    assert rec.recording() is None
+
+
+def test_a_copy_of_frames_on_another_can_topic_is_not_used(tmp_path):
+    copy = KeptCopy("/can/eawd0")
+    copy.channel(1, "/can/eawd0")
+    assert copy.usable
+    copy.channel(2, "/can/other")
+    assert not copy.usable and copy.recording(tmp_path / "x.mcap") is None
+
+
+def test_a_bench_run_is_scored_from_its_copy_as_from_its_file(tmp_path):
+    """An in-process bench with a medium fault and a process kill: the recording the bench scored
+    (its recorder's copy) is the file read back, and the summary's trace hash is the file's."""
+    from hil_sim.campaign.runs import run_bench
+
+    run = run_bench("dlc-high-mu", out_dir=tmp_path / "run", channel="kept-copy", duration_s=1.2,
+                    faults=["drop:VCU_AxleReq_F@0.4-0.6", "kill:mcu-rear@0.8"])
+    kept = run._rec                                          # what the bench's summary scored
+    assert kept is not None
+    want = read_recording(tmp_path / "run" / "recording.mcap", trace_hash=True)
+    assert_same_recording(kept, want)
+    kinds = {e.get("kind") for e in kept.events}
+    assert {"fault_activated", "fault", "dtc", "process_stop"} <= kinds, kinds
