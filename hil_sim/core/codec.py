@@ -14,6 +14,7 @@ from cantools.database.conversion import (BaseConversion, IdentityConversion, Li
 _NUMBER = (int, float)
 _IDENTITY, _LINEAR, _OTHER = 0, 1, 2  # how `FrameCodec` turns a physical value into its raw integer
 _PLAIN_CONVERSIONS = (IdentityConversion, LinearConversion, LinearIntegerConversion)
+_COMPILED: dict[int, tuple] = {}     # id(message) -> (message, encode, decode): `_compile` once per message
 
 
 class _NotFast(Exception):
@@ -85,7 +86,10 @@ class FrameCodec:
             rx.append((sig.name, sig.start, mask, sign_bit,
                        None if kind == _IDENTITY else conv.scale, conv.offset))
         self._tx, self._rx = tuple(tx), tuple(rx)
-        self.encode, self.decode = _compile(message, self._tx, self._rx)
+        got = _COMPILED.get(id(message))
+        if got is None or got[0] is not message:     # compiled once per message object (every ECU has codecs)
+            got = _COMPILED[id(message)] = (message, *_compile(message, self._tx, self._rx))
+        self.encode, self.decode = got[1], got[2]
 
     @property
     def fast(self) -> bool:
