@@ -19,8 +19,8 @@ from __future__ import annotations
 import math
 from typing import NamedTuple
 
-KEEP_LIMIT = 1_000_000          # records kept (frames + others, ~200 B each): about 10 min of bench traffic;
-                                # a longer run reads its file
+KEEP_LIMIT = 300_000            # records kept (frames + others, ~200 B each: ~60 MB): ~3.5 min of bench
+                                # traffic; a longer run (a wall-clock session) frees its copy and reads its file
 
 
 class _Channel(NamedTuple):
