@@ -661,6 +661,17 @@ class HilSimBus(can.BusABC):
         topic, t_ns, raw = self._side.popleft()
         return topic, t_ns / 1e9, P.unpack_json(raw)
 
+    def recv_side_json(self, timeout: float | None = None):
+        """`recv_side` with the record's JSON text as sent: ``(topic, t_s, payload, json_bytes)``
+        (a recorder writes those bytes when they are what it would write itself)."""
+        if not self._monitor:
+            raise RuntimeError("hilsim recv_side: this bus was opened without monitor=True")
+        if not self._wait_for(self._side, timeout):
+            return None
+        topic, t_ns, raw = self._side.popleft()
+        raw = bytes(raw)
+        return topic, t_ns / 1e9, P.unpack_json(raw), raw
+
     def server_stats(self, timeout: float = 5.0) -> dict:
         """The server's statistics (see :meth:`hil_sim.bus.server.BusServer.snapshot`)."""
         self._send_raw(P.pack(P.STATS), now=True)

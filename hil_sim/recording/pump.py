@@ -45,6 +45,8 @@ class RecorderThread(threading.Thread):
         self.sim_time_s = 0.0        # latest bus time seen (frames and side records): progress
         self.error: BaseException | None = None
         self._last_data = time.monotonic()
+        # with the record's JSON as sent, where the bus gives it (hilsim): the recorder may write it as is
+        self._recv_side_json = getattr(bus, "recv_side_json", None)
         self._recv_side = getattr(bus, "recv_side", None)
 
     def _pump(self, timeout: float) -> bool:
@@ -68,12 +70,17 @@ class RecorderThread(threading.Thread):
                 break
             msg = self.bus.recv(timeout=0.0)
         if self._recv_side is not None:
+            with_json = self._recv_side_json
             while True:
-                rec = self._recv_side(0.0)
+                rec = with_json(0.0) if with_json is not None else self._recv_side(0.0)
                 if rec is None:
                     break
-                topic, t_s, payload = rec
-                self.recorder.write_side(topic, t_s, payload)
+                if with_json is not None:
+                    topic, t_s, payload, text = rec
+                    self.recorder.write_side(topic, t_s, payload, sent_json=text)
+                else:
+                    topic, t_s, payload = rec
+                    self.recorder.write_side(topic, t_s, payload)
                 self.side[topic] += 1
                 if self.on_side is not None:
                     self.on_side(topic, t_s, payload)

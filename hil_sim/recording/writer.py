@@ -311,16 +311,25 @@ class Recorder:
         self._add(self._message_channel(entry), log_ns, dumps_row(row))
         self.decoded += 1
 
-    def write_side(self, topic: str, t_s: float, payload: Mapping) -> None:
-        """Record one side-channel record (``/plant/truth``, ``/events``, ...)."""
+    def write_side(self, topic: str, t_s: float, payload: Mapping, sent_json: bytes | None = None) -> None:
+        """Record one side-channel record (``/plant/truth``, ``/events``, ...). ``sent_json``: the
+        record's JSON as the bus carried it (`hil_sim.bus.protocol.pack_side`: compact, the same
+        encoder and fallback as `dumps`), with ``payload`` its decoded form; written as it is when
+        it is what `dumps` would write: a mapping that has its ``t_s``, no NaN or infinity
+        (`pack_side` writes them as tokens, `dumps` as null)."""
         with self._lock:
             if self._closed:
                 return
             if not topic.startswith("/"):
                 topic = "/" + topic
-            body = dict(payload) if isinstance(payload, Mapping) else {"value": payload}
-            body.setdefault("t_s", t_s)
-            self._add(self._side_channel(topic, body), self._ns(t_s), dumps(body))
+            if sent_json is not None and isinstance(payload, Mapping) and "t_s" in payload \
+                    and b"NaN" not in sent_json and b"Infinity" not in sent_json:
+                data, body = sent_json, payload
+            else:
+                body = dict(payload) if isinstance(payload, Mapping) else {"value": payload}
+                body.setdefault("t_s", t_s)
+                data = dumps(body)
+            self._add(self._side_channel(topic, body), self._ns(t_s), data)
             self.side_records[topic] += 1
 
     def write_meta(self, meta: Mapping, t_s: float | None = None) -> None:

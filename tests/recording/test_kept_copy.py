@@ -127,3 +127,30 @@ def test_a_bench_run_is_scored_from_its_copy_as_from_its_file(tmp_path):
     assert_same_recording(kept, want)
     kinds = {e.get("kind") for e in kept.events}
     assert {"fault_activated", "fault", "dtc", "process_stop"} <= kinds, kinds
+
+
+@pytest.mark.parametrize("payload", [
+    {"t_s": 0.25, "vx_m_s": 12.5, "tiny": 1e-05, "big": 1e16, "n": 3, "ok": True, "none": None, "txt": "é \u2603",
+     "nested": {"a": [1, 2.5, None]}},
+    {"t_s": 0.5, "nan_value": float("nan")},           # NaN: the bus writes a token, the recorder null
+    {"vx_m_s": 1.0},                                    # no t_s: the recorder adds it
+    {"t_s": 1.0, "inf": float("-inf")},
+])
+def test_side_records_are_written_as_the_bus_sent_them_when_that_is_what_dumps_writes(tmp_path, payload):
+    """The recorder writes a side record's JSON as the bus carried it (`pack_side`) when it equals
+    what it would write itself, else its own encoding: the file's bytes are the same either way."""
+    from hil_sim.bus import protocol as P
+    from hil_sim.core.jsonsafe import loads
+
+    record = P.pack_side("/plant/truth", 250_000_000, payload)
+    _topic, _t_ns, sent = P.unpack_side(record[P.HEADER.size:])
+    files = []
+    for k, sent_json in enumerate((None, sent)):
+        path = tmp_path / f"{k}.mcap"
+        with Recorder(path, load_dbc(), "eawd0") as rec:
+            rec.write_side("/plant/truth", 0.25, loads(sent), sent_json=sent_json)
+        from mcap.reader import make_reader
+        with open(path, "rb") as f:
+            files.append([bytes(m.data) for _s, _c, m in make_reader(f).iter_messages()])
+    assert files[0] == files[1] and len(files[0]) == 1
+    assert b"NaN" not in files[0][0] and b"Infinity" not in files[0][0] and b'"t_s":' in files[0][0]
