@@ -110,7 +110,7 @@ class VehicleWosa:
     def step(self, fx_target_n: float, vx_m_s: float | None = None) -> float:
         if vx_m_s is not None:
             self.vx_m_s = vx_m_s
-        u = float(self.wosa.control([self.vx_m_s], [fx_target_n / self.mass_kg])[0])   # (4.13)
+        u = self.wosa.control1((self.vx_m_s,), fx_target_n / self.mass_kg)   # (4.13)
         return u
 
 
@@ -485,11 +485,13 @@ class CooFx:
                                substeps=c.substeps)                          # (4.25)-(4.28)
         self.x = np.zeros(6)
         self.force_n = np.zeros(2)
+        self._axle_force_n = 0.0
         self._init = False
 
     def reset(self) -> None:
         self.x = np.zeros(6)
         self.force_n = np.zeros(2)
+        self._axle_force_n = 0.0
         self._init = False
 
     def step(self, trac_torque_nm: float, wheel_l_rad_s: float, wheel_r_rad_s: float,
@@ -499,14 +501,17 @@ class CooFx:
             w_m = (wheel_l_rad_s + wheel_r_rad_s) / (2.0 * self.n)
             self.x = np.array([vx_m_s, w_m, 0.0, 0.0, wheel_l_rad_s, wheel_r_rad_s])
             self._init = True
-        u = self.wosa.control(self.x, y, [trac_torque_nm])                   # (4.28)
-        self.x = self.wosa.predict_state(self.x, u, [trac_torque_nm])
+        w = np.array([trac_torque_nm])
+        u = self.wosa.control(self.x, y, w)                                  # (4.28)
+        self.x = self.wosa.predict_state(self.x, u, w)
         self.force_n = u
-        return float(u[0]), float(u[1])
+        f_l, f_r = u.tolist()
+        self._axle_force_n = 0.0 + f_l + f_r          # numpy's sum of the two, as a Python float
+        return f_l, f_r
 
     @property
     def axle_force_n(self) -> float:
-        return float(self.force_n.sum())
+        return self._axle_force_n
 
 
 class CooVx:
@@ -558,7 +563,7 @@ class CooVx:
         w = [abs(x) for x in wheel_speeds_rad_s]
         if not w:                          # no valid wheel speed: (4.30) alone
             if ax_valid:
-                self.fx_hat_n = float(self.wosa.control([self.vx_m_s], [ax_m_s2])[0])
+                self.fx_hat_n = self.wosa.control1((self.vx_m_s,), ax_m_s2)
                 self.vx_m_s = max(self._integrate(self.fx_hat_n, n), 0.0)
             return self.vx_m_s
         if max(w) < c.standstill_wheel_speed_rad_s and pedal_pct < c.standstill_pedal_pct:
@@ -570,7 +575,7 @@ class CooVx:
             self.vx_m_s = self.r_w * min(wheel_speeds_rad_s)
             self._init = True
         if ax_valid:
-            u = float(self.wosa.control([self.vx_m_s], [ax_m_s2])[0])                  # (4.30)
+            u = self.wosa.control1((self.vx_m_s,), ax_m_s2)                             # (4.30)
             self.fx_hat_n = u
             self.vx_m_s = self._integrate(u, n)
         ref = wheel_speeds_rad_s if not reference_wheels_rad_s else reference_wheels_rad_s
@@ -631,5 +636,5 @@ class CooVx:
 
     def _integrate(self, fx_hat_n: float, periods: float) -> float:
         """Vx after ``periods`` task periods of F_hat (A = 0 in (4.29): the one-period step scaled)."""
-        x1 = float(self.wosa.predict_state([self.vx_m_s], [fx_hat_n])[0])
+        x1 = self.wosa.predict_state1(self.vx_m_s, (fx_hat_n,))
         return x1 if periods == 1.0 else self.vx_m_s + periods * (x1 - self.vx_m_s)

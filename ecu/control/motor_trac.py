@@ -50,7 +50,6 @@ limit).
 """
 from __future__ import annotations
 
-import numpy as np
 
 from .axle_model import traction_mode, traction_model
 from .calibration import Calibration
@@ -66,19 +65,20 @@ class TractionMotorController(MotorWosaController):
         super().__init__(cal, ts_s, traction_model(cal, "exogenous"), traction_mode(cal), c,   # (4.21)-(4.23)
                          (lim.trac_max_torque_nm, lim.trac_max_power_w, lim.trac_rate_limit_nm_s),
                          lim.trac_time_constant_s, reference_tau_decrease_s=None if tau_dec < 0.0 else tau_dec)
-        self.last_x = np.zeros(6)
+        self.last_x = (0.0,) * 6
 
     def reset(self) -> None:
         super().reset()
-        self.last_x = np.zeros(6)
+        self.last_x = (0.0,) * 6
 
     def observe(self, trac_speed_rad_s: float, wheel_l_rad_s: float, wheel_r_rad_s: float,
-                vx_m_s: float, fresh_motor: bool = True, fresh_wheel: bool = True) -> np.ndarray:
+                vx_m_s: float, fresh_motor: bool = True, fresh_wheel: bool = True) -> tuple:
         """Correct the observer with this task's fresh measurements; return the WOSA state x."""
-        z = self.observer.correct(trac_speed_rad_s, wheel_l_rad_s + wheel_r_rad_s, fresh_motor, fresh_wheel)
+        z0, z1, z2, _ = self.observer.correct(trac_speed_rad_s, wheel_l_rad_s + wheel_r_rad_s, fresh_motor,
+                                              fresh_wheel).tolist()
         diff = wheel_l_rad_s - wheel_r_rad_s
-        th = z[1] / 2.0
-        self.last_x = np.array([vx_m_s, z[0], th, th, (z[2] + diff) / 2.0, (z[2] - diff) / 2.0])
+        th = z1 / 2.0
+        self.last_x = (vx_m_s, z0, th, th, (z2 + diff) / 2.0, (z2 - diff) / 2.0)
         return self.last_x
 
     def step(self, force_target_n: float, trac_speed_rad_s: float, wheel_l_rad_s: float,
@@ -89,7 +89,7 @@ class TractionMotorController(MotorWosaController):
         x = self.observe(trac_speed_rad_s, wheel_l_rad_s, wheel_r_rad_s, vx_m_s, fresh_motor, fresh_wheel)
         f = self.observer.tyre_force_n / 2.0
         y_ref = self.reference.step(force_target_n)
-        u = float(self.wosa.control(x, [y_ref], [f, f])[0])                  # (4.23)
+        u = self.wosa.control1(x, y_ref, (f, f))                             # (4.23)
         self.last_request_nm = u
         tau = self.limiter.limit(u, trac_speed_rad_s, torque_limit_nm)
         self.commit(tau)

@@ -32,7 +32,6 @@ Sign: positive tau_TV increases F_TV (more drive on the left wheel), see
 """
 from __future__ import annotations
 
-import numpy as np
 
 from .axle_model import tv_mode, tv_model
 from .calibration import Calibration
@@ -53,13 +52,14 @@ class TvMotorController(MotorWosaController):
              fresh_wheel: bool = True) -> float:
         """One task: observer, reference filter, (5.39), limits. Returns the TV torque command [N m].
         `fresh_*`: whether that measurement is new this task (CAN periods > task period)."""
-        z = self.observer.correct(tv_speed_rad_s, wheel_l_rad_s - wheel_r_rad_s, fresh_motor, fresh_wheel)
+        z0, z1, z2, _ = self.observer.correct(tv_speed_rad_s, wheel_l_rad_s - wheel_r_rad_s, fresh_motor,
+                                              fresh_wheel).tolist()
         s = wheel_l_rad_s + wheel_r_rad_s
-        th = z[1] / 2.0
-        x = np.array([vy_m_s, yaw_rate_rad_s, z[0], th, -th, (s + z[2]) / 2.0, (s - z[2]) / 2.0])
+        th = z1 / 2.0
+        x = (vy_m_s, yaw_rate_rad_s, z0, th, -th, (s + z2) / 2.0, (s - z2) / 2.0)
         f = self.observer.tyre_force_n / 2.0                  # F_xL - F_xR split as +f, -f
         y_ref = self.reference.step(f_tv_target_n)
-        u = float(self.wosa.control(x, [y_ref], [f, -f])[0])                 # (5.39)
+        u = self.wosa.control1(x, y_ref, (f, -f))                            # (5.39)
         self.last_request_nm = u
         tau = self.limiter.limit(u, tv_speed_rad_s)
         self.commit(tau)

@@ -74,6 +74,22 @@ def euler_discretise(A, ts_s: float, substeps: int = 1) -> tuple[np.ndarray, np.
     return A_bar, S
 
 
+def _vec(v) -> np.ndarray:
+    """``v`` as a float64 vector: an ndarray that is one already as it is, anything else
+    through ``np.atleast_1d(np.asarray(v, dtype=float))``."""
+    if type(v) is np.ndarray and v.ndim == 1 and v.dtype == np.float64:
+        return v
+    return np.atleast_1d(np.asarray(v, dtype=float))
+
+
+def _row_dot(row: tuple, x) -> float:
+    """sum_j row[j] x[j], left to right from +0.0 (numpy's one-row matrix product)."""
+    s = 0.0
+    for a, b in zip(row, x):
+        s += a * b
+    return s
+
+
 class LinearWosa:
     """WOSA controller for ``x' = A x + B u + E w``, ``y = C x + D u`` (3.1)-(3.15)."""
 
@@ -99,24 +115,50 @@ class LinearWosa:
         self.K = wosa_gain(self.G, self.Q, self.R)             # (3.15)
         self._CA = self.C @ self.A_bar
         self._CE = None if self.E_bar is None else self.C @ self.E_bar
+        # The scalar forms below (`control1`, `predict_state1`) as Python floats: numpy's product
+        # of a one-row matrix and a vector sums the products left to right from +0.0, which
+        # `_row_dot` repeats, so they give the same bits without numpy's per-call cost on vectors
+        # of 1 to 7 elements (products with several rows go through BLAS kernels that fuse
+        # multiply-adds: those stay numpy).
+        self._k1 = float(self.K[0, 0]) if self.K.shape == (1, 1) else None
+        self._ca1 = tuple(self._CA[0].tolist()) if p == 1 else None
+        self._ce1 = tuple(self._CE[0].tolist()) if p == 1 and self._CE is not None else None
+        self._ab1 = float(self.A_bar[0, 0]) if n == 1 else None
+        self._bb1 = tuple(self.B_bar[0].tolist()) if n == 1 else None
 
     def free_response(self, x, w=None) -> np.ndarray:
         """y_free = C A_bar x + C E_bar w: the predicted output with u = 0."""
-        y = self._CA @ np.asarray(x, dtype=float)
+        y = self._CA @ _vec(x)
         if w is not None and self._CE is not None:
-            y = y + self._CE @ np.atleast_1d(np.asarray(w, dtype=float))
+            y = y + self._CE @ _vec(w)
         return y
 
     def control(self, x, y_ref_next, w=None) -> np.ndarray:
         """u[k] (3.15) for reference y*[k+1]."""
-        err = np.atleast_1d(np.asarray(y_ref_next, dtype=float)) - self.free_response(x, w)
+        err = _vec(y_ref_next) - self.free_response(x, w)
         return self.K @ err
+
+    def control1(self, x, y_ref_next: float, w=None) -> float:
+        """`control` of a one-output, one-input law (p = m = 1) on Python floats, bit for bit:
+        u = K (y* - (C A_bar x + C E_bar w)) (3.15)."""
+        if self._k1 is None or self._ca1 is None:
+            raise ValueError("control1 needs one output and one input")
+        y = _row_dot(self._ca1, x)
+        if w is not None and self._ce1 is not None:
+            y = y + _row_dot(self._ce1, w)
+        return 0.0 + self._k1 * (y_ref_next - y)
+
+    def predict_state1(self, x0: float, u) -> float:
+        """`predict_state` of a one-state model without exogenous input, bit for bit (3.5)."""
+        if self._ab1 is None or self.E_bar is not None:
+            raise ValueError("predict_state1 needs one state and no exogenous input")
+        return (0.0 + self._ab1 * x0) + _row_dot(self._bb1, u)
 
     def predict_state(self, x, u, w=None) -> np.ndarray:
         """x[k+1] (3.5), with the exogenous term where present."""
-        x1 = self.A_bar @ np.asarray(x, dtype=float) + self.B_bar @ np.atleast_1d(u)
+        x1 = self.A_bar @ _vec(x) + self.B_bar @ _vec(u)
         if w is not None and self.E_bar is not None:
-            x1 = x1 + self.E_bar @ np.atleast_1d(np.asarray(w, dtype=float))
+            x1 = x1 + self.E_bar @ _vec(w)
         return x1
 
 
