@@ -49,6 +49,11 @@ class ModeManager:
         """Active reasons -> the mode each requests."""
         return dict(self._reasons)
 
+    def requested(self, reason: str) -> str | None:
+        """The mode ``reason`` requests now (None: not active). A `request` that would leave
+        this as it is changes nothing (in a batch it need not be made)."""
+        return self._reasons.get(reason)
+
     def request(self, reason: str, mode: str, active: bool, now_s: float) -> str:
         """Request (``active``) or withdraw ``mode`` for ``reason``; returns the mode."""
         if mode not in _LEVEL:

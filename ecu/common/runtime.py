@@ -46,6 +46,9 @@ MAX_SAMPLES = 500_000          # per task; beyond that the oldest are dropped
 MAX_DRAIN = 20_000             # frames handled per wake-up before tasks get their turn
 
 
+_thread_time, _perf_counter = time.thread_time, time.perf_counter
+
+
 def _ns(t_s: float) -> int:
     return int(round(t_s * _NS))
 
@@ -368,28 +371,34 @@ class Runtime:
             raise BusLostError(f"receive failed: {exc}") from exc
 
     def _drain(self) -> None:
-        clock, rx = self.clock, self.rx
-        hooks = self._hooks or not self.rx_on
+        recv, frame_time = self.bus.recv, self.clock.frame_time     # `_recv`, inline (every frame)
+        handle = self._dispatch if self._hooks or not self.rx_on else self.rx.on_frame
         for _ in range(MAX_DRAIN):
-            msg = self._recv(0.0)
+            try:
+                msg = recv(0.0)
+            except (can.CanError, OSError, EOFError) as exc:
+                raise BusLostError(f"receive failed: {exc}") from exc
             if msg is None:
                 return
             self.frames_rx += 1
-            if hooks:
-                self._dispatch(msg, clock.frame_time(msg))
-            else:
-                rx.on_frame(msg, clock.frame_time(msg))
+            handle(msg, frame_time(msg))
 
     def _run_task(self, task: Task, wall: bool) -> None:
         release_ns = task.next_ns
         start_s = self.clock.now_s()
-        c0 = time.thread_time()
-        t0 = time.perf_counter()
+        c0 = _thread_time()
+        t0 = _perf_counter()
         task.fn(start_s)
-        dt = time.perf_counter() - t0
+        dt = _perf_counter() - t0
+        cpu = _thread_time() - c0
         task.runs += 1
-        task._record(task.exec_s, dt)
-        task._record(task.cpu_s, time.thread_time() - c0)
+        exec_s, cpu_s = task.exec_s, task.cpu_s      # Task._record, inline (every task run)
+        if len(exec_s) >= MAX_SAMPLES:
+            del exec_s[: MAX_SAMPLES // 10]
+        exec_s.append(dt)
+        if len(cpu_s) >= MAX_SAMPLES:
+            del cpu_s[: MAX_SAMPLES // 10]
+        cpu_s.append(cpu)
         if wall:
             end_s = self.clock.now_s()
             release_s = release_ns / _NS
@@ -404,7 +413,7 @@ class Runtime:
                 missed = (now_ns - task.next_ns) // task.period_ns
                 task.skipped += missed
                 task.next_ns += missed * task.period_ns
-        elif task.next_ns <= _ns(start_s):
+        elif task.next_ns <= int(round(start_s * _NS)):        # _ns, inline
             # virtual: the tick jumped past several releases; run once, skip the rest
             before = task.next_ns
             task.rebase(_ns(start_s) + 1)

@@ -110,11 +110,18 @@ def rough(x, threshold: float, count: int) -> bool:
     held or a skipped sample of a fast pedal ramp on the wall clock) has large second
     differences but no reversal; noise zigzags."""
     x = list(x)
+    if len(x) < 3:
+        return count <= 0
     n = 0
-    for k in range(2, len(x)):
-        d_prev, d_next = x[k - 1] - x[k - 2], x[k] - x[k - 1]
+    cur = x[1]
+    d_prev = cur - x[0]
+    for nxt in islice(x, 2, None):          # each first difference once, passed on
+        d_next = nxt - cur
         if d_prev * d_next < 0.0 and abs(d_next - d_prev) > threshold:
             n += 1
+            if n >= count:
+                return True
+        d_prev, cur = d_next, nxt
     return n >= count
 
 
