@@ -73,6 +73,7 @@ _WHEEL_SENSOR = {w: f"wheel_speed_{w}" for w in WHEELS}
 _WHEEL_AXLE = {w: "F" if w[0] == "f" else "R" for w in WHEELS}
 _PARTNER = {"fl": "fr", "fr": "fl", "rl": "rr", "rr": "rl"}
 _OTHERS = {w: tuple(o for o in WHEELS if o != w) for w in WHEELS}
+_ROUGH_KEYS = ("r", "ay", "sw", "pedal", *WHEELS)   # the histories the noise check judges
 
 
 def _tail(d: deque, n: int):
@@ -159,11 +160,17 @@ class Plausibility:
         self.n_straight = max(3, int(round(cal.straight_window_s / ts_s)) + 1)
         n = max(self.n_stuck, self.n_steer, self.n_rough, self.n_straight)
         self.hist = {k: deque(maxlen=n) for k in ("r", "ay", "r_ay", "vx_r", "sw", "pedal", "r_ws", *WHEELS)}
+        # the noise check's terms, one per sample as it comes (`_append`): whether that sample's
+        # second difference is beyond the threshold at a reversal; `rough` over the window is the
+        # count of the window's last rough_samples terms (the same outcome, each term once)
+        self._rough_terms = {k: deque(maxlen=self.n_rough - 2) for k in _ROUGH_KEYS}
         self.reset()
 
     def reset(self) -> None:
         for h in self.hist.values():
             h.clear()
+        for f in self._rough_terms.values():
+            f.clear()
         self.beta_kin_rad = 0.0
         self.vy_lin_m_s = 0.0                     # the linear single-track model's Vy
         self.ay_lin_m_s2 = 0.0
@@ -172,7 +179,7 @@ class Plausibility:
         self.tested: set[str] = set()             # sensors checked on valid input (see the module)
         self.reasons: dict[str, str] = {}
         self._low_since: dict[str, float] = {}
-        self._hold: dict[str, dict] = {}          # wheel -> its current hold (stuck check)
+        self._hold: dict[str, list] = {}          # wheel -> its hold [value, t0, lo, hi] (stuck check)
         self._r_prev: float | None = None         # r of the previous task (yaw-rate step)
         self._r_step: tuple | None = None         # (r before the step, its sign, time) while it holds
 
@@ -189,38 +196,38 @@ class Plausibility:
         esc_ok = p.esc_valid.get("F", False) and p.esc_valid.get("R", False)
         imu_ok = p.imu_valid and "yaw_rate" not in self.faults and "ay" not in self.faults
         faults = self.faults
-        esc_ok = esc_ok and not any(_WHEEL_SENSOR[w] in faults for w in WHEELS)
+        esc_ok = esc_ok and not (faults and any(_WHEEL_SENSOR[w] in faults for w in WHEELS))
+        append = self._append
         if p.imu_valid:
-            h["r"].append(p.yaw_rate_rad_s)
-            h["ay"].append(p.ay_m_s2)
+            append("r", p.yaw_rate_rad_s, c.rough_yaw_rate_rad_s)
+            append("ay", p.ay_m_s2, c.rough_ay_m_s2)
         if p.sas_valid:
-            h["sw"].append(p.steering_wheel_angle_rad)
+            append("sw", p.steering_wheel_angle_rad, c.rough_steering_rad)
         if p.pedal_valid:
-            h["pedal"].append(p.pedal_pct)
+            append("pedal", p.pedal_pct, c.rough_pedal_pct)
         if esc_ok:
+            ws, thr = p.wheel_rad_s, c.rough_wheel_rad_s
             for w in WHEELS:
-                h[w].append(p.wheel_rad_s[w])
+                append(w, ws[w], thr)
         if imu_ok:
             self._yaw_rate_step(p.yaw_rate_rad_s, t)
         else:
             self._r_prev = self._r_step = None
         # -- noise: second differences --------------------------------------------------------
-        tested = self.tested
-        for key, sensor, thr, valid in (("r", "yaw_rate", c.rough_yaw_rate_rad_s, imu_ok),
-                                        ("ay", "ay", c.rough_ay_m_s2, imu_ok),
-                                        ("sw", "steering_wheel_angle", c.rough_steering_rad, p.sas_valid),
-                                        ("pedal", "pedal", c.rough_pedal_pct, p.pedal_valid)):
+        tested, terms, n_rough, count = self.tested, self._rough_terms, self.n_rough, c.rough_count
+        for key, sensor, valid in (("r", "yaw_rate", imu_ok), ("ay", "ay", imu_ok),
+                                   ("sw", "steering_wheel_angle", p.sas_valid), ("pedal", "pedal", p.pedal_valid)):
             if key in ("r", "ay") and not imu_ok:
                 continue
-            if len(h[key]) >= self.n_rough:
-                if rough(_tail(h[key], self.n_rough), thr, c.rough_count):
+            if len(h[key]) >= n_rough:
+                if sum(terms[key]) >= count:          # rough(_tail(h[key], n_rough), ...)
                     self._flag(sensor, t, "noise")
                 elif valid:
                     tested.add(sensor)        # a full window judged, its current value valid
         if esc_ok:
             for w in WHEELS:
-                if len(h[w]) >= self.n_rough:
-                    if rough(_tail(h[w], self.n_rough), c.rough_wheel_rad_s, c.rough_count):
+                if len(h[w]) >= n_rough:
+                    if sum(terms[w]) >= count:
                         self._flag(_WHEEL_SENSOR[w], t, "noise")
                     else:
                         tested.add(_WHEEL_SENSOR[w])
@@ -272,6 +279,15 @@ class Plausibility:
             self._hold.clear()                  # a hold counts only while the checks run
         return dict(self.faults)
 
+    def _append(self, key: str, value: float, threshold: float) -> None:
+        """A sample of a noise-checked signal, and its term of `rough` (see `__init__`)."""
+        h = self.hist[key]
+        h.append(value)
+        if len(h) >= 3:
+            x1 = h[-2]
+            d_prev, d_next = x1 - h[-3], value - x1
+            self._rough_terms[key].append(d_prev * d_next < 0.0 and abs(d_next - d_prev) > threshold)
+
     def _yaw_rate_step(self, r: float, t: float) -> None:
         """r jumped beyond the yaw inertia between two tasks and holds the shift (see the module)."""
         c = self.cal
@@ -320,20 +336,26 @@ class Plausibility:
         ``wheel_stuck_motion_rad_s`` since the hold began."""
         c = self.cal
         hold = self._hold.get(w)
-        if hold is None or abs(ws[w] - hold["value"]) > band:
-            # a new hold: its value, its start, and the range of every other wheel since
-            others = {o: ws[o] for o in _OTHERS[w]}
-            self._hold[w] = {"value": ws[w], "t0": t, "lo": dict(others), "hi": dict(others)}
+        x = ws[w]
+        others = _OTHERS[w]
+        if hold is None or abs(x - hold[0]) > band:
+            # a new hold: its value, its start, and the range (lo, hi) of every other wheel since
+            seen = [ws[o] for o in others]
+            self._hold[w] = [x, t, seen, list(seen)]
             return
-        lo, hi = hold["lo"], hold["hi"]
-        for o in lo:
-            lo[o] = min(lo[o], ws[o])
-            hi[o] = max(hi[o], ws[o])
+        _, t0, lo, hi = hold
+        for i, o in enumerate(others):          # lo = min(lo, value), hi = max(hi, value)
+            v = ws[o]
+            if v < lo[i]:
+                lo[i] = v
+            if v > hi[i]:
+                hi[i] = v
         # one witness the other wheel of its own axle: both share the axle's torque, so an axle
         # whose torque holds keeps both its wheels to the bit while the other axle's change (the
         # front MCU safe on dlc-low-mu: its wheels slow by 0.3 rad/s, the rear ones hold)
-        if t - hold["t0"] >= c.wheel_stuck_window_s - 1e-9 and abs(ws[w]) > c.wheel_min_rad_s:
-            moved = {o for o in lo if hi[o] - lo[o] > c.wheel_stuck_motion_rad_s}
+        if t - t0 >= c.wheel_stuck_window_s - 1e-9 and abs(x) > c.wheel_min_rad_s:
+            motion = c.wheel_stuck_motion_rad_s
+            moved = {o for o, a, b in zip(others, lo, hi) if b - a > motion}
             if len(moved) >= 2 and _PARTNER[w] in moved:
                 self._flag(_WHEEL_SENSOR[w], t, "stuck")
 
