@@ -129,7 +129,11 @@ def merge_control_mode(mode: "ModeManager", code: int, now_s: float) -> int:
     """The mode code an ECU puts on the bus: the more severe of what its control
     step says (``code``) and what supervision says (``mode``). Init (0) stays while
     both are normal, i.e. before the control step has heard its partners."""
-    mode.request("control", CODE_TO_MODE.get(code, "normal"), code in (2, 3), now_s)
+    want, active = CODE_TO_MODE.get(code, "normal"), code in (2, 3)
+    # every control step: request only a change (outside a batch the mode already follows
+    # the reasons, so an unchanged reason would evaluate to the same mode)
+    if mode.requested("control") != (want if active and want != "normal" else None) or mode._batch:
+        mode.request("control", want, active, now_s)
     if code == 0 and mode.mode == "normal":
         return 0
     return max(code, MODE_TO_CODE[mode.mode])

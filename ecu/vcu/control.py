@@ -214,13 +214,18 @@ class VcuController:
         o, cal = self.options, self.cal
         out = VcuOutputs()
         fb = inp.axle
-        avail = {a: self._axle_available(fb[a]) for a in AXLES}
-        self.heard_mcu = self.heard_mcu or any(fb[a].mcu_valid for a in AXLES)
-        esc_ok = all(fb[a].esc_valid for a in AXLES)
+        fb_f, fb_r = fb["F"], fb["R"]
+        avail_f, avail_r = self._axle_available(fb_f), self._axle_available(fb_r)
+        avail = {"F": avail_f, "R": avail_r}
+        both_avail = avail_f and avail_r
+        self.heard_mcu = self.heard_mcu or bool(fb_f.mcu_valid or fb_r.mcu_valid)
+        esc_ok = fb_f.esc_valid and fb_r.esc_valid
 
         # 1. estimators ----------------------------------------------------
-        wheels = [w for a in AXLES if fb[a].esc_valid
-                  for w in (fb[a].wheel_speed_l_rad_s, fb[a].wheel_speed_r_rad_s)]
+        wheels = []
+        for f in (fb_f, fb_r):
+            if f.esc_valid:
+                wheels += (f.wheel_speed_l_rad_s, f.wheel_speed_r_rad_s)
         braking = self.pedal.target_n < 0.0
         coasting = abs(self.pedal.target_n) < cal.coo_vx.coast_force_n
         dt_s, gap_s = self._elapsed_s(inp.t_s)
@@ -237,16 +242,24 @@ class VcuController:
                 self.coo_fx[a].reset()
                 fx_est[a] = (fb[a].trac_torque_act_nm / (self.n * self.r_w)) if fb[a].inv_valid else 0.0
         sc = cal.slip
-        slips = {a: [slip_ratio(w, vx, self.r_w, sc.floor_speed_m_s, sc.definition)
-                     for w in (fb[a].wheel_speed_l_rad_s, fb[a].wheel_speed_r_rad_s)]
-                 if fb[a].esc_valid else [0.0, 0.0] for a in AXLES}              # (4.2)/(4.3)
+        r_w, floor, definition = self.r_w, sc.floor_speed_m_s, sc.definition
+        slips = {}
+        for a, f in (("F", fb_f), ("R", fb_r)):                                  # (4.2)/(4.3)
+            slips[a] = ([slip_ratio(f.wheel_speed_l_rad_s, vx, r_w, floor, definition),
+                         slip_ratio(f.wheel_speed_r_rad_s, vx, r_w, floor, definition)]
+                        if f.esc_valid else [0.0, 0.0])
 
         # 2. longitudinal chain ---------------------------------------------
         fx_request = self.pedal.step(inp.pedal_pct, inp.pedal_valid)
         # driver request arbitrated against what the powertrain can deliver now (the
         # axles' torque/power capability the MCUs report): the traction force target
         # the chain tracks, and the FxTarget on the bus, is the achievable one
-        fx_avail = sum(self._capability_n(fb[a])[0] for a in AXLES if avail[a])
+        cap = {"F": self._capability_n(fb_f), "R": self._capability_n(fb_r)}
+        fx_avail = 0.0                     # sum() of the available ones, in that order
+        if avail_f:
+            fx_avail += cap["F"][0]
+        if avail_r:
+            fx_avail += cap["R"][0]
         fx_target = max(-fx_avail, min(fx_avail, fx_request)) if fx_avail > 0.0 else fx_request
         fx_cmd = self.vehicle_wosa.step(fx_target, vx)                          # (4.14)
         share = self.split.step(inp.ax_m_s2, inp.imu_valid)                     # (4.4)
@@ -270,8 +283,8 @@ class VcuController:
             k = min(self.ts_s / cal.tv_lsd.ay_filter_s, 1.0) if cal.tv_lsd.ay_filter_s > 0.0 else 1.0
             self.turn_ay_m_s2 += k * ((vx * inp.yaw_rate_rad_s if inp.imu_valid else 0.0) - self.turn_ay_m_s2)
         straight = cal.tv_lsd is None or abs(self.turn_ay_m_s2) <= cal.tv_lsd.max_ay_m_s2
-        lsd_on = {a: (self.lsd is not None and self.lateral is not None and o.tv_enable and o.slip_control
-                      and avail[a] and fb[a].esc_valid and demand[a] > cal.slip.min_demand_n and straight)
+        lsd_can = self.lsd is not None and self.lateral is not None and o.tv_enable and o.slip_control
+        lsd_on = {a: (lsd_can and avail[a] and fb[a].esc_valid and demand[a] > sc.min_demand_n and straight)
                   for a in AXLES}
         for a in AXLES:
             if lsd_on[a]:        # the gripping wheel while the TV shift has authority (tv_limited_slip)
@@ -300,9 +313,8 @@ class VcuController:
             else:
                 fx_factor[a] = self.fx_adjust[a].factor if o.fx_adjust else 1.0
 
-        raw, cap = {}, {}
+        raw = {}
         for a in AXLES:
-            cap[a] = self._capability_n(fb[a])
             raw[a] = demand[a] * fx_factor[a] * slip_factor[a]
             if o.slip_control:
                 raw[a] = self._launch_limit(a, raw[a], vx, fx_est[a])
@@ -327,7 +339,7 @@ class VcuController:
                                    and abs(fb[a].trac_torque_act_nm) >= _LIMIT_SHARE * tq_avail))
             req.trac_force_target_n = f
             req.trac_torque_limit_nm = cap_nm if avail[a] or self.weight[a] > 0.0 else 0.0
-            req.req_mode = REQ_NORMAL if avail[a] and all(avail.values()) else REQ_DEGRADED
+            req.req_mode = REQ_NORMAL if avail[a] and both_avail else REQ_DEGRADED
             req.speed_hold = o.speed_hold
 
         # 3. lateral ----------------------------------------------------------
@@ -364,21 +376,24 @@ class VcuController:
         # status ----------------------------------------------------------------
         if not self.heard_mcu:
             out.vcu_mode = VCU_INIT
-        elif not any(avail.values()):
+        elif not (avail_f or avail_r):
             out.vcu_mode = VCU_SAFE
-        elif (not all(avail.values()) or not inp.pedal_valid or not inp.imu_valid or not inp.sas_valid
+        elif (not both_avail or not inp.pedal_valid or not inp.imu_valid or not inp.sas_valid
               or not esc_ok):
             out.vcu_mode = VCU_DEGRADED
         else:
             out.vcu_mode = VCU_NORMAL
-        out.axle_avail_f, out.axle_avail_r = avail["F"], avail["R"]
-        fz_axle = dict(zip(AXLES, axle_loads_n(cal, inp.ax_m_s2 if inp.imu_valid else 0.0)))
+        out.axle_avail_f, out.axle_avail_r = avail_f, avail_r
+        fz_f, fz_r = axle_loads_n(cal, inp.ax_m_s2 if inp.imu_valid else 0.0)
+        fz_axle = {"F": fz_f, "R": fz_r}
         for a in AXLES:               # friction estimate (ecu.control.friction), once a limiter has acted
             self.mu_est[a] = axle_friction(self.slip[a].capacity_n, fz_axle[a]) if self.slip[a].engaged_once else 0.0
         if o.slip_control:
             self._friction_preview(vx, fz_axle)
-        out.slip_ctrl_active = o.slip_control and any(self.slip[a].active for a in AXLES)
-        out.fx_adj_active = o.fx_adjust and any(abs(self.fx_adjust[a].factor - 1.0) > 1e-3 for a in AXLES)
+        slip, fx_adjust = self.slip, self.fx_adjust
+        out.slip_ctrl_active = o.slip_control and bool(slip["F"].active or slip["R"].active)
+        out.fx_adj_active = o.fx_adjust and (abs(fx_adjust["F"].factor - 1.0) > 1e-3
+                                             or abs(fx_adjust["R"].factor - 1.0) > 1e-3)
         out.vx_est_m_s = vx
         out.fx_est_n = fx_est["F"] + fx_est["R"]
         out.fx_target_n = fx_target
