@@ -85,7 +85,8 @@ class Task:
         self.skipped = 0            # releases that passed without a run
         self.deadline_misses = 0    # wall mode: finished after release + deadline
         self.exec_s = array("d")    # execution wall time per run
-        self.cpu_s = array("d")     # CPU time of this thread per run (immune to preemption)
+        self.cpu_s = array("d")     # CPU time of this thread per run (immune to preemption; with
+                                    # the runtime's bookkeeping of the task before it: _run_task)
         self.jitter_s = array("d")  # wall mode: start - release
 
     @property
@@ -344,8 +345,9 @@ class Runtime:
             due = [t for t in self._tasks if t.next_ns <= now_ns]
             if len(due) > 1:
                 due.sort(key=_release_order)
+            cpu_mark = _thread_time()
             for task in due:
-                self._run_task(task, wall)
+                cpu_mark = self._run_task(task, wall, cpu_mark)
                 if self._stop_reason is not None:
                     return
 
@@ -383,14 +385,18 @@ class Runtime:
             self.frames_rx += 1
             handle(msg, frame_time(msg))
 
-    def _run_task(self, task: Task, wall: bool) -> None:
+    def _run_task(self, task: Task, wall: bool, c0: float) -> float:
+        """Run ``task`` once; ``c0``: the thread's CPU time when the previous task of this
+        wake-up ended (or before the first); returns it at this one's end. Chained so, a
+        wake-up reads the thread's CPU clock (a system call) once per task plus once, the
+        runtime's bookkeeping of a task (a few microseconds) counting for the next."""
         release_ns = task.next_ns
         start_s = self.clock.now_s()
-        c0 = _thread_time()
         t0 = _perf_counter()
         task.fn(start_s)
         dt = _perf_counter() - t0
-        cpu = _thread_time() - c0
+        c1 = _thread_time()
+        cpu = c1 - c0
         task.runs += 1
         exec_s, cpu_s = task.exec_s, task.cpu_s      # Task._record, inline (every task run)
         if len(exec_s) >= MAX_SAMPLES:
@@ -418,6 +424,7 @@ class Runtime:
             before = task.next_ns
             task.rebase(_ns(start_s) + 1)
             task.skipped += (task.next_ns - before) // task.period_ns
+        return c1
 
     # -- statistics -----------------------------------------------------------------------------
 

@@ -84,3 +84,27 @@ def test_coo_fx_axle_force_is_the_numpy_sum(cal):
     for _ in range(500):
         coo.step(_value(rng), _value(rng), _value(rng), abs(_value(rng)))
         assert _bits(coo.axle_force_n) == _bits(coo.force_n.sum())
+
+
+def test_mode_observer_correct_is_the_numpy_form(cal):
+    """The shaft-mode observer's innovation y - C z on Python floats (C picks states) gives the
+    bits of numpy's product, signed zeros included, for every freshness pattern."""
+    rng = random.Random(15)
+    for ctl in (TractionMotorController(cal), TvMotorController(cal, "R")):
+        obs = ctl.observer
+        for _ in range(2000):
+            z = np.array([_value(rng) for _ in range(4)])
+            w_m, w_w = _value(rng), _value(rng)
+            fresh = (rng.random() < 0.5, rng.random() < 0.5)
+            innov = np.array([w_m, w_w]) - obs.C @ z
+            if fresh[0] and fresh[1]:
+                ref = z + obs.L_both @ innov
+            elif fresh[0]:
+                ref = z + obs.L_motor * innov[0]
+            elif fresh[1]:
+                ref = z + obs.L_wheel * innov[1]
+            else:
+                ref = z
+            obs.z, obs._initialised = z.copy(), True
+            got = obs.correct(w_m, w_w, *fresh)
+            assert [_bits(v) for v in got] == [_bits(v) for v in ref]
