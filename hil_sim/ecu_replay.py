@@ -16,6 +16,7 @@ through the real bus and processes.
 from __future__ import annotations
 
 import bisect
+import time
 from collections import deque
 from dataclasses import dataclass, field
 
@@ -94,6 +95,7 @@ class ReplayResult:
     end_s: float
     diffs: list[MessageDiff]
     task_stats: dict = field(default_factory=dict)   # the ECU's tasks, timed as on the bench
+    run_cpu_s: float = 0.0                           # thread CPU time of the ECU's runtime loop
 
     @property
     def identical(self) -> bool:
@@ -157,9 +159,11 @@ def replay_ecu(rec, ecu: str, db, calibration=None, end_s: float | None = None,
 
         axle = "F" if ecu == "mcu-front" else "R"
         McuProcess(rt, McuController(cal, axle), axle)
+    cpu0 = time.thread_time()
     try:
         rt.run(until_s=horizon)
     finally:
+        run_cpu_s = time.thread_time() - cpu0
         bus.shutdown()
     replayed: dict[int, list] = {}
     for t, msg in bus.sent:
@@ -167,7 +171,7 @@ def replay_ecu(rec, ecu: str, db, calibration=None, end_s: float | None = None,
     rec_out = {fid: [(x.timestamp, bytes(x.data)) for x in frames] for fid, frames in recorded.items()}
     diffs = compare_outputs(rec_out, replayed, db, start_s=0.0, end_s=horizon,
                             faults=fault_windows(rec, db), include_wallclock=include_wallclock)
-    return ReplayResult(ecu, horizon, diffs, rt.task_stats())
+    return ReplayResult(ecu, horizon, diffs, rt.task_stats(), run_cpu_s)
 
 
 def print_result(res: ReplayResult) -> None:

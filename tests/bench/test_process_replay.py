@@ -133,3 +133,18 @@ def test_repair_of_a_real_recording_loses_only_the_corrupt_chunk(recording, tmp_
     assert proc.returncode == 0, proc.stderr
     assert f"1 of {len(chunks)} chunks lost, {len(lost)} messages" in proc.stdout
     assert messages(fixed) == messages(recording) - lost
+
+
+def test_bench_ecu_prints_each_ecus_cpu_and_checks_its_outputs(recording, tmp_path):
+    """tools.bench_ecu: the three ECUs' CPU per simulated ms by process replay (a figure, no
+    timing criterion), exit 0 while their outputs equal the recording; bad input exits 2."""
+    proc = subprocess.run([sys.executable, "-m", "tools.bench_ecu", str(recording), "--repeats", "1"],
+                          capture_output=True, text=True, cwd=ROOT, timeout=240)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    rows = {ln.split()[0]: float(ln.split()[1]) for ln in proc.stdout.splitlines() if "us CPU per simulated ms" in ln}
+    assert set(rows) == {"vcu", "mcu-front", "mcu-rear", "total"}
+    assert all(v > 0.0 for v in rows.values())
+    assert abs(rows["total"] - (rows["vcu"] + rows["mcu-front"] + rows["mcu-rear"])) < 0.05
+    bad = subprocess.run([sys.executable, "-m", "tools.bench_ecu", str(tmp_path / "none.mcap")],
+                         capture_output=True, text=True, cwd=ROOT, timeout=60)
+    assert bad.returncode == 2 and "no such file" in bad.stderr
