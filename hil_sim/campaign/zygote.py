@@ -220,8 +220,7 @@ class ZygotePool:
     starts it; the others wait for it), replaced when it has died."""
 
     def __init__(self) -> None:
-        self._zygote: Zygote | None = None
-        self._all: list[Zygote] = []
+        self._zygote: Zygote | None = None      # the one zygote of this process (None: none yet, or it died)
         self._lock = threading.Lock()
         self.broken: str | None = None        # why no zygote starts here: runs use fresh interpreters
 
@@ -235,8 +234,6 @@ class ZygotePool:
             if z is not None and z.alive():
                 return z
             dead, z, self._zygote = z, None, None
-            if dead is not None:
-                self._all.remove(dead)
             if not self.broken:
                 try:
                     z = Zygote()
@@ -244,7 +241,6 @@ class ZygotePool:
                     self.broken = str(exc)
                 else:
                     self._zygote = z
-                    self._all.append(z)
         if dead is not None:                # reaped, its pipes closed (it has exited: at once)
             dead.close()
         return z
@@ -259,15 +255,13 @@ class ZygotePool:
         with self._lock:
             if self._zygote is z:
                 self._zygote = None
-            if z in self._all:
-                self._all.remove(z)
         z.close()
 
     def close(self) -> None:
         """Stop every zygote of this pool (the campaign's end)."""
         with self._lock:
-            zs, self._all, self._zygote = list(self._all), [], None
-        for z in zs:
+            z, self._zygote = self._zygote, None
+        if z is not None:
             z.close()
 
 

@@ -100,7 +100,8 @@ def test_concurrent_runs_fork_from_one_zygote(tmp_path):
     assert rows[1]["status"] == "crashed" and "SIGKILL" in rows[1]["why"], rows[1]
     servers = {re.search(r"fork server \(pid (\d+)\)", (tmp_path / str(k) / "campaign-run.log").read_text()).group(1)
                for k in (0, 1)}
-    assert len(servers) == 1 and len(POOL._all) == 1 and POOL.current.alive()
+    assert len(servers) == 1 and POOL.current is not None and POOL.current.alive()
+    assert servers == {str(POOL.current.proc.pid)}
 
 
 def test_stop_running_stops_a_forked_run_and_closing_the_pool_ends_the_zygotes(tmp_path):
@@ -116,7 +117,39 @@ def test_stop_running_stops_a_forked_run_and_closing_the_pool_ends_the_zygotes(t
         assert rows["s"]["status"] in ("stopped", "crashed") and rows["s"]["finished"] is False, rows["s"]
     finally:
         execute._STOPPING.clear()
-    zygotes = list(POOL._all)
-    assert zygotes
+    zygote = POOL.current
+    assert zygote is not None and zygote.alive()
     POOL.close()
-    assert all(not z.alive() for z in zygotes)
+    assert not zygote.alive() and POOL.current is None
+
+
+_PREPARE = """
+import sys, time
+from hil_sim.campaign.command import _prepare_in_background
+from hil_sim.campaign.zygote import POOL
+assert "matplotlib.pyplot" not in sys.modules
+_prepare_in_background(fork_runs={fork_runs})
+deadline = time.monotonic() + 240
+def ready():
+    plotting = "matplotlib.pyplot" in sys.modules
+    return plotting and ({fork_runs} is False or (POOL.current is not None and POOL.current.alive()))
+while not ready() and time.monotonic() < deadline:
+    time.sleep(0.05)
+time.sleep(0.5 if {fork_runs} is False else 0.0)       # a fork server would have been asked for by now
+z = POOL.current
+print("plotting", "matplotlib.pyplot" in sys.modules, "zygote", z is not None and z.alive())
+POOL.close()
+"""
+
+
+@pytest.mark.parametrize("fork_runs", [True, False])
+def test_the_campaign_prepares_its_fork_server_and_plotting_while_it_sets_up(fork_runs):
+    """`_prepare_in_background`: the fork server warms and the heat map's plotting library loads
+    without any run asking for them (and no fork server when the runs do not fork)."""
+    import subprocess
+    import sys
+
+    out = subprocess.run([sys.executable, "-c", _PREPARE.format(fork_runs=fork_runs)], capture_output=True,
+                         text=True, timeout=300)
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert out.stdout.split() == ["plotting", "True", "zygote", str(fork_runs)], out.stdout
