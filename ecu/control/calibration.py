@@ -167,6 +167,7 @@ class SlipCal(Config):
     launch_regulation_speed_m_s: NonNegative = 0.0   # below this Vx (0: off)
     launch_regulation_time_s: Positive = 0.025       # time constant of the wheel-speed error
     launch_regulation_alike_share: Fraction = 0.5    # ... while the lower wheel slip is >= this x the higher
+    engage_min_road_n: NonNegative = 0.0  # engage only while the axle's tyres carry at least this (COO, filtered)
 
 
 class CooFxCal(Config):
@@ -271,6 +272,12 @@ class PlausibilityCal(Config):
     yaw_step_hold_share: Fraction = 0.5
 
 
+class WheelSpeedSensorCal(Config):
+    """The VCU's model of the ESC wheel-speed sensors (ecu.control.sensor_noise)."""
+    noise_std_rad_s: NonNegative          # white measurement noise, standard deviation
+    resolution_rad_s: NonNegative         # quantisation step of the signal (DBC)
+
+
 class TvLsdCal(Config):
     """Per-wheel slip control through the TV motor (ecu.control.tv_limited_slip)."""
     enable: bool
@@ -295,6 +302,7 @@ class TvLsdCal(Config):
     wrong_way_time_s: NonNegative = 0.1   # ... and the favoured wheel spinning past it by s* this long on end
     request_feedforward: NonNegative = 0.0   # at speed: this share of each change of the axle request goes to the shift (0: off)
     feedforward_release_error: NonNegative = 0.5   # ... while the relative error is over -this (not returning to 0)
+    noise_sigmas: NonNegative = 0.0       # the slip-difference width is at least this x the noise of d_p (m/s) over max(Vx, floor)
 
 
 class Calibration(Config):
@@ -318,6 +326,7 @@ class Calibration(Config):
     vcu: VcuCal
     plausibility: PlausibilityCal | None = None
     tv_lsd: TvLsdCal | None = None
+    wheel_speed_sensor: WheelSpeedSensorCal | None = None
     source: str = ""              # file the calibration came from (not a section)
 
     def __post_init__(self):

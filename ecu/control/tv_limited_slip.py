@@ -53,6 +53,7 @@ import math
 
 from .calibration import Calibration
 from .fuzzy import load_table
+from .sensor_noise import predicted_noise_gain, sample_std
 
 
 class TvLimitedSlip:
@@ -66,12 +67,21 @@ class TvLimitedSlip:
         self.floor_speed_m_s = cal.slip.floor_speed_m_s
         # F_TV capacity: 600 N m of vectoring torque at each wheel (docs/vehicle.md)
         self.f_tv_max_n = 2.0 * cal.vehicle.tv_wheel_torque_max_nm / cal.vehicle.wheel_radius_m
+        # noise floor of the slip-difference width [m/s]: noise_sigmas x the standard deviation of
+        # the predicted wheel-speed difference r (w_L - w_R) + T_p d/dt(...) from the sensor model
+        sensor = cal.wheel_speed_sensor
+        self.noise_width_m_s = 0.0
+        if sensor is not None and self.c.noise_sigmas > 0.0:
+            diff_std = math.sqrt(2.0) * sample_std(sensor.noise_std_rad_s, sensor.resolution_rad_s)
+            gain = predicted_noise_gain(self.ts_s, self.c.rate_filter_s, self.c.prediction_time_s)
+            self.noise_width_m_s = self.c.noise_sigmas * gain * cal.vehicle.wheel_radius_m * diff_std
         self.reset()
 
     def reset(self) -> None:
         self.integral_n = 0.0                     # the fuzzy-rate (integral) part of the shift
         self.shift_n = 0.0
         self.error = -1.0
+        self.width = 0.0                          # the slip-difference width of the last task
         self.d_prev = None
         self.d_rate_1_s = 0.0
         self.wrong_way_s = 0.0                    # walking pace: the favoured wheel spinning this long
@@ -96,8 +106,15 @@ class TvLimitedSlip:
 
     def axle_slip(self, s_l: float, s_r: float) -> float:
         """The slip the axle limiter regulates: the gripping wheel's while the shift has authority
-        (the other is the shift's), the larger one as the shift saturates (open differential)."""
+        (the other is the shift's), the larger one as the shift saturates (open differential), and
+        the larger one while the wheel the shift favours slips past the other by more than the
+        width: the shift then does not hold that wheel, it drives it (started the wrong way, e.g.
+        by sensor noise on uniform ice: the favoured wheel spun to slip 2.5 at walking pace while
+        the axle limiter regulated the other one)."""
         lo, hi = min(s_l, s_r), max(s_l, s_r)
+        fav, other = (s_l, s_r) if self.shift_n > 0.0 else (s_r, s_l)
+        if self.shift_n != 0.0 and fav - other > self.width:
+            return hi
         return hi - self.weight * (hi - lo)
 
     def gripping_capacity_n(self, capacity_n: float) -> float:
@@ -125,7 +142,10 @@ class TvLimitedSlip:
             self.d_rate_1_s += a * ((d - self.d_prev) / self.ts_s - self.d_rate_1_s)
         self.d_prev = d
         d_p = d + c.prediction_time_s * self.d_rate_1_s
-        s_star = max(target, 1e-3)
+        # the target width, at least the noise floor: at walking pace (V_x under the floor speed) an
+        # absolute slip speed above the sensor noise, at speed the axle's slip target
+        s_star = max(target, self.noise_width_m_s / max(abs(vx_m_s), self.floor_speed_m_s), 1e-3)
+        self.width = s_star
         self.error = (abs(d_p) - s_star) / s_star
         rate = float(self.table(self.error))                 # per capacity [1/s]
         sign = -math.copysign(1.0, d_p)     # d > 0 (left slips more) -> F_xL - F_xR down
