@@ -107,13 +107,18 @@ class TvLimitedSlip:
     def axle_slip(self, s_l: float, s_r: float) -> float:
         """The slip the axle limiter regulates: the gripping wheel's while the shift has authority
         (the other is the shift's), the larger one as the shift saturates (open differential), and
-        the larger one while the wheel the shift favours slips past the other by more than the
-        width: the shift then does not hold that wheel, it drives it (started the wrong way, e.g.
-        by sensor noise on uniform ice: the favoured wheel spun to slip 2.5 at walking pace while
-        the axle limiter regulated the other one)."""
+        the larger one while the wheel the shift favours spins past the other by more than the
+        width with that one rolling (slip at least -``braked_slip_share`` x the width, as the
+        walking-pace wrong-way turn): the shift then does not hold that wheel, it drives it
+        (started the wrong way, e.g. by sensor noise on uniform ice: the favoured wheel spun to
+        slip 2.5 at walking pace while the axle limiter regulated the other one). A braked other
+        wheel is the shift's own doing (split friction: the ice wheel under the car's speed), and
+        the gripping wheel's regulation stays (regulating the favoured one there cost
+        split-mu-ice-left 180 N)."""
         lo, hi = min(s_l, s_r), max(s_l, s_r)
         fav, other = (s_l, s_r) if self.shift_n > 0.0 else (s_r, s_l)
-        if self.shift_n != 0.0 and fav - other > self.width:
+        if (self.shift_n != 0.0 and fav - other > self.width
+                and other >= -self.c.braked_slip_share * self.width):
             return hi
         return hi - self.weight * (hi - lo)
 
