@@ -247,6 +247,23 @@ def test_slip_limiter_at_walking_pace_holds_the_wheel_speed(cal):
     assert s2.step(0.2, demand, carried) * demand <= c.feedforward_margin * carried + 1.0
 
 
+
+def test_slip_limiter_engages_only_once_the_tyres_carry_force(cal):
+    """A slip over target while the axle carries under ``engage_min_road_n`` is the sensors' noise
+    (walking pace: the slip is the wheel's speed error over 1 m/s): no engagement, so no friction
+    estimate of that force (at the press on ice one noisy sample engaged the limiter at 71 N and its
+    lowest target held the launch near 440 N to 3 m/s); once the tyres carry it, it engages as before."""
+    c = cal.slip
+    assert c.engage_min_road_n > 0.0
+    s = SlipLimiter(cal)
+    s.vx_m_s = 0.01
+    for _ in range(3):
+        assert s.step(0.2, 500.0, 0.2 * c.engage_min_road_n) == 1.0       # noise at the press
+    assert not s.engaged_once and s.allowed_n == math.inf
+    for _ in range(10):                                                   # the tyres take the force
+        s.step(0.02, 2000.0, 1800.0)
+    assert s.step(0.2, 2000.0, 1800.0) < 1.0 and s.engaged_once
+
 def _gripping_on_ice(cal, vx_m_s=8.0):
     """A limiter that learnt an ice capacity (~2000 N) and then found more grip (grip ramp on)."""
     s = SlipLimiter(cal)

@@ -162,3 +162,49 @@ def test_at_speed_a_change_of_the_axle_request_goes_to_the_gripping_wheel():
     idle = TvLimitedSlip(cal)
     idle.step(0.02, 0.02, 0.03, vx, 0.0, True, axle_request_n=2000.0)
     assert idle.step(0.02, 0.02, 0.03, vx, 0.0, True, axle_request_n=3000.0) == 0.0   # no shift: none
+
+
+def _noisy_walking_slips(lsd, seed: int, n: int = 300):
+    """Equal wheels at walking pace (V_x 0.5 m/s, uniform friction) read through the ESC's noise model
+    ([wheel_speed_sensor]: white noise, then the DBC resolution), as slips (4.2) over the 1 m/s floor."""
+    import numpy as np
+
+    cal = load_calibration()
+    sensor, r_w = cal.wheel_speed_sensor, cal.vehicle.wheel_radius_m
+    rng = np.random.default_rng(seed)
+    w_true = 0.5 * 1.03 / r_w                                   # both wheels at slip 0.03
+    w = w_true + sensor.noise_std_rad_s * rng.standard_normal((n, 2))
+    w = np.round(w / sensor.resolution_rad_s) * sensor.resolution_rad_s
+    return (r_w * w - 0.5) / max(0.5, cal.slip.floor_speed_m_s)
+
+
+@pytest.mark.parametrize("seed", [1, 2, 3])
+def test_walking_pace_noise_starts_no_shift(seed):
+    """Uniform friction at walking pace with the sensors' noise: the shift stays under ``engage_n`` (the
+    axle limiter keeps regulating the larger slip). With the width at the slip target alone (0.03 m/s
+    at walking pace, under the 0.021 m/s noise of the predicted difference) the walking-pace hold
+    ratchets noise spikes up into a shift that favours one wheel (launch-low-mu with noise)."""
+    from hil_sim.core.config import replace
+
+    cal = load_calibration()
+    slips = _noisy_walking_slips(TvLimitedSlip(cal), seed)
+    shifted = TvLimitedSlip(cal)
+    assert shifted.noise_width_m_s == pytest.approx(0.064, abs=0.002)
+    bare = TvLimitedSlip(replace(cal, tv_lsd=replace(cal.tv_lsd, noise_sigmas=0.0)))
+    for s_l, s_r in slips:
+        shifted.step(s_l, s_r, 0.03, 0.5, 0.0, True, axle_force_n=1800.0)
+        bare.step(s_l, s_r, 0.03, 0.5, 0.0, True, axle_force_n=1800.0)
+        assert abs(shifted.shift_n) < shifted.c.engage_n
+    assert abs(bare.integral_n) > shifted.c.engage_n            # the ratchet without the noise width
+
+
+def test_the_axle_limiter_takes_a_favoured_wheel_that_spins(lsd):
+    """A shift favouring the wheel that spins past the other (the other rolling): the axle limiter
+    regulates the larger slip, not the gripping wheel's; with the other wheel braked by the shift
+    (slip under -braked_slip_share x the width) the gripping wheel's regulation stays."""
+    for _ in range(30):
+        lsd.step(0.3, 0.0, 0.03, 10.0, 0.0, True)
+    assert lsd.shift_n < -lsd.c.engage_n                        # favours the right wheel
+    assert lsd.axle_slip(0.3, 0.02) == pytest.approx(0.02)      # the left spins: the shift holds it
+    assert lsd.axle_slip(0.02, 0.3) == 0.3                      # the favoured right wheel spins
+    assert lsd.axle_slip(-0.2, 0.3) == pytest.approx(-0.2)      # ... with the left braked: the shift's own
