@@ -104,14 +104,18 @@ def test_speed_hold_option_reaches_the_axle_requests(cal):
 
 
 def test_slip_limit_reduces_the_spinning_axle_only(cal):
+    # the spinning rear carries force (its motor drives it: a tyre sliding at 40 % carries its
+    # sliding force); with no torque and no force the limiter does not engage ([slip] engage_min_road_n)
+    spin = dict(wheel_speed_l_rad_s=14.0 / R_W, trac_torque_act_nm=60.0)             # rear left spins 40 %
     vcu = _vcu(cal)
     for _ in range(30):
-        out = vcu.step(_inputs(pedal=60.0, R=dict(wheel_speed_l_rad_s=14.0 / R_W)))   # rear left spins 40 %
+        out = vcu.step(_inputs(pedal=60.0, R=spin))
+    assert vcu.coo_fx["R"].axle_force_n > cal.slip.engage_min_road_n
     assert out.slip_adj_factor["R"] < 0.5 and out.slip_adj_factor["F"] == 1.0
     assert out.slip_ctrl_active and out.slip_est_max == pytest.approx(0.4, abs=0.02)
     off = _vcu(cal, slip_control=False)
     for _ in range(30):
-        out = off.step(_inputs(pedal=60.0, R=dict(wheel_speed_l_rad_s=14.0 / R_W)))
+        out = off.step(_inputs(pedal=60.0, R=spin))
     assert out.slip_adj_factor["R"] == 1.0 and not out.slip_ctrl_active
 
 
