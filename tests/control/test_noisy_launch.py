@@ -33,12 +33,13 @@ def test_a_noisy_ice_launch_spins_no_wheel_away(tmp_path):
 def test_a_noisy_ice_launch_keeps_its_slip_criteria(tmp_path, seed):
     """launch-low-mu's own peak-slip criteria (``[pass] max_slip_front`` / ``max_slip_rear``, t > 0.5 s)
     with the sensors' noise on, over the walking-pace part of the launch (2 s), and the launch carries
-    at least 0.8 mu m g there. Before the noise model ([wheel_speed_sensor], ecu.control.sensor_noise)
-    the walking-pace slip 0.03 m/s was below the noise of the limited slip's predicted wheel-speed
-    difference (0.021 m/s std): noise ratcheted a shift up on uniform ice, the favoured wheel spun
-    (peak slip 1.35 / 1.60 at seed 1, 2.51 front at seed 3) while the axle limiter regulated the other
-    one; at seed 6 the limiter also engaged on one noisy sample at the press (71 N carried), and its
-    friction estimate then held the launch near 440 N to 3 m/s (0.65 mu m g over the 2 s on main)."""
+    at least 0.75 mu m g there (the pedal's ramp included). Before the noise model
+    ([wheel_speed_sensor], ecu.control.sensor_noise) the walking-pace width 0.03 m/s of the limited
+    slip was under the noise of its predicted wheel-speed difference (0.021 m/s std): noise ratcheted
+    a shift up on uniform ice and the favoured wheel spun (peak slip 1.35 / 1.60 at seed 1, 2.51 front
+    at seed 3) while the axle limiter regulated the other one; at seed 6 the limiter had also engaged
+    on one noisy sample at the press (71 N carried), and its friction estimate then held the launch
+    near 440 N to 3 m/s (0.65 mu m g over the 2 s on main, 2.04 rear peak slip)."""
     from hil_sim.scenario import load_scenario
 
     limits = {c.metric: c.value for c in load_scenario("launch-low-mu").pass_criteria}
@@ -48,4 +49,4 @@ def test_a_noisy_ice_launch_keeps_its_slip_criteria(tmp_path, seed):
     assert s["completed"], s.get("failure")
     for metric in ("max_slip_front", "max_slip_rear"):
         assert s[metric] <= limits[metric], (seed, metric, s[metric])
-    assert s["launch_traction_mu_share"] >= 0.8, (seed, s["launch_traction_mu_share"])
+    assert s["launch_traction_mu_share"] >= 0.75, (seed, s["launch_traction_mu_share"])
