@@ -301,14 +301,16 @@ class SlipLimiter:
             self.factor = self.state = 1.0
             return 1.0
         if self.allowed_n == math.inf:
-            # engage over target, once the tyres carry ``engage_min_road_n``: under it no tyre on a
-            # road the VCU drives on is saturated and a slip over target is the sensors' noise (at
-            # walking pace the slip (4.2) is the wheel's speed error over the 1 m/s floor: the
-            # noise of the predicted slip is 0.015 against the first target 0.05). A noisy sample
-            # engaged the limiter at the press (71 N carried on ice), the friction estimate of that
-            # gave the lowest target, and the walking-pace regulation held the launch at ~440 N to
-            # 3 m/s (launch-low-mu with sensor noise, seed 6: 2148 N mean)
-            if err <= 0.0 or road < c.engage_min_road_n:
+            # engage over target; at walking pace (under ``launch_regulation_speed_m_s``) only once
+            # the tyres carry ``engage_min_road_n``: under it no tyre on a road the VCU drives on is
+            # saturated and a slip over target is the sensors' noise (the slip (4.2) is the wheel's
+            # speed error over the 1 m/s floor there: the noise of the predicted slip is 0.015
+            # against the first target 0.05). A noisy sample engaged the limiter at the press (71 N
+            # carried on ice), the friction estimate of that gave the lowest target, and the
+            # walking-pace regulation held the launch at ~440 N to 3 m/s (launch-low-mu with sensor
+            # noise, seed 6: 2148 N mean). At speed the noise is a small part of the slip and an axle
+            # at cruise carries a few hundred N (the lane changes' speed hold): no such bound there
+            if err <= 0.0 or (road < c.engage_min_road_n and self.vx_m_s < c.launch_regulation_speed_m_s):
                 self.factor = self.state = 1.0
                 return 1.0
             self.allowed_n = demand                          # engage

@@ -252,7 +252,8 @@ def test_slip_limiter_engages_only_once_the_tyres_carry_force(cal):
     """A slip over target while the axle carries under ``engage_min_road_n`` is the sensors' noise
     (walking pace: the slip is the wheel's speed error over 1 m/s): no engagement, so no friction
     estimate of that force (at the press on ice one noisy sample engaged the limiter at 71 N and its
-    lowest target held the launch near 440 N to 3 m/s); once the tyres carry it, it engages as before."""
+    lowest target held the launch near 440 N to 3 m/s); once the tyres carry it, it engages as before,
+    and at speed at any force."""
     c = cal.slip
     assert c.engage_min_road_n > 0.0
     s = SlipLimiter(cal)
@@ -263,6 +264,9 @@ def test_slip_limiter_engages_only_once_the_tyres_carry_force(cal):
     for _ in range(10):                                                   # the tyres take the force
         s.step(0.02, 2000.0, 1800.0)
     assert s.step(0.2, 2000.0, 1800.0) < 1.0 and s.engaged_once
+    cruise = SlipLimiter(cal)                    # at speed the bound does not apply (an axle at cruise)
+    cruise.vx_m_s = 2.0 * c.launch_regulation_speed_m_s
+    assert cruise.step(0.2, 500.0, 0.2 * c.engage_min_road_n) < 1.0 and cruise.engaged_once
 
 def _gripping_on_ice(cal, vx_m_s=8.0):
     """A limiter that learnt an ice capacity (~2000 N) and then found more grip (grip ramp on)."""
