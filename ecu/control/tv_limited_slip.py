@@ -175,15 +175,19 @@ class TvLimitedSlip:
             against = reversing = False
             self.wrong_way_s = 0.0
         # walking pace: a difference over the width counts once it has lasted ``start_time_s`` on end
-        # with one sign (a wheel on lower friction spins on; the launch's wheel oscillation with the
-        # sensors' noise swings d_p through the width for one to three tasks, and each swing's P
-        # action kicked the wheels apart and the hold kept the integral it left: the favoured wheel
-        # spun to slip 1.0 at 0.8 s, launch-low-mu with noise, seed 14)
+        # with one sign and the wheel with more slip spins past the width (a wheel on lower friction
+        # spins up and on; the launch's wheel oscillation with the sensors' noise swings d_p through
+        # the width for one to three tasks, and each swing's P action kicked the wheels apart and the
+        # hold kept the integral it left: the favoured wheel spun to slip 1.0 at 0.8 s, launch-low-mu
+        # with noise, seed 14; a difference made by a wheel rolling back in the launch transient
+        # started a shift towards the ice wheel under task jitter, which the hold kept until its
+        # wrong-way turn, split-mu-ice-right in tests/control/test_tv_lsd_task_timing.py)
         over = self.error > 0.0
         self.persist_s = (self.persist_s + self.ts_s if over and sign == self._persist_sign
                           else (self.ts_s if over else 0.0))
         self._persist_sign = sign
-        confirmed = not walking or reversing or self.persist_s >= c.start_time_s - 1e-9
+        confirmed = (not walking or reversing or c.start_time_s <= 0.0              # 0: rule off
+                     or (self.persist_s >= c.start_time_s - 1e-9 and max(s_l, s_r) > s_star))
         if over and not against and confirmed:        # grow towards the wheel with less slip
             self.integral_n += sign * (-rate) * c.rate_scale_n * self.ts_s
         elif not walking:                   # the difference is gone: back towards 0
