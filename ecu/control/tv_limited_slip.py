@@ -53,6 +53,7 @@ import math
 
 from .calibration import Calibration
 from .fuzzy import load_table
+from .sensor_noise import predicted_noise_gain, sample_std
 
 
 class TvLimitedSlip:
@@ -66,15 +67,26 @@ class TvLimitedSlip:
         self.floor_speed_m_s = cal.slip.floor_speed_m_s
         # F_TV capacity: 600 N m of vectoring torque at each wheel (docs/vehicle.md)
         self.f_tv_max_n = 2.0 * cal.vehicle.tv_wheel_torque_max_nm / cal.vehicle.wheel_radius_m
+        # noise floor of the slip-difference width [m/s]: noise_sigmas x the standard deviation of
+        # the predicted wheel-speed difference r (w_L - w_R) + T_p d/dt(...) from the sensor model
+        sensor = cal.wheel_speed_sensor
+        self.noise_width_m_s = 0.0
+        if sensor is not None and self.c.noise_sigmas > 0.0:
+            diff_std = math.sqrt(2.0) * sample_std(sensor.noise_std_rad_s, sensor.resolution_rad_s)
+            gain = predicted_noise_gain(self.ts_s, self.c.rate_filter_s, self.c.prediction_time_s)
+            self.noise_width_m_s = self.c.noise_sigmas * gain * cal.vehicle.wheel_radius_m * diff_std
         self.reset()
 
     def reset(self) -> None:
         self.integral_n = 0.0                     # the fuzzy-rate (integral) part of the shift
         self.shift_n = 0.0
         self.error = -1.0
+        self.width = 0.0                          # the slip-difference width of the last task
         self.d_prev = None
         self.d_rate_1_s = 0.0
         self.wrong_way_s = 0.0                    # walking pace: the favoured wheel spinning this long
+        self.persist_s = 0.0                      # walking pace: the error over 0 with one sign this long
+        self._persist_sign = 0.0
         self.request_prev_n = None                # the axle request of the last task (feed-forward)
 
     @property
@@ -96,8 +108,20 @@ class TvLimitedSlip:
 
     def axle_slip(self, s_l: float, s_r: float) -> float:
         """The slip the axle limiter regulates: the gripping wheel's while the shift has authority
-        (the other is the shift's), the larger one as the shift saturates (open differential)."""
+        (the other is the shift's), the larger one as the shift saturates (open differential), and
+        the larger one while the wheel the shift favours spins past the other by more than the
+        width with that one rolling (slip at least -``braked_slip_share`` x the width, as the
+        walking-pace wrong-way turn): the shift then does not hold that wheel, it drives it
+        (started the wrong way, e.g. by sensor noise on uniform ice: the favoured wheel spun to
+        slip 2.5 at walking pace while the axle limiter regulated the other one). A braked other
+        wheel is the shift's own doing (split friction: the ice wheel under the car's speed), and
+        the gripping wheel's regulation stays (regulating the favoured one there cost
+        split-mu-ice-left 180 N)."""
         lo, hi = min(s_l, s_r), max(s_l, s_r)
+        fav, other = (s_l, s_r) if self.shift_n > 0.0 else (s_r, s_l)
+        if (self.shift_n != 0.0 and fav - other > self.width
+                and other >= -self.c.braked_slip_share * self.width):
+            return hi
         return hi - self.weight * (hi - lo)
 
     def gripping_capacity_n(self, capacity_n: float) -> float:
@@ -125,7 +149,10 @@ class TvLimitedSlip:
             self.d_rate_1_s += a * ((d - self.d_prev) / self.ts_s - self.d_rate_1_s)
         self.d_prev = d
         d_p = d + c.prediction_time_s * self.d_rate_1_s
-        s_star = max(target, 1e-3)
+        # the target width, at least the noise floor: at walking pace (V_x under the floor speed) an
+        # absolute slip speed above the sensor noise, at speed the axle's slip target
+        s_star = max(target, self.noise_width_m_s / max(abs(vx_m_s), self.floor_speed_m_s), 1e-3)
+        self.width = s_star
         self.error = (abs(d_p) - s_star) / s_star
         rate = float(self.table(self.error))                 # per capacity [1/s]
         sign = -math.copysign(1.0, d_p)     # d > 0 (left slips more) -> F_xL - F_xR down
@@ -147,7 +174,21 @@ class TvLimitedSlip:
         else:
             against = reversing = False
             self.wrong_way_s = 0.0
-        if self.error > 0.0 and not against:        # grow towards the wheel with less slip
+        # walking pace: a difference over the width counts once it has lasted ``start_time_s`` on end
+        # with one sign and the wheel with more slip spins past the width (a wheel on lower friction
+        # spins up and on; the launch's wheel oscillation with the sensors' noise swings d_p through
+        # the width for one to three tasks, and each swing's P action kicked the wheels apart and the
+        # hold kept the integral it left: the favoured wheel spun to slip 1.0 at 0.8 s, launch-low-mu
+        # with noise, seed 14; a difference made by a wheel rolling back in the launch transient
+        # started a shift towards the ice wheel under task jitter, which the hold kept until its
+        # wrong-way turn, split-mu-ice-right in tests/control/test_tv_lsd_task_timing.py)
+        over = self.error > 0.0
+        self.persist_s = (self.persist_s + self.ts_s if over and sign == self._persist_sign
+                          else (self.ts_s if over else 0.0))
+        self._persist_sign = sign
+        confirmed = (not walking or reversing or c.start_time_s <= 0.0              # 0: rule off
+                     or (self.persist_s >= c.start_time_s - 1e-9 and max(s_l, s_r) > s_star))
+        if over and not against and confirmed:        # grow towards the wheel with less slip
             self.integral_n += sign * (-rate) * c.rate_scale_n * self.ts_s
         elif not walking:                   # the difference is gone: back towards 0
             step = max(rate, 0.0) * c.rate_scale_n * self.ts_s
@@ -167,6 +208,12 @@ class TvLimitedSlip:
         # P action on the part of the error over the dead band (the wheel's speed integrates the
         # force excess: integral action alone through the TV loop delay limit-cycles)
         # (at walking pace a shift turning the wrong way round turns on the fuzzy rate alone)
-        p = 0.0 if reversing else sign * c.proportional_n * min(max(self.error, 0.0), c.error_max)
+        # the P action's error over a width of at least s* x proportional_speed_m_s / V_x: per m/s of
+        # wheel-speed difference its gain is proportional_n / (s* V_x), which the TV loop's delay
+        # limits; just over walking pace it limit-cycled at ~12 Hz (shift -1700 <-> +800 N at 3.5 m/s)
+        p_width = max(s_star, target * c.proportional_speed_m_s / max(abs(vx_m_s), self.floor_speed_m_s))
+        p_err = (abs(d_p) - p_width) / p_width
+        p = (0.0 if reversing or not confirmed
+             else sign * c.proportional_n * min(max(p_err, 0.0), c.error_max))
         self.shift_n = max(-lim, min(lim, self.integral_n + p))
         return self.shift_n
