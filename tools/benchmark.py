@@ -5,7 +5,8 @@
 
 Sections: bus (frames/s, latency, virtual ticks/s), plant (plant alone vs real
 time), fuzzy (lookup table vs scikit-fuzzy), nlmpc (casadi vs SLSQP, lateral
-step times), bench (launch-low-mu end to end: real-time factor, VCU step p99),
+step times), record (scoring a run from the recorder's copy vs reading its file, the
+frame codec vs cantools, a truth record written as sent vs encoded again: tools/bench_record.py), bench (launch-low-mu end to end: real-time factor, VCU step p99),
 modes (the 5-process and the in-process bench side by side on launch-low-mu and
 dlc-high-mu, alternating, ``--repeats N`` each (default 3): real-time factors, their
 medians and the ratio in-process / processes; CPU seconds per simulated second
@@ -35,6 +36,7 @@ SECTIONS = {
     "plant": ("tools.bench_plant", "run_benchmark"),
     "fuzzy": ("tools.bench_fuzzy", "run_benchmark"),
     "nlmpc": ("tools.bench_nlmpc", "run_benchmarks"),
+    "record": ("tools.bench_record", "run_benchmark"),
 }
 ALL_SECTIONS = list(SECTIONS) + ["vcu", "bench", "modes", "campaign"]     # in the order they run
 

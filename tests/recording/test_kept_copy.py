@@ -154,3 +154,22 @@ def test_side_records_are_written_as_the_bus_sent_them_when_that_is_what_dumps_w
             files.append([bytes(m.data) for _s, _c, m in make_reader(f).iter_messages()])
     assert files[0] == files[1] and len(files[0]) == 1
     assert b"NaN" not in files[0][0] and b"Infinity" not in files[0][0] and b'"t_s":' in files[0][0]
+
+
+def test_the_record_benchmark_prints_its_figures(tmp_path):
+    """tools/bench_record.py on a synthetic recording: it runs and prints its three figures (no
+    timing is asserted: which is faster is the benchmark's business, not a test's)."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    from recsynth import write_synthetic
+
+    rec = write_synthetic(tmp_path / "synthetic.mcap", events=[{"t_s": 1.0, "kind": "note"}])
+    root = Path(__file__).resolve().parents[2]
+    out = subprocess.run([sys.executable, "-m", "tools.bench_record", str(rec)], capture_output=True, text=True,
+                         cwd=root, timeout=300)
+    assert out.returncode == 0, out.stderr[-2000:]
+    lines = out.stdout.splitlines()
+    assert lines[0].startswith("scoring a run of 5.0 s (500 frames): recorder's copy"), lines[0]
+    assert lines[1].startswith("frame codec, mean over 25 messages") and lines[2].startswith("a truth record of")
