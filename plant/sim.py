@@ -16,6 +16,8 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
+
 from plant.driver import Driver
 from plant.inverter import Inverter, command_cycle_s
 from plant.model.fast import make_stepper
@@ -53,6 +55,10 @@ class PlantSim:
         cycle_s = command_cycle_s()
         self.inverters = {"F": Inverter(self.p, cycle_s), "R": Inverter(self.p, cycle_s)}
         self.advance = make_stepper(self.p, method, substeps)
+        # the compiled stepper's array entry: the state stays a float64 array between steps and
+        # `state` (a list, what every reader gets) is converted from it once per step at most
+        self._on_arrays = getattr(self.advance, "on_arrays", None)
+        self._ua = np.zeros(9)           # the input u as the array the compiled step reads
         self.state = initial_state(self.p, scenario.initial.speed_kph / 3.6)
         self.k = 0                       # step counter: t = k h
         self.override = None
@@ -67,6 +73,19 @@ class PlantSim:
     @property
     def t_s(self) -> float:
         return self.k * self.h
+
+    @property
+    def state(self) -> list:
+        """The state vector (plant/model/vehicle.py layout) as a list of floats."""
+        s = self._state
+        if s is None:
+            s = self._state = self._x.tolist()
+        return s
+
+    @state.setter
+    def state(self, s) -> None:
+        self._state = list(s)
+        self._x = np.array(self._state, dtype=np.float64) if self._on_arrays is not None else None
 
     def set_torque_override(self, trac_f: float, tv_f: float, trac_r: float, tv_r: float) -> None:
         """Motor torque commands straight to the motors (bypassing the inverters); None clears."""
@@ -86,25 +105,48 @@ class PlantSim:
         bp = p.body
         ratio = bp.steering_ratio
         inv_f, inv_r = self.inverters["F"], self.inverters["R"]
+        steer_filter = self.driver.steer_filter
+        radians = math.radians
+        override = self.override
         road = self.road
         uniform = not road.zones
         mu4 = (road.mu,) * 4
+        on_arrays = self._on_arrays
+        ua = self._ua
+        if uniform:
+            ua[5], ua[6], ua[7], ua[8] = mu4
         for _ in range(n):
-            if self.k % DRIVER_PERIOD_STEPS == 0 and self.k:
+            k = self.k
+            if k % DRIVER_PERIOD_STEPS == 0 and k:
                 self._driver_update()
-            sw_deg = self.driver.steer_filter(h)
-            t = self.t_s
-            if self.override is None:
+            sw_deg = steer_filter(h)
+            if override is None:
+                t = k * h
                 tf, vf = inv_f.update(t, h)
                 tr, vr = inv_r.update(t, h)
             else:
-                tf, vf, tr, vr = self.override
-            s = self.state
-            mus = mu4 if uniform else road.mu_wheels(s[0], s[1], s[2], bp)
-            self.u = (math.radians(sw_deg) / ratio, tf, vf, tr, vr) + tuple(mus)
-            self.state = self.advance(s, self.u, 1)
-            self.k += 1
-            if self.k % DRIVER_PERIOD_STEPS == 0:
+                tf, vf, tr, vr = override
+            if uniform:
+                mus = mu4
+            else:
+                s = self.state
+                mus = tuple(road.mu_wheels(s[0], s[1], s[2], bp))
+            delta = radians(sw_deg) / ratio
+            self.u = (delta, tf, vf, tr, vr) + mus
+            if on_arrays is not None:
+                ua[0] = delta
+                ua[1] = tf
+                ua[2] = vf
+                ua[3] = tr
+                ua[4] = vr
+                if not uniform:
+                    ua[5], ua[6], ua[7], ua[8] = mus
+                self._x = on_arrays(self._x, ua, 1)
+                self._state = None
+            else:
+                self._state = self.advance(self.state, self.u, 1)
+            self.k = k = k + 1
+            if k % DRIVER_PERIOD_STEPS == 0:
                 self._track_path()
 
     def _track_path(self) -> None:

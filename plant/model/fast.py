@@ -318,6 +318,12 @@ def _compiled_stepper(p, method: str, n_sub: int, h: float):
 
     def advance(s, u, n_steps=1):
         return run(array(s, dtype=f64), array(u, dtype=f64), n_steps * n_sub, h, bc, tc).tolist()
+
+    def on_arrays(x, u, n_steps=1):
+        """`advance` on float64 arrays (state ``x``, inputs ``u``): a new state array, no list
+        conversion (the same compiled loop, so the same numbers as `advance`)."""
+        return run(x, u, n_steps * n_sub, h, bc, tc)
+    advance.on_arrays = on_arrays
     # load the compiled code now (from numba's cache, or compile it), not at the first step, which
     # on the bench comes after the first tick: a car at rest on mu 1, result discarded
     run(np.zeros(N_STATE), array((0.0,) * 5 + (1.0,) * 4, dtype=f64), 1, h, bc, tc)
@@ -327,7 +333,9 @@ def _compiled_stepper(p, method: str, n_sub: int, h: float):
 def make_stepper(p, method: str | None = None, substeps: int | None = None, compiled: bool | None = None):
     """`advance(s, u, n_steps) -> s`: n outer steps of the data file's size with the inlined
     derivative (Heun RK2 by default; see plant/integrator.py for the choice). ``compiled``
-    (default: `compiled_default`): the same loop compiled with numba (~10x faster per step)."""
+    (default: `compiled_default`): the same loop compiled with numba (~10x faster per step);
+    its `advance.on_arrays(x, u, n_steps)` takes and returns float64 arrays (plant/sim.py
+    keeps the state as an array between steps: no list <-> array conversion per step)."""
     ip = p.integrator
     method = method or ip.method
     n_sub = substeps or ip.substeps
