@@ -67,6 +67,8 @@ class Driver:
         self.target_deg = 0.0
         self.steering_wheel_deg = 0.0
         self.steering_wheel_rate_deg_s = 0.0
+        self._filter_dt_s = self._filter_dp = None    # steer_filter's constants for this dt
+        self._filter_gain = self._filter_max_step = None
         if long_mode == "speed":
             self.integral_pct = self.feedforward_pct(self.speed_target_m_s)
 
@@ -113,10 +115,16 @@ class Driver:
 
     def steer_filter(self, dt_s: float) -> float:
         """Advance the steering-wheel lag and rate limit by dt; returns the angle [deg]."""
-        lag = self.dp.steer_lag_s
-        want = self.target_deg if lag <= 0 else self.steering_wheel_deg + (self.target_deg - self.steering_wheel_deg) * min(1.0, dt_s / lag)
-        max_step = self.dp.steer_rate_limit_deg_s * dt_s
-        step = max(-max_step, min(max_step, want - self.steering_wheel_deg))
-        self.steering_wheel_deg += step
+        if dt_s != self._filter_dt_s or self.dp is not self._filter_dp:   # per-dt constants, computed once
+            lag = self.dp.steer_lag_s
+            self._filter_gain = None if lag <= 0 else min(1.0, dt_s / lag)
+            self._filter_max_step = self.dp.steer_rate_limit_deg_s * dt_s
+            self._filter_dt_s, self._filter_dp = dt_s, self.dp
+        sw = self.steering_wheel_deg
+        gain = self._filter_gain
+        want = self.target_deg if gain is None else sw + (self.target_deg - sw) * gain
+        max_step = self._filter_max_step
+        step = max(-max_step, min(max_step, want - sw))
+        self.steering_wheel_deg = sw = sw + step
         self.steering_wheel_rate_deg_s = step / dt_s if dt_s > 0 else 0.0
-        return self.steering_wheel_deg
+        return sw

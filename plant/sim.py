@@ -128,6 +128,9 @@ class PlantSim:
                 tf, vf, tr, vr = override
             if uniform:
                 mus = mu4
+            elif on_arrays is not None:     # three floats of the array, not the whole list
+                x = self._x
+                mus = tuple(road.mu_wheels(float(x[0]), float(x[1]), float(x[2]), bp))
             else:
                 s = self.state
                 mus = tuple(road.mu_wheels(s[0], s[1], s[2], bp))
