@@ -15,6 +15,7 @@ bypasses the inverters (plant-only tests).
 from __future__ import annotations
 
 import math
+import operator
 
 import numpy as np
 
@@ -29,6 +30,7 @@ from plant.sensors import Sensors
 from plant.truth import TRUTH_FIELDS
 
 DRIVER_PERIOD_STEPS = 10
+_truth_values = operator.itemgetter(*TRUTH_FIELDS)
 
 
 class PlantSim:
@@ -176,8 +178,7 @@ class PlantSim:
 
     def truth(self, done: bool = False) -> dict:
         s = self.state
-        o = self.outputs()
-        tr = dict(o)
+        tr = self.outputs().copy()
         tr.update({
             "t_s": self.t_s, "x_m": s[0], "y_m": s[1], "yaw_rad": s[2], "vx_m_s": s[3], "vy_m_s": s[4],
             "yaw_rate_rad_s": s[5],
@@ -192,7 +193,7 @@ class PlantSim:
             "cones_hit": len(self.cones_hit),
             "done": int(done),
         })
-        return {k: tr[k] for k in TRUTH_FIELDS}
+        return dict(zip(TRUTH_FIELDS, _truth_values(tr)))      # TRUTH_FIELDS' order
 
     # -- sensor frames (physical DBC signal values) ---------------------------------------------
     def imu_signals(self) -> dict:
