@@ -47,3 +47,31 @@ def test_compiled_stepper_equals_python_and_reference(params):
         worst = max(worst, max(abs(a - b) / (1.0 + abs(b)) for a, b in zip(s_c, s_r)))
     assert worst < 1e-9
     assert s_c[3] > 1.5                      # it did accelerate: the comparison is not trivial
+
+
+def test_plant_array_state_equals_list_state():
+    """PlantSim keeps the compiled integrator's state as an array between steps; a run through
+    the list entry (`advance` on lists, what the Python path does) gives the same states and
+    truth records bit for bit, on a zoned road (mu read from the state each step) with steering
+    and inverter commands."""
+    from hil_sim.scenario import load_scenario
+    from plant.sim import PlantSim
+
+    runs = []
+    for arrays in (True, False):
+        sim = PlantSim(load_scenario("split-mu-ice-left"))
+        assert sim._on_arrays is not None              # the compiled stepper (the bench default)
+        if not arrays:
+            sim._on_arrays = None
+        records = []
+        for k in range(1500):
+            if k % 5 == 0:
+                for axle in "FR":
+                    sim.inverters[axle].receive(sim.t_s, 150.0 + 0.05 * k, 8.0 - 0.01 * k, 1, True)
+            sim.step(1)
+            if k % 10 == 0:
+                records.append(sim.truth())
+        runs.append((sim.state, records))
+    assert runs[0] == runs[1]
+    assert runs[0][0][3] > 1.0                         # it moved: the comparison is not trivial
+    assert len({r["mu_fl"] for r in runs[0][1]} | {r["mu_fr"] for r in runs[0][1]}) > 1   # two mu zones met
