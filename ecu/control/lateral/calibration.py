@@ -109,6 +109,18 @@ class TvAllocationCal(Config):
     surface: str
 
 
+class YawRateSensorCal(Config):
+    """The VCU's model of the IMU yaw rate (ecu.control.lateral.dead_band)."""
+    noise_std_rad_s: NonNegative
+    resolution_rad_s: NonNegative
+
+
+class YawDeadBandCal(Config):
+    n_sigma: NonNegative                      # band = n_sigma x the yaw-rate sample std (0: off)
+    straight_yaw_rate_rad_s: Positive         # |w_ref (5.8)| at which the band is gone
+    release_tau_s: NonNegative                # decay of the held |w_ref| (the band comes back)
+
+
 class LateralFile(Config):
     """The sections of ``lateral.toml``."""
 
@@ -120,6 +132,8 @@ class LateralFile(Config):
     smc: SmcCal
     vy_observer: VyObserverCal
     tv_allocation: TvAllocationCal
+    yaw_rate_sensor: YawRateSensorCal | None = None
+    yaw_dead_band: YawDeadBandCal | None = None
 
 
 class LateralCalibration(LateralFile, kw_only=True):

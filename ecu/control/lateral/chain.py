@@ -30,6 +30,7 @@ from dataclasses import dataclass, field
 from ecu.control.lateral.base import (STATUS_FAILED, STATUS_FALLBACK, STATUS_LATE, STATUS_OK,
                                       LateralController, LateralState)
 from ecu.control.lateral.calibration import LateralCalibration, load_lateral_calibration
+from ecu.control.lateral.dead_band import StraightDeadBand
 from ecu.control.lateral.flc import FlcLateralController
 from ecu.control.lateral.smc import SmcLateralController
 from ecu.control.lateral.vy_observer import VyObserver
@@ -121,6 +122,7 @@ class LateralChain:
         self.controller = make_controller(o.controller, self.cal)
         self.reference = YawReference(self.cal, o.yaw_ref_limit_mode)
         self.observer = VyObserver(self.cal)
+        self.dead_band = StraightDeadBand.from_calibration(self.cal)
         self.allocator = TvAllocator(self.cal, surface=o.mz_ftv_surface)
         self.reset()
 
@@ -131,6 +133,8 @@ class LateralChain:
     def reset(self) -> None:
         self.reference.reset()
         self.observer.reset()
+        if self.dead_band is not None:
+            self.dead_band.reset()
         if self.controller is not None:
             self.controller.reset()
         self._speed_ok = False
@@ -164,6 +168,10 @@ class LateralChain:
                                   o.yaw_ref_limit)
         res.yaw_rate_ref_rad_s = ref.yaw_rate_ref_rad_s
         res.yaw_ref_limited = ref.limited
+        # the yaw rate the controller acts on: the error within the IMU's noise ignored on a straight
+        yaw_rate = inputs.yaw_rate_rad_s
+        if self.dead_band is not None:
+            yaw_rate = self.dead_band.step(yaw_rate, ref.yaw_rate_ref_rad_s, ref.yaw_rate_ref_unlimited_rad_s, ts)
 
         if sensors_ok:
             res.vy_est_m_s = self.observer.step(inputs.ay_m_s2, inputs.yaw_rate_rad_s, vx, delta, ts)
@@ -178,7 +186,7 @@ class LateralChain:
             if not self._active:
                 self.controller.reset()
             state = LateralState(vx_m_s=vx, vy_m_s=res.vy_est_m_s,
-                                 yaw_rate_rad_s=inputs.yaw_rate_rad_s,
+                                 yaw_rate_rad_s=yaw_rate,
                                  yaw_rate_ref_rad_s=ref.yaw_rate_ref_rad_s,
                                  yaw_rate_ref_next_rad_s=ref.yaw_rate_ref_next_rad_s,
                                  yaw_rate_ref_dot_rad_s2=ref.yaw_rate_ref_dot_rad_s2,
