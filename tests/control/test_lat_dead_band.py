@@ -24,16 +24,33 @@ def run_chain(cal, yaw_rates, sw_rad=0.0, vx=15.0, controller="wosa"):
                                        imu_valid=True), vx).mz_cmd_nm for r in yaw_rates])
 
 
-def test_the_band_is_three_sigma_of_the_imu_model():
+def imu_noise(n, seed, scale=1.0):
+    s = CAL.yaw_rate_sensor
+    x = np.random.default_rng(seed).normal(0.0, scale * s.noise_std_rad_s, n)
+    return np.round(x / s.resolution_rad_s) * s.resolution_rad_s
+
+
+def band_after(samples):
     band = StraightDeadBand.from_calibration(CAL)
-    assert band.band_rad_s == pytest.approx(3.0 * SIGMA) and 0.0055 < band.band_rad_s < 0.0065
+    for r in samples:
+        band.step(float(r), 0.0, 0.0, CAL.ts_s)
+    return band
+
+
+def test_the_band_is_three_sigma_of_the_noise_seen_at_most_the_imu_model():
     assert StraightDeadBand.from_calibration(NO_BAND) is None
+    full = 3.0 * SIGMA
+    assert 0.0055 < full < 0.0065
+    seen = band_after(imu_noise(500, 1)).width_rad_s            # the model's noise: ~3 sigma
+    assert 0.8 * full < seen <= full, (seen, full)
+    assert band_after(imu_noise(500, 2, scale=10.0)).width_rad_s == pytest.approx(full)   # capped
+    quiet = band_after(np.linspace(0.0, 0.01, 500)).width_rad_s   # a noise-free IMU: no band
+    assert quiet < 0.05 * full, quiet
 
 
 @pytest.mark.parametrize("controller", ["wosa", "flc", "smc"])
 def test_the_yaw_moment_ignores_the_imu_noise_on_a_straight(controller):
-    noise = np.random.default_rng(3).normal(0.0, CAL.yaw_rate_sensor.noise_std_rad_s, 1000)
-    noise = np.round(noise / CAL.yaw_rate_sensor.resolution_rad_s) * CAL.yaw_rate_sensor.resolution_rad_s
+    noise = imu_noise(1000, 3)
     with_band = run_chain(CAL, noise, controller=controller)[100:]
     without = run_chain(NO_BAND, noise, controller=controller)[100:]
     assert without.std() > 20.0, without.std()
@@ -41,21 +58,24 @@ def test_the_yaw_moment_ignores_the_imu_noise_on_a_straight(controller):
 
 
 def test_a_real_yaw_error_on_the_straight_is_still_corrected():
-    """A yaw disturbance beyond the band (split friction, a gust): the counter-moment is the
-    controller's for the part beyond the band, continuous in the error (no step at its edge)."""
-    r = np.linspace(0.0, 0.03, 301)
-    mz_band = run_chain(CAL, r)
-    mz_free = run_chain(NO_BAND, r)
-    inside = r <= 0.9 * 3.0 * SIGMA
-    assert np.all(np.abs(mz_band[inside]) < 0.03 * np.abs(mz_free[inside]).max())   # the Vy estimate's share
-    assert mz_band[-1] < -500.0 and mz_band[-1] == pytest.approx(
-        mz_free[-1] * (0.03 - 3.0 * SIGMA) / 0.03, rel=0.15)
-    assert np.max(np.abs(np.diff(mz_band))) < 2.0 * np.max(np.abs(np.diff(mz_free)))
+    """A yaw disturbance beyond the band (split friction, a gust) on the noisy straight: the
+    counter-moment is the controller's for the part beyond the band."""
+    r = 0.02 + imu_noise(600, 4)
+    with_band = run_chain(CAL, r)[300:].mean()
+    without = run_chain(NO_BAND, r)[300:].mean()
+    assert with_band < -300.0
+    assert with_band == pytest.approx(without * (0.02 - 3.0 * SIGMA) / 0.02, rel=0.15)
+
+
+def test_a_noise_free_imu_gets_the_plain_command():
+    """The shipped scenarios run without noise: a small yaw error there is corrected as before."""
+    r = np.full(300, 0.003)
+    assert np.allclose(run_chain(CAL, r), run_chain(NO_BAND, r), rtol=0.0, atol=1e-9)
 
 
 def test_no_band_in_a_turn():
     """The driver steers: the band is gone from the first step and the command is the plain one."""
-    r = np.random.default_rng(5).normal(0.05, 0.002, 300)
+    r = 0.05 + imu_noise(300, 5)
     assert np.array_equal(run_chain(CAL, r, sw_rad=math.radians(30.0)),
                           run_chain(NO_BAND, r, sw_rad=math.radians(30.0)))
 

@@ -119,6 +119,8 @@ class YawDeadBandCal(Config):
     n_sigma: NonNegative                      # band = n_sigma x the yaw-rate sample std (0: off)
     straight_yaw_rate_rad_s: Positive         # |w_ref (5.8)| at which the band is gone
     release_tau_s: NonNegative                # decay of the held |w_ref| (the band comes back)
+    noise_filter_s: NonNegative               # low pass of the seen noise variance
+    noise_floor_share: NonNegative            # seen noise under this share of the model's: no band
 
 
 class LateralFile(Config):
