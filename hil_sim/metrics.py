@@ -34,6 +34,9 @@ Definitions (all from plant ground truth unless said otherwise):
 - ``friction_drop_slip_recovery_s``, ``friction_drop_peak_slip``,
   ``friction_rise_traction_recovery_s`` (extras): friction steps under the front axle, see
   `_friction_step_metrics`;
+- ``sine_dwell_yaw_ratio_1s``, ``sine_dwell_yaw_ratio_1_75s``,
+  ``sine_dwell_lateral_displacement_m`` (extras): FMVSS 126's stability and responsiveness
+  figures of a sine with dwell (open-loop steering with a reversal), see `_sine_dwell_metrics`;
 - ``cones_hit``: the plant's count, on cone courses only (a path named
   ``iso3888*`` or cones in ``/bench/meta``), else None;
 - ``completed``: the end of the manoeuvre was reached (``done``, or the truth
@@ -68,6 +71,12 @@ LAUNCH_BAND_AFTER_S = 1.5     # launch_slip_band: from this long after the first
 FRICTION_STEP = 0.2            # a change of the front wheels' mu by more than this is a friction step
 SLIP_RECOVERED = 0.2           # friction_drop_slip_recovery_s: every wheel back under this slip
 TRACTION_RECOVERED = 0.9       # friction_rise_traction_recovery_s: traction back to this share of FxTarget
+
+# FMVSS 126 S5.2 (sine with dwell): steering events by the steering wheel angle, the checks' times
+SWD_START_DEG = 5.0            # the steering has begun once |steering wheel| reaches this ...
+SWD_ZERO_DEG = 0.5             # ... from its last sample under this (BOS); COS: back under it at the end
+SWD_YAW_AFTER_COS_S = (1.0, 1.75)   # yaw rate ratios at COS + these
+SWD_LATERAL_AFTER_BOS_S = 1.07      # lateral displacement of the CG at BOS + this
 
 STEADY_SETTLE_S = 1.0          # fx_tracking_steady_rmse_n: the target held this long
 STEADY_REL_TOL, STEADY_ABS_TOL_N, STEADY_MIN_TARGET_N = 0.02, 20.0, 100.0
@@ -264,6 +273,55 @@ def _launch_metrics(truth, man: np.ndarray) -> dict:
     return out
 
 
+def _sine_dwell_metrics(truth) -> dict:
+    """FMVSS 126 S5.2 of an open-loop steering manoeuvre with a reversal (sine with dwell), from
+    the true steering wheel angle, yaw rate and position:
+
+    - BOS (beginning of steer): the last sample with |steering wheel| under ``SWD_ZERO_DEG``
+      before it first reaches ``SWD_START_DEG``; COS (completion of steer): the first sample under
+      ``SWD_ZERO_DEG`` after the last one at ``SWD_START_DEG`` or more;
+    - ``sine_dwell_yaw_ratio_1s`` / ``_1_75s``: yaw rate at COS + 1.0 s / 1.75 s over the peak yaw
+      rate of the second lobe (the largest yaw rate of the second lobe's sign between the steering
+      wheel's sign change and COS; S5.2.1: <= 0.35, S5.2.2: <= 0.20);
+    - ``sine_dwell_lateral_displacement_m``: the CG's lateral displacement at BOS + 1.07 s, across
+      the heading at BOS (S5.2.3: >= 1.83 m for a vehicle up to 3,500 kg, amplitude >= 5 A).
+    None when the steering has no reversal or the truth ends before COS + 1.75 s."""
+    out = {"sine_dwell_yaw_ratio_1s": None, "sine_dwell_yaw_ratio_1_75s": None,
+           "sine_dwell_lateral_displacement_m": None}
+    sw, yaw_rate = _col(truth, "steering_wheel_deg"), _col(truth, "yaw_rate_rad_s")
+    x, y, psi = _col(truth, "x_m"), _col(truth, "y_m"), _col(truth, "yaw_rad")
+    if any(c is None for c in (sw, yaw_rate, x, y, psi)):
+        return out
+    t = truth.t_s
+    big = np.flatnonzero(np.abs(np.nan_to_num(sw)) >= SWD_START_DEG)
+    if not big.size:
+        return out
+    first, last = int(big[0]), int(big[-1])
+    small = np.abs(np.nan_to_num(sw)) < SWD_ZERO_DEG
+    before = np.flatnonzero(small[:first])
+    after = np.flatnonzero(small[last:])
+    if not before.size or not after.size:
+        return out
+    i_bos, i_cos = int(before[-1]), last + int(after[0])
+    sign0 = np.sign(sw[first])
+    second = np.flatnonzero(np.sign(np.nan_to_num(sw[first:i_cos])) == -sign0)
+    if not second.size:
+        return out                                  # no reversal: not a sine with dwell
+    i_rev = first + int(second[0])
+    lobe = yaw_rate[i_rev:i_cos + 1] * -sign0       # the second lobe's yaw, positive
+    peak = float(np.nanmax(lobe)) if lobe.size else 0.0
+    t_cos = float(t[i_cos])
+    if peak > 0.0 and t[-1] >= t_cos + SWD_YAW_AFTER_COS_S[-1]:
+        for key, dt in zip(("sine_dwell_yaw_ratio_1s", "sine_dwell_yaw_ratio_1_75s"), SWD_YAW_AFTER_COS_S):
+            out[key] = _f(float(np.interp(t_cos + dt, t, yaw_rate)) * -sign0 / peak)
+    t_lat = float(t[i_bos]) + SWD_LATERAL_AFTER_BOS_S
+    if t[-1] >= t_lat:
+        dx = float(np.interp(t_lat, t, x)) - float(x[i_bos])
+        dy = float(np.interp(t_lat, t, y)) - float(y[i_bos])
+        out["sine_dwell_lateral_displacement_m"] = _f(abs(dy * math.cos(psi[i_bos]) - dx * math.sin(psi[i_bos])))
+    return out
+
+
 def _friction_step_metrics(truth, man: np.ndarray, long_msg) -> dict:
     """Friction steps under the front axle (issue 15), from the truth's mu of the front wheels:
 
@@ -415,6 +473,9 @@ def compute_metrics(rec, scenario: Any = None) -> dict:
             # chattering: total variation of the commanded moment per second [N m/s]
             m["mz_total_variation_per_s"] = float(np.sum(np.abs(np.diff(mz))) / span) if span > 0 else None
     m.update(_friction_step_metrics(truth, man, long_msg))
+    m.update(_sine_dwell_metrics(truth) if info.lateral_mode in ("steer", None) else
+             {"sine_dwell_yaw_ratio_1s": None, "sine_dwell_yaw_ratio_1_75s": None,
+              "sine_dwell_lateral_displacement_m": None})
     m.update(_launch_metrics(truth, man) if pedal_run else
              {"launch_slip_band": None, "launch_min_slip": None, "launch_traction_mu_share": None})
     m["vcu_step_p99_ms"] = _task_p99_ms(rec.events, "VCU")
