@@ -273,7 +273,7 @@ def _launch_metrics(truth, man: np.ndarray) -> dict:
     return out
 
 
-def _sine_dwell_metrics(truth) -> dict:
+def _sine_dwell_metrics(truth, applies: bool = True) -> dict:
     """FMVSS 126 S5.2 of an open-loop steering manoeuvre with a reversal (sine with dwell), from
     the true steering wheel angle, yaw rate and position:
 
@@ -285,9 +285,12 @@ def _sine_dwell_metrics(truth) -> dict:
       wheel's sign change and COS; S5.2.1: <= 0.35, S5.2.2: <= 0.20);
     - ``sine_dwell_lateral_displacement_m``: the CG's lateral displacement at BOS + 1.07 s, across
       the heading at BOS (S5.2.3: >= 1.83 m for a vehicle up to 3,500 kg, amplitude >= 5 A).
-    None when the steering has no reversal or the truth ends before COS + 1.75 s."""
+    None when it does not apply (``applies``: an open-loop steering scenario), the steering has
+    no reversal or the truth ends before COS + 1.75 s."""
     out = {"sine_dwell_yaw_ratio_1s": None, "sine_dwell_yaw_ratio_1_75s": None,
            "sine_dwell_lateral_displacement_m": None}
+    if not applies:
+        return out
     sw, yaw_rate = _col(truth, "steering_wheel_deg"), _col(truth, "yaw_rate_rad_s")
     x, y, psi = _col(truth, "x_m"), _col(truth, "y_m"), _col(truth, "yaw_rad")
     if any(c is None for c in (sw, yaw_rate, x, y, psi)):
@@ -473,9 +476,7 @@ def compute_metrics(rec, scenario: Any = None) -> dict:
             # chattering: total variation of the commanded moment per second [N m/s]
             m["mz_total_variation_per_s"] = float(np.sum(np.abs(np.diff(mz))) / span) if span > 0 else None
     m.update(_friction_step_metrics(truth, man, long_msg))
-    m.update(_sine_dwell_metrics(truth) if info.lateral_mode in ("steer", None) else
-             {"sine_dwell_yaw_ratio_1s": None, "sine_dwell_yaw_ratio_1_75s": None,
-              "sine_dwell_lateral_displacement_m": None})
+    m.update(_sine_dwell_metrics(truth, applies=info.lateral_mode in ("steer", None)))
     m.update(_launch_metrics(truth, man) if pedal_run else
              {"launch_slip_band": None, "launch_min_slip": None, "launch_traction_mu_share": None})
     m["vcu_step_p99_ms"] = _task_p99_ms(rec.events, "VCU")

@@ -654,12 +654,8 @@ class HilSimBus(can.BusABC):
 
     def recv_side(self, timeout: float | None = None):
         """Monitor clients: next ``(topic, t_s, payload)`` side-channel record, or None on timeout."""
-        if not self._monitor:
-            raise RuntimeError("hilsim recv_side: this bus was opened without monitor=True")
-        if not self._wait_for(self._side, timeout):
-            return None
-        topic, t_ns, raw = self._side.popleft()
-        return topic, t_ns / 1e9, P.unpack_json(raw)
+        rec = self.recv_side_json(timeout)
+        return None if rec is None else rec[:3]
 
     def recv_side_json(self, timeout: float | None = None):
         """`recv_side` with the record's JSON text as sent: ``(topic, t_s, payload, json_bytes)``

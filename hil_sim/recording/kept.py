@@ -17,6 +17,7 @@ growing and the bench reads the file) reads the file as before.
 from __future__ import annotations
 
 import math
+from operator import itemgetter
 from typing import NamedTuple
 
 KEEP_LIMIT = 300_000            # records kept (frames + others, ~200 B each: ~60 MB): ~3.5 min of bench
@@ -91,10 +92,10 @@ class KeptCopy:
             return None
         from pathlib import Path
 
-        from hil_sim.recording.reader import _assemble, _FrameRecord
+        from hil_sim.recording.reader import _assemble, _FrameRecord, _log_time
 
         # the reader's order: file order, then a stable sort on log time
-        frames = sorted(self.frames, key=_first)
+        frames = sorted(self.frames, key=itemgetter(0))
         msgs = sorted(self.messages, key=_log_time)
         # a /can/ record as the reader decodes it: a non-finite timestamp was written as null
         records = [(lt, _FrameRecord(id=can_id, timestamp=t if math.isfinite(t) else None, extended=ext, dlc=dlc,
@@ -105,10 +106,3 @@ class KeptCopy:
                          truncated=False, reason="", trace_hash=trace_hash,
                          frames_given=(self.frame_topic, records) if records else None)
 
-
-def _first(item) -> int:
-    return item[0]
-
-
-def _log_time(item) -> int:
-    return item[2].log_time

@@ -46,8 +46,7 @@ class RecorderThread(threading.Thread):
         self.error: BaseException | None = None
         self._last_data = time.monotonic()
         # with the record's JSON as sent, where the bus gives it (hilsim): the recorder may write it as is
-        self._recv_side_json = getattr(bus, "recv_side_json", None)
-        self._recv_side = getattr(bus, "recv_side", None)
+        self._recv_side = getattr(bus, "recv_side_json", None) or getattr(bus, "recv_side", None)
 
     def _pump(self, timeout: float) -> bool:
         """One round: the frames already queued (waiting up to ``timeout`` for the first;
@@ -70,17 +69,12 @@ class RecorderThread(threading.Thread):
                 break
             msg = self.bus.recv(timeout=0.0)
         if self._recv_side is not None:
-            with_json = self._recv_side_json
             while True:
-                rec = with_json(0.0) if with_json is not None else self._recv_side(0.0)
+                rec = self._recv_side(0.0)
                 if rec is None:
                     break
-                if with_json is not None:
-                    topic, t_s, payload, text = rec
-                    self.recorder.write_side(topic, t_s, payload, sent_json=text)
-                else:
-                    topic, t_s, payload = rec
-                    self.recorder.write_side(topic, t_s, payload)
+                topic, t_s, payload, *sent = rec            # recv_side_json: the JSON as sent too
+                self.recorder.write_side(topic, t_s, payload, sent_json=sent[0] if sent else None)
                 self.side[topic] += 1
                 if self.on_side is not None:
                     self.on_side(topic, t_s, payload)

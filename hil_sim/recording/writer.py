@@ -194,8 +194,6 @@ class Recorder:
         self._topics: dict[str, int] = {}
         # keep=True: a copy of every record for `recording()` (hil_sim/recording/kept.py)
         self._kept = KeptCopy(can_topic(channel)) if keep else None
-        self._closed_ok = False
-        self._undecoded = 0
         self._frame_channel = self._channel_for(can_topic(channel), FRAME_SCHEMA_NAME, FRAME_SCHEMA)
         self._frame_json = FrameJson()
         from hil_sim.recording.senders import SenderMap, shipped_sender_map
@@ -379,14 +377,18 @@ class Recorder:
                             self._write_decoded(*item)
                     else:
                         undecoded = len(deferred)
-                self._undecoded = undecoded
                 stats = self.stats
                 if undecoded:
                     stats["undecoded_frames"] = undecoded
                 self._add_metadata(RECORDER_METADATA, {k: json.dumps(v) for k, v in stats.items()})
                 self._writer.finish()
                 self._file.fsync()
-                self._closed_ok = True
+                if undecoded and self._kept is not None:
+                    self._kept.drop()            # the file lacks the decoded topics the copy would give
+            except BaseException:
+                if self._kept is not None:
+                    self._kept.drop()            # a close that failed: only the file tells what is there
+                raise
             finally:
                 self._file.close()
 
@@ -402,7 +404,7 @@ class Recorder:
         run) or the file was closed without its deferred decoded topics: read the file."""
         with self._lock:
             kept = self._kept
-            if kept is None or not self._closed_ok or self._undecoded:
+            if kept is None or not self._closed:
                 return None
             return kept.recording(self.path, channel=channel, require_truth=require_truth, trace_hash=trace_hash)
 
