@@ -419,10 +419,10 @@ class Runtime:
                 missed = (now_ns - task.next_ns) // task.period_ns
                 task.skipped += missed
                 task.next_ns += missed * task.period_ns
-        elif task.next_ns <= int(round(start_s * _NS)):        # _ns, inline
+        elif task.next_ns <= (start_ns := int(round(start_s * _NS))):        # _ns, inline
             # virtual: the tick jumped past several releases; run once, skip the rest
             before = task.next_ns
-            task.rebase(_ns(start_s) + 1)
+            task.rebase(start_ns + 1)
             task.skipped += (task.next_ns - before) // task.period_ns
         return c1
 

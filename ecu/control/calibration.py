@@ -302,7 +302,6 @@ class TvLsdCal(Config):
     wrong_way_time_s: NonNegative = 0.1   # ... and the favoured wheel spinning past it by s* this long on end
     request_feedforward: NonNegative = 0.0   # at speed: this share of each change of the axle request goes to the shift (0: off)
     feedforward_release_error: NonNegative = 0.5   # ... while the relative error is over -this (not returning to 0)
-    start_time_s: NonNegative = 0.0       # walking pace: a difference over the width acts once it lasts this long with one sign (0: off)
     proportional_speed_m_s: NonNegative = 0.0   # the P action's width is at least s* x this / Vx (0: s*)
     noise_sigmas: NonNegative = 0.0       # the slip-difference width is at least this x the noise of d_p (m/s) over max(Vx, floor)
 

@@ -16,6 +16,7 @@ slip speed above the noise the sensor model gives.
 """
 from __future__ import annotations
 
+import functools
 import math
 
 
@@ -25,6 +26,7 @@ def sample_std(noise_std: float, resolution: float) -> float:
     return math.sqrt(noise_std ** 2 + resolution ** 2 / 12.0)
 
 
+@functools.lru_cache(maxsize=64)      # a pure function of its numbers; every limited slip at start asks
 def predicted_noise_gain(ts_s: float, rate_filter_s: float, prediction_time_s: float,
                          n_samples: int = 2000) -> float:
     """RMS gain of white sample noise through x_p[k] = x[k] + T_p y[k], y the sample difference

@@ -85,8 +85,6 @@ class TvLimitedSlip:
         self.d_prev = None
         self.d_rate_1_s = 0.0
         self.wrong_way_s = 0.0                    # walking pace: the favoured wheel spinning this long
-        self.persist_s = 0.0                      # walking pace: the error over 0 with one sign this long
-        self._persist_sign = 0.0
         self.request_prev_n = None                # the axle request of the last task (feed-forward)
 
     @property
@@ -174,21 +172,8 @@ class TvLimitedSlip:
         else:
             against = reversing = False
             self.wrong_way_s = 0.0
-        # walking pace: a difference over the width counts once it has lasted ``start_time_s`` on end
-        # with one sign and the wheel with more slip spins past the width (a wheel on lower friction
-        # spins up and on; the launch's wheel oscillation with the sensors' noise swings d_p through
-        # the width for one to three tasks, and each swing's P action kicked the wheels apart and the
-        # hold kept the integral it left: the favoured wheel spun to slip 1.0 at 0.8 s, launch-low-mu
-        # with noise, seed 14; a difference made by a wheel rolling back in the launch transient
-        # started a shift towards the ice wheel under task jitter, which the hold kept until its
-        # wrong-way turn, split-mu-ice-right in tests/control/test_tv_lsd_task_timing.py)
         over = self.error > 0.0
-        self.persist_s = (self.persist_s + self.ts_s if over and sign == self._persist_sign
-                          else (self.ts_s if over else 0.0))
-        self._persist_sign = sign
-        confirmed = (not walking or reversing or c.start_time_s <= 0.0              # 0: rule off
-                     or (self.persist_s >= c.start_time_s - 1e-9 and max(s_l, s_r) > s_star))
-        if over and not against and confirmed:        # grow towards the wheel with less slip
+        if over and not against:        # grow towards the wheel with less slip
             self.integral_n += sign * (-rate) * c.rate_scale_n * self.ts_s
         elif not walking:                   # the difference is gone: back towards 0
             step = max(rate, 0.0) * c.rate_scale_n * self.ts_s
@@ -213,7 +198,6 @@ class TvLimitedSlip:
         # limits; just over walking pace it limit-cycled at ~12 Hz (shift -1700 <-> +800 N at 3.5 m/s)
         p_width = max(s_star, target * c.proportional_speed_m_s / max(abs(vx_m_s), self.floor_speed_m_s))
         p_err = (abs(d_p) - p_width) / p_width
-        p = (0.0 if reversing or not confirmed
-             else sign * c.proportional_n * min(max(p_err, 0.0), c.error_max))
+        p = 0.0 if reversing else sign * c.proportional_n * min(max(p_err, 0.0), c.error_max)
         self.shift_n = max(-lim, min(lim, self.integral_n + p))
         return self.shift_n

@@ -184,14 +184,14 @@ def test_walking_pace_noise_starts_no_shift(seed):
     axle limiter keeps regulating the larger slip). With the width at the slip target alone (0.03 m/s
     at walking pace, under the 0.021 m/s noise of the predicted difference) the walking-pace hold
     ratchets noise spikes up into a shift that favours one wheel (launch-low-mu with noise); either
-    guard alone (the noise width, or ``start_time_s``: 50 ms on end with one sign) stops it here."""
+    noise width stops it here."""
     from hil_sim.core.config import replace
 
     cal = load_calibration()
     slips = _noisy_walking_slips(TvLimitedSlip(cal), seed)
     shifted = TvLimitedSlip(cal)
     assert shifted.noise_width_m_s == pytest.approx(0.064, abs=0.002)
-    bare = TvLimitedSlip(replace(cal, tv_lsd=replace(cal.tv_lsd, noise_sigmas=0.0, start_time_s=0.0)))
+    bare = TvLimitedSlip(replace(cal, tv_lsd=replace(cal.tv_lsd, noise_sigmas=0.0)))
     for s_l, s_r in slips:
         shifted.step(s_l, s_r, 0.03, 0.5, 0.0, True, axle_force_n=1800.0)
         bare.step(s_l, s_r, 0.03, 0.5, 0.0, True, axle_force_n=1800.0)
