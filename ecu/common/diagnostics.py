@@ -150,17 +150,17 @@ class RxDiagnostics:
         in_grace = now_s - self._t0 < self.grace_s
         rx, dtc, mode = self.rt.rx, self.rt.dtc, self.rt.mode
         if self._rows is None:
-            # per row: its message, the mode its loss requests (None: normal, never a reason),
-            # its RxMessage and DTCs; per group: its reason, messages and mode likewise
-            self._rows = [(d, d.message, d.mode if d.mode != "normal" else None, rx.get(d.message),
-                           lost_dtc, invalid_dtc) for d, lost_dtc, invalid_dtc in self._dtcs]
-            self._group_rows = [(reason, messages, level if level != "normal" else None)
+            # per row: its message, the mode its loss requests, its RxMessage and DTCs;
+            # per group: its reason, messages and mode likewise
+            self._rows = [(d, d.message, d.mode, rx.get(d.message), lost_dtc, invalid_dtc)
+                          for d, lost_dtc, invalid_dtc in self._dtcs]
+            self._group_rows = [(reason, messages, level)
                                 for reason, (messages, level) in self.groups.items()]
             for level in [d.mode for d in self.table] + [lv for _, lv in self.groups.values()]:
                 mode_level(level)                   # an unknown mode is an error at once
 
         faulty = self.faulty = set()
-        requested = mode.requested
+        request = mode.request          # a request that changes nothing returns at once
         with mode.batch(now_s):
             for d, message, level, rm, lost_dtc, invalid_dtc in self._rows:
                 st = rm.status
@@ -171,15 +171,11 @@ class RxDiagnostics:
                     dtc.set(d.lost_code, lost, now_s)
                 if invalid_dtc.active != invalid:
                     dtc.set(d.invalid_code, invalid, now_s)
-                if lost or invalid:
+                bad = lost or invalid
+                if bad:
                     faulty.add(message)
-                    if requested(message) != level:      # a request only where it changes the reasons
-                        mode.request(message, d.mode, True, now_s)
-                elif requested(message) is not None:
-                    mode.request(message, d.mode, False, now_s)
+                request(message, level, bad, now_s)
             for reason, messages, level in self._group_rows:
-                active = all(m in faulty for m in messages)
-                if requested(reason) != (level if active else None):
-                    mode.request(reason, level or "normal", active, now_s)
+                request(reason, level, all(m in faulty for m in messages), now_s)
         if not in_grace and dtc.untested:      # every monitor has a result now (ISO 14229 TNC bits)
             dtc.tests_completed(self._codes, now_s)

@@ -49,19 +49,21 @@ class ModeManager:
         """Active reasons -> the mode each requests."""
         return dict(self._reasons)
 
-    def requested(self, reason: str) -> str | None:
-        """The mode ``reason`` requests now (None: not active). A `request` that would leave
-        this as it is changes nothing (in a batch it need not be made)."""
-        return self._reasons.get(reason)
-
     def request(self, reason: str, mode: str, active: bool, now_s: float) -> str:
-        """Request (``active``) or withdraw ``mode`` for ``reason``; returns the mode."""
+        """Request (``active``) or withdraw ``mode`` for ``reason``; returns the mode. A request
+        that leaves the reasons as they are changes nothing and returns at once (callers make
+        one every step): outside a batch the mode already follows the reasons, in a batch or
+        once frozen there is nothing to evaluate."""
         if mode not in _LEVEL:
             mode_level(mode)                     # raises the ValueError
-        if active and mode != "normal":
-            self._reasons[reason] = mode
+        want = mode if active and mode != "normal" else None
+        reasons = self._reasons
+        if reasons.get(reason) == want:
+            return self.mode
+        if want is None:
+            del reasons[reason]
         else:
-            self._reasons.pop(reason, None)
+            reasons[reason] = want
         if self._batch or self.frozen:           # what _evaluate would return (the hot path: a batch)
             return self.mode
         return self._evaluate(now_s)
@@ -129,11 +131,7 @@ def merge_control_mode(mode: "ModeManager", code: int, now_s: float) -> int:
     """The mode code an ECU puts on the bus: the more severe of what its control
     step says (``code``) and what supervision says (``mode``). Init (0) stays while
     both are normal, i.e. before the control step has heard its partners."""
-    want, active = CODE_TO_MODE.get(code, "normal"), code in (2, 3)
-    # every control step: request only a change (outside a batch the mode already follows
-    # the reasons, so an unchanged reason would evaluate to the same mode)
-    if mode.requested("control") != (want if active and want != "normal" else None) or mode._batch:
-        mode.request("control", want, active, now_s)
+    mode.request("control", CODE_TO_MODE.get(code, "normal"), code in (2, 3), now_s)
     if code == 0 and mode.mode == "normal":
         return 0
     return max(code, MODE_TO_CODE[mode.mode])

@@ -74,3 +74,21 @@ def test_modes_batch_is_one_change():
         mm.request("b", "safe", True, 1.0)
         assert mm.mode == "normal"             # evaluated when the batch ends
     assert log == [("normal", "safe", ["a", "b"])]
+
+
+def test_modes_unchanged_request_changes_nothing():
+    log = []
+    mm = ModeManager(on_change=lambda o, n, r, t: log.append((o, n, sorted(r), t)))
+    assert mm.request("a", "degraded", False, 0.5) == "normal"   # withdrawing what is not there
+    assert mm.request("a", "normal", True, 0.6) == "normal"      # normal is never a reason
+    assert mm.reasons == {} and mm.transitions == 0
+    assert mm.request("a", "degraded", True, 1.0) == "degraded"
+    assert mm.request("a", "degraded", True, 2.0) == "degraded"  # the same again: since_s stays
+    assert mm.since_s == 1.0
+    with mm.batch(3.0):
+        assert mm.request("b", "safe", True, 3.0) == "degraded"  # in a batch: the mode before
+        assert mm.request("b", "safe", True, 3.0) == "degraded"
+        assert mm.request("b", "safe", False, 3.0) == "degraded"
+    assert log == [("normal", "degraded", ["a"], 1.0)] and mm.reasons == {"a": "degraded"}
+    mm.request("a", "safe", True, 4.0)                               # a changed mode is a change
+    assert mm.mode == "safe" and mm.transitions == 2
