@@ -105,25 +105,14 @@ def second_differences(x) -> list[float]:
     return [x[k] - 2.0 * x[k - 1] + x[k - 2] for k in range(2, len(x))]
 
 
-def rough(x, threshold: float, count: int) -> bool:
-    """At least ``count`` second differences of ``x`` beyond ``threshold`` at a reversal (the
-    first differences either side change sign). A monotonic signal sampled with jitter (a
-    held or a skipped sample of a fast pedal ramp on the wall clock) has large second
-    differences but no reversal; noise zigzags."""
-    x = list(x)
-    if len(x) < 3:
-        return count <= 0
-    n = 0
-    cur = x[1]
-    d_prev = cur - x[0]
-    for nxt in islice(x, 2, None):          # each first difference once, passed on
-        d_next = nxt - cur
-        if d_prev * d_next < 0.0 and abs(d_next - d_prev) > threshold:
-            n += 1
-            if n >= count:
-                return True
-        d_prev, cur = d_next, nxt
-    return n >= count
+def rough_term(x0: float, x1: float, x2: float, threshold: float) -> bool:
+    """Whether the second difference ``x2 - 2 x1 + x0`` is beyond ``threshold`` at a reversal
+    (the first differences either side change sign): one term of the noise check, which counts
+    them over its window. A monotonic signal sampled with jitter (a held or a skipped sample of
+    a fast pedal ramp on the wall clock) has large second differences but no reversal; noise
+    zigzags."""
+    d_prev, d_next = x1 - x0, x2 - x1
+    return d_prev * d_next < 0.0 and abs(d_next - d_prev) > threshold
 
 
 def span(x) -> float:
@@ -160,9 +149,9 @@ class Plausibility:
         self.n_straight = max(3, int(round(cal.straight_window_s / ts_s)) + 1)
         n = max(self.n_stuck, self.n_steer, self.n_rough, self.n_straight)
         self.hist = {k: deque(maxlen=n) for k in ("r", "ay", "r_ay", "vx_r", "sw", "pedal", "r_ws", *WHEELS)}
-        # the noise check's terms, one per sample as it comes (`_append`): whether that sample's
-        # second difference is beyond the threshold at a reversal; `rough` over the window is the
-        # count of the window's last rough_samples terms (the same outcome, each term once)
+        # the noise check's terms, one per sample as it comes (`_append`): `rough_term` of that
+        # sample and the two before; the window is rough when at least rough_count of its last
+        # rough_samples terms are (each term computed once)
         self._rough_terms = {k: deque(maxlen=self.n_rough - 2) for k in _ROUGH_KEYS}
         self.reset()
 
@@ -220,7 +209,7 @@ class Plausibility:
             if key in ("r", "ay") and not imu_ok:
                 continue
             if len(h[key]) >= n_rough:
-                if sum(terms[key]) >= count:          # rough(_tail(h[key], n_rough), ...)
+                if sum(terms[key]) >= count:          # rough_count of the window's rough_term
                     self._flag(sensor, t, "noise")
                 elif valid:
                     tested.add(sensor)        # a full window judged, its current value valid
@@ -280,13 +269,11 @@ class Plausibility:
         return dict(self.faults)
 
     def _append(self, key: str, value: float, threshold: float) -> None:
-        """A sample of a noise-checked signal, and its term of `rough` (see `__init__`)."""
+        """A sample of a noise-checked signal, and its `rough_term` (see `__init__`)."""
         h = self.hist[key]
         h.append(value)
         if len(h) >= 3:
-            x1 = h[-2]
-            d_prev, d_next = x1 - h[-3], value - x1
-            self._rough_terms[key].append(d_prev * d_next < 0.0 and abs(d_next - d_prev) > threshold)
+            self._rough_terms[key].append(rough_term(h[-3], h[-2], value, threshold))
 
     def _yaw_rate_step(self, r: float, t: float) -> None:
         """r jumped beyond the yaw inertia between two tasks and holds the shift (see the module)."""

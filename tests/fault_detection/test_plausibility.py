@@ -4,7 +4,7 @@ import math
 import pytest
 
 from ecu.control.calibration import load_calibration
-from ecu.vcu.plausibility import (Plausibility, PlausibilityInputs, rough, second_differences,
+from ecu.vcu.plausibility import (Plausibility, PlausibilityInputs, rough_term, second_differences,
                                   wheel_speed_yaw_rate)
 from hil_sim.core.config import replace
 
@@ -39,7 +39,14 @@ def run(fn, t_end=4.0):
     return p
 
 
+def rough(x, threshold: float, count: int) -> bool:
+    """At least ``count`` of the `rough_term` of ``x`` (the noise check's count over a window)."""
+    return sum(rough_term(x[k - 2], x[k - 1], x[k], threshold) for k in range(2, len(x))) >= count
+
+
 def test_second_differences_and_roughness():
+    assert rough_term(0.0, 1.0, 0.0, 1.9) and not rough_term(0.0, 1.0, 0.0, 2.0)   # |d2| = 2
+    assert not rough_term(0.0, 0.0, 13.2, 8.0) and not rough_term(0.0, 13.2, 13.2, 8.0)  # no reversal
     assert second_differences([0.0, 1.0, 4.0, 9.0]) == [2.0, 2.0]        # x = k^2: constant 2
     assert not rough([0.0, 1.0, 2.0, 3.0, 4.0], 0.1, 1)                   # a ramp is smooth
     assert rough([0.0, 1.0, 0.0, 1.0, 0.0, 1.0], 1.0, 4)                  # alternating: |d2| = 2
