@@ -24,7 +24,7 @@ from scipy.linalg import solve_discrete_are
 
 from .axle_model import ModeModel
 from .calibration import Calibration, McuObserverCal
-from .wosa import LinearWosa, _row_dot, euler_discretise
+from .wosa import LinearWosa, row_dot, euler_discretise
 
 
 class FirstOrderLag:
@@ -143,12 +143,11 @@ class ModeObserver:
         self.L_both = P @ C.T @ np.linalg.inv(C @ P @ C.T + Rn)
         self.L_motor = (P @ C[0]) / (C[0] @ P @ C[0] + Rn[0, 0])
         self.L_wheel = (P @ C[1]) / (C[1] @ P @ C[1] + Rn[1, 1])
-        # C picks two states (entries 0 and 1 only): C z on Python floats is then exact in any
-        # order, numpy's included (its products with several rows fuse multiply-adds, exact
-        # here too); summed from +0.0 as numpy does (signed zeros alike)
+        # the mode's C picks two states (`ModeModel.matrices`: entries 0 and 1 only): C z on
+        # Python floats is then exact in any order, numpy's included (its products with several
+        # rows fuse multiply-adds, exact here too); summed from +0.0 as numpy does (signed zeros
+        # alike)
         self._c_rows = tuple(tuple(row) for row in np.asarray(C, dtype=float).tolist())
-        if not all(v in (0.0, 1.0) for row in self._c_rows for v in row):
-            self._c_rows = None                             # a general C: numpy's product
         self._bd0 = np.ascontiguousarray(self.Bd[:, 0])
         self.z = np.zeros(4)
         self._initialised = False
@@ -162,13 +161,10 @@ class ModeObserver:
         if not self._initialised:
             self.z = np.array([w_motor_meas, 0.0, w_wheel_meas, 0.0])
             self._initialised = True
-        if self._c_rows is None:
-            i_motor, i_wheel = (np.array([w_motor_meas, w_wheel_meas]) - self.C @ self.z).tolist()
-        else:
-            z = self.z.tolist()
-            c_m, c_w = self._c_rows
-            i_motor = w_motor_meas - _row_dot(c_m, z)       # innovation = y - C z
-            i_wheel = w_wheel_meas - _row_dot(c_w, z)
+        z = self.z.tolist()
+        c_m, c_w = self._c_rows
+        i_motor = w_motor_meas - row_dot(c_m, z)            # innovation = y - C z
+        i_wheel = w_wheel_meas - row_dot(c_w, z)
         if fresh_motor and fresh_wheel:
             self.z = self.z + self.L_both @ np.array([i_motor, i_wheel])
         elif fresh_motor:

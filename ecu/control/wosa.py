@@ -82,7 +82,7 @@ def _vec(v) -> np.ndarray:
     return np.atleast_1d(np.asarray(v, dtype=float))
 
 
-def _row_dot(row: tuple, x) -> float:
+def row_dot(row: tuple, x) -> float:
     """sum_j row[j] x[j], left to right from +0.0 (numpy's one-row matrix product)."""
     s = 0.0
     for a, b in zip(row, x):
@@ -117,7 +117,7 @@ class LinearWosa:
         self._CE = None if self.E_bar is None else self.C @ self.E_bar
         # The scalar forms below (`control1`, `predict_state1`) as Python floats: numpy's product
         # of a one-row matrix and a vector sums the products left to right from +0.0, which
-        # `_row_dot` repeats, so they give the same bits without numpy's per-call cost on vectors
+        # `row_dot` repeats, so they give the same bits without numpy's per-call cost on vectors
         # of 1 to 7 elements (products with several rows go through BLAS kernels that fuse
         # multiply-adds: those stay numpy).
         self._k1 = float(self.K[0, 0]) if self.K.shape == (1, 1) else None
@@ -143,16 +143,16 @@ class LinearWosa:
         u = K (y* - (C A_bar x + C E_bar w)) (3.15)."""
         if self._k1 is None or self._ca1 is None:
             raise ValueError("control1 needs one output and one input")
-        y = _row_dot(self._ca1, x)
+        y = row_dot(self._ca1, x)
         if w is not None and self._ce1 is not None:
-            y = y + _row_dot(self._ce1, w)
+            y = y + row_dot(self._ce1, w)
         return 0.0 + self._k1 * (y_ref_next - y)
 
     def predict_state1(self, x0: float, u) -> float:
         """`predict_state` of a one-state model without exogenous input, bit for bit (3.5)."""
         if self._ab1 is None or self.E_bar is not None:
             raise ValueError("predict_state1 needs one state and no exogenous input")
-        return (0.0 + self._ab1 * x0) + _row_dot(self._bb1, u)
+        return (0.0 + self._ab1 * x0) + row_dot(self._bb1, u)
 
     def predict_state(self, x, u, w=None) -> np.ndarray:
         """x[k+1] (3.5), with the exogenous term where present."""
