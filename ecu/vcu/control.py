@@ -215,9 +215,8 @@ class VcuController:
         out = VcuOutputs()
         fb = inp.axle
         fb_f, fb_r = fb["F"], fb["R"]
-        avail_f, avail_r = self._axle_available(fb_f), self._axle_available(fb_r)
-        avail = {"F": avail_f, "R": avail_r}
-        both_avail = avail_f and avail_r
+        avail = {"F": self._axle_available(fb_f), "R": self._axle_available(fb_r)}
+        both_avail = avail["F"] and avail["R"]
         self.heard_mcu = self.heard_mcu or bool(fb_f.mcu_valid or fb_r.mcu_valid)
         esc_ok = fb_f.esc_valid and fb_r.esc_valid
 
@@ -256,10 +255,9 @@ class VcuController:
         # the chain tracks, and the FxTarget on the bus, is the achievable one
         cap = {"F": self._capability_n(fb_f), "R": self._capability_n(fb_r)}
         fx_avail = 0.0                     # sum() of the available ones, in that order
-        if avail_f:
-            fx_avail += cap["F"][0]
-        if avail_r:
-            fx_avail += cap["R"][0]
+        for a in AXLES:
+            if avail[a]:
+                fx_avail += cap[a][0]
         fx_target = max(-fx_avail, min(fx_avail, fx_request)) if fx_avail > 0.0 else fx_request
         fx_cmd = self.vehicle_wosa.step(fx_target, vx)                          # (4.14)
         share = self.split.step(inp.ax_m_s2, inp.imu_valid)                     # (4.4)
@@ -376,14 +374,14 @@ class VcuController:
         # status ----------------------------------------------------------------
         if not self.heard_mcu:
             out.vcu_mode = VCU_INIT
-        elif not (avail_f or avail_r):
+        elif not (avail["F"] or avail["R"]):
             out.vcu_mode = VCU_SAFE
         elif (not both_avail or not inp.pedal_valid or not inp.imu_valid or not inp.sas_valid
               or not esc_ok):
             out.vcu_mode = VCU_DEGRADED
         else:
             out.vcu_mode = VCU_NORMAL
-        out.axle_avail_f, out.axle_avail_r = avail_f, avail_r
+        out.axle_avail_f, out.axle_avail_r = avail["F"], avail["R"]
         fz_f, fz_r = axle_loads_n(cal, inp.ax_m_s2 if inp.imu_valid else 0.0)
         fz_axle = {"F": fz_f, "R": fz_r}
         for a in AXLES:               # friction estimate (ecu.control.friction), once a limiter has acted
