@@ -494,13 +494,11 @@ class CooFx:
                                substeps=c.substeps)                          # (4.25)-(4.28)
         self.x = np.zeros(6)
         self.force_n = np.zeros(2)
-        self._axle_force_n = 0.0
         self._init = False
 
     def reset(self) -> None:
         self.x = np.zeros(6)
         self.force_n = np.zeros(2)
-        self._axle_force_n = 0.0
         self._init = False
 
     def step(self, trac_torque_nm: float, wheel_l_rad_s: float, wheel_r_rad_s: float,
@@ -514,13 +512,13 @@ class CooFx:
         u = self.wosa.control(self.x, y, w)                                  # (4.28)
         self.x = self.wosa.predict_state(self.x, u, w)
         self.force_n = u
-        f_l, f_r = u.tolist()
-        self._axle_force_n = 0.0 + f_l + f_r          # numpy's sum of the two, as a Python float
-        return f_l, f_r
+        return tuple(u.tolist())
 
     @property
     def axle_force_n(self) -> float:
-        return self._axle_force_n
+        """F_xL + F_xR of `force_n`: numpy's sum of the two, as a Python float."""
+        f_l, f_r = self.force_n.tolist()
+        return 0.0 + f_l + f_r
 
 
 class CooVx:
