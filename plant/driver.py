@@ -67,7 +67,8 @@ class Driver:
         self.target_deg = 0.0
         self.steering_wheel_deg = 0.0
         self.steering_wheel_rate_deg_s = 0.0
-        self._filter_dt_s = self._filter_dp = None    # steer_filter's constants for this dt
+        # steer_filter's constants and the values they come from (dt, lag, rate limit)
+        self._filter_key = None
         self._filter_gain = self._filter_max_step = None
         if long_mode == "speed":
             self.integral_pct = self.feedforward_pct(self.speed_target_m_s)
@@ -115,11 +116,12 @@ class Driver:
 
     def steer_filter(self, dt_s: float) -> float:
         """Advance the steering-wheel lag and rate limit by dt; returns the angle [deg]."""
-        if dt_s != self._filter_dt_s or self.dp is not self._filter_dp:   # per-dt constants, computed once
-            lag = self.dp.steer_lag_s
+        dp = self.dp
+        key = (dt_s, dp.steer_lag_s, dp.steer_rate_limit_deg_s)
+        if key != self._filter_key:               # constants computed once per value of what they use
+            _, lag, rate = self._filter_key = key
             self._filter_gain = None if lag <= 0 else min(1.0, dt_s / lag)
-            self._filter_max_step = self.dp.steer_rate_limit_deg_s * dt_s
-            self._filter_dt_s, self._filter_dp = dt_s, self.dp
+            self._filter_max_step = rate * dt_s
         sw = self.steering_wheel_deg
         gain = self._filter_gain
         want = self.target_deg if gain is None else sw + (self.target_deg - sw) * gain

@@ -156,3 +156,26 @@ def test_truth_has_every_field_finite():
                      "trac_torque_f_nm", "tv_speed_r_rad_s", "half_shaft_torque_rr_nm", "mu_fl",
                      "lateral_deviation_m", "path_y_ref_m", "cones_hit", "done"):
         assert required in tr
+
+
+def test_steer_filter_lag_and_rate_limit_follow_their_parameters():
+    """The steering wheel's first-order lag x += (target - x) min(1, dt / T_lag), then the rate
+    limit |dx| <= rate dt; the constants follow the parameters in force and dt at every call."""
+    from hil_sim.core.config import replace
+    from plant.driver import Driver
+    from plant.params import load_params
+
+    p = load_params()
+    d = Driver("none", "steer", p, steer_points=[[0.0, 90.0]])
+    d.target_deg, dt = 90.0, 0.001
+    lag, rate = p.driver.steer_lag_s, p.driver.steer_rate_limit_deg_s
+    assert d.steer_filter(dt) == pytest.approx(min(90.0 * dt / lag, rate * dt))     # lag-limited
+    d.dp = replace(p.driver, steer_rate_limit_deg_s=100.0)     # a slower driver: rate-limited now
+    before = d.steering_wheel_deg
+    assert d.steer_filter(dt) - before == pytest.approx(100.0 * dt)
+    assert d.steering_wheel_rate_deg_s == pytest.approx(100.0)
+    d.dp = replace(p.driver, steer_lag_s=0.0, steer_rate_limit_deg_s=1e6)   # no lag: at the target
+    assert d.steer_filter(0.01) == 90.0
+    d.target_deg = 0.0
+    d.dp = replace(p.driver, steer_lag_s=0.1, steer_rate_limit_deg_s=1e6)
+    assert d.steer_filter(0.02) == pytest.approx(90.0 * (1.0 - 0.2))     # another dt: its gain
