@@ -17,9 +17,16 @@ in-process runs in fresh interpreters (``HILSIM_CAMPAIGN_FORK=0``, no fork serve
 time, CPU seconds, simulated seconds per wall second and the ratios in-process / processes).
 Figures are measured on this machine in this run; speed is reported, never
 asserted by the tests.
+
+The campaign section also splits each campaign's wall time into its runs phase (from the first
+run's start to the last run's end, from the runs' ``result.json``) and the fixed part around it
+(the command's start-up, the fork server's warm-up, the report), and gives the throughput of
+the runs phase: what a long campaign (100 runs, ``--matrix
+scenarios/campaigns/throughput-100.toml``) converges to, as its fixed part is paid once.
 """
 from __future__ import annotations
 
+import argparse
 import importlib
 import json
 import subprocess
@@ -166,14 +173,17 @@ CAMPAIGN_MODES = {                   # name -> (extra arguments, extra environme
 }
 
 
-def _run_campaign(mode: str, out: Path, jobs: int) -> dict:
+MODE_NAMES = {"in-process": "in-process", "processes": "processes", "fresh": "in-process, fresh interpreters"}
+
+
+def _run_campaign(mode: str, out: Path, jobs: int, matrix: Path = CAMPAIGN_MATRIX) -> dict:
     """One campaign in ``mode``; wall and CPU (the campaign and every process under it)."""
     import csv
     import os
     import resource
 
     extra, env_add = CAMPAIGN_MODES[mode]
-    argv = [sys.executable, "-m", "hil_sim", "campaign", str(CAMPAIGN_MATRIX), "--out", str(out), "--jobs",
+    argv = [sys.executable, "-m", "hil_sim", "campaign", str(matrix), "--out", str(out), "--jobs",
             str(jobs), "--quiet", *extra]
     ru0 = resource.getrusage(resource.RUSAGE_CHILDREN)
     t0 = time.monotonic()
@@ -192,28 +202,57 @@ def _run_campaign(mode: str, out: Path, jobs: int) -> dict:
             sim_s += float(json.loads(Path(r["run_dir"], "summary.json").read_text()).get("sim_time_s") or 0.0)
         except (OSError, ValueError):
             pass
+    phase_s = runs_phase_s([Path(r["run_dir"]) for r in rows])
     return {"exit": proc.returncode, "runs": len(rows), "passed": sum(r["passed"] == "True" for r in rows),
             "wall_s": round(wall, 1), "cpu_s": round(cpu, 1), "sim_s": round(sim_s, 2),
             "sim_s_per_wall_s": round(sim_s / wall, 3) if wall > 0 else None,
             "cpu_s_per_run": round(cpu / len(rows), 2) if rows else None,
+            "runs_phase_s": round(phase_s, 2) if phase_s else None,
+            "fixed_s": round(wall - phase_s, 2) if phase_s else None,
+            "runs_phase_sim_s_per_wall_s": round(sim_s / phase_s, 3) if phase_s else None,
             "traces": [r["trace_sha256"] for r in rows]}
 
 
-def bench_campaign(repeats: int = 1, jobs: int = 2) -> dict:
+def runs_phase_s(run_dirs: list[Path]) -> float | None:
+    """Seconds from the first run's start to the last run's end of a finished campaign: each run's
+    end is its ``result.json``'s modification time, its start that minus the row's ``wall_s``
+    (the campaign's own timing of the run). None when a run has no readable result."""
+    starts, ends = [], []
+    for d in run_dirs:
+        p = d / "result.json"
+        try:
+            end = p.stat().st_mtime
+            wall = float(json.loads(p.read_text())["row"]["wall_s"])
+        except (OSError, ValueError, KeyError, TypeError):
+            return None
+        starts.append(end - wall)
+        ends.append(end)
+    if not ends:
+        return None
+    span = max(ends) - min(starts)
+    return span if span > 0 else None
+
+
+def bench_campaign(repeats: int = 1, jobs: int = 2, matrix: Path = CAMPAIGN_MATRIX, modes=None) -> dict:
     """The campaign in each mode, alternating (so that all see the same load), in one sitting."""
     from statistics import median
 
-    runs: dict[str, list] = {m: [] for m in CAMPAIGN_MODES}
+    modes = list(modes or CAMPAIGN_MODES)
+    runs: dict[str, list] = {m: [] for m in modes}
     with tempfile.TemporaryDirectory() as tmp:
         for i in range(repeats):
-            for mode in CAMPAIGN_MODES:
-                r = _run_campaign(mode, Path(tmp) / f"{i}-{mode.split(',')[0]}", jobs)
+            for mode in modes:
+                r = _run_campaign(mode, Path(tmp) / f"{i}-{mode.split(',')[0]}", jobs, matrix)
                 runs[mode].append(r)
-                print(f"  campaign {mode:32s} {i + 1}: {r.get('wall_s')} s wall, {r.get('cpu_s')} CPU-s, "
-                      f"{r.get('sim_s_per_wall_s')} simulated s per wall s, {r.get('passed')}/{r.get('runs')} passed"
+                print(f"  campaign {mode:32s} {i + 1}: {r.get('wall_s')} s wall ({r.get('fixed_s')} s fixed), "
+                      f"{r.get('cpu_s')} CPU-s, {r.get('sim_s_per_wall_s')} simulated s per wall s "
+                      f"({r.get('runs_phase_sim_s_per_wall_s')} in the runs phase), "
+                      f"{r.get('passed')}/{r.get('runs')} passed"
                       f"{'' if 'error' not in r else ' ' + r['error']}", flush=True)
     ok = {m: [r for r in rs if "error" not in r] for m, rs in runs.items()}
-    med = {m: {k: median([r[k] for r in rs]) for k in ("wall_s", "cpu_s", "sim_s_per_wall_s", "cpu_s_per_run")}
+    keys = ("wall_s", "cpu_s", "sim_s_per_wall_s", "cpu_s_per_run", "fixed_s", "runs_phase_sim_s_per_wall_s")
+    med = {m: {k: (median([r[k] for r in rs if r.get(k) is not None]) if any(r.get(k) is not None for r in rs)
+                   else None) for k in keys}
            if rs else None for m, rs in ok.items()}
     traces = {m: rs[0]["traces"] for m, rs in ok.items() if rs}
     ref = traces.get("processes")
@@ -222,34 +261,74 @@ def bench_campaign(repeats: int = 1, jobs: int = 2) -> dict:
         if not (med.get(a) and med.get(b) and med[a][key] and med[b][key]):
             return None
         return round(med[a][key] / med[b][key], 2)
-    pairs = [a["sim_s_per_wall_s"] / b["sim_s_per_wall_s"] for a, b in zip(ok["in-process"], ok["processes"])
+    pairs = [a["sim_s_per_wall_s"] / b["sim_s_per_wall_s"]
+             for a, b in zip(ok.get("in-process", []), ok.get("processes", []))
              if a["sim_s_per_wall_s"] and b["sim_s_per_wall_s"]]
-    out = {"matrix": str(CAMPAIGN_MATRIX.relative_to(ROOT)), "jobs": jobs, "repeats": repeats, "median": med,
+    try:
+        matrix_name = str(Path(matrix).resolve().relative_to(ROOT))
+    except ValueError:
+        matrix_name = str(matrix)
+    out = {"matrix": matrix_name, "jobs": jobs, "repeats": repeats, "median": med,
            "throughput_ratio_in_process_over_processes": ratio("in-process", "processes", "sim_s_per_wall_s"),
+           "runs_phase_throughput_ratio": ratio("in-process", "processes", "runs_phase_sim_s_per_wall_s"),
            "median_pair_throughput_ratio": round(median(pairs), 2) if pairs else None,
            "cpu_ratio_processes_over_in_process": ratio("processes", "in-process", "cpu_s"),
            "fork_server_throughput_gain": ratio("in-process", "in-process, fresh interpreters", "sim_s_per_wall_s"),
            "same_traces_in_every_mode": bool(ref) and all(t == ref for t in traces.values())}
     print(f"  campaign: throughput in-process / processes {out['throughput_ratio_in_process_over_processes']} "
-          f"(pairs: {out['median_pair_throughput_ratio']}); CPU processes / in-process "
+          f"(pairs: {out['median_pair_throughput_ratio']}; runs phase: {out['runs_phase_throughput_ratio']}); "
+          f"CPU processes / in-process "
           f"{out['cpu_ratio_processes_over_in_process']}; fork server vs fresh interpreters "
           f"{out['fork_server_throughput_gain']}; same traces: {out['same_traces_in_every_mode']}", flush=True)
     return out
 
 
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="python tools/benchmark.py",
+        description="Print the bench's performance figures, measured on this machine in this run "
+                    "(speed is reported, never asserted by the tests). Compare figures as ratios "
+                    "taken in one sitting: machines and their load differ by 2-3x.",
+        epilog="sections: bus (frames/s, latency), plant (plant alone vs real time), fuzzy (lookup "
+               "table vs scikit-fuzzy), nlmpc (casadi vs SLSQP), record (the recorder's copy, the frame "
+               "codec), vcu (VCU task timing), bench (launch-low-mu end to end), modes (in-process vs "
+               "5 processes, alternating), campaign (a campaign in each mode, alternating). "
+               "Examples: python tools/benchmark.py modes campaign --repeats 3; "
+               "python tools/benchmark.py campaign --matrix scenarios/campaigns/throughput-100.toml "
+               "--modes in-process processes")
+    p.add_argument("sections", nargs="*", metavar="SECTION", help=f"what to run (default: all): {', '.join(ALL_SECTIONS)}")
+    p.add_argument("--repeats", type=int, default=None, metavar="N",
+                   help="runs per mode for modes (default 3) and campaign (default 1)")
+    p.add_argument("--matrix", type=Path, default=CAMPAIGN_MATRIX, metavar="TOML",
+                   help="the campaign section's matrix (default scenarios/campaigns/throughput-8.toml)")
+    p.add_argument("--jobs", type=int, default=2, metavar="N", help="the campaign section's --jobs (default 2)")
+    p.add_argument("--modes", nargs="+", choices=list(MODE_NAMES), default=None, metavar="MODE",
+                   help="the campaign section's modes, of in-process, processes, fresh (in-process runs in "
+                        "fresh interpreters, no fork server); default all three")
+    return p
+
+
 def main(argv: list[str]) -> int:
-    repeats = None
-    if "--repeats" in argv:
-        i = argv.index("--repeats")
-        try:
-            repeats = int(argv[i + 1])
-        except (IndexError, ValueError):
-            print("--repeats takes a number", file=sys.stderr)
-            return 2
-        argv = argv[:i] + argv[i + 2:]
-    wanted = argv or ALL_SECTIONS
+    p = _parser()
+    try:
+        args = p.parse_args(argv)
+    except SystemExit as exc:
+        return int(exc.code or 0)
+    unknown = [s for s in args.sections if s not in ALL_SECTIONS]
+    if unknown:
+        print(f"{p.prog}: unknown section {unknown[0]!r}; expected {', '.join(ALL_SECTIONS)}", file=sys.stderr)
+        return 2
+    if args.repeats is not None and args.repeats < 1:
+        print(f"{p.prog}: --repeats {args.repeats}: expected >= 1", file=sys.stderr)
+        return 2
+    if args.jobs < 1:
+        print(f"{p.prog}: --jobs {args.jobs}: expected >= 1", file=sys.stderr)
+        return 2
+    if "campaign" in args.sections and not args.matrix.is_file():
+        print(f"{p.prog}: --matrix {args.matrix}: no such file", file=sys.stderr)
+        return 2
     results = {}
-    for name in wanted:
+    for name in args.sections or ALL_SECTIONS:
         print(f"== {name}", flush=True)
         try:
             if name == "bench":
@@ -257,17 +336,13 @@ def main(argv: list[str]) -> int:
             elif name == "vcu":
                 res = bench_vcu_task()
             elif name == "modes":
-                res = bench_modes(repeats=repeats or 3)
+                res = bench_modes(repeats=args.repeats or 3)
             elif name == "campaign":
-                res = bench_campaign(repeats=repeats or 1)
+                modes = [MODE_NAMES[m] for m in args.modes] if args.modes else None
+                res = bench_campaign(repeats=args.repeats or 1, jobs=args.jobs, matrix=args.matrix, modes=modes)
             else:
                 mod_name, fn = SECTIONS[name]
                 res = getattr(importlib.import_module(mod_name), fn)()
-        except KeyError:
-            known = ALL_SECTIONS
-            print(f"unknown section {name!r}; expected {', '.join(known)}",
-                  file=sys.stderr)
-            return 2
         except Exception as exc:  # noqa: BLE001 - report and go on with the others
             res = {"error": f"{type(exc).__name__}: {exc}"}
         results[name] = res
