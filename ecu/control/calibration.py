@@ -209,6 +209,14 @@ class McuTvCal(Config):
     r: NonNegative
     reference_time_constant_s: NonNegative
     substeps: Count
+    # With the wheel-speed noise seen (ecu.control.sensor_noise.SeenNoise on each wheel) and no F_TV
+    # asked, this share of the (5.39) command is not given (the TV motor idles: an open differential),
+    # fading out as |F_TV reference| reaches idle_fade_n (0: off)
+    idle_share: Fraction = 0.0
+    idle_fade_n: Positive = 100.0
+    noise_filter_s: NonNegative = 0.5       # the seen noise: low-pass of the second differences' lag-one product
+    noise_floor_share: NonNegative = 0.5    # ... none under this x the sensor model's std ([wheel_speed_sensor])
+    noise_full_share: NonNegative = 0.8     # ... all from this x it
 
 
 class McuObserverCal(Config):

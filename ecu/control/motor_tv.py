@@ -32,10 +32,12 @@ Sign: positive tau_TV increases F_TV (more drive on the left wheel), see
 """
 from __future__ import annotations
 
+import math
 
 from .axle_model import tv_mode, tv_model
 from .calibration import Calibration
 from .motor_common import MotorWosaController
+from .sensor_noise import SeenNoise, sample_std
 
 
 class TvMotorController(MotorWosaController):
@@ -46,6 +48,41 @@ class TvMotorController(MotorWosaController):
         super().__init__(cal, ts_s, tv_model(cal, axle, "exogenous"), tv_mode(cal), cal.mcu_tv,  # (5.34)-(5.39)
                          (lim.tv_max_torque_nm, lim.tv_max_power_w, lim.tv_rate_limit_nm_s), lim.tv_time_constant_s)
         self.axle = axle
+        c, sensor = cal.mcu_tv, cal.wheel_speed_sensor
+        self.idle_share = c.idle_share if sensor is not None else 0.0
+        self.idle_fade_n = c.idle_fade_n
+        self.diff_std_rad_s = (math.sqrt(2.0) * sample_std(sensor.noise_std_rad_s, sensor.resolution_rad_s)
+                               if sensor is not None else 0.0)
+        # the noise of the wheel-speed difference the observer reads (the axle's common motion, its
+        # launch and 15-25 Hz shaft oscillation included, is not in it)
+        self.noise = SeenNoise(c.noise_filter_s, self.ts_s, c.noise_floor_share, c.noise_full_share)
+        self.idle_now = 0.0
+
+    def reset(self) -> None:
+        super().reset()
+        self.noise.reset()
+        self.idle_now = 0.0
+
+    def _idle_share(self, y_ref_n: float, wheel_l_rad_s: float, wheel_r_rad_s: float, fresh_wheel: bool) -> float:
+        """How much of the (5.39) command is not given while no F_TV is asked (``[mcu_tv] idle_share``).
+
+        With no F_TV asked the open differential is what the axle wants, and (5.39) then regulates
+        the shaft difference force to 0 on the observer's estimate of it, which the wheel-speed noise
+        drives (ESC 0.02 rad/s per wheel): on the noisy ice launch (launch-low-mu, noise on) the TV
+        motor torque swung 0.43-0.54 N m std (~90 N of F_TV; 0 without noise). On ice at walking pace
+        both tyres of an axle are near their limit and the difference mode has no restoring force but
+        the TV motor's inertia (18 kg m^2 at the wheels), which the regulation to 0 takes away: the
+        torque drove the wheels apart (seed 14: one to slip 0.33, the other braked to -0.21), and the TV
+        limited slip took that for a split and shifted on it (971 N). With the TV motor idle the two
+        wheels stayed within 0.002 rad/s std. The share is the noise seen (`SeenNoise` on the wheel-speed
+        difference: a noise-free sensor gives 0 and the command is the plain (5.39), bit for bit)
+        times ``idle_share``, fading out as |y_ref| reaches ``idle_fade_n``."""
+        if self.idle_share <= 0.0:
+            return 0.0
+        if fresh_wheel:
+            self.noise.update(wheel_l_rad_s - wheel_r_rad_s)
+        seen = self.noise.share(self.diff_std_rad_s)
+        return seen * max(0.0, 1.0 - abs(y_ref_n) / self.idle_fade_n) * self.idle_share
 
     def step(self, f_tv_target_n: float, tv_speed_rad_s: float, wheel_l_rad_s: float, wheel_r_rad_s: float,
              vy_m_s: float = 0.0, yaw_rate_rad_s: float = 0.0, fresh_motor: bool = True,
@@ -60,6 +97,9 @@ class TvMotorController(MotorWosaController):
         f = self.observer.tyre_force_n / 2.0                  # F_xL - F_xR split as +f, -f
         y_ref = self.reference.step(f_tv_target_n)
         u = self.wosa.control1(x, y_ref, (f, -f))                            # (5.39)
+        idle = self.idle_now = self._idle_share(y_ref, wheel_l_rad_s, wheel_r_rad_s, fresh_wheel)
+        if idle > 0.0:               # continuous in the noise seen and in the reference
+            u *= 1.0 - idle
         self.last_request_nm = u
         tau = self.limiter.limit(u, tv_speed_rad_s)
         self.commit(tau)
@@ -67,8 +107,10 @@ class TvMotorController(MotorWosaController):
 
     def observe(self, tv_speed_rad_s: float, wheel_l_rad_s: float, wheel_r_rad_s: float,
                 fresh_motor: bool = True, fresh_wheel: bool = True) -> None:
-        """Correct the observer only (TV disabled or ramping)."""
+        """Correct the observer only (TV disabled or ramping); the seen noise goes on."""
         self.observer.correct(tv_speed_rad_s, wheel_l_rad_s - wheel_r_rad_s, fresh_motor, fresh_wheel)
+        if self.idle_share > 0.0 and fresh_wheel:
+            self.noise.update(wheel_l_rad_s - wheel_r_rad_s)
 
     @property
     def tv_force_est_n(self) -> float:

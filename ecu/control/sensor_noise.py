@@ -40,3 +40,66 @@ def predicted_noise_gain(ts_s: float, rate_filter_s: float, prediction_time_s: f
         prev = x
         total += (x + prediction_time_s * y) ** 2
     return math.sqrt(total)
+
+
+class SeenNoise:
+    """The white noise a controller sees in one sampled signal, measured from the samples alone.
+
+    White noise of standard deviation sigma makes the second differences a[k] = x[k] - 2 x[k-1] +
+    x[k-2] correlate at lags one and two: E[a[k] a[k-1]] = -4 sigma^2, E[a[k] a[k-2]] = +sigma^2. The
+    signal's own motion, smooth at the sampling rate, does not show that pattern: a ramp gives a = 0,
+    a steady acceleration a constant (both products positive), an oscillation at f a lag-one
+    correlation cos(2 pi f ts) (positive under a quarter of the sample rate, the 15-25 Hz
+    wheel/shaft oscillation included) and a lag-two one cos(4 pi f ts) (negative from an eighth to
+    three eighths of it). So
+
+        sigma_seen^2 = max(0, min(-c1 / 4, c2)),   c_j = a[k] a[k-j] low-passed over ``filter_s``,
+
+    is the noise and not the motion (a[k]^2 / 6 alone, which the yaw dead band uses, reads a wheel's
+    oscillation as noise; the lag-one product alone read 0.65 of the model's noise in the ice wheel's
+    spin-up on split friction, noise-free). A large motion masks the noise: the estimate then reads
+    less noise, never more. A noise-free quantised signal shows at most one resolution step (a value
+    flipping between two steps on every sample: sigma_seen = res). ``share(model_std)`` is 0 under
+    ``floor_share`` x the model's standard deviation and 1 from ``full_share`` x it, linear between:
+    with the floor above what quantisation shows, a noise-free sensor gives exactly 0."""
+
+    def __init__(self, filter_s: float, ts_s: float, floor_share: float, full_share: float):
+        self.k = 1.0 if filter_s <= 0.0 else min(1.0, ts_s / filter_s)
+        self.floor_share = float(floor_share)
+        self.full_share = max(float(full_share), self.floor_share + 1e-9)
+        self.reset()
+
+    def reset(self) -> None:
+        self.cov1 = 0.0                # a[k] a[k-1], low-passed
+        self.cov2 = 0.0                # a[k] a[k-2], low-passed
+        self.n = 0                     # product pairs so far
+        self._x1 = self._x2 = self._a1 = self._a2 = None
+
+    def update(self, x: float) -> None:
+        """One fresh sample. The first products are averaged (gain 1/n until the filter's own is
+        larger): the estimate is unbiased from the start (from rest, before a launch)."""
+        if self._x2 is not None:
+            a = x - 2.0 * self._x1 + self._x2
+            if self._a2 is not None:
+                self.n += 1
+                k = max(self.k, 1.0 / self.n)
+                self.cov1 += k * (a * self._a1 - self.cov1)
+                self.cov2 += k * (a * self._a2 - self.cov2)
+            self._a2, self._a1 = self._a1, a
+        self._x2, self._x1 = self._x1, x
+
+    @property
+    def variance(self) -> float:
+        return max(0.0, min(-0.25 * self.cov1, self.cov2))
+
+    @property
+    def sigma(self) -> float:
+        return math.sqrt(self.variance)
+
+    def share(self, model_std: float, sigma: float | None = None) -> float:
+        """0 .. 1: how much of the model's noise (``model_std``) is seen."""
+        if model_std <= 0.0:
+            return 0.0
+        sigma = self.sigma if sigma is None else sigma
+        x = (sigma / model_std - self.floor_share) / (self.full_share - self.floor_share)
+        return min(1.0, max(0.0, x))

@@ -199,3 +199,46 @@ def test_tv_deadbeat_r0_under_saturation_depends_on_the_task_period(cal, task_pe
         assert tail.max() - tail.min() > 0.3 * 1500.0
     else:
         assert tail.max() - tail.min() < 0.03 * 1500.0
+
+
+def _tv_commands(cal, target_n, wheel_noise_std, n=200, seed=3):
+    """The TV controller on wheels that roll together at 10 rad/s, the ESC's noise model on each
+    (quantised to the DBC's 0.01 rad/s), the TV motor at rest."""
+    ctl = TvMotorController(cal, "F")
+    rng = np.random.default_rng(seed)
+    out = []
+    for _ in range(n):
+        w = np.round((10.0 + rng.normal(0.0, wheel_noise_std, 2)) / 0.01) * 0.01 if wheel_noise_std else (10.0, 10.0)
+        out.append(ctl.step(target_n, 0.0, float(w[0]), float(w[1])))
+    return np.array(out), ctl
+
+
+def test_tv_motor_idles_on_sensor_noise_when_no_force_is_asked(cal):
+    """No F_TV asked and the ESC's noise seen on the wheel-speed difference ([mcu_tv] idle_share):
+    the TV motor leaves the open differential alone instead of regulating the noisy shaft-force
+    estimate to 0 (0.4-0.5 N m std of TV torque on the noisy ice launch). Without the idle the same
+    wheels give the plain (5.39) command; a real F_TV request is served as before."""
+    sensor = cal.wheel_speed_sensor
+    plain_cal = replace_cal(cal, idle_share=0.0)
+    noisy, ctl = _tv_commands(cal, 0.0, sensor.noise_std_rad_s)
+    plain, _ = _tv_commands(plain_cal, 0.0, sensor.noise_std_rad_s)
+    assert plain[50:].std() > 0.2, plain[50:].std()
+    assert noisy[50:].std() < 0.1 * plain[50:].std(), (noisy[50:].std(), plain[50:].std())
+    assert np.mean(noisy[50:] == 0.0) > 0.9                            # idle: the seen share at 1
+    asked, _ = _tv_commands(cal, 500.0, sensor.noise_std_rad_s)          # past idle_fade_n: no idle
+    asked_plain, _ = _tv_commands(plain_cal, 500.0, sensor.noise_std_rad_s)
+    assert np.array_equal(asked, asked_plain)
+
+
+def test_tv_motor_without_sensor_noise_is_the_plain_wosa(cal):
+    """A noise-free wheel (the shipped scenarios) shows no noise: the command is the plain (5.39)."""
+    _, _, us, ctl = _run_tv(cal, 1500.0)
+    _, _, us_plain, _ = _run_tv(replace_cal(cal, idle_share=0.0), 1500.0)
+    assert np.array_equal(us, us_plain) and ctl.noise.sigma == 0.0
+    clean, ctl = _tv_commands(cal, 0.0, 0.0)
+    assert ctl.idle_now == 0.0 and np.array_equal(clean, _tv_commands(replace_cal(cal, idle_share=0.0), 0.0, 0.0)[0])
+
+
+def replace_cal(cal, **mcu_tv):
+    from hil_sim.core.config import replace
+    return replace(cal, mcu_tv=replace(cal.mcu_tv, **mcu_tv))

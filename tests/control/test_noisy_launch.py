@@ -50,3 +50,28 @@ def test_a_noisy_ice_launch_keeps_its_slip_criteria(tmp_path, seed):
     for metric in ("max_slip_front", "max_slip_rear"):
         assert s[metric] <= limits[metric], (seed, metric, s[metric])
     assert s["launch_traction_mu_share"] >= 0.75, (seed, s["launch_traction_mu_share"])
+
+
+@pytest.mark.slow
+def test_a_noisy_ice_launch_keeps_the_wheels_of_an_axle_together(tmp_path):
+    """Seed 14 of the noisy ice launch over its walking pace (1.2 s): with no F_TV asked the TV motors
+    idle on the sensors' noise ([mcu_tv] idle_share, ecu.control.motor_tv). Before, the TV WOSA
+    regulated the shaft difference force to 0 on the noisy wheel speeds (TV torque 0.4-3.5 N m std):
+    the front wheels drifted apart (0.54 rad/s std of their difference over 0.45-1 s), the limited slip
+    shifted on that (up to 971 N), the front right spun to slip 0.33 at 0.8 s and the front left was
+    braked to -0.21 at 0.93 s (launch-low-mu's criteria: 0.3, -0.1)."""
+    from hil_sim.scenario import load_scenario
+
+    limits = {c.metric: c.value for c in load_scenario("launch-low-mu").pass_criteria}
+    run = run_bench("launch-low-mu", out_dir=tmp_path / "run", channel="noisy-tv-idle", duration_s=1.2, seed=14,
+                    noise=True)
+    s = run.summary
+    assert s["completed"], s.get("failure")
+    for axle, (left, right) in (("f", ("fl", "fr")), ("r", ("rl", "rr"))):
+        t, wl = run.truth(f"wheel_speed_{left}_rad_s")
+        _, wr = run.truth(f"wheel_speed_{right}_rad_s")
+        late = t >= 0.3
+        assert np.std(wl[late] - wr[late]) < 0.05, (axle, float(np.std(wl[late] - wr[late])))
+    for metric in ("max_slip_front", "max_slip_rear"):
+        assert s[metric] <= limits[metric], (metric, s[metric])
+    assert s["launch_min_slip"] >= limits["launch_min_slip"], s["launch_min_slip"]
