@@ -214,7 +214,7 @@ class McuTvCal(Config):
     # fading out as |F_TV reference| reaches idle_fade_n (0: off)
     idle_share: Fraction = 0.0
     idle_fade_n: Positive = 100.0
-    noise_filter_s: NonNegative = 0.5       # the seen noise: low-pass of the second differences' lag-one product
+    noise_filter_s: NonNegative = 1.0       # the seen noise (SeenNoise): low-pass of the second differences' products
     noise_floor_share: NonNegative = 0.5    # ... none under this x the sensor model's std ([wheel_speed_sensor])
     noise_full_share: NonNegative = 0.8     # ... all from this x it
 

@@ -40,7 +40,7 @@ def _seen(samples, cal_sensor=(0.02, 0.01)):
 
 @pytest.mark.parametrize("motion", ["rest", "ramp", "launch", "oscillation"])
 def test_the_seen_noise_is_the_sensor_noise_not_the_wheels_motion(motion):
-    """SeenNoise measures white noise from the samples (the lag-one product of the second differences)
+    """SeenNoise measures white noise from the samples (the second differences' lag-one and -two products)
     under the wheel's own motion; a noise-free quantised wheel shows none of it, so its share is
     exactly 0 (a 20 Hz wheel/shaft oscillation included). A large oscillation masks the noise (its
     positive product): the estimate then reads less noise, never more."""
