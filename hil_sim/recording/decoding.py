@@ -19,7 +19,8 @@ def e2e_p01_ok(data: bytes, data_id: int) -> bool:
     if len(data) < 2 or (data[1] & 0x0F) == 0x0F:
         return False
     try:
-        return bool(e2e_p01_check(bytearray(data), int(data_id), length=len(data)))
+        # the whole payload (``length=0``: the buffer's length; no keyword to parse, a third of the time)
+        return bool(e2e_p01_check(bytearray(data), int(data_id)))
     except (ValueError, TypeError):
         return False
 
@@ -31,6 +32,29 @@ class DbcMessage:
     channel_id: int = 0     # the writer's MCAP channel, 0 until its first record
     e2e_data_id: int = 0    # 0: not protected
     codec: Any = None       # hil_sim.core.codec.FrameCodec when it covers the message
+    exact: bool = False     # the codec's rows read back from their JSON unchanged (`json_exact`)
+
+
+_FLOAT_BOUND = 1e300        # a float value's magnitude below it: finite
+
+
+def json_exact(message) -> bool:
+    """True when every row `FrameDecoder.decode` makes with the compiled codec (a fast layout) of
+    ``message`` is what `hil_sim.core.jsonsafe.loads` gives for its JSON (`dumps_row`): each signal
+    value is ``raw`` or ``raw * scale + offset`` with an int or float scale and offset; an int
+    (identity, or an int scale and offset) is read back as that int whatever its size, and a
+    float, with |raw| <= 2**length, stays finite, whose shortest repr msgspec reads back to the bit
+    (tests/recording/test_decode_many.py checks every shipped message on random payloads)."""
+    for sig in message.signals:
+        conv = sig.conversion
+        scale, offset = conv.scale, conv.offset
+        if type(scale) not in (int, float) or type(offset) not in (int, float):
+            return False
+        if type(scale) is int and type(offset) is int:
+            continue
+        if not 2.0 ** sig.length * abs(scale) + abs(offset) < _FLOAT_BOUND:
+            return False
+    return True
 
 
 class FrameDecoder:
@@ -51,7 +75,8 @@ class FrameDecoder:
             data_id = e2e_data_id(m) or 0     # 0: not protected
             codec = FrameCodec(m)
             self.by_id[(m.frame_id, bool(m.is_extended_frame))] = DbcMessage(
-                m, message_topic(channel, m.name), 0, data_id, codec if codec.fast else None)
+                m, message_topic(channel, m.name), 0, data_id, codec if codec.fast else None,
+                codec.fast and json_exact(m))
 
     def decode(self, t: float, can_id: int, extended: bool, data: bytes) -> tuple[DbcMessage, dict] | None:
         """The decoded row ``{"timestamp": t, signal: value, ..., "e2e_ok"}`` of one frame."""
@@ -79,3 +104,38 @@ class FrameDecoder:
         if entry.e2e_data_id:
             row["e2e_ok"] = e2e_p01_ok(data, entry.e2e_data_id)
         return entry, row
+
+    def decode_many(self, frames: list) -> tuple[list, list, list, list]:
+        """`decode` of every frame ``(t, log ns, id, extended, data)`` in turn, counted alike:
+        ``(entries, log times, rows, exact)`` of those that decode, in their order; ``exact[i]``:
+        the row is what reading its JSON back gives (the message's codec decoded it, it is
+        `json_exact` and the timestamp is a finite float)."""
+        by_id, decode = self.by_id, self.decode
+        entries, times, rows, exact = [], [], [], []
+        for t, log_ns, can_id, extended, data in frames:
+            entry = by_id.get((can_id, extended))
+            codec = entry.codec if entry is not None else None
+            if codec is None or len(data) != codec.length:     # unknown, or not the codec's: as decode does
+                got = decode(t, can_id, extended, data)
+                if got is not None:
+                    entries.append(got[0])
+                    times.append(log_ns)
+                    rows.append(got[1])
+                    exact.append(False)
+                continue
+            try:
+                signals = codec.decode(data)
+            except Exception as exc:  # noqa: BLE001 - any undecodable frame is only counted
+                self.decode_errors += 1
+                self.error_ids.setdefault(can_id, f"{type(exc).__name__}: {exc}")
+                continue
+            row = {"timestamp": t}
+            row.update(signals)
+            if entry.e2e_data_id:
+                row["e2e_ok"] = e2e_p01_ok(data, entry.e2e_data_id)
+            entries.append(entry)
+            times.append(log_ns)
+            rows.append(row)
+            # (a timestamp that is not a finite float is not read back as itself)
+            exact.append(entry.exact and t.__class__ is float and t - t == 0.0)
+        return entries, times, rows, exact

@@ -12,13 +12,14 @@ from __future__ import annotations
 import hashlib
 import heapq
 import json
+import math
 import os
 import struct
 from collections import defaultdict
 from dataclasses import dataclass, field
 from operator import itemgetter
 from pathlib import Path
-from typing import Iterable, Iterator, Mapping
+from typing import Iterable, Iterator, Mapping, NamedTuple
 
 import msgspec
 import numpy as np
@@ -67,6 +68,42 @@ class Table(Mapping):
         return f"Table({self.name!r}, n={self.n}, fields={len(self._cols) - 1})"
 
 
+class Tables(Mapping):
+    """A recording's decoded-message tables by name (`Recording.messages`), each table built from its
+    rows when it is first read (`_table`, the same `Table` as built at once): scoring reads two of the
+    twenty, a replay or a plot a few. Iteration, ``len`` and ``in`` build nothing."""
+
+    def __init__(self, rows: dict[str, tuple[list, list]]):
+        self._names = list(rows)
+        self._known = set(self._names)
+        self._pending = dict(rows)          # name -> (rows, times), until the table is built
+        self._built: dict[str, Table] = {}
+
+    def __getitem__(self, name: str) -> Table:
+        try:
+            return self._built[name]
+        except KeyError:
+            pass
+        got = self._pending.get(name)
+        if got is None:                     # not a topic, or built meanwhile by another thread
+            return self._built[name]
+        table = self._built.setdefault(name, _table(name, *got))
+        self._pending.pop(name, None)       # the rows are no longer needed
+        return table
+
+    def __contains__(self, name) -> bool:
+        return name in self._known
+
+    def __iter__(self):
+        return iter(self._names)
+
+    def __len__(self) -> int:
+        return len(self._names)
+
+    def __repr__(self) -> str:
+        return f"Tables({self._names!r})"
+
+
 @dataclass
 class Frames:
     """Raw frames in delivery order."""
@@ -105,7 +142,7 @@ class Recording:
     path: Path
     channel: str
     frames: Frames
-    messages: dict[str, Table]
+    messages: Mapping[str, Table]          # `Tables`: each built when first read
     truth: Table
     events: list[dict]
     meta: dict
@@ -474,7 +511,21 @@ def _frame_bodies(p: Path, topic: str, items: list, *, strict: bool) -> list | N
 
 
 def _trace_bytes(log_time_ns: int, can_id: int, data_hex: str) -> bytes:
-    return f"{log_time_ns} {can_id:x} {data_hex}\n".encode()
+    return f"{log_time_ns} {can_id:x} {data_hex}\n".encode()     # as `_assemble` joins them for one topic
+
+
+def _row_times(log_times: list, rows: list) -> list:
+    """The times [s] of decoded rows: the row's ``timestamp``, else (a frame without a finite
+    timestamp: written as null) its log time, as `_assemble` takes them from the file's rows."""
+    try:
+        times = list(map(itemgetter("timestamp"), rows))
+    except KeyError:
+        times = None
+    if times is not None and set(map(type, times)) == {float} and np.isfinite(np.asarray(times, float)).all():
+        return times                         # every one a finite float (a recorder's rows)
+    isfinite = math.isfinite
+    return [float(ts) if isinstance(ts := b.get("timestamp"), (int, float)) and isfinite(ts) else lt / 1e9
+            for lt, b in zip(log_times, rows)]
 
 
 def _frame_columns(records: list) -> tuple:
@@ -488,18 +539,31 @@ def _frame_columns(records: list) -> tuple:
             [r.remote_frame for _lt, r in records], [r.fd for _lt, r in records], [r.process for _lt, r in records])
 
 
+class _Given(NamedTuple):
+    """A message of the recorder's own copy handed to `_assemble` as the reader's message record."""
+
+    log_time: int
+    data: bytes
+
+
 def _assemble(p: Path, msgs: list, metadata: list, *, require_truth: bool, channel: str | None,
               truncated: bool, reason: str, trace_hash: bool = False,
-              frames_given: tuple[str, list] | None = None) -> Recording:
+              frames_given: tuple[str, list, tuple, list] | None = None,
+              decoded_given: dict[str, tuple[list, list, list]] | None = None) -> Recording:
     """The `Recording` of ``msgs`` (``(schema, channel, message)`` in log-time order) and the
-    file's metadata records. ``frames_given``: ``(topic, records)``, one ``/can/`` topic's frames
-    as ``(log time [ns], _FrameRecord)`` in log-time order, already typed (the recorder's own
-    copy, `hil_sim.recording.kept`), which ``msgs`` then leaves out."""
+    file's metadata records. The recorder's own copy (`hil_sim.recording.kept`) hands over, already
+    typed and in log-time order, what ``msgs`` then leaves out: ``frames_given``, one ``/can/``
+    topic's frames as ``(topic, log times [ns], columns, payloads as hex)`` with the columns of
+    `_frame_columns`; ``decoded_given``, topic -> ``(log times [ns], rows, JSON bytes)`` of decoded
+    topics, each row what `loads` gives for its JSON bytes (a topic that is not of ``channel`` is
+    read from the JSON bytes, as the file's)."""
     topics: dict[str, int] = defaultdict(int)
     if frames_given is not None:
         topics[frames_given[0]] = len(frames_given[1])
     for _s, ch, _m in msgs:
         topics[ch.topic] += 1
+    for topic, (lts, _rows, _data) in (decoded_given or {}).items():
+        topics[topic] += len(lts)
     if channel is None:
         can_topics = [t for t in topics if t.startswith("/can/")]
         channel = can_topics[0][5:] if can_topics else DEFAULT_CHANNEL
@@ -508,16 +572,23 @@ def _assemble(p: Path, msgs: list, metadata: list, *, require_truth: bool, chann
     # the messages by topic, each topic's in log-time order (a topic's rows never depend on another's)
     by_topic: dict[str, list] = defaultdict(list)
     can_order: list[str] = []                # the /can/ topic of each frame in log-time order (trace hash)
-    given_topic, given = frames_given if frames_given is not None else (None, None)
+    given_topic = frames_given[0] if frames_given is not None else None
     if given_topic is not None:
         by_topic[given_topic] = []
         if trace_hash:
-            can_order = [given_topic] * len(given)
+            can_order = [given_topic] * len(frames_given[1])
     for _s, ch, m in msgs:
         if ch.message_encoding == "json" or ch.topic.startswith("/can/"):
             by_topic[ch.topic].append((ch.message_encoding == "json", m))
             if trace_hash and ch.topic.startswith("/can/"):
                 can_order.append(ch.topic)
+    rows_given: dict[str, tuple[list, list]] = {}
+    for topic, (lts, rows, data) in (decoded_given or {}).items():
+        if topic.startswith(prefix):         # (no record of these topics is in msgs)
+            rows_given[topic] = (lts, rows)
+            by_topic[topic] = []
+        else:                                # read as the file's records are
+            by_topic[topic].extend((True, _Given(lt, d)) for lt, d in zip(lts, data))
 
     msg_rows: dict[str, list[dict]] = defaultdict(list)
     msg_times: dict[str, list[float]] = defaultdict(list)
@@ -530,11 +601,15 @@ def _assemble(p: Path, msgs: list, metadata: list, *, require_truth: bool, chann
     can_keys: dict[str, list] = {}           # per /can/ topic: (log time, id, data hex) of each frame
     trace_ok = trace_hash
     for topic, items in by_topic.items():
+        if topic == given_topic:
+            _t, lts, cols, hexes = frames_given
+            if trace_hash:
+                can_keys[topic] = list(zip(lts, cols[1], hexes))
+            if topic == frame_topic:
+                frame_cols = cols
+            continue
         if topic.startswith("/can/"):
-            if topic == given_topic:
-                records = given
-            else:
-                records = _frame_records(items) if topic == frame_topic or trace_hash else None
+            records = _frame_records(items) if topic == frame_topic or trace_hash else None
             if records is None:              # not all typed frame records: the JSON bodies as read
                 records = _frame_bodies(p, topic, items, strict=topic == frame_topic)
             if records is None:              # another channel's records that are no frames
@@ -544,6 +619,12 @@ def _assemble(p: Path, msgs: list, metadata: list, *, require_truth: bool, chann
             if topic == frame_topic:
                 frame_cols = _frame_columns(records)
             continue                 # another channel's frames: read with channel=...
+        if topic in rows_given:              # the rows `loads` gives for the topic's JSON (the copy's)
+            lts, rows = rows_given[topic]
+            name = topic[len(prefix):]
+            msg_rows[name] = rows
+            msg_times[name] = _row_times(lts, rows)
+            continue
         rows = []
         for _j, m in items:
             try:
@@ -578,11 +659,14 @@ def _assemble(p: Path, msgs: list, metadata: list, *, require_truth: bool, chann
     trace = None
     if trace_ok:
         trace = hashlib.sha256()
-        pos = dict.fromkeys(can_keys, 0)
-        for topic in can_order:
-            i = pos[topic]
-            pos[topic] = i + 1
-            trace.update(_trace_bytes(*can_keys[topic][i]))
+        if len(can_keys) == 1:               # one /can/ topic: its frames in order, hashed in one piece
+            trace.update("".join([f"{lt} {i:x} {h}\n" for lt, i, h in next(iter(can_keys.values()))]).encode())
+        else:
+            pos = dict.fromkeys(can_keys, 0)
+            for topic in can_order:
+                i = pos[topic]
+                pos[topic] = i + 1
+                trace.update(_trace_bytes(*can_keys[topic][i]))
 
     if require_truth and not truth_rows:
         raise RecordingError(f"{p}: no {TOPIC_TRUTH} records (not a bench run, or the plant never published)")
@@ -612,7 +696,7 @@ def _assemble(p: Path, msgs: list, metadata: list, *, require_truth: bool, chann
                     meta[k] = v
     if stats.get("undecoded_frames") and not msg_rows:
         _decode_raw(frames, channel, msg_rows, msg_times)
-    messages = {name: _table(name, rows, msg_times[name]) for name, rows in msg_rows.items()}
+    messages = Tables({name: (rows, msg_times[name]) for name, rows in msg_rows.items()})
     truth = _table(TOPIC_TRUTH, truth_rows, truth_times)
     return Recording(path=p, channel=channel, frames=frames, messages=messages, truth=truth,
                      events=events, meta=meta, topics=dict(topics), side=dict(side),

@@ -18,6 +18,7 @@ from collections import defaultdict
 from pathlib import Path
 from typing import Any, Mapping
 
+from hil_sim.core.jsonsafe import loads
 from hil_sim.recording.decoding import DbcMessage, FrameDecoder
 from hil_sim.recording.kept import KeptCopy
 from hil_sim.recording.schema import (BENCH_METADATA, DEFAULT_CHANNEL, DEFAULT_CHUNK_SIZE, FRAME_SCHEMA,
@@ -147,6 +148,54 @@ class _MessageAppender:
         if offset + _MESSAGE_HEAD.size + len(data) > self._chunk_size:
             self._finalize()
 
+    def add_many(self, channel_ids: list, log_times: list, datas: list) -> None:
+        """`add` of each ``(channel_ids[i], log_times[i], datas[i])`` in turn, the same bytes, statistics,
+        indexes and chunks: a chunk's records are packed in one piece and written when the chunk is
+        full (or the batch ends), its times and counts taken once."""
+        n = len(datas)
+        st, b = self._stats, self._builder
+        counts, indices = st.channel_message_counts, b.message_indices
+        index_cls = _fast_message_index()
+        pack = _MESSAGE_HEAD.pack
+        head_size, limit = _MESSAGE_HEAD.size, self._chunk_size
+        i = 0
+        while i < n:
+            start = i
+            offset = b.record_writer._buffer.tell()
+            pieces = []
+            full = False
+            while i < n:
+                cid, log_ns, data = channel_ids[i], log_times[i], datas[i]
+                index = indices.get(cid)
+                if index is None:
+                    index = indices[cid] = index_cls(channel_id=cid, records=[])
+                index.records.append((log_ns, offset))
+                pieces.append(pack(_MESSAGE_OPCODE, _MESSAGE_FIXED + len(data), cid, 0, log_ns, log_ns))
+                pieces.append(data)
+                offset += head_size + len(data)
+                i += 1
+                if offset > limit:
+                    full = True
+                    break
+            seg = log_times[start:i]
+            lo, hi = min(seg), max(seg)
+            # the file's statistics, the chunk's times and count: what `add` leaves after each
+            if st.message_count == 0 or lo < st.message_start_time:
+                st.message_start_time = lo
+            if hi > st.message_end_time:
+                st.message_end_time = hi
+            for cid in channel_ids[start:i]:
+                counts[cid] += 1
+            st.message_count += i - start
+            if b.num_messages == 0 or lo < b.message_start_time:
+                b.message_start_time = lo
+            if hi > b.message_end_time:
+                b.message_end_time = hi
+            b.num_messages += i - start
+            b.record_writer._buffer.write(b"".join(pieces))
+            if full:
+                self._finalize()
+
 
 class Recorder:
     """Writes one bench recording.
@@ -234,6 +283,7 @@ class Recorder:
 
     # -- writing ----------------------------------------------------------------------
     def _add(self, channel_id: int, log_ns: int, data: bytes) -> None:
+        """One record (not a decoded topic's: `_write_decoded`) to the file and to the kept copy."""
         if self._kept is not None and channel_id != self._frame_channel:
             self._kept.message(channel_id, log_ns, data)
         if self._append is not None:
@@ -286,10 +336,12 @@ class Recorder:
             # the record {"timestamp", "id", "extended", "dlc", "data", "sender", "error_frame",
             # "remote_frame", "fd", "process"} as dumps writes it
             node = process if error else self._senders.node_of(can_id, extended, process)
+            data_hex = data.hex()
             self._add(self._frame_channel, log_ns, self._frame_json(
-                t, can_id, extended, dlc, data.hex(), node, error, remote, fd, process))
+                t, can_id, extended, dlc, data_hex, node, error, remote, fd, process))
             if self._kept is not None:
-                self._kept.frame(log_ns, t, can_id, extended, dlc, data, node, error, remote, fd, process)
+                self._kept.frame(log_ns, t, can_id, extended, dlc, data if data.__class__ is bytes else bytes(data),
+                                 data_hex, node, error, remote, fd, process)
             self.frames += 1
             if error:
                 self.error_frames += 1
@@ -299,15 +351,41 @@ class Recorder:
             if self._deferred is not None:
                 self._deferred.append((t, log_ns, can_id, extended, data))
                 return
-            self._write_decoded(t, log_ns, can_id, extended, data)
+            self._write_decoded([(t, log_ns, can_id, extended, data)])
 
-    def _write_decoded(self, t: float, log_ns: int, can_id: int, extended: bool, data: bytes) -> None:
-        decoded = self._decoder.decode(t, can_id, extended, data)
-        if decoded is None:
+    _BATCH = 1024                  # decoded records written between two looks at the flush clock
+
+    def _write_decoded(self, frames: list) -> None:
+        """The decoded-topic records of ``frames`` (``(t, log ns, id, extended, data)``, in order), as
+        one `_add` each would write them: each channel registered just before its first record, the
+        flush clock looked at every `_BATCH` records; the kept copy takes the rows themselves where
+        they are what reading their JSON gives (`FrameDecoder.decode_many`), else that JSON read."""
+        entries, log_ns, rows, exact = self._decoder.decode_many(frames)
+        n = len(rows)
+        if not n:
             return
-        entry, row = decoded
-        self._add(self._message_channel(entry), log_ns, dumps_row(row))
-        self.decoded += 1
+        datas = [dumps_row(row) for row in rows]
+        first: dict[int, int] = {}             # a channel not registered yet: the index of its first record
+        for i, entry in enumerate(entries):
+            if not entry.channel_id and id(entry) not in first:
+                first[id(entry)] = i
+        cuts = sorted(set(first.values()) | set(range(0, n, self._BATCH)) | {n})
+        cids: list[int] = []
+        for a, b in zip(cuts, cuts[1:]):
+            seg = [self._message_channel(entries[a])] + [e.channel_id for e in entries[a + 1:b]]
+            cids += seg
+            if self._append is not None:
+                self._append.add_many(seg, log_ns[a:b], datas[a:b])
+            else:
+                for cid, lt, data in zip(seg, log_ns[a:b], datas[a:b]):
+                    self._writer.add_message(channel_id=cid, log_time=lt, data=data, publish_time=lt)
+            self._dirty = True
+            self._flush_if_due()
+        self._last_log_ns = max(self._last_log_ns, max(log_ns))
+        self.decoded += n
+        if self._kept is not None:
+            self._kept.decoded_rows(cids, log_ns, [row if ok else loads(data)
+                                                   for row, ok, data in zip(rows, exact, datas)], datas)
 
     def write_side(self, topic: str, t_s: float, payload: Mapping, sent_json: bytes | None = None) -> None:
         """Record one side-channel record (``/plant/truth``, ``/events``, ...). ``sent_json``: the
@@ -373,8 +451,7 @@ class Recorder:
                 if self._deferred:
                     deferred, self._deferred = self._deferred, None
                     if decode_deferred:
-                        for item in deferred:
-                            self._write_decoded(*item)
+                        self._write_decoded(deferred)
                     else:
                         undecoded = len(deferred)
                 stats = self.stats
@@ -401,7 +478,8 @@ class Recorder:
         """After a normal `close` of a recorder made with ``keep=True``: the `Recording`
         ``read_recording(self.path, ...)`` gives for the file, from the recorder's own copy (no
         file read). None when there is no copy (``keep=False``, a close that failed, too long a
-        run) or the file was closed without its deferred decoded topics: read the file."""
+        run, a decoded topic that side records were written to as well) or the file was closed
+        without its deferred decoded topics: read the file."""
         with self._lock:
             kept = self._kept
             if kept is None or not self._closed:

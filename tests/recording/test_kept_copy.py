@@ -82,6 +82,27 @@ def test_the_copy_is_what_the_file_reads_back(tmp_path, decode):
     assert len(got.frames) == 13 and got.recorder_stats["unknown_ids"] >= 1, got.recorder_stats
 
 
+@pytest.mark.parametrize("decode", [True, "deferred"])
+def test_the_copy_read_for_another_channel_is_the_file_read_for_it(tmp_path, decode):
+    """Read for a channel it has no frames of, the decoded topics are side topics: the copy takes
+    their rows from the JSON bytes, as the file's are read."""
+    rec = _odd_recording(tmp_path / "r.mcap", decode=decode)
+    rec.close()
+    got = rec.recording(channel="other", trace_hash=True)
+    want = read_recording(tmp_path / "r.mcap", channel="other", trace_hash=True)
+    assert_same_recording(got, want)
+    assert len(got.frames) == 0 and not got.messages and "/eawd0/VCU_Lateral" in got.side
+
+
+@pytest.mark.parametrize("decode", [True, "deferred"])
+def test_side_records_on_a_decoded_topic_read_the_file(tmp_path, decode):
+    rec = _odd_recording(tmp_path / "r.mcap", decode=decode)
+    rec.write_side("/eawd0/VCU_Lateral", 0.5, {"note": "not a frame"})
+    rec.close()
+    assert rec.recording() is None                           # the copy cannot tell the file's order
+    assert read_recording(tmp_path / "r.mcap").message("VCU_Lateral").n == 8 + 1
+
+
 def test_no_copy_when_not_kept_not_closed_cut_short_or_too_long(tmp_path):
     rec = Recorder(tmp_path / "a.mcap", load_dbc(), "eawd0")
     rec.write_side("/plant/truth", 0.0, {"t_s": 0.0})

@@ -35,12 +35,44 @@ def _write(path, fast: bool, chunk_size: int, compression: str, decode) -> bytes
 
 
 @pytest.mark.parametrize("chunk_size,compression,decode", [(4096, "zstd", True), (1 << 20, "none", "deferred"),
-                                                             (512, "lz4", False)])
+                                                             (512, "lz4", False), (4096, "zstd", "deferred"),
+                                                             (700, "none", "deferred")])
 def test_fast_message_path_writes_the_same_bytes(tmp_path, chunk_size, compression, decode):
     fast = _write(tmp_path / "fast.mcap", True, chunk_size, compression, decode)
     slow = _write(tmp_path / "slow.mcap", False, chunk_size, compression, decode)
     assert len(fast) > 10_000
     assert fast == slow
+
+
+def test_many_messages_at_once_are_the_same_bytes_as_one_by_one(tmp_path):
+    """`_MessageAppender.add_many` (the deferred decoded topics at close) against `add` in turn:
+    channels interleaved, times out of order, chunks full in the middle of a batch."""
+    import random
+
+    from mcap.writer import Writer
+
+    rnd = random.Random(3)
+    recs = [(1 + k % 3, 1000 * k + 5000 - (700 if k % 13 == 0 else 0),
+             bytes(rnd.getrandbits(8) for _ in range(rnd.randint(0, 90)))) for k in range(3000)]
+    files = []
+    for many in (False, True):
+        path = tmp_path / f"{many}.mcap"
+        with open(path, "wb") as f:
+            w = Writer(f, chunk_size=2048)
+            w.start(profile="", library="t")
+            for c in (1, 2, 3):
+                w.register_channel(topic=f"/t{c}", message_encoding="json", schema_id=0)
+            app = _MessageAppender.for_writer(w)
+            if many:
+                for a, b in ((0, 1), (1, 1000), (1000, 1001), (1001, 3000)):
+                    part = recs[a:b]
+                    app.add_many([r[0] for r in part], [r[1] for r in part], [r[2] for r in part])
+            else:
+                for cid, lt, data in recs:
+                    app.add(cid, lt, data)
+            w.finish()
+        files.append(path.read_bytes())
+    assert len(files[0]) > 100_000 and files[0] == files[1]
 
 
 def test_fast_path_falls_back_without_the_writer_state():
