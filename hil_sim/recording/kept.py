@@ -23,6 +23,8 @@ import math
 from operator import gt, itemgetter
 from typing import NamedTuple
 
+import numpy as np
+
 KEEP_LIMIT = 300_000            # records kept (frames + others, ~200 B each: ~60 MB): ~3.5 min of bench
                                 # traffic; a longer run (a wall-clock session) frees its copy and reads its file
 
@@ -133,10 +135,12 @@ class KeptCopy:
         if any(map(gt, cols[0], cols[0][1:])):      # out of log-time order: a stable sort
             cols = list(map(list, zip(*sorted(frames, key=itemgetter(0)))))
         lts, ts, ids, ext, dlcs, data, hexes, snd, err, rtr, fd, proc = cols
-        isfinite = math.isfinite
-        # a non-finite timestamp was written as null: the reader takes the log time
-        ts = [t if isfinite(t) else lt / 1e9 for lt, t in zip(lts, ts)]
-        dlcs = [n if n is not None else len(d) for n, d in zip(dlcs, data)]
+        if set(map(type, ts)) != {float} or not np.isfinite(np.asarray(ts, float)).all():
+            isfinite = math.isfinite
+            # a non-finite timestamp was written as null: the reader takes the log time
+            ts = [t if isfinite(t) else lt / 1e9 for lt, t in zip(lts, ts)]
+        if None in dlcs:
+            dlcs = [n if n is not None else len(d) for n, d in zip(dlcs, data)]
         return self.frame_topic, lts, (ts, ids, ext, dlcs, data, snd, err, rtr, fd, proc), hexes
 
     def _decoded_topics(self) -> dict[str, tuple[list, list, list]]:
@@ -146,8 +150,6 @@ class KeptCopy:
         cids, lts, rows, data = self.decoded
         if not lts:
             return {}
-        import numpy as np
-
         order = np.arange(len(lts))
         if any(map(gt, lts, lts[1:])):          # out of log-time order: a stable sort
             order = np.asarray(sorted(range(len(lts)), key=lts.__getitem__))

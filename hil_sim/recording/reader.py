@@ -271,6 +271,8 @@ def _senders(senders: list, processes: list, ids: list, ext: list, err: list) ->
     """(sender, process) per frame. A recording made before the sender was the DBC node
     (no ``process`` field) named the process as sender: its DBC node is found the way the
     recorder finds it now (`hil_sim.recording.senders`), so old recordings read alike."""
+    if set(map(type, processes)) == {str}:
+        return senders, processes            # (what str() of each gives)
     if all(p is not None for p in processes):
         return senders, [str(p) for p in processes]
     from hil_sim.recording.senders import shipped_sender_map
@@ -511,7 +513,7 @@ def _frame_bodies(p: Path, topic: str, items: list, *, strict: bool) -> list | N
 
 
 def _trace_bytes(log_time_ns: int, can_id: int, data_hex: str) -> bytes:
-    return f"{log_time_ns} {can_id:x} {data_hex}\n".encode()     # as `_assemble` joins them for one topic
+    return f"{log_time_ns} {can_id:x} {data_hex}\n".encode()     # the ints' "%d %x" as `_assemble` joins them
 
 
 def _row_times(log_times: list, rows: list) -> list:
@@ -598,13 +600,13 @@ def _assemble(p: Path, msgs: list, metadata: list, *, require_truth: bool, chann
     meta: dict = {}
     side: dict[str, list[dict]] = defaultdict(list)
     frame_cols = None                        # the frame topic's columns (`_frame_columns`)
-    can_keys: dict[str, list] = {}           # per /can/ topic: (log time, id, data hex) of each frame
+    can_keys: dict[str, tuple] = {}          # per /can/ topic: the log times, ids and payloads (hex) of its frames
     trace_ok = trace_hash
     for topic, items in by_topic.items():
         if topic == given_topic:
             _t, lts, cols, hexes = frames_given
             if trace_hash:
-                can_keys[topic] = list(zip(lts, cols[1], hexes))
+                can_keys[topic] = (lts, cols[1], hexes)
             if topic == frame_topic:
                 frame_cols = cols
             continue
@@ -615,7 +617,8 @@ def _assemble(p: Path, msgs: list, metadata: list, *, require_truth: bool, chann
             if records is None:              # another channel's records that are no frames
                 trace_ok = False             # a frame the hash cannot take: no trace_sha256 from this read
             elif trace_hash:
-                can_keys[topic] = [(lt, r.id, r.data) for lt, r in records]
+                can_keys[topic] = ([lt for lt, _r in records], [r.id for _lt, r in records],
+                                   [r.data for _lt, r in records])
             if topic == frame_topic:
                 frame_cols = _frame_columns(records)
             continue                 # another channel's frames: read with channel=...
@@ -660,13 +663,14 @@ def _assemble(p: Path, msgs: list, metadata: list, *, require_truth: bool, chann
     if trace_ok:
         trace = hashlib.sha256()
         if len(can_keys) == 1:               # one /can/ topic: its frames in order, hashed in one piece
-            trace.update("".join([f"{lt} {i:x} {h}\n" for lt, i, h in next(iter(can_keys.values()))]).encode())
+            trace.update("".join(map("%d %x %s\n".__mod__, zip(*next(iter(can_keys.values()))))).encode())
         else:
             pos = dict.fromkeys(can_keys, 0)
             for topic in can_order:
                 i = pos[topic]
                 pos[topic] = i + 1
-                trace.update(_trace_bytes(*can_keys[topic][i]))
+                lts, ids, hexes = can_keys[topic]
+                trace.update(_trace_bytes(lts[i], ids[i], hexes[i]))
 
     if require_truth and not truth_rows:
         raise RecordingError(f"{p}: no {TOPIC_TRUTH} records (not a bench run, or the plant never published)")

@@ -71,17 +71,20 @@ _INDEX_OPCODE = 0x07
 
 @functools.cache
 def _fast_message_index():
-    """A subclass of ``mcap.records.MessageIndex`` whose ``write`` packs all its (log time,
-    offset) entries at once, where the library writes two 8-byte values per message with a
-    call each (the chunk's indexes, written when it closes): the same record bytes."""
+    """A subclass of ``mcap.records.MessageIndex`` whose ``records`` are flat, log time and
+    offset of each message in turn (no tuple a message: nothing for the garbage collector), and
+    whose ``write`` packs them at once, where the library writes two 8-byte values per message
+    with a call each (the chunk's indexes, written when it closes): the same record bytes. Only
+    `_MessageAppender` makes and fills these (mcap's ``ChunkBuilder.add_message`` is not called
+    when it is in use)."""
     from mcap.records import MessageIndex
 
     class FastMessageIndex(MessageIndex):
         def write(self, stream) -> None:
             records = self.records
             n = len(records)
-            stream.write(_INDEX_HEAD.pack(_INDEX_OPCODE, 2 + 4 + 16 * n, self.channel_id, 16 * n))
-            stream.write(struct.pack(f"<{2 * n}Q", *[v for entry in records for v in entry]))
+            stream.write(_INDEX_HEAD.pack(_INDEX_OPCODE, 2 + 4 + 8 * n, self.channel_id, 8 * n))
+            stream.write(struct.pack(f"<{n}Q", *records))
     return FastMessageIndex
 
 
@@ -139,7 +142,7 @@ class _MessageAppender:
         index = b.message_indices.get(channel_id)
         if index is None:
             index = b.message_indices[channel_id] = _fast_message_index()(channel_id=channel_id, records=[])
-        index.records.append((log_ns, offset))
+        index.records.extend((log_ns, offset))
         b.num_messages += 1
         # Message.write: opcode, length, channel id, sequence 0, log time, publish time, data
         buf.write(_MESSAGE_HEAD.pack(_MESSAGE_OPCODE, _MESSAGE_FIXED + len(data), channel_id, 0, log_ns, log_ns))
@@ -169,7 +172,7 @@ class _MessageAppender:
                 index = indices.get(cid)
                 if index is None:
                     index = indices[cid] = index_cls(channel_id=cid, records=[])
-                index.records.append((log_ns, offset))
+                index.records.extend((log_ns, offset))
                 pieces.append(pack(_MESSAGE_OPCODE, _MESSAGE_FIXED + len(data), cid, 0, log_ns, log_ns))
                 pieces.append(data)
                 offset += head_size + len(data)
