@@ -454,6 +454,9 @@ class Recorder:
                 if self._deferred:
                     deferred, self._deferred = self._deferred, None
                     if decode_deferred:
+                        # what the run recorded on disk first: a close that fails while it writes
+                        # the decoded topics (an I/O error, a signal) loses none of it
+                        self._writer.flush()
                         self._write_decoded(deferred)
                     else:
                         undecoded = len(deferred)

@@ -127,6 +127,26 @@ def test_no_copy_when_not_kept_not_closed_cut_short_or_too_long(tmp_path):
     assert rec.recording() is None
 
 
+def test_a_close_that_fails_writing_the_decoded_topics_loses_nothing_recorded(tmp_path, monkeypatch):
+    """An I/O error in the middle of the deferred decoded topics: close raises, there is no copy,
+    and the file (no footer) still has every raw frame and side record of the run."""
+    rec = _odd_recording(tmp_path / "r.mcap", decode="deferred", flush_interval_s=1e9)
+    calls = []
+
+    def failing(*args):
+        calls.append(args)
+        raise OSError(28, "No space left on device")
+
+    from hil_sim.recording.writer import _MessageAppender
+
+    monkeypatch.setattr(_MessageAppender, "add_many", failing)
+    with pytest.raises(OSError):
+        rec.close()
+    assert calls and rec.recording() is None
+    got = read_recording(tmp_path / "r.mcap", allow_truncated=True)
+    assert got.truncated and len(got.frames) == 13 and got.truth.n == 20 and len(got.events) == 2
+
+
 def test_a_copy_of_frames_on_another_can_topic_is_not_used(tmp_path):
     copy = KeptCopy("/can/eawd0")
     copy.channel(1, "/can/eawd0")
