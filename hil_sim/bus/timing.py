@@ -159,6 +159,11 @@ def _stuff_table(width: int) -> tuple[int, ...]:
 
 _STUFF8 = _stuff_table(8)   # a data byte, the CRC's top 8 bits
 _STUFF7 = _stuff_table(7)   # the CRC's low 7 bits
+# the same tables split for the hot loop: the state after a byte, premultiplied (state << 8,
+# the next byte's table row), and the stuff bits it inserted
+_NEXT8 = tuple((step >> 2) << 8 for step in _STUFF8)
+_COUNT8 = tuple(step & 3 for step in _STUFF8)
+_COUNT7 = tuple(step & 3 for step in _STUFF7)
 
 
 @lru_cache(maxsize=4096)
@@ -180,23 +185,23 @@ def _header_state(arbitration_id: int, is_extended: bool, dlc: int, is_remote: b
 
 def exact_frame_bits(arbitration_id: int, is_extended: bool, dlc: int, data, is_remote: bool) -> int:
     """:func:`frame_bits` with exact stuffing, for arguments already of the right types (int,
-    bool, bytes-like; no conversion): header from the cache, then data and CRC a byte at a time."""
+    bool, bytes-like; no conversion): header from the cache, then data and CRC a byte at a time
+    (``row``: the stuffing state times 256, the row of `_NEXT8` / `_COUNT8` for the next byte)."""
     state, stuffed, crc, nbits = _header_state(arbitration_id, is_extended, dlc, is_remote)
-    n = 0 if is_remote else min(dlc, 8)
+    n = 0 if is_remote else (dlc if dlc < 8 else 8)
+    row = state << 8
     if n:
-        payload = data[:n]
+        payload = data if len(data) == n else data[:n]
         if len(payload) < n:
             payload = bytes(payload).ljust(n, b"\x00")
-        crc_table, stuff8 = _CRC15_TABLE, _STUFF8
+        crc_table, nxt, count = _CRC15_TABLE, _NEXT8, _COUNT8
         for byte in payload:
             crc = ((crc << 8) & 0x7FFF) ^ crc_table[((crc >> 7) ^ byte) & 0xFF]
-            step = stuff8[state << 8 | byte]
-            state = step >> 2
-            stuffed += step & 3
-    step = _STUFF8[state << 8 | crc >> 7]
-    stuffed += step & 3
-    stuffed += _STUFF7[(step >> 2) << 7 | (crc & 0x7F)] & 3
-    return nbits + 8 * n + 15 + stuffed + TAIL_BITS
+            i = row | byte
+            stuffed += count[i]
+            row = nxt[i]
+    i = row | crc >> 7                      # the CRC's top 8 bits, then its low 7
+    return nbits + 8 * n + 15 + TAIL_BITS + stuffed + _COUNT8[i] + _COUNT7[_NEXT8[i] >> 1 | (crc & 0x7F)]
 
 
 def frame_bits(arbitration_id: int, is_extended: bool, dlc: int, data: bytes = b"",
