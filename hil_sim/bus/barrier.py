@@ -84,7 +84,7 @@ class BarrierMixin:
         rec = P.pack_i64(P.TICK, t)
         for cid in self.vclock.open(t, time.monotonic()):
             c = self._clients[cid]
-            c.chunks.append(rec)
+            c.chunks.append(t if c.lane else rec)    # the lane's TICK: its time, an int
             self._dirty.add(c)
 
     def _check_deadlines(self) -> None:

@@ -350,7 +350,8 @@ class HilSimBus(can.BusABC):
     def _parse_lane(self, items: list, want_welcome: bool):
         """What an in-process link's structured lane delivered, in order: frame tuples
         ``(timestamp_s, id, flags, dlc, sender, data)`` become messages as `_parse` makes them
-        from FRAME records; the other records (bytes) go through `_parse`."""
+        from FRAME records, a TICK is its time (an int); the other records (bytes) go through
+        `_parse`."""
         welcome = None
         rx_append = self._rx.append
         nodes = self._nodes
@@ -369,6 +370,8 @@ class HilSimBus(can.BusABC):
                                   is_rx, brs, esi)
                 m.sender = nodes.get(snd, "")
                 rx_append(m)
+            elif item.__class__ is int:          # TICK: the tick's time
+                self._ticks.append(item)
             else:
                 got = self._parse(item, want_welcome)
                 if want_welcome and got is not None:
@@ -415,6 +418,12 @@ class HilSimBus(can.BusABC):
                 if _CAN_LOG.isEnabledFor(self.RECV_LOGGING_LEVEL):
                     _CAN_LOG.log(self.RECV_LOGGING_LEVEL, "Received: %s", msg)
                 return msg
+        if timeout is not None and timeout <= 0 and self._lane:
+            # nothing queued and nothing on the in-process link: what the base class's one
+            # non-blocking read would find (the drain at the end of every wake-up)
+            link = self._sock
+            if not (link.inbox or link.eof or link.gone or self._closed or self._lost or self._is_shutdown):
+                return None
         return super().recv(timeout)
 
     def _filter_match(self, msg) -> bool:
@@ -588,9 +597,46 @@ class HilSimBus(can.BusABC):
             raise can.CanOperationError(f"hilsim bus server on channel '{self.channel}' shut down "
                                         "(no server on the channel now)")
         if self._lane:
-            self._send_items([self._lane_item(msg)])
+            self._send_lane_frame(self._lane_item(msg))
         else:
             self._send_raw(self._encode(msg))
+
+    def send_fields(self, can_id: int, is_extended_id: bool, data) -> None:
+        """`send` of the classic data frame ``can.Message(arbitration_id=can_id,
+        is_extended_id=is_extended_id, data=data)`` (dlc ``len(data)``) without building the
+        message: the same checks, the same record or lane tuple (the TX layer sends its frames so)."""
+        if self._lost or can_id.__class__ is not int or can_id < 0:
+            self.send(can.Message(arbitration_id=can_id, is_extended_id=is_extended_id, data=data, check=False))
+            return
+        flags = P.F_EXT if is_extended_id else 0
+        data = bytes(data)
+        n = len(data)
+        try:
+            P.check_frame(can_id, flags, n, n)
+        except P.ProtocolError as exc:
+            raise ValueError(f"hilsim bus: cannot send {can_id:#x}: {exc}") from None
+        if self._lane:
+            self._send_lane_frame((can_id, flags, n, data))
+        else:
+            self._send_raw(P.FRAME_HEAD.pack(P.FRAME_BODY.size + n, P.FRAME, 0.0, can_id, flags, n, 0) + data)
+
+    def _send_lane_frame(self, item: tuple) -> None:
+        """`_send_items` of one frame tuple (buffered within a tick, handed over in order)."""
+        if self._in_tick:
+            with self._send_lock:
+                buf = self._txbuf
+                buf.append(item)
+                if len(buf) < TX_BUFFER_ITEMS:
+                    return
+                self._txbuf = []
+            items = buf
+        else:
+            items = [item]
+        try:
+            with self._send_lock:
+                self._sock.send_items(items)
+        except OSError as exc:
+            raise can.CanOperationError(f"hilsim bus send failed: {exc.strerror or exc}") from None
 
     def send_many(self, msgs) -> None:
         """Send several frames in one socket write (they are queued together, in this order)."""
@@ -629,11 +675,10 @@ class HilSimBus(can.BusABC):
             raise ValueError(f"hilsim clock_wait({next_wake_s!r}): at most {P.MAX_TIME_NS / 1e9:g} s")
         wake = P.NO_WAKE if next_wake_s is None else max(0, int(round(next_wake_s * 1e9)))
         self._in_tick = False
-        done = P.pack_i64(P.DONE, wake)
-        if self._lane:
-            self._send_items(self._take_txbuf() + [done])
+        if self._lane:                       # the lane's DONE: the next wake, an int
+            self._send_items(self._take_txbuf() + [wake])
         else:
-            self._send_raw(self._take_txbuf() + done)
+            self._send_raw(self._take_txbuf() + P.pack_i64(P.DONE, wake))
         self._wait_for(self._ticks, None)
         self._last_tick_ns = self._ticks.popleft()
         self._in_tick = True

@@ -35,7 +35,8 @@ class BusFrame:
         self.sender = sender            # connection index the server assigned
         self.sender_name = sender_name  # node name, the deterministic tie-break
         self.seq = seq                  # per-sender sequence number (FIFO per sender)
-        self.key = arbitration_key(can_id, flags)
+        # arbitration_key; a standard data frame's inline (every frame)
+        self.key = arbitration_key(can_id, flags) if flags & (F_ERR | F_EXT | F_RTR) else (can_id & 0x7FF) << 21
 
     def replace(self, **changes) -> "BusFrame":
         f = BusFrame(self.can_id, self.flags, self.dlc, self.data, self.sender, self.sender_name, self.seq)

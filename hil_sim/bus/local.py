@@ -9,8 +9,9 @@ by the same server code: what the client sends is handled by the server at once
 (`BusServer._feed`), what the server sends lands in the link's buffer. CAN frames take a
 structured lane (``lane``, the default): the client hands the server the checked fields
 ``(id, flags, dlc, data)`` and each receiver gets ``(timestamp_s, id, flags, dlc, sender,
-data)``, the fields the FRAME record would carry, in the same order among the other records
-(which stay bytes), so no frame is packed and parsed twice per receiver; sockets (outside
+data)``, the fields the FRAME record would carry, and the clock's records are their integer
+(``DONE``: the next wake, ``TICK``: the tick's time), in the same order among the other
+records (which stay bytes), so no frame is packed and parsed twice per receiver; sockets (outside
 clients, the 5-process bench) keep the wire format. ``lane=False``: bytes only. A client that waits for data (``clock_wait``
 for its TICK) switches to the server's loop greenlet (the hub), which resumes it once
 data has arrived. So a tick costs no system call and no process wake-up, and the node

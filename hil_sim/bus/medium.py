@@ -114,6 +114,7 @@ class Medium:
         if bitrate < 0:
             raise ValueError(f"bitrate {bitrate}: expected >= 0 bit/s (0 = unlimited)")
         self.bitrate = int(bitrate)
+        self._faulty = False             # bool(faults), kept by the `faults` setter (every frame asks)
         self.faults = faults if faults is not None else FaultSet()
         self.stats = stats if stats is not None else BusStats()
         self._arrivals: list = []        # heap (t_ns, n, frame, bits)
@@ -126,6 +127,15 @@ class Medium:
         self.max_pending = max_pending   # frames waiting for the bus (None: unbounded)
         self.dropped = 0                 # frames refused because max_pending were waiting
 
+    @property
+    def faults(self) -> FaultSet:
+        return self._faults
+
+    @faults.setter
+    def faults(self, faults: FaultSet) -> None:
+        self._faults = faults
+        self._faulty = bool(faults)
+
     def set_faults(self, faults: FaultSet) -> None:
         self.faults = faults
         self._babble_from = self._decided_to + 1
@@ -135,9 +145,8 @@ class Medium:
 
     def enqueue(self, frame: BusFrame, t_ns: int) -> None:
         """Queue ``frame`` for transmission from bus time ``t_ns``."""
-        faults = self.faults
-        if faults:
-            for f, t in faults.apply(frame, t_ns):
+        if self._faulty:
+            for f, t in self._faults.apply(frame, t_ns):
                 self._queue(f, t)
         else:
             self._queue(frame, t_ns)
@@ -146,11 +155,19 @@ class Medium:
         # the frame's length is computed on arrival rather than when it wins the bus: with the
         # virtual clock that is while other participants still run their tick, so off the
         # serial path from the last DONE to the next TICK
-        if self.max_pending is not None and len(self._arrivals) + len(self._eligible) >= self.max_pending:
+        arrivals = self._arrivals
+        if self.max_pending is not None and len(arrivals) + len(self._eligible) >= self.max_pending:
             self.dropped += 1
             return
         self._n += 1
-        heapq.heappush(self._arrivals, (t_ns, self._n, frame, bits_of(frame) if self.bitrate else 0))
+        if not self.bitrate:
+            bits = 0
+        elif frame.flags & (F_ERR | F_FD):
+            bits = bits_of(frame)
+        else:                            # bits_of, inline: a classic frame (every frame)
+            flags = frame.flags
+            bits = exact_frame_bits(frame.can_id, bool(flags & F_EXT), frame.dlc, frame.data, bool(flags & F_RTR))
+        heapq.heappush(arrivals, (t_ns, self._n, frame, bits))
 
     @property
     def pending(self) -> int:
@@ -170,7 +187,7 @@ class Medium:
 
     def run_until(self, t_ns: int, inclusive: bool = False) -> list[tuple[int, BusFrame]]:
         limit = t_ns if inclusive else t_ns - 1
-        if self.faults and self.faults.has_babble() and limit >= self._babble_from:
+        if self._faulty and self._faults.has_babble() and limit >= self._babble_from:
             babble_ns = self.duration_ns(frame_bits(0, False, 8, bytes(8)))
             for f, t in self.faults.babble(self._babble_from, limit, babble_ns):
                 self._queue(f, t)

@@ -101,7 +101,8 @@ class RequestsMixin:
 
     def _lane_frame(self, c: Peer, can_id: int, flags: int, dlc: int, data: bytes) -> None:
         """A frame from an in-process link's structured lane: the fields the client checked as
-        it checks a packed one (`P.check_frame`); the FRAME record's other checks, then the medium."""
+        it checks a packed one (`P.check_frame`); the FRAME record's other checks, then the medium.
+        (`SessionMixin._feed_items` does this inline.)"""
         self._check_frame_sender(c)
         self._enqueue_frame(c, can_id, flags, dlc, data)
 

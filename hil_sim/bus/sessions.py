@@ -17,6 +17,7 @@ import selectors
 import time
 
 from . import protocol as P
+from .frame import BusFrame
 from .peer import Peer
 
 LOSSLESS_FACTOR = 4                 # a lossless client's hard limit, in multiples of its queue limit,
@@ -25,6 +26,7 @@ SIDE_QUEUE_BYTES = 8 << 20          # side-channel bytes queued per client
 LAZY_FLUSH_S = 0.02        # virtual clock: batch period for non-clocked clients (monitors, dump, ...)
 LAZY_MAX_RECORDS = 2000    # ... or as soon as a queue holds this many records
 _RECV_SIZE = 1 << 16        # larger recv() buffers cost an mmap per call
+_NOT_OWN = ~P.F_OWN
 
 
 class SessionMixin:
@@ -66,15 +68,28 @@ class SessionMixin:
 
     def _feed_items(self, c: Peer, items: list) -> None:
         """What an in-process link's structured lane sent, in order: records (bytes, as `_feed`
-        takes them) and frames as tuples ``(id, flags, dlc, data)`` the client checked."""
+        takes them), frames as tuples ``(id, flags, dlc, data)`` the client checked and DONE as
+        its next wake (an int)."""
         self._arrival_ns = self.wall_ns() if self.clock == "wall" else self.now_ns
         reader = c.reader
+        clients, cid = self._clients, c.cid
+        enqueue = self.medium.enqueue
         try:
             for item in items:
-                if c.cid not in self._clients:
+                if cid not in clients:
                     return
                 if item.__class__ is tuple:
-                    self._lane_frame(c, *item)
+                    # `_lane_frame`, inline (every frame of an in-process node): the FRAME
+                    # record's sender checks, then `_enqueue_frame`
+                    if not c.hello or c.role == "control":
+                        self._check_frame_sender(c)
+                    can_id, flags, dlc, data = item
+                    c.seq += 1
+                    c.tx_frames += 1
+                    enqueue(BusFrame(can_id, flags & _NOT_OWN, dlc, data, cid, c.node, c.seq), self._arrival_ns)
+                    continue
+                if item.__class__ is int:    # DONE(next wake), as `_handle` takes the record
+                    self._on_done(c, P.check_time(item, "DONE wake", allow_none=True))
                     continue
                 for rtype, body in reader.feed(item):
                     if c.cid not in self._clients:

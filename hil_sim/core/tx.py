@@ -135,14 +135,27 @@ class TxLayer:
             e.protector.protect(data)
         return data
 
-    def send(self, name: str, signals: dict | None = None) -> can.Message:
-        """Encode and send one frame; returns the message handed to the bus."""
+    @property
+    def _bus(self):
+        return self._bus_obj
+
+    @_bus.setter
+    def _bus(self, bus) -> None:
+        """The bus frames go to (CommunicationControl swaps it); a hilsim bus takes a classic
+        frame's fields (``send_fields``: the same frame without a ``can.Message``)."""
+        self._bus_obj = bus
+        self._send_fields = getattr(bus, "send_fields", None)
+
+    def send(self, name: str, signals: dict | None = None) -> None:
+        """Encode and send one frame."""
         e = self._entries.get(name) or self.entry(name)
         data = self._encode(e, name, signals)
-        msg = can.Message(arbitration_id=e.frame_id, is_extended_id=e.extended, data=data,
-                          is_fd=e.is_fd, check=False)
         try:
-            self._bus.send(msg)
+            if self._send_fields is not None and not e.is_fd:
+                self._send_fields(e.frame_id, e.extended, data)
+            else:
+                self._bus_obj.send(can.Message(arbitration_id=e.frame_id, is_extended_id=e.extended, data=data,
+                                               is_fd=e.is_fd, check=False))
         except (can.CanError, OSError) as exc:
             self.send_errors += 1
             self._consecutive_errors += 1
@@ -151,10 +164,9 @@ class TxLayer:
                     self._consecutive_errors >= self.max_send_errors:
                 raise BusLostError(f"cannot send {name}: {exc}") from exc
             log.debug("send %s failed: %s", name, exc)
-            return msg
+            return
         self._consecutive_errors = 0
         e.count += 1
-        return msg
 
     def counts(self) -> dict[str, int]:
         """Frames sent per message name."""
