@@ -105,6 +105,56 @@ def _cantools_decode(message, data) -> dict:
     return message.decode_simple(data, decode_choices=False, scaling=True)
 
 
+def _raw_lines(ns: dict, k: int, layout: tuple, fail: str) -> list[str]:
+    """The lines (8 spaces in) that turn signal ``k``'s value ``v`` into its raw integer and or it
+    into ``word``, ``fail`` when the raw value is not an integer within its bits; the signal's
+    scale, offset and conversion method go into the globals ``ns``."""
+    name, start, mask, raw_lo, raw_hi, kind, scale, offset, to_raw = layout
+    ns[f"_s{k}"], ns[f"_o{k}"], ns[f"_r{k}"] = scale, offset, to_raw
+    if kind == _IDENTITY:
+        lines = ["        raw = round(v)"]
+    elif kind == _LINEAR:
+        lines = [f"        raw = round((v - _o{k}) / _s{k})"]
+    else:
+        lines = [f"        raw = _r{k}(v)"]
+    lines.append(f"        if raw.__class__ is not int or not {raw_lo} <= raw <= {raw_hi}:")
+    lines.append(f"            {fail}")
+    term = f"(raw & {mask}) << {start}" if start else f"raw & {mask}"
+    lines.append(f"        word {'=' if k == 0 else '|='} {term}")
+    return lines
+
+
+def gated_encoder(codec: FrameCodec, defaults: dict, bounds: dict, late: str | None):
+    """For a fast layout (`FrameCodec.fast`): ``f(signals, late_value)``, the payload
+    ``codec.encode(values)`` gives for ``values`` = ``defaults`` updated by ``signals`` (the
+    signal ``late`` taking ``late_value`` when ``signals`` has none), in one pass over the
+    signals, or None when a value is not a float or an int, a signal named in ``bounds``
+    lies outside its ``(low, high)``, or the layout does not cover a value (the caller then
+    takes its general path). The raw values are computed by the lines `_compile` writes
+    (`_raw_lines`). None for another layout."""
+    if not codec.fast:
+        return None
+    message = codec.message
+    ns: dict = {}
+    src = ["def gated(signals, late_value):", "    get = signals.get", "    try:"]
+    for k, layout in enumerate(codec._tx):
+        name = layout[0]
+        ns[f"_d{k}"] = defaults[name]
+        src.append(f"        v = get({name!r}, {'late_value' if name == late else f'_d{k}'})")
+        src.append("        if v.__class__ is not float and v.__class__ is not int:")
+        src.append("            return None")
+        if name in bounds:
+            ns[f"_lo{k}"], ns[f"_hi{k}"] = bounds[name]
+            src.append(f"        if not _lo{k} <= v <= _hi{k}:")
+            src.append("            return None")
+        src += _raw_lines(ns, k, layout, "return None")
+    src.append(f"        return bytearray(word.to_bytes({message.length}, 'little'))")
+    src.append("    except Exception:  # not covered: the caller's general path decides")
+    src.append("        return None")
+    exec(compile("\n".join(src), f"<gated encoder {message.name}>", "exec"), ns)
+    return ns["gated"]
+
+
 def _compile(message, tx: tuple, rx: tuple):
     """``(encode, decode)`` of one fast layout: Python functions with the loop over the signals
     unrolled. Per signal, encode tests the value's class, converts it to its raw integer
@@ -118,20 +168,10 @@ def _compile(message, tx: tuple, rx: tuple):
                 "_fallback_decode": _cantools_decode, "_message": message}
     enc = ["def encode(values):", "    try:"]
     for k, (name, start, mask, raw_lo, raw_hi, kind, scale, offset, to_raw) in enumerate(tx):
-        ns[f"_s{k}"], ns[f"_o{k}"], ns[f"_r{k}"] = scale, offset, to_raw
         enc.append(f"        v = values[{name!r}]")
         enc.append("        if v.__class__ is not float and v.__class__ is not int and not isinstance(v, _NUMBER):")
         enc.append("            raise _NotFast")
-        if kind == _IDENTITY:
-            enc.append("        raw = round(v)")
-        elif kind == _LINEAR:
-            enc.append(f"        raw = round((v - _o{k}) / _s{k})")
-        else:
-            enc.append(f"        raw = _r{k}(v)")
-        enc.append(f"        if raw.__class__ is not int or not {raw_lo} <= raw <= {raw_hi}:")
-        enc.append("            raise _NotFast")
-        term = f"(raw & {mask}) << {start}" if start else f"raw & {mask}"
-        enc.append(f"        word {'=' if k == 0 else '|='} {term}")
+        enc += _raw_lines(ns, k, tx[k], "raise _NotFast")
     enc.append(f"        return bytearray(word.to_bytes({length}, 'little'))")
     enc.append("    except Exception:  # not covered: cantools gives the result or the error")
     enc.append("        pass")

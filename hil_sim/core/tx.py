@@ -16,18 +16,19 @@ from typing import Iterable
 import can
 
 from hil_sim.core.clock import BusLostError
-from hil_sim.core.codec import FrameCodec
+from hil_sim.core.codec import FrameCodec, gated_encoder
 from hil_sim.core.dbc import E2E_SIGNALS, STATUS_COUNTER, e2e_data_id, start_value as _start_value
 from hil_sim.core.e2e import E2eProtector
 
 log = logging.getLogger(__name__)
 
 _FLOAT_MAX = 1.7976931348623157e308   # "no DBC limit" in the fast range test (inf stays outside)
+_NO_SIGNALS: dict = {}
 
 
 class _TxEntry:
     __slots__ = ("message", "name", "frame_id", "extended", "is_fd", "defaults", "limits",
-                 "protector", "status_counter", "names", "count", "codec")
+                 "protector", "status_counter", "names", "count", "codec", "gated")
 
     def __init__(self, message) -> None:
         self.message = message
@@ -50,6 +51,10 @@ class _TxEntry:
         self.status_counter = 0 if STATUS_COUNTER in self.names else None
         self.count = 0
         self.codec = FrameCodec(message)
+        # the common case in one pass (`TxLayer._encode`): every value a float or an int within
+        # [low, high], nothing to replace or clamp
+        self.gated = gated_encoder(self.codec, self.defaults, {lim[0]: lim[4:] for lim in self.limits},
+                                   STATUS_COUNTER if self.status_counter is not None else None)
 
 
 class TxLayer:
@@ -99,6 +104,18 @@ class TxLayer:
         return self._encode(self.entry(name), name, signals)
 
     def _encode(self, e: _TxEntry, name: str, signals: dict | None) -> bytearray:
+        gated = e.gated
+        if gated is not None and (not signals or signals.keys() <= e.names):
+            # values in range and known: the payload in one pass (`gated_encoder`); the same
+            # bytes and counters as the general path below, which takes everything else
+            counter = e.status_counter
+            data = gated(signals or _NO_SIGNALS, counter)
+            if data is not None:
+                if counter is not None and (not signals or STATUS_COUNTER not in signals):
+                    e.status_counter = (counter + 1) & 0x0F
+                if e.protector is not None:
+                    e.protector.protect(data)
+                return data
         values = dict(e.defaults)
         if signals:
             values.update(signals)
