@@ -695,7 +695,10 @@ class HilSimBus(can.BusABC):
     def publish_side(self, topic: str, payload: dict, t_s: float | None = None) -> None:
         """Send a side-channel record (monitors receive it; the server stamps it unless ``t_s``)."""
         t_ns = -1 if t_s is None else int(round(t_s * 1e9))
-        self._send_raw(P.pack_side(topic, t_ns, payload))
+        rec = P.pack_side(topic, t_ns, payload)
+        if self._lane and isinstance(payload, dict):
+            rec = P.ObjectSide(rec)          # its JSON is an object: the server need not parse it
+        self._send_raw(rec)
 
     def recv_side(self, timeout: float | None = None):
         """Monitor clients: next ``(topic, t_s, payload)`` side-channel record, or None on timeout."""

@@ -149,15 +149,24 @@ def unpack_side(body) -> tuple[str, int, bytes]:
     return topic, t_ns, bytes(body[SIDE_HEAD.size + n:])
 
 
-def check_side(topic: str, t_ns: int, payload: bytes) -> None:
+class ObjectSide(bytes):
+    """A SIDE record that an in-process client packed from a dict (`pack_side`: ``json.dumps`` of
+    a dict is a JSON object, which `unpack_json` reads back), handed over as it is on the
+    structured lane: the server checks it as any SIDE record but need not parse its JSON to
+    know that the payload is an object (``check_side(..., known_object=True)``)."""
+
+    __slots__ = ()
+
+
+def check_side(topic: str, t_ns: int, payload: bytes, known_object: bool = False) -> None:
     """Raise ProtocolError unless a client's side-channel record is within bounds: a topic of
     printable ASCII starting with '/', a time of -1 (server stamps) or 0..MAX_TIME_NS, a JSON
-    object as payload."""
+    object as payload (``known_object``: the sender made it from a dict, `ObjectSide`)."""
     if len(topic) > MAX_TOPIC or not _TOPIC_RE.match(topic):
         raise ProtocolError(f"side-channel topic {topic[:40]!r}: expected '/' and printable ASCII, "
                             f"at most {MAX_TOPIC} bytes")
     check_time(t_ns, "side-channel time", allow_none=True)
-    if not isinstance(unpack_json(payload), dict):
+    if not known_object and not isinstance(unpack_json(payload), dict):
         raise ProtocolError("side-channel payload is not a JSON object")
 
 

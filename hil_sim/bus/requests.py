@@ -22,7 +22,9 @@ from .peer import Peer
 class RequestsMixin:
     """Client records, control requests, events and the thread-safe entry points (see the module docstring)."""
 
-    def _handle(self, c: Peer, rtype: int, body: bytes) -> None:
+    def _handle(self, c: Peer, rtype: int, body: bytes, object_side: bool = False) -> None:
+        """One record of client ``c`` (``object_side``: a SIDE record of an in-process client
+        made from a dict, `P.ObjectSide`)."""
         if rtype == P.FRAME:
             self._check_frame_sender(c)
             _, can_id, flags, dlc, _, data = P.unpack_frame(body)
@@ -40,7 +42,7 @@ class RequestsMixin:
             raise P.ProtocolError(f"{P.TYPE_NAMES.get(rtype, rtype)} before HELLO")
         if rtype == P.SIDE:
             topic, t_ns, payload = P.unpack_side(body)
-            P.check_side(topic, t_ns, payload)
+            P.check_side(topic, t_ns, payload, known_object=object_side)
             if not c.trusted:
                 raise P.ProtocolError(f"side-channel record on {topic} from a connection without the "
                                       "channel's control token")

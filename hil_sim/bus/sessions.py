@@ -68,8 +68,8 @@ class SessionMixin:
 
     def _feed_items(self, c: Peer, items: list) -> None:
         """What an in-process link's structured lane sent, in order: records (bytes, as `_feed`
-        takes them), frames as tuples ``(id, flags, dlc, data)`` the client checked and DONE as
-        its next wake (an int)."""
+        takes them; a SIDE record made from a dict as `P.ObjectSide`), frames as tuples ``(id,
+        flags, dlc, data)`` the client checked and DONE as its next wake (an int)."""
         self._arrival_ns = self.wall_ns() if self.clock == "wall" else self.now_ns
         reader = c.reader
         clients, cid = self._clients, c.cid
@@ -91,10 +91,11 @@ class SessionMixin:
                 if item.__class__ is int:    # DONE(next wake), as `_handle` takes the record
                     self._on_done(c, P.check_time(item, "DONE wake", allow_none=True))
                     continue
+                object_side = item.__class__ is P.ObjectSide and not reader.buf   # its one record
                 for rtype, body in reader.feed(item):
                     if c.cid not in self._clients:
                         return
-                    self._handle(c, rtype, body)
+                    self._handle(c, rtype, body, object_side and rtype == P.SIDE)
                 if reader.error:
                     raise P.ProtocolError(reader.error)
         except P.ProtocolError as exc:

@@ -65,6 +65,7 @@ def _exchange(monkeypatch, channel: str, lane: bool) -> tuple[dict, list, dict]:
     what each received (every field a python-can message carries), the links' kind, the bus
     statistics. Node A sends classic, extended, FD and remote frames and gets its own copies;
     a medium fault corrupts one ID."""
+    import math
     import time
 
     import can
@@ -73,7 +74,7 @@ def _exchange(monkeypatch, channel: str, lane: bool) -> tuple[dict, list, dict]:
 
     monkeypatch.setattr(local, "LANE", lane)
     srv = LocalServer(channel=channel, expect_participants=2, name_to_id={}).start_thread()
-    got: dict[str, list] = {"A": [], "B": [], "MON": [], "SINK": []}
+    got: dict[str, list] = {"A": [], "B": [], "MON": [], "SINK": [], "SIDE": []}
     lanes: list = []
 
     def fields(m) -> tuple:
@@ -94,8 +95,10 @@ def _exchange(monkeypatch, channel: str, lane: bool) -> tuple[dict, list, dict]:
                                    can.Message(arbitration_id=0x200, data=bytes(range(12)), is_fd=True,
                                                bitrate_switch=True, is_extended_id=False)])
                     bus.send(can.Message(arbitration_id=0x300, is_remote_frame=True, dlc=4, is_extended_id=False))
+                    bus.publish_side("/test/side", {"k": k, "x": 0.1 * k, "nan": math.nan})
                 else:
                     bus.send(can.Message(arbitration_id=0x050, data=bytes([0xF0 + k] * 8), is_extended_id=False))
+                    bus.publish_side("/test/side", {"k": -k}, t_s=t)
                 t = bus.clock_wait(t + 0.002)
                 while (m := bus.recv(0)) is not None:
                     got[name].append(fields(m))
@@ -105,6 +108,7 @@ def _exchange(monkeypatch, channel: str, lane: bool) -> tuple[dict, list, dict]:
     def start() -> None:
         mon = can.Bus(interface="hilsim", channel=channel, node="MON", monitor=True, lossless=True)
         srv.pollers.append(lambda: got["MON"].extend(fields(m) for m in iter(lambda: mon.recv(0), None)))
+        srv.pollers.append(lambda: got["SIDE"].extend(iter(lambda: mon.recv_side_json(0), None)))
         sink = can.Bus(interface="hilsim", channel=channel, node="SINK", monitor=True, lossless=True)
         if sink.set_frame_sink(lambda *f: got["SINK"].append(f)):
             srv.pollers.append(lambda: sink.recv(0))
@@ -139,8 +143,32 @@ def test_structured_lane_delivers_the_frames_of_the_byte_path(sockdir, monkeypat
     assert corrupted, "the medium fault acts on the lane"
     for name in ("A", "B", "MON"):
         assert [m[:-1] for m in lane[name]] == [m[:-1] for m in wire[name]], name
+    # side-channel records (made from dicts: `P.ObjectSide` on the lane) as over the bytes
+    # (the two nodes' records of one tick come in the order the nodes ran: compared as sets)
+    side_on, side_off = (sorted(repr(r) for r in got["SIDE"] if r[0] == "/test/side") for got in (lane, wire))
+    assert len(side_on) == 12 and side_on == side_off
     # a monitor's frame sink (the in-process recorder) gets the fields of the messages, in order
     assert wire["SINK"] == [], "no sink on the byte path: its frames come from recv"
     assert lane["SINK"] == [(m[0], m[1], m[2], m[3], m[4], m[5], m[8], m[9], m[11]) for m in lane["MON"]]
     assert stats_on["frames"] == stats_off["frames"] and stats_on["bits"] == stats_off["bits"]
     assert stats_on["per_id"] == stats_off["per_id"]
+
+
+def test_lane_side_record_not_from_a_dict_is_checked(sockdir):
+    """A SIDE record on the lane that is not a `P.ObjectSide` (not made from a dict) has its JSON
+    parsed and checked as over a socket: a payload that is not an object drops the client."""
+    import can
+
+    srv = LocalServer(channel="tlside", name_to_id={}).start_thread()
+    try:
+        def probe() -> tuple:
+            bus = can.Bus(interface="hilsim", channel="tlside", node="N")
+            bus.publish_side("/test/ok", {"a": 1})
+            ok = bus._sock.peer.cid in srv._clients
+            bus._send_raw(P.pack_side("/test/bad", -1, [1, 2]))
+            return bus._lane, ok, bus._sock.peer.cid in srv._clients
+        lane, ok_alive, bad_alive = srv._in_loop(probe)
+    finally:
+        srv.stop()
+    assert lane and ok_alive and not bad_alive
+    assert any("not a JSON object" in d["reason"] for d in srv._dropped)
