@@ -374,7 +374,7 @@ class Runtime:
 
     def _drain(self) -> None:
         recv, frame_time = self.bus.recv, self.clock.frame_time     # `_recv`, inline (every frame)
-        handle = self._dispatch if self._hooks or not self.rx_on else self.rx.on_frame
+        hooks, on_frame = self._hooks, self.rx.on_frame
         for _ in range(MAX_DRAIN):
             try:
                 msg = recv(0.0)
@@ -383,7 +383,14 @@ class Runtime:
             if msg is None:
                 return
             self.frames_rx += 1
-            handle(msg, frame_time(msg))
+            t_s = frame_time(msg)
+            if hooks:                        # `_dispatch`, inline (every frame)
+                hook = hooks.get(msg.arbitration_id)
+                if hook is not None and not msg.is_extended_id:
+                    hook(msg, t_s)
+                    continue
+            if self.rx_on:
+                on_frame(msg, t_s)
 
     def _run_task(self, task: Task, wall: bool, c0: float) -> float:
         """Run ``task`` once; ``c0``: the thread's CPU time when the previous task of this

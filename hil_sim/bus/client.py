@@ -412,12 +412,21 @@ class HilSimBus(can.BusABC):
         bench node calls this tens of thousands of times a run). Anything else (an empty
         queue: wait, time out) is the base class's own."""
         rx = self._rx
+        filters = self._filters
+        cache = self._match_cache if filters is not None and self._match_for is filters else None
         while rx:
             msg = rx.popleft()
-            if self._filters is None or self._filter_match(msg):
-                if _CAN_LOG.isEnabledFor(self.RECV_LOGGING_LEVEL):
-                    _CAN_LOG.log(self.RECV_LOGGING_LEVEL, "Received: %s", msg)
-                return msg
+            if filters is not None:
+                # `_filter_match`, its cache read inline (every frame of a filtering node)
+                hit = None if cache is None else cache.get((msg.arbitration_id, msg.is_extended_id))
+                if hit is None:
+                    hit = self._filter_match(msg)
+                    cache = self._match_cache
+                if not hit:
+                    continue
+            if _CAN_LOG.isEnabledFor(self.RECV_LOGGING_LEVEL):
+                _CAN_LOG.log(self.RECV_LOGGING_LEVEL, "Received: %s", msg)
+            return msg
         if timeout is not None and timeout <= 0 and self._lane:
             # nothing queued and nothing on the in-process link: what the base class's one
             # non-blocking read would find (the drain at the end of every wake-up)

@@ -59,16 +59,20 @@ class DeliveryMixin:
                         rec = pack(size + len(data), P.FRAME, end_ns / 1e9, f.can_id, f.flags, f.dlc,
                                    f.sender) + data
                     r = rec
-                if len(c.chunks) >= c.limit and (not c.lossless or len(c.chunks) >= c.hard):
+                chunks = c.chunks
+                n = len(chunks)
+                if n >= c.limit and (not c.lossless or n >= c.hard):
                     if not c.blocked:
                         self._flush(c)       # hand what we can to the kernel first
-                    if c.cid not in self._clients or len(c.chunks) >= (c.hard if c.lossless else c.limit):
+                    chunks = c.chunks
+                    n = len(chunks)
+                    if c.cid not in self._clients or n >= (c.hard if c.lossless else c.limit):
                         c.overruns += 1
                         continue
-                c.chunks.append(r)
+                chunks.append(r)
                 c.rx_frames += 1
                 # self._mark(c), inline (once per frame and receiver)
-                if not virtual or len(c.chunks) >= LAZY_MAX_RECORDS:
+                if not virtual or n + 1 >= LAZY_MAX_RECORDS:
                     dirty.add(c)
                 elif not c.clocked:
                     lazy.add(c)
