@@ -685,7 +685,15 @@ class HilSimBus(can.BusABC):
         wake = P.NO_WAKE if next_wake_s is None else max(0, int(round(next_wake_s * 1e9)))
         self._in_tick = False
         if self._lane:                       # the lane's DONE: the next wake, an int
-            self._send_items(self._take_txbuf() + [wake])
+            with self._send_lock:            # `_send_items(self._take_txbuf() + [wake])`, inline
+                items = self._txbuf
+                self._txbuf, self._txbuf_len = [], 0
+            items.append(wake)
+            try:
+                with self._send_lock:
+                    self._sock.send_items(items)
+            except OSError as exc:
+                raise can.CanOperationError(f"hilsim bus send failed: {exc.strerror or exc}") from None
         else:
             self._send_raw(self._take_txbuf() + P.pack_i64(P.DONE, wake))
         self._wait_for(self._ticks, None)
