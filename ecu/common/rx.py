@@ -243,7 +243,7 @@ class RxLayer:
             st = seq.classify(int(values[STATUS_COUNTER]))
             if st is E2eStatus.WRONG_SEQUENCE and rm.status in (TIMEOUT, NEVER):
                 st = E2eStatus.INITIAL
-            if not st.data_usable:
+            if st is not _E2E_OK and not st.data_usable:
                 kind = _E2E_TO_STATUS[st]
                 rm.errors[kind] += 1
                 self._bad(rm, kind, t_s)

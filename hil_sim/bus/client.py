@@ -672,7 +672,7 @@ class HilSimBus(can.BusABC):
         the returned time is readable with ``recv(timeout=0)``. ``None``: no wake of
         its own; the participant runs in the next tick any other participant opens.
         Wall clock: sleeps until ``next_wake_s`` seconds after the server started."""
-        if self.clock_mode == "wall":
+        if self._welcome["clock"] == "wall":        # `clock_mode`, inline (every tick)
             if next_wake_s is not None:
                 left = next_wake_s - (time.monotonic_ns() - self._mono0_ns) / 1e9
                 if left > 0:

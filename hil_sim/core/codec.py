@@ -113,6 +113,8 @@ def _raw_lines(ns: dict, k: int, layout: tuple, fail: str) -> list[str]:
     ns[f"_s{k}"], ns[f"_o{k}"], ns[f"_r{k}"] = scale, offset, to_raw
     if kind == _IDENTITY:
         lines = ["        raw = round(v)"]
+    elif kind == _LINEAR and offset == 0:      # v - 0 is v (a signed zero rounds to 0 either way)
+        lines = [f"        raw = round(v / _s{k})"]
     elif kind == _LINEAR:
         lines = [f"        raw = round((v - _o{k}) / _s{k})"]
     else:
