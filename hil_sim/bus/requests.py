@@ -22,7 +22,9 @@ from .peer import Peer
 class RequestsMixin:
     """Client records, control requests, events and the thread-safe entry points (see the module docstring)."""
 
-    def _handle(self, c: Peer, rtype: int, body: bytes) -> None:
+    def _handle(self, c: Peer, rtype: int, body: bytes, object_side: bool = False) -> None:
+        """One record of client ``c`` (``object_side``: a SIDE record of an in-process client
+        made from a dict, `P.ObjectSide`)."""
         if rtype == P.FRAME:
             self._check_frame_sender(c)
             _, can_id, flags, dlc, _, data = P.unpack_frame(body)
@@ -40,7 +42,7 @@ class RequestsMixin:
             raise P.ProtocolError(f"{P.TYPE_NAMES.get(rtype, rtype)} before HELLO")
         if rtype == P.SIDE:
             topic, t_ns, payload = P.unpack_side(body)
-            P.check_side(topic, t_ns, payload)
+            P.check_side(topic, t_ns, payload, known_object=object_side)
             if not c.trusted:
                 raise P.ProtocolError(f"side-channel record on {topic} from a connection without the "
                                       "channel's control token")
@@ -101,7 +103,8 @@ class RequestsMixin:
 
     def _lane_frame(self, c: Peer, can_id: int, flags: int, dlc: int, data: bytes) -> None:
         """A frame from an in-process link's structured lane: the fields the client checked as
-        it checks a packed one (`P.check_frame`); the FRAME record's other checks, then the medium."""
+        it checks a packed one (`P.check_frame`); the FRAME record's other checks, then the medium.
+        (`SessionMixin._feed_items` does this inline.)"""
         self._check_frame_sender(c)
         self._enqueue_frame(c, can_id, flags, dlc, data)
 
