@@ -168,6 +168,14 @@ class SlipCal(Config):
     launch_regulation_time_s: Positive = 0.025       # time constant of the wheel-speed error
     launch_regulation_alike_share: Fraction = 0.5    # ... while the lower wheel slip is >= this x the higher
     engage_min_road_n: NonNegative = 0.0  # engage only while the axle's tyres carry at least this (COO, filtered)
+    # walking pace with the wheel-speed noise seen (ecu.control.sensor_noise.SeenNoise on each axle's
+    # wheel-speed difference, ecu.vcu.control; 0 on a noise-free sensor): engage only while the tyres
+    # carry engage_min_road_n + the share seen x engage_noise_road_n
+    engage_noise_road_n: NonNegative = 0.0
+    noise_filter_s: NonNegative = 1.0        # the seen noise: low-pass of the second differences' products
+    noise_floor_share: NonNegative = 0.5     # ... none under this x the sensor model's std ([wheel_speed_sensor])
+    noise_full_share: NonNegative = 0.7      # ... all from this x it
+    noise_hold_s: NonNegative = 0.0          # ... held, decaying by the model's std in this time (0: not held)
 
 
 class CooFxCal(Config):

@@ -221,6 +221,7 @@ class SlipLimiter:
         self.vx_m_s = 0.0                                     # set by the VCU each task
         self.ax_m_s2 = 0.0                                    # measured Ax, set by the VCU each task
         self.wheels_alike = True                              # both wheels of the axle slip alike (VCU)
+        self.noise_share = 0.0                                # wheel-speed noise seen, 0..1 (VCU, SeenNoise)
         tau = self.c.slip_rate_filter_s
         self._a_rate = 1.0 if tau <= 0.0 else 1.0 - math.exp(-self.ts_s / tau)
         tau = self.c.road_force_filter_s
@@ -309,8 +310,16 @@ class SlipLimiter:
             # carried on ice), the friction estimate of that gave the lowest target, and the
             # walking-pace regulation held the launch at ~440 N to 3 m/s (launch-low-mu with sensor
             # noise, seed 6: 2148 N mean). At speed the noise is a small part of the slip and an axle
-            # at cruise carries a few hundred N (the lane changes' speed hold): no such bound there
-            if err <= 0.0 or (road < c.engage_min_road_n and self.vx_m_s < c.launch_regulation_speed_m_s):
+            # at cruise carries a few hundred N (the lane changes' speed hold): no such bound there.
+            # With the sensors' noise seen (``noise_share``, ecu.vcu.control) the bound grows by
+            # ``engage_noise_road_n``: one noisy sample engaged the limiter at 700-910 N carried
+            # (seeds 2 and 15, tyres still linear), the capacity learnt there gave a target of 0.017
+            # and the walking-pace regulation held ~1250 N to 1.5 s (0.914-0.925 mu m g)
+            walking = self.vx_m_s < c.launch_regulation_speed_m_s
+            min_road = c.engage_min_road_n
+            if walking and self.noise_share > 0.0:
+                min_road += self.noise_share * c.engage_noise_road_n
+            if err <= 0.0 or (road < min_road and walking):
                 self.factor = self.state = 1.0
                 return 1.0
             self.allowed_n = demand                          # engage

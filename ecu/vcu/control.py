@@ -31,6 +31,7 @@ from ecu.control.calibration import Calibration
 from ecu.control.friction import axle_friction, axle_loads_n, peak_slip_of_capacity
 from ecu.control.longitudinal import (CooFx, CooVx, FrontRearSplit, FxAdjustFactor, PedalMap, SlipLimiter,
                                       VehicleWosa, slip_ratio)
+from ecu.control.sensor_noise import SeenNoise, sample_std
 from ecu.control.tv_limited_slip import TvLimitedSlip
 from ecu.vcu.options import CONTROLLERS, VcuOptions
 from ecu.vcu.state import AXLES, VcuInputs, VcuOutputs
@@ -70,6 +71,14 @@ class VcuController:
         self.coo_fx = {a: CooFx(cal) for a in AXLES}
         self.fx_adjust = {a: FxAdjustFactor(cal) for a in AXLES}
         self.slip = {a: SlipLimiter(cal) for a in AXLES}
+        # the wheel-speed noise the VCU sees on each axle (SeenNoise on the wheel-speed difference: the
+        # axle's launch and shaft oscillation are not in it); 0 on a noise-free sensor
+        sc, sensor = cal.slip, cal.wheel_speed_sensor
+        self.diff_std_rad_s = (math.sqrt(2.0) * sample_std(sensor.noise_std_rad_s, sensor.resolution_rad_s)
+                               if sensor is not None else 0.0)
+        self.wheel_noise = {a: SeenNoise(sc.noise_filter_s, self.ts_s, sc.noise_floor_share, sc.noise_full_share)
+                            for a in AXLES}
+        self.noise_held_rad_s = {a: 0.0 for a in AXLES}
         # per-wheel slip control through the TV motor (active limited slip); needs the TV path
         self.lsd = ({a: TvLimitedSlip(cal) for a in AXLES}
                     if cal.tv_lsd is not None and cal.tv_lsd.enable else None)
@@ -200,6 +209,18 @@ class VcuController:
         x = min(max(x, 0.0), 1.0)
         return c.lateral_opposing_share + (1.0 - c.lateral_opposing_share) * x
 
+    def _seen_noise_share(self, a: str, fb) -> float:
+        """0..1: the share of the sensor model's wheel-speed noise ([wheel_speed_sensor]) the VCU sees
+        on the axle's wheel speeds (`SeenNoise` on their difference, one update per task with the
+        ESC's samples; exactly 0 on a noise-free sensor), held: the sensor's noise does not go away
+        while a motion masks it (the launch's spin-up: the estimate read 0 at the noisy engagements
+        of seeds 2 and 15), decaying by the model's std in ``[slip] noise_hold_s``."""
+        noise, c = self.wheel_noise[a], self.cal.slip
+        noise.update(fb.wheel_speed_l_rad_s - fb.wheel_speed_r_rad_s)
+        decay = self.diff_std_rad_s * self.ts_s / c.noise_hold_s if c.noise_hold_s > 0.0 else math.inf
+        held = self.noise_held_rad_s[a] = max(noise.sigma, self.noise_held_rad_s[a] - decay)
+        return noise.share(self.diff_std_rad_s, held)
+
     def _lsd_target(self, a: str) -> float | None:
         """Slip target of the axle limiter while the TV shift holds the slipping wheel: the
         friction-based target (ecu.control.friction) of the gripping wheel's capacity."""
@@ -295,6 +316,7 @@ class VcuController:
                 self.slip[a].vx_m_s = vx
                 self.slip[a].ax_m_s2 = inp.ax_m_s2 if inp.imu_valid else 0.0
                 lo, hi = min(slips[a]), max(slips[a])
+                self.slip[a].noise_share = self._seen_noise_share(a, fb[a])
                 self.slip[a].wheels_alike = (lo >= cal.slip.launch_regulation_alike_share * hi
                                              and (self.lsd is None or self.lsd[a].shift_n == 0.0))
                 tgt = self._lsd_target(a) if lsd_on[a] else None
