@@ -75,3 +75,25 @@ def test_a_noisy_ice_launch_keeps_the_wheels_of_an_axle_together(tmp_path):
     for metric in ("max_slip_front", "max_slip_rear"):
         assert s[metric] <= limits[metric], (metric, s[metric])
     assert s["launch_min_slip"] >= limits["launch_min_slip"], s["launch_min_slip"]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("seed", [2, 15])
+def test_a_noisy_ice_launch_engages_its_slip_limiter_on_the_tyres_not_on_a_noisy_sample(tmp_path, seed):
+    """Seeds 2 and 15 of the noisy ice launch over the walking pace (1.5 s): with the wheel-speed noise
+    seen by the VCU (``[slip] engage_noise_road_n``, SeenNoise held ``noise_hold_s``) the slip limiter
+    engages once the tyres carry 1000 N. Before, one noisy sample engaged it at 698 N (seed 2, front)
+    and 908 N (seed 15, rear) carried, tyres still linear: the capacity learnt there gave a slip target
+    of 0.017 and the walking-pace regulation held that axle near 1250 N until ~1.5 s (0.734 / 0.703 mu m g
+    over the 1.5 s, 0.825 / 0.791 now; the whole launch 0.925 / 0.914 -> 0.950 / 0.940, criterion 0.93)."""
+    from hil_sim.scenario import load_scenario
+
+    limits = {c.metric: c.value for c in load_scenario("launch-low-mu").pass_criteria}
+    run = run_bench("launch-low-mu", out_dir=tmp_path / "run", channel=f"noisy-engage-{seed}", duration_s=1.5,
+                    seed=seed, noise=True)
+    s = run.summary
+    assert s["completed"], s.get("failure")
+    assert s["launch_traction_mu_share"] >= 0.77, (seed, s["launch_traction_mu_share"])
+    for metric in ("max_slip_front", "max_slip_rear"):
+        assert s[metric] <= limits[metric], (seed, metric, s[metric])
+    assert s["launch_min_slip"] >= limits["launch_min_slip"], (seed, s["launch_min_slip"])
