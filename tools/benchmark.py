@@ -255,7 +255,7 @@ def bench_campaign(repeats: int = 1, jobs: int = 2, matrix: Path = CAMPAIGN_MATR
                    else None) for k in keys}
            if rs else None for m, rs in ok.items()}
     traces = {m: rs[0]["traces"] for m, rs in ok.items() if rs}
-    ref = traces.get("processes")
+    ref = next(iter(traces.values()), None)
 
     def ratio(a: str, b: str, key: str):
         if not (med.get(a) and med.get(b) and med[a][key] and med[b][key]):
@@ -274,7 +274,8 @@ def bench_campaign(repeats: int = 1, jobs: int = 2, matrix: Path = CAMPAIGN_MATR
            "median_pair_throughput_ratio": round(median(pairs), 2) if pairs else None,
            "cpu_ratio_processes_over_in_process": ratio("processes", "in-process", "cpu_s"),
            "fork_server_throughput_gain": ratio("in-process", "in-process, fresh interpreters", "sim_s_per_wall_s"),
-           "same_traces_in_every_mode": bool(ref) and all(t == ref for t in traces.values())}
+           # None when fewer than two modes ran: nothing to compare
+           "same_traces_in_every_mode": all(t == ref for t in traces.values()) if len(traces) > 1 else None}
     print(f"  campaign: throughput in-process / processes {out['throughput_ratio_in_process_over_processes']} "
           f"(pairs: {out['median_pair_throughput_ratio']}; runs phase: {out['runs_phase_throughput_ratio']}); "
           f"CPU processes / in-process "
