@@ -325,7 +325,7 @@ def main(argv: list[str]) -> int:
     if args.jobs < 1:
         print(f"{p.prog}: --jobs {args.jobs}: expected >= 1", file=sys.stderr)
         return 2
-    if "campaign" in args.sections and not args.matrix.is_file():
+    if "campaign" in (args.sections or ALL_SECTIONS) and not args.matrix.is_file():
         print(f"{p.prog}: --matrix {args.matrix}: no such file", file=sys.stderr)
         return 2
     results = {}

@@ -224,7 +224,7 @@ class McuTvCal(Config):
     idle_fade_n: Positive = 100.0
     noise_filter_s: NonNegative = 1.0       # the seen noise (SeenNoise): low-pass of the second differences' products
     noise_floor_share: NonNegative = 0.5    # ... none under this x the sensor model's std ([wheel_speed_sensor])
-    noise_full_share: NonNegative = 0.8     # ... all from this x it
+    noise_full_share: NonNegative = 0.7     # ... all from this x it
 
 
 class McuObserverCal(Config):

@@ -32,12 +32,11 @@ Sign: positive tau_TV increases F_TV (more drive on the left wheel), see
 """
 from __future__ import annotations
 
-import math
 
 from .axle_model import tv_mode, tv_model
 from .calibration import Calibration
 from .motor_common import MotorWosaController
-from .sensor_noise import SeenNoise, sample_std
+from .sensor_noise import SeenNoise, difference_std
 
 
 class TvMotorController(MotorWosaController):
@@ -51,8 +50,7 @@ class TvMotorController(MotorWosaController):
         c, sensor = cal.mcu_tv, cal.wheel_speed_sensor
         self.idle_share = c.idle_share if sensor is not None else 0.0
         self.idle_fade_n = c.idle_fade_n
-        self.diff_std_rad_s = (math.sqrt(2.0) * sample_std(sensor.noise_std_rad_s, sensor.resolution_rad_s)
-                               if sensor is not None else 0.0)
+        self.diff_std_rad_s = difference_std(sensor)
         # the noise of the wheel-speed difference the observer reads (the axle's common motion, its
         # launch and 15-25 Hz shaft oscillation included, is not in it)
         self.noise = SeenNoise(c.noise_filter_s, self.ts_s, c.noise_floor_share, c.noise_full_share)

@@ -26,6 +26,12 @@ def sample_std(noise_std: float, resolution: float) -> float:
     return math.sqrt(noise_std ** 2 + resolution ** 2 / 12.0)
 
 
+def difference_std(sensor) -> float:
+    """Standard deviation of one sample of a left-right wheel-speed difference [rad/s] (two
+    independent sensors of the model `sensor`, a WheelSpeedSensorCal); 0 without a sensor model."""
+    return math.sqrt(2.0) * sample_std(sensor.noise_std_rad_s, sensor.resolution_rad_s) if sensor is not None else 0.0
+
+
 @functools.lru_cache(maxsize=64)      # a pure function of its numbers; every limited slip at start asks
 def predicted_noise_gain(ts_s: float, rate_filter_s: float, prediction_time_s: float,
                          n_samples: int = 2000) -> float:

@@ -53,7 +53,7 @@ import math
 
 from .calibration import Calibration
 from .fuzzy import load_table
-from .sensor_noise import predicted_noise_gain, sample_std
+from .sensor_noise import difference_std, predicted_noise_gain
 
 
 class TvLimitedSlip:
@@ -72,7 +72,7 @@ class TvLimitedSlip:
         sensor = cal.wheel_speed_sensor
         self.noise_width_m_s = 0.0
         if sensor is not None and self.c.noise_sigmas > 0.0:
-            diff_std = math.sqrt(2.0) * sample_std(sensor.noise_std_rad_s, sensor.resolution_rad_s)
+            diff_std = difference_std(sensor)
             gain = predicted_noise_gain(self.ts_s, self.c.rate_filter_s, self.c.prediction_time_s)
             self.noise_width_m_s = self.c.noise_sigmas * gain * cal.vehicle.wheel_radius_m * diff_std
         self.reset()

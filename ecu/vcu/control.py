@@ -31,7 +31,7 @@ from ecu.control.calibration import Calibration
 from ecu.control.friction import axle_friction, axle_loads_n, peak_slip_of_capacity
 from ecu.control.longitudinal import (CooFx, CooVx, FrontRearSplit, FxAdjustFactor, PedalMap, SlipLimiter,
                                       VehicleWosa, slip_ratio)
-from ecu.control.sensor_noise import SeenNoise, sample_std
+from ecu.control.sensor_noise import SeenNoise, difference_std
 from ecu.control.tv_limited_slip import TvLimitedSlip
 from ecu.vcu.options import CONTROLLERS, VcuOptions
 from ecu.vcu.state import AXLES, VcuInputs, VcuOutputs
@@ -74,11 +74,9 @@ class VcuController:
         # the wheel-speed noise the VCU sees on each axle (SeenNoise on the wheel-speed difference: the
         # axle's launch and shaft oscillation are not in it); 0 on a noise-free sensor
         sc, sensor = cal.slip, cal.wheel_speed_sensor
-        self.diff_std_rad_s = (math.sqrt(2.0) * sample_std(sensor.noise_std_rad_s, sensor.resolution_rad_s)
-                               if sensor is not None else 0.0)
+        self.diff_std_rad_s = difference_std(sensor)
         self.wheel_noise = {a: SeenNoise(sc.noise_filter_s, self.ts_s, sc.noise_floor_share, sc.noise_full_share)
                             for a in AXLES}
-        self.noise_held_rad_s = {a: 0.0 for a in AXLES}
         # per-wheel slip control through the TV motor (active limited slip); needs the TV path
         self.lsd = ({a: TvLimitedSlip(cal) for a in AXLES}
                     if cal.tv_lsd is not None and cal.tv_lsd.enable else None)
@@ -87,8 +85,10 @@ class VcuController:
 
     def reset(self) -> None:
         for obj in (self.pedal, self.vehicle_wosa, self.split, self.coo_vx, *self.coo_fx.values(),
-                    *self.fx_adjust.values(), *self.slip.values(), *(self.lsd or {}).values()):
+                    *self.fx_adjust.values(), *self.slip.values(), *(self.lsd or {}).values(),
+                    *self.wheel_noise.values()):
             obj.reset()
+        self.noise_held_rad_s = {a: 0.0 for a in AXLES}     # the seen noise held per axle
         self.mu_est = {a: 0.0 for a in AXLES}      # friction estimate per axle (0: not known yet)
         self.preview = []                           # (task due, mu, rise) for the rear axle
         self.rise_start_k = -1                      # start of the front's last grip phase queued

@@ -195,3 +195,23 @@ def test_vcu_reference_wheels_leave_out_the_wheel_the_shift_brakes(cal):
     vcu.lsd["R"].shift_n = 3.0 * cal.tv_lsd.engage_n        # the rear's right wheel braked
     fb["F"].esc_valid = False
     assert vcu._reference_wheels(fb) == [11.0]
+
+
+def test_vcu_reset_forgets_the_wheel_speed_noise_it_saw(cal):
+    """A reset VCU starts as a new one: the seen-noise estimators and the held noise per axle are
+    cleared with the rest of its state (a held noise would raise the slip limiter's engagement)."""
+    import random
+
+    from ecu.vcu.control import VcuController
+    vcu = VcuController(cal, lateral=None)
+    rng = random.Random(3)
+    for a in "FR":
+        for _ in range(400):
+            vcu.wheel_noise[a].update(rng.gauss(0.0, 0.05))
+        vcu.noise_held_rad_s[a] = 0.05
+        assert vcu.wheel_noise[a].n > 0
+    vcu.reset()
+    fresh = VcuController(cal, lateral=None)
+    for a in "FR":
+        assert vcu.noise_held_rad_s[a] == 0.0
+        assert vars(vcu.wheel_noise[a]) == vars(fresh.wheel_noise[a])
