@@ -101,13 +101,6 @@ class RequestsMixin:
         c.tx_frames += 1
         self.medium.enqueue(BusFrame(can_id, flags & ~P.F_OWN, dlc, data, c.cid, c.node, c.seq), self._arrival_ns)
 
-    def _lane_frame(self, c: Peer, can_id: int, flags: int, dlc: int, data: bytes) -> None:
-        """A frame from an in-process link's structured lane: the fields the client checked as
-        it checks a packed one (`P.check_frame`); the FRAME record's other checks, then the medium.
-        (`SessionMixin._feed_items` does this inline.)"""
-        self._check_frame_sender(c)
-        self._enqueue_frame(c, can_id, flags, dlc, data)
-
     def event(self, kind: str, t_ns: int | None = None, **fields) -> None:
         """Publish a bus event on ``/events`` to the monitors (and keep it for ``Control.events``)."""
         t = self.bus_time_ns() if t_ns is None else t_ns

@@ -79,8 +79,9 @@ class SessionMixin:
                 if cid not in clients:
                     return
                 if item.__class__ is tuple:
-                    # `_lane_frame`, inline (every frame of an in-process node): the FRAME
-                    # record's sender checks, then `_enqueue_frame`
+                    # a frame of an in-process node's structured lane (fields the client checked
+                    # with `P.check_frame`), inline: the FRAME record's sender checks, then
+                    # `_enqueue_frame`
                     if not c.hello or c.role == "control":
                         self._check_frame_sender(c)
                     can_id, flags, dlc, data = item

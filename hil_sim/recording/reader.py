@@ -512,8 +512,11 @@ def _frame_bodies(p: Path, topic: str, items: list, *, strict: bool) -> list | N
     return out
 
 
+TRACE_LINE = "%d %x %s\n"          # one frame of the trace hash: log time [ns], CAN ID (hex), data (hex)
+
+
 def _trace_bytes(log_time_ns: int, can_id: int, data_hex: str) -> bytes:
-    return f"{log_time_ns} {can_id:x} {data_hex}\n".encode()     # the ints' "%d %x" as `_assemble` joins them
+    return (TRACE_LINE % (log_time_ns, can_id, data_hex)).encode()
 
 
 def _row_times(log_times: list, rows: list) -> list:
@@ -663,7 +666,7 @@ def _assemble(p: Path, msgs: list, metadata: list, *, require_truth: bool, chann
     if trace_ok:
         trace = hashlib.sha256()
         if len(can_keys) == 1:               # one /can/ topic: its frames in order, hashed in one piece
-            trace.update("".join(map("%d %x %s\n".__mod__, zip(*next(iter(can_keys.values()))))).encode())
+            trace.update("".join(map(TRACE_LINE.__mod__, zip(*next(iter(can_keys.values()))))).encode())
         else:
             pos = dict.fromkeys(can_keys, 0)
             for topic in can_order:
