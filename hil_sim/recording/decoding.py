@@ -80,6 +80,12 @@ class FrameDecoder:
 
     def decode(self, t: float, can_id: int, extended: bool, data: bytes) -> tuple[DbcMessage, dict] | None:
         """The decoded row ``{"timestamp": t, signal: value, ..., "e2e_ok"}`` of one frame."""
+        got = self.decode_exact(t, can_id, extended, data)
+        return None if got is None else (got[0], got[1])
+
+    def decode_exact(self, t: float, can_id: int, extended: bool, data: bytes) -> tuple[DbcMessage, dict, bool] | None:
+        """`decode` with a third item, ``exact``: the row is what reading its JSON back gives (the
+        message's codec decoded it, it is `json_exact` and the timestamp is a finite float)."""
         entry = self.by_id.get((can_id, extended))
         if entry is None:
             self.unknown_ids += 1
@@ -103,39 +109,19 @@ class FrameDecoder:
                 row[k] = v if isinstance(v, (int, float)) else float(v)
         if entry.e2e_data_id:
             row["e2e_ok"] = e2e_p01_ok(data, entry.e2e_data_id)
-        return entry, row
+        # (a timestamp that is not a finite float is not read back as itself)
+        return entry, row, codec is not None and entry.exact and t.__class__ is float and t - t == 0.0
 
     def decode_many(self, frames: list) -> tuple[list, list, list, list]:
-        """`decode` of every frame ``(t, log ns, id, extended, data)`` in turn, counted alike:
-        ``(entries, log times, rows, exact)`` of those that decode, in their order; ``exact[i]``:
-        the row is what reading its JSON back gives (the message's codec decoded it, it is
-        `json_exact` and the timestamp is a finite float)."""
-        by_id, decode = self.by_id, self.decode
+        """`decode_exact` of every frame ``(t, log ns, id, extended, data)`` in turn: ``(entries, log
+        times, rows, exact)`` of those that decode, in their order."""
+        decode = self.decode_exact
         entries, times, rows, exact = [], [], [], []
         for t, log_ns, can_id, extended, data in frames:
-            entry = by_id.get((can_id, extended))
-            codec = entry.codec if entry is not None else None
-            if codec is None or len(data) != codec.length:     # unknown, or not the codec's: as decode does
-                got = decode(t, can_id, extended, data)
-                if got is not None:
-                    entries.append(got[0])
-                    times.append(log_ns)
-                    rows.append(got[1])
-                    exact.append(False)
-                continue
-            try:
-                signals = codec.decode(data)
-            except Exception as exc:  # noqa: BLE001 - any undecodable frame is only counted
-                self.decode_errors += 1
-                self.error_ids.setdefault(can_id, f"{type(exc).__name__}: {exc}")
-                continue
-            row = {"timestamp": t}
-            row.update(signals)
-            if entry.e2e_data_id:
-                row["e2e_ok"] = e2e_p01_ok(data, entry.e2e_data_id)
-            entries.append(entry)
-            times.append(log_ns)
-            rows.append(row)
-            # (a timestamp that is not a finite float is not read back as itself)
-            exact.append(entry.exact and t.__class__ is float and t - t == 0.0)
+            got = decode(t, can_id, extended, data)
+            if got is not None:
+                entries.append(got[0])
+                times.append(log_ns)
+                rows.append(got[1])
+                exact.append(got[2])
         return entries, times, rows, exact

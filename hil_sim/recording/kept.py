@@ -96,6 +96,15 @@ class KeptCopy:
         for kept, new in zip(self.decoded, (channel_ids, log_ns, rows, data)):
             kept.extend(new)
 
+    def decoded_row(self, channel_id: int, log_ns: int, row: dict, data: bytes) -> None:
+        """`decoded_rows` of one record."""
+        if self.usable and self._count():
+            cids, lts, rows, datas = self.decoded
+            cids.append(channel_id)
+            lts.append(log_ns)
+            rows.append(row)
+            datas.append(data)
+
     def add_metadata(self, name: str, metadata: dict) -> None:
         if self.usable:
             self.metadata.append(_Metadata(name, dict(metadata)))

@@ -289,6 +289,10 @@ class Recorder:
         """One record (not a decoded topic's: `_write_decoded`) to the file and to the kept copy."""
         if self._kept is not None and channel_id != self._frame_channel:
             self._kept.message(channel_id, log_ns, data)
+        self._put(channel_id, log_ns, data)
+
+    def _put(self, channel_id: int, log_ns: int, data: bytes) -> None:
+        """One record to the file (the flush clock looked at after it)."""
         if self._append is not None:
             self._append.add(channel_id, log_ns, data)
         else:
@@ -354,7 +358,20 @@ class Recorder:
             if self._deferred is not None:
                 self._deferred.append((t, log_ns, can_id, extended, data))
                 return
-            self._write_decoded([(t, log_ns, can_id, extended, data)])
+            self._write_decoded_one(t, log_ns, can_id, extended, data)
+
+    def _write_decoded_one(self, t: float, log_ns: int, can_id: int, extended: bool, data: bytes) -> None:
+        """`_write_decoded` of one frame (live decoding: one a frame), the same record and kept row."""
+        got = self._decoder.decode_exact(t, can_id, extended, data)
+        if got is None:
+            return
+        entry, row, exact = got
+        body = dumps_row(row)
+        cid = entry.channel_id or self._message_channel(entry)
+        if self._kept is not None:
+            self._kept.decoded_row(cid, log_ns, row if exact else loads(body), body)
+        self._put(cid, log_ns, body)
+        self.decoded += 1
 
     _BATCH = 1024                  # decoded records written between two looks at the flush clock
 

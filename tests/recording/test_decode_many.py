@@ -1,4 +1,5 @@
-"""The recorder's batch paths at close: `FrameDecoder.decode_many` is `decode` frame by frame; a
+"""The recorder's batch paths at close: `FrameDecoder.decode_many` is `decode` frame by frame, and
+live decoding one frame at a time writes what the batch path writes for it; a
 row it calls exact is what reading its JSON back gives, to the bit; the decoded-message tables of
 a `Recording` are built when first read, the same tables as built at once."""
 from __future__ import annotations
@@ -48,6 +49,33 @@ def test_decode_many_is_decode_frame_by_frame():
                                                                       one.error_ids)
     assert one.unknown_ids > 0 and one.decode_errors > 0          # the odd frames are there
     assert 0 < sum(exact) < len(exact)
+
+
+def _live(path, db, frames, batch: bool):
+    """``frames`` through a live-decoding recorder that keeps its copy: one `_write_decoded_one` a
+    frame, or (``batch``) `_write_decoded` of a one-frame list; the file's bytes and the kept rows."""
+    from hil_sim.recording import Recorder
+
+    rec = Recorder(path, db, "eawd0", chunk_size=2048, flush_interval_s=1e9, keep=True)
+    if batch:
+        rec._write_decoded_one = lambda *frame: rec._write_decoded([frame])
+    for k, (t, _lt, can_id, ext, data) in enumerate(frames):
+        rec.write_fields(t, can_id, ext, False, False, False, len(data), data, "P")
+        if k % 50 == 0:
+            rec.write_side("/plant/truth", t, {"k": k})
+    rec.close()
+    cids, lts, rows, datas = rec._kept.decoded
+    return path.read_bytes(), (cids, lts, [_bits(r) for r in rows], datas), rec.stats
+
+
+def test_live_decoding_one_frame_at_a_time_is_the_batch_path_of_one_frame(tmp_path):
+    db = load_dbc()
+    frames = _frames(db, 3000, seed=5)
+    one = _live(tmp_path / "one.mcap", db, frames, batch=False)
+    batch = _live(tmp_path / "batch.mcap", db, frames, batch=True)
+    assert len(one[0]) > 50_000 and one[0] == batch[0]              # the same file, byte for byte
+    assert one[1] == batch[1] and len(one[1][0]) > 2000            # the same kept rows, bit for bit
+    assert one[2] == batch[2] and one[2]["decode_errors"] > 0 and one[2]["unknown_ids"] > 0
 
 
 def _bits(row: dict) -> list:
