@@ -74,8 +74,7 @@ class Tables(Mapping):
     twenty, a replay or a plot a few. Iteration, ``len`` and ``in`` build nothing."""
 
     def __init__(self, rows: dict[str, tuple[list, list]]):
-        self._names = list(rows)
-        self._known = set(self._names)
+        self._names = dict.fromkeys(rows)   # the names in order (a dict: `in` without a scan)
         self._pending = dict(rows)          # name -> (rows, times), until the table is built
         self._built: dict[str, Table] = {}
 
@@ -92,7 +91,7 @@ class Tables(Mapping):
         return table
 
     def __contains__(self, name) -> bool:
-        return name in self._known
+        return name in self._names
 
     def __iter__(self):
         return iter(self._names)
@@ -101,7 +100,7 @@ class Tables(Mapping):
         return len(self._names)
 
     def __repr__(self) -> str:
-        return f"Tables({self._names!r})"
+        return f"Tables({list(self._names)!r})"
 
 
 @dataclass
