@@ -19,7 +19,6 @@ growing and the bench reads the file) reads the file as before.
 """
 from __future__ import annotations
 
-import math
 from operator import gt, itemgetter
 from typing import NamedTuple
 
@@ -137,6 +136,8 @@ class KeptCopy:
     def _frame_columns(self) -> tuple | None:
         """``(topic, log times, columns, payloads as hex)`` of the frames in log-time order, the
         columns as the reader makes them of the ``/can/`` records (`reader._frame_columns`)."""
+        from hil_sim.recording.reader import record_times
+
         frames = self.frames
         if not frames:
             return None
@@ -144,10 +145,7 @@ class KeptCopy:
         if any(map(gt, cols[0], cols[0][1:])):      # out of log-time order: a stable sort
             cols = list(map(list, zip(*sorted(frames, key=itemgetter(0)))))
         lts, ts, ids, ext, dlcs, data, hexes, snd, err, rtr, fd, proc = cols
-        if set(map(type, ts)) != {float} or not np.isfinite(np.asarray(ts, float)).all():
-            isfinite = math.isfinite
-            # a non-finite timestamp was written as null: the reader takes the log time
-            ts = [t if isfinite(t) else lt / 1e9 for lt, t in zip(lts, ts)]
+        ts = record_times(lts, ts)             # (a non-finite timestamp was written as null: the log time)
         if None in dlcs:
             dlcs = [n if n is not None else len(d) for n, d in zip(dlcs, data)]
         return self.frame_topic, lts, (ts, ids, ext, dlcs, data, snd, err, rtr, fd, proc), hexes

@@ -498,9 +498,9 @@ def _frame_bodies(p: Path, topic: str, items: list, *, strict: bool) -> list | N
         except ValueError:
             raise RecordingError(f"{where} is not JSON") from None
         try:
-            t, dlc = body.get("timestamp"), body.get("dlc")
+            dlc = body.get("dlc")
             out.append((m.log_time, _FrameRecord(
-                id=int(body["id"]), timestamp=None if t is None else float(t), extended=bool(body.get("extended", False)),
+                id=int(body["id"]), timestamp=_seconds(body.get("timestamp")), extended=bool(body.get("extended", False)),
                 dlc=None if dlc is None else int(dlc), data=str(body.get("data", "")), sender=str(body.get("sender", "")),
                 error_frame=bool(body.get("error_frame", False)), remote_frame=bool(body.get("remote_frame", False)),
                 fd=bool(body.get("fd", False)), process=None if body.get("process") is None else str(body["process"]))))
@@ -518,25 +518,39 @@ def _trace_bytes(log_time_ns: int, can_id: int, data_hex: str) -> bytes:
     return (TRACE_LINE % (log_time_ns, can_id, data_hex)).encode()
 
 
+def _seconds(value) -> float | None:
+    """A record's timestamp as seconds when it is a finite number, else None (missing, null, a
+    string, a NaN or +-Infinity token or an integer beyond float range, which another writer
+    may have written; the recorder writes a non-finite time as null)."""
+    if value.__class__ is float:
+        return value if value - value == 0.0 else None
+    if isinstance(value, (int, float)):      # (bool is an int: 0 or 1 s, as float() gives)
+        try:
+            value = float(value)
+        except OverflowError:
+            return None
+        return value if math.isfinite(value) else None
+    return None
+
+
+def record_times(log_times: list, stamps: list) -> list:
+    """The times [s] of records (raw frames, decoded rows, truth), one rule for the file's records
+    and the recorder's own copy: each record's timestamp (`_seconds`), else its log time [ns]."""
+    if set(map(type, stamps)) == {float} and np.isfinite(np.asarray(stamps, float)).all():
+        return stamps if isinstance(stamps, list) else list(stamps)      # every one a finite float
+    return [lt / 1e9 if (t := _seconds(ts)) is None else t for lt, ts in zip(log_times, stamps)]
+
+
 def _row_times(log_times: list, rows: list) -> list:
-    """The times [s] of decoded rows: the row's ``timestamp``, else (a frame without a finite
-    timestamp: written as null) its log time, as `_assemble` takes them from the file's rows."""
-    try:
-        times = list(map(itemgetter("timestamp"), rows))
-    except KeyError:
-        times = None
-    if times is not None and set(map(type, times)) == {float} and np.isfinite(np.asarray(times, float)).all():
-        return times                         # every one a finite float (a recorder's rows)
-    isfinite = math.isfinite
-    return [float(ts) if isinstance(ts := b.get("timestamp"), (int, float)) and isfinite(ts) else lt / 1e9
-            for lt, b in zip(log_times, rows)]
+    """`record_times` of decoded rows (their ``timestamp``)."""
+    return record_times(log_times, [r.get("timestamp") if isinstance(r, dict) else None for r in rows])
 
 
 def _frame_columns(records: list) -> tuple:
     """The frame columns (lists) of ``(log time, _FrameRecord)``: t, id, extended, dlc, data, sender,
     error, remote, fd, process."""
     f_data = [bytes.fromhex(r.data) for _lt, r in records]
-    return ([r.timestamp if r.timestamp is not None else lt / 1e9 for lt, r in records],
+    return (record_times([lt for lt, _r in records], [r.timestamp for _lt, r in records]),
             [r.id for _lt, r in records], [r.extended for _lt, r in records],
             [r.dlc if r.dlc is not None else len(d) for (_lt, r), d in zip(records, f_data)], f_data,
             [r.sender for _lt, r in records], [r.error_frame for _lt, r in records],
@@ -639,14 +653,11 @@ def _assemble(p: Path, msgs: list, metadata: list, *, require_truth: bool, chann
         if topic.startswith(prefix):
             name = topic[len(prefix):]
             msg_rows[name] = rows
-            # a frame without a finite timestamp was written with "timestamp": null: its log time
-            msg_times[name] = [float(ts) if isinstance(ts := b.get("timestamp"), (int, float)) else m.log_time / 1e9
-                               for (_j, m), b in zip(items, rows)]
+            msg_times[name] = _row_times([m.log_time for _j, m in items], rows)
         elif topic == TOPIC_TRUTH:
             truth_rows = rows
-            for (_j, m), b in zip(items, rows):
-                t = b.get("t_s")
-                truth_times.append(float(t) if isinstance(t, (int, float)) else m.log_time / 1e9)
+            truth_times = record_times([m.log_time for _j, m in items],
+                                       [b.get("t_s") if isinstance(b, dict) else None for b in rows])
         elif topic == TOPIC_EVENTS:
             for (_j, m), b in zip(items, rows):
                 b.setdefault("t_s", m.log_time / 1e9)

@@ -147,6 +147,56 @@ def test_a_close_that_fails_writing_the_decoded_topics_loses_nothing_recorded(tm
     assert got.truncated and len(got.frames) == 13 and got.truth.n == 20 and len(got.events) == 2
 
 
+_ODD_STAMPS = [(10_000_000, "Infinity", math.inf), (20_000_000, "-Infinity", -math.inf), (30_000_000, "NaN", math.nan),
+               (40_000_000, "1e999", math.inf), (50_000_000, "0.05", 0.05), (60_000_000, "null", None)]
+
+
+def test_a_non_finite_timestamp_takes_the_log_time_in_the_file_and_in_the_copy(tmp_path):
+    """One rule for a record's time (frames, decoded rows, truth): its timestamp when that is a
+    finite number, else its log time. A file of another writer carries NaN and +-Infinity tokens
+    (the recorder writes null); the recorder's copy given the same records (the frames' and rows'
+    values as floats) reads the same. Before, the file's frames and rows took the infinities."""
+    from mcap.writer import Writer
+
+    from hil_sim.recording.schema import FRAME_SCHEMA, dumps_row
+
+    db = load_dbc()
+    lat = db.get_message_by_name("VCU_Lateral")
+    data = lat.encode({"YawRateRef": 0.1, "MzCmd": 5.0, "SteerAngleFront": 0.0, "SolveIterCount": 1,
+                       "SolveStatus": 1, "DtcCount": 0})
+    path = tmp_path / "odd.mcap"
+    kept = KeptCopy("/can/eawd0")
+    with open(path, "wb") as f:
+        w = Writer(f)
+        w.start(profile="", library="another writer")
+        sid = w.register_schema(name="f", encoding="jsonschema", data=FRAME_SCHEMA)
+        cids = [w.register_channel(topic=t, message_encoding="json", schema_id=sid)
+                for t in ("/can/eawd0", "/eawd0/VCU_Lateral", "/plant/truth")]
+        for cid, topic in zip(cids, ("/can/eawd0", "/eawd0/VCU_Lateral", "/plant/truth")):
+            kept.channel(cid, topic)
+        for log_ns, token, value in _ODD_STAMPS:
+            frame = (f'{{"timestamp":{token},"id":{lat.frame_id},"extended":false,"dlc":{len(data)},'
+                     f'"data":"{data.hex()}","sender":"VCU","error_frame":false,"remote_frame":false,'
+                     f'"fd":false,"process":"VCU"}}').encode()
+            row = {"timestamp": value, **lat.decode(data, decode_choices=False)}
+            row_json = dumps_row(row).replace(b'"timestamp":null', b'"timestamp":' + token.encode())
+            truth = f'{{"t_s":{token},"vx_m_s":1.0}}'.encode()
+            for cid, body in zip(cids, (frame, row_json, truth)):
+                w.add_message(channel_id=cid, log_time=log_ns, data=body, publish_time=log_ns)
+            kept.frame(log_ns, value, lat.frame_id, False, len(data), data, data.hex(), "VCU", False, False, False, "VCU")
+            kept.decoded_row(cids[1], log_ns, row, row_json)
+            kept.message(cids[2], log_ns, truth)
+        w.finish()
+    want_t = [0.01, 0.02, 0.03, 0.04, 0.05, 0.06]
+    from_file = read_recording(path, trace_hash=True)
+    assert from_file.frames.t_s.tolist() == want_t
+    assert from_file.message("VCU_Lateral").t_s.tolist() == want_t
+    assert from_file.truth.t_s.tolist() == want_t
+    from_copy = kept.recording(path, trace_hash=True)
+    assert from_copy.frames.t_s.tolist() == want_t and from_copy.message("VCU_Lateral").t_s.tolist() == want_t
+    assert from_copy.truth.t_s.tolist() == want_t
+
+
 def test_a_copy_of_frames_on_another_can_topic_is_not_used(tmp_path):
     copy = KeptCopy("/can/eawd0")
     copy.channel(1, "/can/eawd0")
