@@ -4,7 +4,8 @@ A bench scores its run from the recording (`hil_sim.bench.summary.score`). Readi
 back decompresses every chunk and parses every record again: for an 8 s manoeuvre that is
 about as much CPU as half the simulation. The recorder already held each record when it
 wrote it; `KeptCopy` keeps them in write order (the file's order): the raw frames as the
-fields the ``/can/`` record was made of (with the payload's hex, as written), a decoded
+fields the ``/can/`` record was made of (the payload as bytes: its hex, which only the trace
+hash needs, is derived then), a decoded
 topic's record as its row where the row is what reading its JSON gives (`FrameDecoder.
 decode_many` proves it per message: the compiled codec's integers and finite floats; the
 others are decoded from their JSON bytes as the reader would), every other record as the
@@ -50,8 +51,8 @@ class KeptCopy:
 
     def __init__(self, frame_topic: str, limit: int = KEEP_LIMIT) -> None:
         self.frame_topic = frame_topic
-        self.frames: list[tuple] = []          # (log ns, t [s], id, extended, dlc, data, data hex, sender, error,
-                                               #  remote, fd, process)
+        self.frames: list[tuple] = []          # (log ns, t [s], id, extended, dlc, data, sender, error, remote,
+                                               #  fd, process)
         self.messages: list[tuple] = []        # (None, _Channel, _Message) in write order
         # the decoded topics' records in write order, as parallel lists: channel ids, log times [ns],
         # rows (what `loads` gives for the JSON bytes: `decoded_rows`) and the JSON bytes
@@ -74,10 +75,10 @@ class KeptCopy:
             return False
         return True
 
-    def frame(self, log_ns: int, t: float, can_id: int, extended: bool, dlc: int, data: bytes, data_hex: str,
+    def frame(self, log_ns: int, t: float, can_id: int, extended: bool, dlc: int, data: bytes,
               sender: str, error: bool, remote: bool, fd: bool, process: str) -> None:
         if self.usable and self._count():
-            self.frames.append((log_ns, t, can_id, extended, dlc, data, data_hex, sender, error, remote, fd, process))
+            self.frames.append((log_ns, t, can_id, extended, dlc, data, sender, error, remote, fd, process))
 
     def message(self, channel_id: int, log_ns: int, data: bytes) -> None:
         if self.usable and self._count():
@@ -134,8 +135,8 @@ class KeptCopy:
                          frames_given=self._frame_columns(), decoded_given=decoded)
 
     def _frame_columns(self) -> tuple | None:
-        """``(topic, log times, columns, payloads as hex)`` of the frames in log-time order, the
-        columns as the reader makes them of the ``/can/`` records (`reader._frame_columns`)."""
+        """``(topic, log times, columns)`` of the frames in log-time order, the columns as the
+        reader makes them of the ``/can/`` records (`reader._frame_columns`)."""
         from hil_sim.recording.reader import record_times
 
         frames = self.frames
@@ -144,11 +145,11 @@ class KeptCopy:
         cols = list(map(list, zip(*frames)))
         if any(map(gt, cols[0], cols[0][1:])):      # out of log-time order: a stable sort
             cols = list(map(list, zip(*sorted(frames, key=itemgetter(0)))))
-        lts, ts, ids, ext, dlcs, data, hexes, snd, err, rtr, fd, proc = cols
+        lts, ts, ids, ext, dlcs, data, snd, err, rtr, fd, proc = cols
         ts = record_times(lts, ts)             # (a non-finite timestamp was written as null: the log time)
         if None in dlcs:
             dlcs = [n if n is not None else len(d) for n, d in zip(dlcs, data)]
-        return self.frame_topic, lts, (ts, ids, ext, dlcs, data, snd, err, rtr, fd, proc), hexes
+        return self.frame_topic, lts, (ts, ids, ext, dlcs, data, snd, err, rtr, fd, proc)
 
     def _decoded_topics(self) -> dict[str, tuple[list, list, list]]:
         """Topic -> ``(log times, rows, JSON bytes)`` of the decoded records, each topic's in the

@@ -566,12 +566,12 @@ class _Given(NamedTuple):
 
 def _assemble(p: Path, msgs: list, metadata: list, *, require_truth: bool, channel: str | None,
               truncated: bool, reason: str, trace_hash: bool = False,
-              frames_given: tuple[str, list, tuple, list] | None = None,
+              frames_given: tuple[str, list, tuple] | None = None,
               decoded_given: dict[str, tuple[list, list, list]] | None = None) -> Recording:
     """The `Recording` of ``msgs`` (``(schema, channel, message)`` in log-time order) and the
     file's metadata records. The recorder's own copy (`hil_sim.recording.kept`) hands over, already
     typed and in log-time order, what ``msgs`` then leaves out: ``frames_given``, one ``/can/``
-    topic's frames as ``(topic, log times [ns], columns, payloads as hex)`` with the columns of
+    topic's frames as ``(topic, log times [ns], columns)`` with the columns of
     `_frame_columns`; ``decoded_given``, topic -> ``(log times [ns], rows, JSON bytes)`` of decoded
     topics, each row what `loads` gives for its JSON bytes (a topic that is not of ``channel`` is
     read from the JSON bytes, as the file's)."""
@@ -620,9 +620,9 @@ def _assemble(p: Path, msgs: list, metadata: list, *, require_truth: bool, chann
     trace_ok = trace_hash
     for topic, items in by_topic.items():
         if topic == given_topic:
-            _t, lts, cols, hexes = frames_given
-            if trace_hash:
-                can_keys[topic] = (lts, cols[1], hexes)
+            _t, lts, cols = frames_given
+            if trace_hash:                   # the payloads' hex, as the records have it
+                can_keys[topic] = (lts, cols[1], [d.hex() for d in cols[4]])
             if topic == frame_topic:
                 frame_cols = cols
             continue

@@ -343,12 +343,11 @@ class Recorder:
             # the record {"timestamp", "id", "extended", "dlc", "data", "sender", "error_frame",
             # "remote_frame", "fd", "process"} as dumps writes it
             node = process if error else self._senders.node_of(can_id, extended, process)
-            data_hex = data.hex()
             self._add(self._frame_channel, log_ns, self._frame_json(
-                t, can_id, extended, dlc, data_hex, node, error, remote, fd, process))
+                t, can_id, extended, dlc, data.hex(), node, error, remote, fd, process))
             if self._kept is not None:
                 self._kept.frame(log_ns, t, can_id, extended, dlc, data if data.__class__ is bytes else bytes(data),
-                                 data_hex, node, error, remote, fd, process)
+                                 node, error, remote, fd, process)
             self.frames += 1
             if error:
                 self.error_frames += 1
