@@ -166,14 +166,12 @@ def bench_modes(scenarios=("launch-low-mu", "dlc-high-mu"), repeats: int = 3) ->
 
 
 CAMPAIGN_MATRIX = ROOT / "scenarios" / "campaigns" / "throughput-8.toml"
-CAMPAIGN_MODES = {                   # name -> (extra arguments, extra environment)
-    "in-process": ([], {}),
-    "processes": (["--processes"], {}),
-    "in-process, fresh interpreters": ([], {"HILSIM_CAMPAIGN_FORK": "0"}),
+CAMPAIGN_MODES = {                   # name -> (--modes name, extra arguments, extra environment)
+    "in-process": ("in-process", [], {}),
+    "processes": ("processes", ["--processes"], {}),
+    "in-process, fresh interpreters": ("fresh", [], {"HILSIM_CAMPAIGN_FORK": "0"}),
 }
-
-
-MODE_NAMES = {"in-process": "in-process", "processes": "processes", "fresh": "in-process, fresh interpreters"}
+MODE_NAMES = {short: name for name, (short, _args, _env) in CAMPAIGN_MODES.items()}    # --modes name -> name
 
 
 def _run_campaign(mode: str, out: Path, jobs: int, matrix: Path = CAMPAIGN_MATRIX) -> dict:
@@ -182,7 +180,7 @@ def _run_campaign(mode: str, out: Path, jobs: int, matrix: Path = CAMPAIGN_MATRI
     import os
     import resource
 
-    extra, env_add = CAMPAIGN_MODES[mode]
+    _short, extra, env_add = CAMPAIGN_MODES[mode]
     argv = [sys.executable, "-m", "hil_sim", "campaign", str(matrix), "--out", str(out), "--jobs",
             str(jobs), "--quiet", *extra]
     ru0 = resource.getrusage(resource.RUSAGE_CHILDREN)
@@ -304,8 +302,8 @@ def _parser() -> argparse.ArgumentParser:
                    help="the campaign section's matrix (default scenarios/campaigns/throughput-8.toml)")
     p.add_argument("--jobs", type=int, default=2, metavar="N", help="the campaign section's --jobs (default 2)")
     p.add_argument("--modes", nargs="+", choices=list(MODE_NAMES), default=None, metavar="MODE",
-                   help="the campaign section's modes, of in-process, processes, fresh (in-process runs in "
-                        "fresh interpreters, no fork server); default all three")
+                   help=f"the campaign section's modes, of {', '.join(MODE_NAMES)} (fresh: in-process runs in "
+                        "fresh interpreters, no fork server); default all")
     return p
 
 
