@@ -99,12 +99,6 @@ class PlausibilityInputs:
     esc_valid: dict = field(default_factory=lambda: {"F": True, "R": True})
 
 
-def second_differences(x) -> list[float]:
-    """``x[k] - 2 x[k-1] + x[k-2]`` of a sequence."""
-    x = list(x)
-    return [x[k] - 2.0 * x[k - 1] + x[k - 2] for k in range(2, len(x))]
-
-
 def rough_term(x0: float, x1: float, x2: float, threshold: float) -> bool:
     """Whether the second difference ``x2 - 2 x1 + x0`` is beyond ``threshold`` at a reversal
     (the first differences either side change sign): one term of the noise check, which counts

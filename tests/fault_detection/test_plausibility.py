@@ -1,11 +1,11 @@
 """Sensor plausibility checks of the VCU against their equations (ecu/vcu/plausibility.py)."""
 import math
+import random
 
 import pytest
 
 from ecu.control.calibration import load_calibration
-from ecu.vcu.plausibility import (Plausibility, PlausibilityInputs, rough_term, second_differences,
-                                  wheel_speed_yaw_rate)
+from ecu.vcu.plausibility import Plausibility, PlausibilityInputs, rough_term, wheel_speed_yaw_rate
 from hil_sim.core.config import replace
 
 CAL = load_calibration()
@@ -39,6 +39,12 @@ def run(fn, t_end=4.0):
     return p
 
 
+def second_differences(x) -> list[float]:
+    """``x[k] - 2 x[k-1] + x[k-2]`` of a sequence."""
+    x = list(x)
+    return [x[k] - 2.0 * x[k - 1] + x[k - 2] for k in range(2, len(x))]
+
+
 def rough(x, threshold: float, count: int) -> bool:
     """At least ``count`` of the `rough_term` of ``x`` (the noise check's count over a window)."""
     return sum(rough_term(x[k - 2], x[k - 1], x[k], threshold) for k in range(2, len(x))) >= count
@@ -48,6 +54,12 @@ def test_second_differences_and_roughness():
     assert rough_term(0.0, 1.0, 0.0, 1.9) and not rough_term(0.0, 1.0, 0.0, 2.0)   # |d2| = 2
     assert not rough_term(0.0, 0.0, 13.2, 8.0) and not rough_term(0.0, 13.2, 13.2, 8.0)  # no reversal
     assert second_differences([0.0, 1.0, 4.0, 9.0]) == [2.0, 2.0]        # x = k^2: constant 2
+    # a term is a reversal whose second difference is beyond the threshold, on any three samples
+    rnd = random.Random(2)
+    for _ in range(2000):
+        x = [rnd.choice([0.0, 1.0, 2.5, -3.0, 7.0]) for _ in range(3)]
+        reversal = (x[1] - x[0]) * (x[2] - x[1]) < 0.0
+        assert rough_term(*x, 2.9) == (reversal and abs(second_differences(x)[0]) > 2.9), x
     assert not rough([0.0, 1.0, 2.0, 3.0, 4.0], 0.1, 1)                   # a ramp is smooth
     assert rough([0.0, 1.0, 0.0, 1.0, 0.0, 1.0], 1.0, 4)                  # alternating: |d2| = 2
     # the wall clock's pedal ramp 0 -> 66 % in 50 ms, sampled with a held and a skipped frame:
