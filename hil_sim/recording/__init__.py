@@ -33,7 +33,6 @@ from hil_sim.recording.decoding import e2e_p01_ok
 from hil_sim.recording.pump import RecorderThread
 from hil_sim.recording.reader import Frames, Recording, Table, read_recording
 from hil_sim.recording.repair import RepairResult, repair_recording
-from hil_sim.recording.salvage import iter_complete_records
 from hil_sim.recording.schema import (BENCH_METADATA, DEFAULT_CHANNEL, DEFAULT_CHUNK_SIZE, MCAP_MAGIC, PROFILE,
                                       RECORDER_METADATA, TOPIC_EVENTS, TOPIC_META, TOPIC_TRUTH, RecordingError,
                                       can_topic, message_topic)
@@ -42,6 +41,6 @@ from hil_sim.recording.writer import Recorder
 __all__ = [
     "BENCH_METADATA", "DEFAULT_CHANNEL", "DEFAULT_CHUNK_SIZE", "MCAP_MAGIC", "PROFILE", "RECORDER_METADATA",
     "TOPIC_EVENTS", "TOPIC_META", "TOPIC_TRUTH", "Frames", "Recorder", "RecorderThread", "Recording",
-    "RecordingError", "RepairResult", "Table", "can_topic", "e2e_p01_ok", "iter_complete_records",
-    "message_topic", "read_recording", "repair_recording",
+    "RecordingError", "RepairResult", "Table", "can_topic", "e2e_p01_ok", "message_topic", "read_recording",
+    "repair_recording",
 ]

@@ -37,8 +37,11 @@ def repair_recording(src: str | os.PathLike, dst: str | os.PathLike, *,
                      compression: str = "zstd", chunk_size: int = DEFAULT_CHUNK_SIZE) -> RepairResult:
     """Copy every record of ``src`` that can be read (a recording whose writer was
     killed, or one with a corrupt chunk) into a new, finished MCAP ``dst``."""
-    from mcap.writer import CompressionType, Writer
+    from mcap.writer import Writer
 
+    from hil_sim.recording.writer import compression_type
+
+    comp = compression_type(compression)          # (ValueError for another name, as the recorder's)
     s, d = Path(src), Path(dst)
     if not s.is_file():
         raise RecordingError(f"{s}: no such file")
@@ -52,7 +55,6 @@ def repair_recording(src: str | os.PathLike, dst: str | os.PathLike, *,
             got = salvage(f.read())
         except NotMcap:
             raise RecordingError(f"{s}: not an MCAP file") from None
-    comp = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4}.get(compression, CompressionType.NONE)
     schema_map: dict[int, int] = {}
     chan_map: dict[int, int] = {}
     n_msgs = orphans = 0

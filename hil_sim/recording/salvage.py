@@ -291,16 +291,3 @@ def salvage(buf) -> Salvage:
         out.messages_lost_known = lost_unindexed == 0
     return out
 
-
-def iter_complete_records(stream) -> tuple[list, str]:
-    """Every record of an MCAP stream that can be read (see `salvage`): returns
-    ``([(kind, record)...], reason)`` with kind in schema/channel/message/metadata/
-    attachment; ``reason`` says what is missing (empty for an intact, finished file).
-    Raises `NotMcap` without the MCAP magic."""
-    got = salvage(stream.read())
-    records: list = [("schema", s) for s in got.schemas.values()]
-    records += [("channel", c) for c in got.channels.values()]
-    records += [("message", m) for m in got.messages]
-    records += [("metadata", m) for m in got.metadata]
-    records += [("attachment", a) for a in got.attachments]
-    return records, got.reason

@@ -27,9 +27,6 @@ class SenderMap:
             return process
         return process if process in tx else tx[0]
 
-    def nodes(self) -> set[str]:
-        return {n for tx in self._tx.values() for n in tx}
-
 
 _SHIPPED: SenderMap | None = None
 

@@ -200,6 +200,17 @@ class _MessageAppender:
                 self._finalize()
 
 
+def compression_type(name: str):
+    """The ``mcap.writer.CompressionType`` of ``zstd``, ``lz4`` or ``none`` (``""``); ValueError else."""
+    from mcap.writer import CompressionType
+
+    comp = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4,
+            "none": CompressionType.NONE, "": CompressionType.NONE}.get(str(name).lower())
+    if comp is None:
+        raise ValueError(f"compression {name!r}: expected zstd, lz4 or none")
+    return comp
+
+
 class Recorder:
     """Writes one bench recording.
 
@@ -212,12 +223,9 @@ class Recorder:
     def __init__(self, path: str | os.PathLike, db: Any = None, channel: str = DEFAULT_CHANNEL, *,
                  chunk_size: int = DEFAULT_CHUNK_SIZE, compression: str = "zstd",
                  flush_interval_s: float = 1.0, decode: bool | str = True, keep: bool = False):
-        from mcap.writer import CompressionType, Writer
+        from mcap.writer import Writer
 
-        comp = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4,
-                "none": CompressionType.NONE, "": CompressionType.NONE}.get(str(compression).lower())
-        if comp is None:
-            raise ValueError(f"compression {compression!r}: expected zstd, lz4 or none")
+        comp = compression_type(compression)
         self.path = Path(path)
         self.channel = channel
         self._lock = threading.RLock()
