@@ -252,7 +252,6 @@ def _decode_raw(frames: Frames, channel: str, msg_rows: dict, msg_times: dict) -
     from hil_sim.recording.decoding import FrameDecoder
 
     decoder = FrameDecoder(load_dbc(), channel)
-    prefix = f"/{channel}/"
     for i in range(len(frames)):
         if frames.error_frame[i] or frames.remote_frame[i]:
             continue
@@ -261,7 +260,7 @@ def _decode_raw(frames: Frames, channel: str, msg_rows: dict, msg_times: dict) -
         if got is None:
             continue
         entry, row = got
-        name = entry.topic[len(prefix):] if entry.topic.startswith(prefix) else entry.message.name
+        name = entry.message.name            # (its topic is /<channel>/<name>)
         msg_rows[name].append(row)
         msg_times[name].append(t)
 
