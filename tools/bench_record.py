@@ -1,6 +1,6 @@
 """What scoring and recording a run cost: the recorder's own copy against reading the file
 back, the compiled frame codec against cantools, a side record written as the bus carried it
-against encoding it again.
+against encoding it again, a frame decoded as it is recorded against at close.
 
 ``python -m tools.bench_record [REC.mcap]`` (default: a fresh 8 s in-process ``dlc-high-mu`` run)
 writes the recording's frames, truth and events again through a `Recorder` that keeps its copy,
@@ -8,7 +8,9 @@ then times, best of ``repeats``, in one sitting:
 
 - ``Recorder.recording()`` (the copy) vs ``read_recording(path)`` (the file): CPU-s for the run;
 - `FrameCodec` encode/decode vs cantools ``encode``/``decode_simple``, µs per call, every DBC message;
-- ``Recorder.write_side`` of a truth record with and without ``sent_json``, µs per record.
+- ``Recorder.write_side`` of a truth record with and without ``sent_json``, µs per record;
+- the frames through a recorder that decodes live (``decode=True``: each frame as it is written) and
+  one that defers it to the close (the bench's), µs per frame with the close.
 
 `run_benchmark()` returns the same figures as a dict.
 """
@@ -37,16 +39,21 @@ def _plain(v):
     return v.item() if hasattr(v, "item") else v
 
 
+def _frame_fields(src) -> list[tuple]:
+    """The `Recorder.write_fields` arguments of every frame of ``src`` (a `Recording`)."""
+    f = src.frames
+    return [(float(f.t_s[i]), int(f.id[i]), bool(f.extended[i]), bool(f.remote_frame[i]), bool(f.error_frame[i]),
+             bool(f.fd[i]), int(f.dlc[i]), f.data[i], str(f.process[i])) for i in range(len(f))]
+
+
 def _rewrite(src, path: Path):
     """``src`` (a `Recording`) written again through a keeping recorder, closed: (recorder, truth rows)."""
     from hil_sim.core.dbc import load_dbc
     from hil_sim.recording import Recorder
 
     rec = Recorder(path, load_dbc(), src.channel, decode="deferred", keep=True)
-    f = src.frames
-    for i in range(len(f)):
-        rec.write_fields(float(f.t_s[i]), int(f.id[i]), bool(f.extended[i]), bool(f.remote_frame[i]),
-                         bool(f.error_frame[i]), bool(f.fd[i]), int(f.dlc[i]), f.data[i], str(f.process[i]))
+    for fields in _frame_fields(src):
+        rec.write_fields(*fields)
     rows = [{k: _plain(src.truth[k][i]) for k in src.truth} for i in range(src.truth.n)]
     for row in rows:
         rec.write_side("/plant/truth", row["t_s"], row)
@@ -54,6 +61,18 @@ def _rewrite(src, path: Path):
         rec.write_side("/events", e.get("t_s", 0.0), e)
     rec.close()
     return rec, rows
+
+
+def _write_frames(frames: list, path: Path, db, channel: str, decode) -> None:
+    """``frames`` (`_frame_fields`) through a recorder decoding ``decode`` (True: each frame as it is
+    written; "deferred": all at close), closed."""
+    from hil_sim.recording import Recorder
+
+    rec = Recorder(path, db, channel, decode=decode)
+    write = rec.write_fields
+    for fields in frames:
+        write(*fields)
+    rec.close()
 
 
 def _cpu(fn, repeats: int) -> float:
@@ -89,6 +108,12 @@ def run_benchmark(recording: str | None = None, repeats: int = 5, verbose: bool 
                              "file_over_copy": round(file_s / copy_s, 2)}
 
         db = load_dbc()
+        frames = _frame_fields(src)
+        live = _cpu(lambda: _write_frames(frames, tmp / "live.mcap", db, src.channel, True), repeats)
+        deferred = _cpu(lambda: _write_frames(frames, tmp / "deferred.mcap", db, src.channel, "deferred"), repeats)
+        res["decode_us_per_frame"] = {"frames": len(frames), "live": round(live / len(frames) * 1e6, 2),
+                                      "deferred": round(deferred / len(frames) * 1e6, 2)}
+
         enc_new = enc_ct = dec_new = dec_ct = 0.0
         for m in db.messages:
             codec = FrameCodec(m)
@@ -121,6 +146,9 @@ def run_benchmark(recording: str | None = None, repeats: int = 5, verbose: bool 
         t = res["truth_record_us"]
         print(f"a truth record of {t['fields']} fields to the recorder: {t['as_sent']} us as sent, "
               f"{t['encoded_again']} us encoded again")
+        d = res["decode_us_per_frame"]
+        print(f"a frame recorded and decoded (close included): {d['live']} us decoding live, "
+              f"{d['deferred']} us deferred to the close")
     return res
 
 

@@ -248,7 +248,7 @@ def test_side_records_are_written_as_the_bus_sent_them_when_that_is_what_dumps_w
 
 
 def test_the_record_benchmark_prints_its_figures(tmp_path):
-    """tools/bench_record.py on a synthetic recording: it runs and prints its three figures (no
+    """tools/bench_record.py on a synthetic recording: it runs and prints its four figures (no
     timing is asserted: which is faster is the benchmark's business, not a test's)."""
     import subprocess
     import sys
@@ -264,3 +264,4 @@ def test_the_record_benchmark_prints_its_figures(tmp_path):
     lines = out.stdout.splitlines()
     assert lines[0].startswith("scoring a run of 5.0 s (500 frames): recorder's copy"), lines[0]
     assert lines[1].startswith("frame codec, mean over 25 messages") and lines[2].startswith("a truth record of")
+    assert lines[3].startswith("a frame recorded and decoded (close included): "), lines[3]
