@@ -200,6 +200,17 @@ class _MessageAppender:
                 self._finalize()
 
 
+def compression_type(name: str):
+    """The ``mcap.writer.CompressionType`` of ``zstd``, ``lz4`` or ``none`` (``""``); ValueError else."""
+    from mcap.writer import CompressionType
+
+    comp = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4,
+            "none": CompressionType.NONE, "": CompressionType.NONE}.get(str(name).lower())
+    if comp is None:
+        raise ValueError(f"compression {name!r}: expected zstd, lz4 or none")
+    return comp
+
+
 class Recorder:
     """Writes one bench recording.
 
@@ -212,12 +223,9 @@ class Recorder:
     def __init__(self, path: str | os.PathLike, db: Any = None, channel: str = DEFAULT_CHANNEL, *,
                  chunk_size: int = DEFAULT_CHUNK_SIZE, compression: str = "zstd",
                  flush_interval_s: float = 1.0, decode: bool | str = True, keep: bool = False):
-        from mcap.writer import CompressionType, Writer
+        from mcap.writer import Writer
 
-        comp = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4,
-                "none": CompressionType.NONE, "": CompressionType.NONE}.get(str(compression).lower())
-        if comp is None:
-            raise ValueError(f"compression {compression!r}: expected zstd, lz4 or none")
+        comp = compression_type(compression)
         self.path = Path(path)
         self.channel = channel
         self._lock = threading.RLock()
@@ -289,6 +297,10 @@ class Recorder:
         """One record (not a decoded topic's: `_write_decoded`) to the file and to the kept copy."""
         if self._kept is not None and channel_id != self._frame_channel:
             self._kept.message(channel_id, log_ns, data)
+        self._put(channel_id, log_ns, data)
+
+    def _put(self, channel_id: int, log_ns: int, data: bytes) -> None:
+        """One record to the file (the flush clock looked at after it)."""
         if self._append is not None:
             self._append.add(channel_id, log_ns, data)
         else:
@@ -339,12 +351,11 @@ class Recorder:
             # the record {"timestamp", "id", "extended", "dlc", "data", "sender", "error_frame",
             # "remote_frame", "fd", "process"} as dumps writes it
             node = process if error else self._senders.node_of(can_id, extended, process)
-            data_hex = data.hex()
             self._add(self._frame_channel, log_ns, self._frame_json(
-                t, can_id, extended, dlc, data_hex, node, error, remote, fd, process))
+                t, can_id, extended, dlc, data.hex(), node, error, remote, fd, process))
             if self._kept is not None:
                 self._kept.frame(log_ns, t, can_id, extended, dlc, data if data.__class__ is bytes else bytes(data),
-                                 data_hex, node, error, remote, fd, process)
+                                 node, error, remote, fd, process)
             self.frames += 1
             if error:
                 self.error_frames += 1
@@ -354,7 +365,20 @@ class Recorder:
             if self._deferred is not None:
                 self._deferred.append((t, log_ns, can_id, extended, data))
                 return
-            self._write_decoded([(t, log_ns, can_id, extended, data)])
+            self._write_decoded_one(t, log_ns, can_id, extended, data)
+
+    def _write_decoded_one(self, t: float, log_ns: int, can_id: int, extended: bool, data: bytes) -> None:
+        """`_write_decoded` of one frame (live decoding: one a frame), the same record and kept row."""
+        got = self._decoder.decode_exact(t, can_id, extended, data)
+        if got is None:
+            return
+        entry, row, exact = got
+        body = dumps_row(row)
+        cid = entry.channel_id or self._message_channel(entry)
+        if self._kept is not None:
+            self._kept.decoded_row(cid, log_ns, row if exact else loads(body), body)
+        self._put(cid, log_ns, body)
+        self.decoded += 1
 
     _BATCH = 1024                  # decoded records written between two looks at the flush clock
 
