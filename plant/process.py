@@ -53,6 +53,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--fault", action="append", default=[], metavar="SPEC",
                         help="plant fault, e.g. stuck:yaw_rate@3.0, bias:ay@2.0,value=0.5, "
                              "derate:INV_R@2.0,factor=0.5, trip:INV_F@3.0 (repeatable)")
+    parser.add_argument("--start-gate", metavar="READY,GO", default=None,
+                        help="wall clock: say ready on fd READY once built, start time 0 when the bench "
+                             "writes GO (hil_sim.core.start_gate; the bench passes it)")
     parser.add_argument("--log-level", default="INFO", choices=("DEBUG", "INFO", "WARNING", "ERROR"))
 
 
@@ -328,6 +331,9 @@ def run(args: argparse.Namespace) -> int:
         proc = PlantProcess(setup, bus, clock, db, faults=faults)
         log.info("plant up: setup %s (%g s), clock %s, %s:%s", args.setup, setup.duration_s,
                  clock.kind, args.interface, args.channel)
+        if args.start_gate is not None and not _pass_start_gate(args.start_gate):
+            log.warning("plant: the bench went away before the start")
+            return EXIT_ERROR
         wall0 = time.monotonic()
         cpu0 = time.process_time()
         try:
@@ -354,6 +360,16 @@ def run(args: argparse.Namespace) -> int:
             bus.shutdown()
         except Exception:  # noqa: BLE001
             pass
+
+
+def _pass_start_gate(text: str) -> bool:
+    """The wall clock's start barrier (hil_sim.core.start_gate): time 0 once every node is up."""
+    from hil_sim.core.start_gate import StartGateError, pass_gate
+
+    try:
+        return pass_gate(text)
+    except StartGateError as exc:
+        raise CommandError(str(exc)) from None
 
 
 def main(argv=None) -> int:

@@ -58,6 +58,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--quiet", "-q", action="store_true", help="no progress bar, only the summary")
     p.add_argument("--timeout", type=float, default=None,
                    help="wall-clock limit for the run [s] (default: generous, from the duration)")
+    p.add_argument("--start-timeout", type=float, default=None, metavar="S",
+                   help="wall clock: every node up (ECUs sending, the plant built) within S seconds, "
+                        "else the bench stops with one line naming the late node(s) (default 60)")
     add_bus_arguments(p)
 
 
@@ -78,6 +81,7 @@ class BenchConfig:
     quiet: bool = False
     timeout_s: float = 600.0
     in_process: bool = False
+    start_timeout_s: float | None = None     # wall clock: hil_sim.bench.launch.START_TIMEOUT_S
 
 
 def run(args: argparse.Namespace) -> int:
@@ -159,6 +163,9 @@ def make_config(args: argparse.Namespace) -> BenchConfig:
     if args.timeout is not None and not 0.0 < args.timeout <= MAX_TIMEOUT_S:
         raise BenchInputError(f"--timeout {args.timeout:g}: expected a wall-clock limit > 0 s and "
                               f"<= {MAX_TIMEOUT_S:g} s")
+    start_timeout = getattr(args, "start_timeout", None)
+    if start_timeout is not None and (not 0.0 < start_timeout <= MAX_TIMEOUT_S or clock != "wall"):
+        raise BenchInputError(f"--start-timeout {start_timeout:g}: expected a limit > 0 s, with --clock wall only")
     if clock == "virtual":
         from hil_sim.process_faults import ProcessFaultError, check_virtual_clock_faults
 
@@ -177,4 +184,5 @@ def make_config(args: argparse.Namespace) -> BenchConfig:
         scenario_path=path, scenario=scenario, controller=controller, clock=clock, pace=args.pace,
         out_dir=out_dir, faults=faults, interface=args.interface, channel=args.channel,
         bitrate=args.bitrate if args.bitrate is not None else 500_000, bus_args=list(args.bus_arg),
-        plots=not args.no_plots, quiet=args.quiet, timeout_s=timeout, in_process=in_process)
+        plots=not args.no_plots, quiet=args.quiet, timeout_s=timeout, in_process=in_process,
+        start_timeout_s=start_timeout)

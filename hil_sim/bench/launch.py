@@ -27,6 +27,7 @@ STOP_FAST_WAIT_S = 0.5          # a stop by signal: how long the processes get t
 # SIGTERM (milliseconds normally; on a loaded 2-core machine 1 s was not always enough, and the
 # SIGKILL then lost an ECU's task statistics from the recording)
 STOP_WAIT_S = 5.0
+START_TIMEOUT_S = 60.0          # wall clock: every node up within this (`Launch._open_start_gate`)
 PLANT_SETUP_FILE = "plant_setup.json"   # the plant's part of the scenario, in the run folder
 NODE_OF = {"plant": "PLANT", "vcu": "VCU", "mcu-front": "MCU_F", "mcu-rear": "MCU_R"}
 ROOT = Path(__file__).resolve().parents[2]      # the folder holding the hil_sim, ecu and plant packages
@@ -79,15 +80,18 @@ class Child:
     restarting: bool = False        # a restart fault is between kill and the new process
     restarts: int = 0
 
-    def start(self, env: dict) -> None:
+    def start(self, env: dict, extra_argv=(), pass_fds=()) -> None:
+        """Start the process; ``extra_argv``/``pass_fds`` for this start only (a restart after
+        a fault starts it without them)."""
         prof_dir = env.get("HILSIM_PROFILE_DIR")    # developer aid: cProfile every child
         if prof_dir and self.argv[1] == "-m" and "cProfile" not in self.argv:
             Path(prof_dir).mkdir(parents=True, exist_ok=True)      # cProfile writes it at exit
             self.argv = self.argv[:1] + ["-m", "cProfile", "-o", str(Path(prof_dir) / f"{self.name}.prof"), "-m"] + \
                 self.argv[2:]
         self.log_file = open(self.log_path, "ab", buffering=0)
-        self.log_file.write(f"--- start: {' '.join(self.argv)}\n".encode())
-        self.proc = subprocess.Popen(self.argv, stdout=self.log_file, stderr=subprocess.STDOUT,
+        argv = list(self.argv) + list(extra_argv)
+        self.log_file.write(f"--- start: {' '.join(argv)}\n".encode())
+        self.proc = subprocess.Popen(argv, pass_fds=tuple(pass_fds), stdout=self.log_file, stderr=subprocess.STDOUT,
                                      stdin=subprocess.DEVNULL, env=env, start_new_session=True,
                                      preexec_fn=_die_with_parent)
 
@@ -142,6 +146,12 @@ class Launch:
         self.rec_stop = threading.Event()
         self.rec_thread = None
         self.fault_timer = None                    # virtual clock: kill/restart at their exact time
+        self.stop_event = None                     # set by the supervisor: a stop ends the start wait
+        self.nodes_seen: dict[str, float] = {}     # wall clock: ECU -> when the recorder saw its first frame
+        self.plant_ready = False                   # wall clock: the plant said ready at its gate
+        self.t_launch: float | None = None         # when the participants were started (monotonic)
+        self.t_start_gate: float | None = None     # wall clock: when the gate opened (monotonic)
+        self._gate = None
 
     # ------------------------------------------------------------------ argv
     def env(self) -> dict:
@@ -256,48 +266,118 @@ class Launch:
         self._start_recorder(on_side)
         if self.uses_fault_timer():
             self._start_fault_timer(timed, apply_fault)      # joins the barrier before the first tick
-        # Wall clock: the ECUs first, the plant once they are on the bus. The plant starts its
-        # manoeuvre (time 0) when it starts; under load a Python ECU takes seconds to import,
-        # so started together the pedal was pressed before the VCU ran (virtual clock: the
-        # barrier starts everybody at tick 0, the order does not matter).
-        order = self.start_order()
-        for name in order:
-            if name == "plant" and order[-1] == "plant":
-                self._wait_ecus_on_bus()
+        # Wall clock: every process at once, the plant behind the start gate (`wall_start_gate`):
+        # its time 0 comes when every node is up (virtual clock: the server's barrier starts
+        # everybody at tick 0)
+        gate = self.wall_start_gate()
+        self.t_launch = time.monotonic()
+        for name in self.start_order():
             child = Child(name, self.child_argv(name), self.logs / f"{name}.log")
             self.children[name] = child
-            child.start(env)
+            if gate and name == "plant":
+                self._start_gated(child, env)
+            else:
+                child.start(env)
+        if gate:
+            self._open_start_gate()
 
     def start_order(self) -> list[str]:
-        """The participants in start order: the ECUs first and the plant last on the wall clock
-        (see `start`), the DBC order on the virtual clock."""
-        order = tuple(self.participants)
-        if self._wall_start_gate() and "plant" in order:
-            order = tuple(n for n in order if n != "plant") + ("plant",)
-        return list(order)
+        """The participants in start order (`hil_sim.inprocess` spawns its tasks in it): all at
+        once on either clock, the wall clock's start gate holding the plant's time 0."""
+        return list(self.participants)
 
-    def _wall_start_gate(self) -> bool:
-        return self.cfg.clock == "wall" and self.cfg.interface == "hilsim"
+    def wall_start_gate(self) -> bool:
+        """The wall clock's start barrier applies: a plant among the participants (any
+        interface). Before it the ECUs were started first and the plant once they sent, on
+        hilsim only (on socketcan all four together: the plant could start its manoeuvre before
+        the VCU ran), and the plant's time 0 was whenever it had been built."""
+        return self.cfg.clock == "wall" and "plant" in self.participants
 
-    def _wait_ecus_on_bus(self, timeout_s: float = 60.0) -> None:
-        """Wall clock: wait until the VCU and both MCUs are clients of the bus server and each
-        has sent frames (an ECU joins the bus before it builds its controller, which takes
-        seconds under load: its partners must hear it before the vehicle's run starts)."""
-        from hil_sim.bus.control import Control
+    def _start_gated(self, child: Child, env: dict) -> None:
+        """Start the plant with ``--start-gate READY,GO`` (hil_sim.core.start_gate): it says
+        ready once built and on the bus, and starts its time 0 on GO. A restart (a fault)
+        starts it without the gate (`Child.start` keeps no extra arguments)."""
+        r_ready, w_ready = os.pipe()
+        r_go, w_go = os.pipe()
+        try:
+            child.start(env, extra_argv=["--start-gate", f"{w_ready},{r_go}"], pass_fds=(w_ready, r_go))
+        except BaseException:
+            os.close(r_ready)
+            os.close(w_go)
+            raise
+        finally:
+            os.close(w_ready)
+            os.close(r_go)
+        self._gate = (r_ready, w_go)
 
-        want = {NODE_OF[n] for n in PARTICIPANTS if n != "plant"}
+    def start_waiting(self) -> list[str]:
+        """The nodes the start still waits for: each ECU until its frames are on the bus (the
+        recorder saw one of the messages the DBC has it send: any interface), the plant until
+        it said ready."""
+        waiting = [NODE_OF[n] for n in self.participants
+                   if n != "plant" and n in NODE_OF and NODE_OF[n] not in self.nodes_seen]
+        if not self.plant_ready:
+            waiting.append("PLANT")
+        return waiting
+
+    def _open_start_gate(self) -> None:
+        """Wait until every node is up (`start_waiting`), then let the plant start (its time 0).
+        A process that exits meanwhile, a stop, or the start timeout (``--start-timeout``)
+        without every node up ends the bench with a message naming the node(s)."""
+        import select
+
+        r_ready, w_go = self._gate
+        timeout_s = float(getattr(self.cfg, "start_timeout_s", None) or START_TIMEOUT_S)
+        t0 = self.t_launch
         deadline = time.monotonic() + timeout_s
-        with Control(self.cfg.channel) as ctl:
-            while time.monotonic() < deadline:
-                sending = {c.get("node") for c in ctl.stats()["clients"] if c.get("tx_frames", 0) > 0}
-                if want <= sending:
+        t_plant = None
+        try:
+            while True:
+                if not self.plant_ready and select.select([r_ready], [], [], 0.0)[0]:
+                    self.plant_ready = os.read(r_ready, 1) == b"r"   # b"": it exited (below)
+                    t_plant = time.monotonic()
+                if not self.start_waiting():
+                    os.write(w_go, b"g")
+                    self.t_start_gate = time.monotonic()
+                    up = {node: round(t - t0, 3) for node, t in self.nodes_seen.items()}
+                    up["PLANT"] = round(t_plant - t0, 3)
+                    # on the recording's time line: the latest bus time the recorder saw
+                    t_bus = self.rec_thread.sim_time_s
+                    self.recorder.write_side("/events", t_bus, {"kind": "start_gate", "t_s": t_bus, "up_s": up,
+                                                                "go_s": round(self.t_start_gate - t0, 3)})
                     return
                 for name, child in self.children.items():
                     if not child.alive():
-                        raise BenchFailure(f"process '{name}' exited at start (code {child.proc.returncode}); "
-                                           f"last log lines:\n" + child.tail())
-                time.sleep(0.05)
-        raise BenchFailure(f"the ECUs did not join the bus and send within {timeout_s:g} s")
+                        raise BenchFailure(f"process '{name}' exited at start (code {child.proc.returncode}) "
+                                           f"before the run began; last log lines:\n" + child.tail())
+                if self.stop_event is not None and self.stop_event.is_set():
+                    return                  # a signal: the supervisor stops (the plant sees GO closed)
+                if time.monotonic() > deadline:
+                    raise BenchFailure(f"start: {', '.join(self.start_waiting())} not up within {timeout_s:g} s "
+                                       f"(the run starts once every ECU sends and the plant is built)")
+                time.sleep(0.02)
+        finally:
+            os.close(r_ready)
+            os.close(w_go)
+            self._gate = None
+
+    def _see_senders(self, sender_of: Callable) -> Callable:
+        """The recorder's ``sender_of``, noting which ECUs the bus has carried frames from (by
+        the DBC senders of the frame IDs: any interface) until every one was seen."""
+        from hil_sim.core.dbc import load_dbc
+
+        want = {NODE_OF[n] for n in self.participants if n != "plant" and n in NODE_OF}
+        node_of_id = {m.frame_id: node for m in load_dbc().messages for node in (m.senders or ()) if node in want}
+        seen = self.nodes_seen
+
+        def sender(msg):
+            if len(seen) < len(want):
+                node = node_of_id.get(msg.arbitration_id)
+                if node is not None and node not in seen:
+                    seen[node] = time.monotonic()
+            return sender_of(msg)
+
+        return sender
 
     def _start_fault_timer(self, faults: list, apply_fault: Callable) -> None:
         import can
@@ -367,6 +447,8 @@ class Launch:
             kwargs.setdefault("bitrate", self.cfg.bitrate)
         self.rec_bus = can.Bus(interface=self.cfg.interface, channel=self.cfg.channel, **kwargs)
         self.rec_thread = RecorderThread(self.rec_bus, self.recorder, self.rec_stop)
+        if self.wall_start_gate():
+            self.rec_thread.sender_of = self._see_senders(self.rec_thread.sender_of)
         self.rec_thread.on_side = on_side
         self.rec_thread.start()
 

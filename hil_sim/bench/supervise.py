@@ -35,8 +35,8 @@ class Bench:
     def __init__(self, cfg):
         self.cfg = cfg
         self.launch = self.launch_class(cfg)
+        self.launch.stop_event = self.stop_event = threading.Event()     # a stop ends the start wait too
         self.out = self.launch.out
-        self.stop_event = threading.Event()
         self.stop_reason: str | None = None
         self.signal_name: str | None = None        # SIGINT / SIGTERM when one stopped the bench
         self.stopping = False                      # the bench stops: process faults no longer apply

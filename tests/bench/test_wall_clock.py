@@ -6,8 +6,13 @@ control`) and the car pulls, the lane change passes its own [pass] criteria. The
 to 4 s (the first saturation, the settling of the slip regulation) to keep the wall time short."""
 from __future__ import annotations
 
+import json
+import subprocess
+import sys
+from pathlib import Path
+
 import pytest
-from benchrun import bench_many
+from benchrun import ROOT, bench, bench_many, channel, no_processes_left
 
 from hil_sim.recording import read_recording
 
@@ -75,3 +80,62 @@ def test_a_clean_wall_clock_run_stores_no_dtc_and_ends_in_normal_mode(wall_runs,
         assert any(e.get("kind") == "run_end" and e.get("node") == node for e in events), node
     stops = [e for e in events if e.get("kind") == "task_stats"]
     assert len(stops) == 3 and all(e["dtcs"] == [] for e in stops)
+
+
+# ---------------------------------------------------------------- the start barrier
+# On the wall clock nothing holds time 0: the plant's manoeuvre starts when its loop does. The
+# bench starts every process at once and the plant behind a gate (hil_sim.core.start_gate) that
+# opens once every ECU sends (any interface: the recorder sees their frames by DBC sender).
+LATE_NODE = Path(__file__).with_name("late_node.py")
+
+
+def _late_bench(out: Path, node: str, delay_s: float, *args: str):
+    ch = channel()
+    argv = [sys.executable, str(LATE_NODE), node, repr(delay_s), "--out", str(out), "--quiet", "-c", ch,
+            "--clock", "wall", "--no-plots", *args]
+    proc = subprocess.run(argv, capture_output=True, text=True, cwd=ROOT, timeout=300)
+    p = out / "summary.json"
+    return proc, (json.loads(p.read_text()) if p.exists() else {}), ch
+
+
+@pytest.mark.slow
+def test_a_late_ecu_holds_the_wall_clock_run_until_it_sends(tmp_path):
+    """MCU_R joins 3 s after the others (its process sleeps before it imports): the plant, built
+    long before, starts its time 0 only once MCU_R's frames are on the bus, so the vehicle never
+    drives with an ECU missing; the run passes and stores no DTC. Before the gate the bench
+    waited for the ECUs on hilsim only (server statistics), not on socketcan or hardware."""
+    proc, s, _ = _late_bench(tmp_path / "late", "mcu-rear", 3.0, "--scenario", "launch-high-mu", "--duration", "2")
+    assert proc.returncode == 0, proc.stderr[-800:]
+    rec = read_recording(s["recording"])
+    gates = [e for e in rec.events if e.get("kind") == "start_gate"]
+    assert len(gates) == 1, gates
+    up = gates[0]["up_s"]
+    assert set(up) == {"VCU", "MCU_F", "MCU_R", "PLANT"}
+    assert up["MCU_R"] >= 3.0 and gates[0]["go_s"] >= max(up.values())
+    first = {n: float(rec.message(n).t_s[0]) for n in ("VCU_AxleReq_R", "MCU_F_InvCmd", "MCU_R_InvCmd")}
+    t_vehicle = min(float(rec.truth.t_s[0]), float(rec.message("ESC_WheelSpeeds_R").t_s[0]))
+    assert t_vehicle > max(first.values()), (t_vehicle, first)
+    dtcs = [e for e in rec.events if e.get("kind") == "dtc" and e.get("node") in ("VCU", "MCU_F", "MCU_R")]
+    if dtcs and _descheduled_ms(s) > TIMEOUT_MS:
+        pytest.skip(f"the machine descheduled a task for {_descheduled_ms(s):.0f} ms: its DTCs cannot tell")
+    assert dtcs == []
+
+
+@pytest.mark.slow
+def test_a_node_that_never_comes_up_stops_the_wall_clock_bench_with_one_line(tmp_path):
+    """The VCU never sends (its process sleeps for a minute): with ``--start-timeout 3`` the bench
+    ends with exit 3 and one line naming the node; the plant never started its manoeuvre and no
+    process is left."""
+    proc, s, ch = _late_bench(tmp_path / "never", "vcu", 60.0, "--scenario", "launch-high-mu",
+                              "--duration", "2", "--start-timeout", "3")
+    assert proc.returncode == 3, proc.stderr[-800:]
+    last = proc.stderr.strip().splitlines()[-1]
+    # the plant may not be built within 3 s either on a loaded machine: it is named too then
+    assert last.startswith("hil-sim bench: start: VCU") and "not up within 3 s" in last, last
+    assert not s.get("completed") and not s.get("sim_time_s") and s["failure"].startswith("start: VCU"), s
+    assert no_processes_left(ch)
+
+
+def test_start_timeout_needs_the_wall_clock(tmp_path):
+    proc, _ = bench(tmp_path / "x", "--scenario", "launch-high-mu", "--start-timeout", "3")
+    assert proc.returncode == 2 and "--start-timeout 3: expected a limit > 0 s, with --clock wall only" in proc.stderr
