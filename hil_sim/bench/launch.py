@@ -28,6 +28,10 @@ STOP_FAST_WAIT_S = 0.5          # a stop by signal: how long the processes get t
 # SIGKILL then lost an ECU's task statistics from the recording)
 STOP_WAIT_S = 5.0
 START_TIMEOUT_S = 60.0          # wall clock: every node up within this (`Launch._open_start_gate`)
+# wall clock: the gate opens this long after the last node came up. A test run (dlc-high-mu, load 6)
+# that started the moment the last one was up had every ECU's frames 33-50 ms apart in the plant's
+# first 10 ms (the processes' first second after their imports): DTCs at the run's start
+START_SETTLE_S = 1.0
 PLANT_SETUP_FILE = "plant_setup.json"   # the plant's part of the scenario, in the run folder
 NODE_OF = {"plant": "PLANT", "vcu": "VCU", "mcu-front": "MCU_F", "mcu-rear": "MCU_R"}
 ROOT = Path(__file__).resolve().parents[2]      # the folder holding the hil_sim, ecu and plant packages
@@ -152,6 +156,7 @@ class Launch:
         self.t_launch: float | None = None         # when the participants were started (monotonic)
         self.t_start_gate: float | None = None     # wall clock: when the gate opened (monotonic)
         self._gate = None
+        self._last_frame_t_s = 0.0                 # wall clock: bus time of the latest frame recorded
 
     # ------------------------------------------------------------------ argv
     def env(self) -> dict:
@@ -322,7 +327,8 @@ class Launch:
 
     def _open_start_gate(self) -> None:
         """Wait until every node is up (`start_waiting`), then let the plant start (its time 0).
-        A process that exits meanwhile, a stop, or the start timeout (``--start-timeout``)
+        Every node up, it waits ``START_SETTLE_S`` more (the last processes' first second). A
+        process that exits meanwhile, a stop, or the start timeout (``--start-timeout``)
         without every node up ends the bench with a message naming the node(s)."""
         import select
 
@@ -336,13 +342,15 @@ class Launch:
                 if not self.plant_ready and select.select([r_ready], [], [], 0.0)[0]:
                     self.plant_ready = os.read(r_ready, 1) == b"r"   # b"": it exited (below)
                     t_plant = time.monotonic()
-                if not self.start_waiting():
+                if not self.start_waiting() and time.monotonic() >= max(t_plant, *self.nodes_seen.values()) \
+                        + START_SETTLE_S:
                     os.write(w_go, b"g")
                     self.t_start_gate = time.monotonic()
                     up = {node: round(t - t0, 3) for node, t in self.nodes_seen.items()}
                     up["PLANT"] = round(t_plant - t0, 3)
-                    # on the recording's time line: the latest bus time the recorder saw
-                    t_bus = self.rec_thread.sim_time_s
+                    # on the recording's time line: the latest frame's bus time (the ECUs' events
+                    # carry their own clocks' times)
+                    t_bus = self._last_frame_t_s
                     self.recorder.write_side("/events", t_bus, {"kind": "start_gate", "t_s": t_bus, "up_s": up,
                                                                 "go_s": round(self.t_start_gate - t0, 3)})
                     return
@@ -371,6 +379,7 @@ class Launch:
         seen = self.nodes_seen
 
         def sender(msg):
+            self._last_frame_t_s = msg.timestamp
             if len(seen) < len(want):
                 node = node_of_id.get(msg.arbitration_id)
                 if node is not None and node not in seen:
