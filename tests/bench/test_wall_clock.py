@@ -82,8 +82,8 @@ def test_a_launch_on_the_wall_clock_is_slip_limited_and_pulls(wall_runs):
 @pytest.mark.slow
 @pytest.mark.parametrize("run", ["launch", "dlc"])
 def test_a_clean_wall_clock_run_stores_no_dtc_and_ends_in_normal_mode(wall_runs, run):
-    """Issue 11 item 3 on the wall clock: the ECUs start seconds before the plant and outlive
-    it; neither the start-up nor the plant leaving first is lost communication (the ECUs
+    """Issue 11 item 3 on the wall clock: the ECUs run before the vehicle (its time 0 waits at the
+    start gate) and outlive it; neither the start-up nor the plant leaving first is lost communication (the ECUs
     monitor within the run only, ecu.common.diagnostics.RunWindow). The ECUs' DTCs: an INV_x
     DTC on the wall clock means an MCU's commands were late on the bus (the MCU descheduled for
     30 ms on a loaded machine), a property of the machine, not a behaviour this test holds."""
