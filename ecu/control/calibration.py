@@ -219,12 +219,12 @@ class McuTvCal(Config):
     substeps: Count
     # With the wheel-speed noise seen (ecu.control.sensor_noise.SeenNoise on each wheel) and no F_TV
     # asked, this share of the (5.39) command is not given (the TV motor idles: an open differential),
-    # fading out as |F_TV reference| reaches idle_fade_n (0: off)
+    # fading out as |F_TV reference| reaches [tv_lsd] engage_n (0: off)
     idle_share: Fraction = 0.0
-    idle_fade_n: Positive = 100.0
     noise_filter_s: NonNegative = 1.0       # the seen noise (SeenNoise): low-pass of the second differences' products
     noise_floor_share: NonNegative = 0.5    # ... none under this x the sensor model's std ([wheel_speed_sensor])
     noise_full_share: NonNegative = 0.7     # ... all from this x it
+    noise_hold_s: NonNegative = 0.0         # ... not held (SeenNoise hold_s)
 
 
 class McuObserverCal(Config):
@@ -294,6 +294,9 @@ class WheelSpeedSensorCal(Config):
     resolution_rad_s: NonNegative         # quantisation step of the signal (DBC)
 
 
+TV_LSD_ENGAGE_N = 100.0   # [tv_lsd] engage_n's default (also the TV motor's idle fade without a limited slip)
+
+
 class TvLsdCal(Config):
     """Per-wheel slip control through the TV motor (ecu.control.tv_limited_slip)."""
     enable: bool
@@ -307,7 +310,7 @@ class TvLsdCal(Config):
     error_max: Positive = 4.0             # ... clamped to this error
     prediction_time_s: NonNegative = 0.0  # d_p = d + T_p dd/dt (loop-delay compensation)
     rate_filter_s: NonNegative = 0.02     # low-pass of dd/dt
-    engage_n: Positive = 100.0            # the axle limiter moves to the gripping wheel as the shift grows to this
+    engage_n: Positive = TV_LSD_ENGAGE_N  # the axle limiter moves to the gripping wheel as the shift grows to this
     spin_error: Positive = 1.5            # over this relative error (to 2x) the axle limiter takes the slipping wheel back
     lateral_opposing_share: Fraction = 1.0   # the lateral chain's F_TV against the shift counts this much
     lateral_priority_speed_m_s: NonNegative = 1e9   # ... up to this speed, then rising to 1 over

@@ -34,7 +34,7 @@ from __future__ import annotations
 
 
 from .axle_model import tv_mode, tv_model
-from .calibration import Calibration
+from .calibration import TV_LSD_ENGAGE_N, Calibration
 from .motor_common import MotorWosaController
 from .sensor_noise import SeenNoise, difference_std
 
@@ -49,11 +49,13 @@ class TvMotorController(MotorWosaController):
         self.axle = axle
         c, sensor = cal.mcu_tv, cal.wheel_speed_sensor
         self.idle_share = c.idle_share if sensor is not None else 0.0
-        self.idle_fade_n = c.idle_fade_n
+        # the fade: the shift at which the VCU's axle limiter hands the slipping wheel to the TV limited
+        # slip (TvLimitedSlip.weight); without a limited slip the F_TV reference is the yaw controller's
+        self.idle_fade_n = cal.tv_lsd.engage_n if cal.tv_lsd is not None else TV_LSD_ENGAGE_N
         self.diff_std_rad_s = difference_std(sensor)
         # the noise of the wheel-speed difference the observer reads (the axle's common motion, its
         # launch and 15-25 Hz shaft oscillation included, is not in it)
-        self.noise = SeenNoise(c.noise_filter_s, self.ts_s, c.noise_floor_share, c.noise_full_share)
+        self.noise = SeenNoise.from_cal(c, self.ts_s, self.diff_std_rad_s)
         self.idle_now = 0.0
 
     def reset(self) -> None:
@@ -74,12 +76,12 @@ class TvMotorController(MotorWosaController):
         limited slip took that for a split and shifted on it (971 N). With the TV motor idle the two
         wheels stayed within 0.002 rad/s std. The share is the noise seen (`SeenNoise` on the wheel-speed
         difference: a noise-free sensor gives 0 and the command is the plain (5.39), bit for bit)
-        times ``idle_share``, fading out as |y_ref| reaches ``idle_fade_n``."""
+        times ``idle_share``, fading out as |y_ref| reaches ``[tv_lsd] engage_n``."""
         if self.idle_share <= 0.0:
             return 0.0
         if fresh_wheel:
             self.noise.update(wheel_l_rad_s - wheel_r_rad_s)
-        seen = self.noise.share(self.diff_std_rad_s)
+        seen = self.noise.share()
         return seen * max(0.0, 1.0 - abs(y_ref_n) / self.idle_fade_n) * self.idle_share
 
     def step(self, f_tv_target_n: float, tv_speed_rad_s: float, wheel_l_rad_s: float, wheel_r_rad_s: float,

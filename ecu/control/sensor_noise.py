@@ -67,18 +67,34 @@ class SeenNoise:
     less noise, never more. A noise-free quantised signal shows at most one resolution step (a value
     flipping between two steps on every sample: sigma_seen = res). ``share(model_std)`` is 0 under
     ``floor_share`` x the model's standard deviation and 1 from ``full_share`` x it, linear between:
-    with the floor above what quantisation shows, a noise-free sensor gives exactly 0."""
+    with the floor above what quantisation shows, a noise-free sensor gives exactly 0.
 
-    def __init__(self, filter_s: float, ts_s: float, floor_share: float, full_share: float):
+    ``hold_s`` > 0: the share is of the seen noise held, decaying by ``model_std`` in ``hold_s``
+    (one decay step per update): the sensor's noise does not go away while a motion masks it (the
+    VCU's slip limiter: the launch's spin-up masked the estimate at the noisy engagements of the
+    ice launch, seeds 2 and 15). 0: not held (``held`` is ``sigma``)."""
+
+    def __init__(self, filter_s: float, ts_s: float, floor_share: float, full_share: float,
+                 model_std: float = 0.0, hold_s: float = 0.0):
         self.k = 1.0 if filter_s <= 0.0 else min(1.0, ts_s / filter_s)
         self.floor_share = float(floor_share)
         self.full_share = max(float(full_share), self.floor_share + 1e-9)
+        self.model_std = float(model_std)
+        self.decay = model_std * ts_s / hold_s if hold_s > 0.0 else math.inf   # per update
         self.reset()
+
+    @classmethod
+    def from_cal(cls, c, ts_s: float, model_std: float) -> "SeenNoise":
+        """From a calibration section with ``noise_filter_s``, ``noise_floor_share``,
+        ``noise_full_share`` and ``noise_hold_s`` ([slip], [mcu_tv]); ``model_std``: the sensor
+        model's standard deviation of the signal (e.g. `difference_std`)."""
+        return cls(c.noise_filter_s, ts_s, c.noise_floor_share, c.noise_full_share, model_std, c.noise_hold_s)
 
     def reset(self) -> None:
         self.cov1 = 0.0                # a[k] a[k-1], low-passed
         self.cov2 = 0.0                # a[k] a[k-2], low-passed
         self.n = 0                     # product pairs so far
+        self.held = 0.0                # the seen sigma, held (hold_s)
         self._x1 = self._x2 = self._a1 = self._a2 = None
 
     def update(self, x: float) -> None:
@@ -93,6 +109,8 @@ class SeenNoise:
                 self.cov2 += k * (a * self._a2 - self.cov2)
             self._a2, self._a1 = self._a1, a
         self._x2, self._x1 = self._x1, x
+        if self.decay != math.inf:
+            self.held = max(self.sigma, self.held - self.decay)
 
     @property
     def variance(self) -> float:
@@ -102,10 +120,13 @@ class SeenNoise:
     def sigma(self) -> float:
         return math.sqrt(self.variance)
 
-    def share(self, model_std: float, sigma: float | None = None) -> float:
-        """0 .. 1: how much of the model's noise (``model_std``) is seen."""
+    def share(self, model_std: float | None = None, sigma: float | None = None) -> float:
+        """0 .. 1: how much of the model's noise (``model_std``, default the one given) is seen
+        (``sigma``, default the held one with ``hold_s``, else the seen one)."""
+        model_std = self.model_std if model_std is None else model_std
         if model_std <= 0.0:
             return 0.0
-        sigma = self.sigma if sigma is None else sigma
+        if sigma is None:
+            sigma = self.held if self.decay != math.inf else self.sigma
         x = (sigma / model_std - self.floor_share) / (self.full_share - self.floor_share)
         return min(1.0, max(0.0, x))

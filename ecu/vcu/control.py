@@ -75,8 +75,7 @@ class VcuController:
         # axle's launch and shaft oscillation are not in it); 0 on a noise-free sensor
         sc, sensor = cal.slip, cal.wheel_speed_sensor
         self.diff_std_rad_s = difference_std(sensor)
-        self.wheel_noise = {a: SeenNoise(sc.noise_filter_s, self.ts_s, sc.noise_floor_share, sc.noise_full_share)
-                            for a in AXLES}
+        self.wheel_noise = {a: SeenNoise.from_cal(sc, self.ts_s, self.diff_std_rad_s) for a in AXLES}
         # per-wheel slip control through the TV motor (active limited slip); needs the TV path
         self.lsd = ({a: TvLimitedSlip(cal) for a in AXLES}
                     if cal.tv_lsd is not None and cal.tv_lsd.enable else None)
@@ -88,7 +87,6 @@ class VcuController:
                     *self.fx_adjust.values(), *self.slip.values(), *(self.lsd or {}).values(),
                     *self.wheel_noise.values()):
             obj.reset()
-        self.noise_held_rad_s = {a: 0.0 for a in AXLES}     # the seen noise held per axle
         self.mu_est = {a: 0.0 for a in AXLES}      # friction estimate per axle (0: not known yet)
         self.preview = []                           # (task due, mu, rise) for the rear axle
         self.rise_start_k = -1                      # start of the front's last grip phase queued
@@ -215,11 +213,9 @@ class VcuController:
         ESC's samples; exactly 0 on a noise-free sensor), held: the sensor's noise does not go away
         while a motion masks it (the launch's spin-up: the estimate read 0 at the noisy engagements
         of seeds 2 and 15), decaying by the model's std in ``[slip] noise_hold_s``."""
-        noise, c = self.wheel_noise[a], self.cal.slip
+        noise = self.wheel_noise[a]
         noise.update(fb.wheel_speed_l_rad_s - fb.wheel_speed_r_rad_s)
-        decay = self.diff_std_rad_s * self.ts_s / c.noise_hold_s if c.noise_hold_s > 0.0 else math.inf
-        held = self.noise_held_rad_s[a] = max(noise.sigma, self.noise_held_rad_s[a] - decay)
-        return noise.share(self.diff_std_rad_s, held)
+        return noise.share()
 
     def _lsd_target(self, a: str) -> float | None:
         """Slip target of the axle limiter while the TV shift holds the slipping wheel: the

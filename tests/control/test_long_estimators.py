@@ -208,10 +208,9 @@ def test_vcu_reset_forgets_the_wheel_speed_noise_it_saw(cal):
     for a in "FR":
         for _ in range(400):
             vcu.wheel_noise[a].update(rng.gauss(0.0, 0.05))
-        vcu.noise_held_rad_s[a] = 0.05
-        assert vcu.wheel_noise[a].n > 0
+        assert vcu.wheel_noise[a].n > 0 and vcu.wheel_noise[a].held > 0.0
     vcu.reset()
     fresh = VcuController(cal, lateral=None)
     for a in "FR":
-        assert vcu.noise_held_rad_s[a] == 0.0
+        assert vcu.wheel_noise[a].held == 0.0
         assert vars(vcu.wheel_noise[a]) == vars(fresh.wheel_noise[a])

@@ -64,3 +64,24 @@ def test_a_quantised_value_flipping_every_sample_is_not_noise():
     est, share = _seen(0.005 + 0.01 * (np.arange(300) % 2))
     assert est.sigma == pytest.approx(0.01, rel=0.05)
     assert share == 0.0
+
+
+def test_the_held_noise_decays_by_the_model_std_in_hold_s():
+    """``hold_s``: the share is of the seen sigma held, falling by the model's std in hold_s once the
+    samples show none (a motion masking the noise); without a hold it is the seen sigma itself."""
+    from ecu.control.sensor_noise import SeenNoise
+    model = 0.03
+    held = SeenNoise(1.0, 0.01, 0.5, 0.7, model_std=model, hold_s=1.0)
+    plain = SeenNoise(1.0, 0.01, 0.5, 0.7, model_std=model)
+    rng = np.random.default_rng(2)
+    for v in rng.normal(0.0, model, 500):
+        held.update(float(v))
+        plain.update(float(v))
+    assert held.share() == plain.share() > 0.9 and held.held == pytest.approx(held.sigma, rel=0.2)
+    top = held.held
+    held.cov1 = held.cov2 = plain.cov1 = plain.cov2 = 0.0          # the noise masked from now on
+    for k in range(50):                                         # 0.5 s of a smooth signal (a = 0)
+        held.update(0.1 * k)
+        plain.update(0.1 * k)
+    assert held.held == pytest.approx(top - 0.5 * model)
+    assert plain.share() == 0.0 and held.share() > 0.0
