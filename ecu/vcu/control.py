@@ -320,6 +320,7 @@ class VcuController:
             else:
                 slip_factor[a] = 1.0
                 self.slip[a].reset()
+                self.wheel_noise[a].reset()          # its samples would span the gap (ESC lost)
             if o.fx_adjust and fb[a].esc_valid and avail[a]:
                 # anti-windup: no increase while slip control acts or the axle is at its
                 # torque/power limit (a larger factor cannot add force there)

@@ -214,3 +214,39 @@ def test_vcu_reset_forgets_the_wheel_speed_noise_it_saw(cal):
     for a in "FR":
         assert vcu.wheel_noise[a].held == 0.0
         assert vars(vcu.wheel_noise[a]) == vars(fresh.wheel_noise[a])
+
+
+def test_vcu_seen_noise_starts_afresh_after_an_esc_dropout(cal):
+    """The seen-noise estimator of an axle (SeenNoise on its wheel-speed difference, ecu.vcu.control)
+    forgets the samples from before its ESC frame was lost, as the slip limiter it feeds does: after
+    the dropout it is what a new estimator makes of the samples since (second differences across the
+    gap are the wheels' motion during it, not the sensor's noise; a held share would raise the limiter's
+    walking-pace engagement). Before, it went on from the samples before the gap. The other axle's
+    estimator, whose ESC frame stayed, keeps all of its samples."""
+    import random
+
+    from ecu.control.sensor_noise import SeenNoise, difference_std
+    from ecu.vcu.control import VcuController
+    from ecu.vcu.state import AxleFeedback, VcuInputs
+
+    vcu = VcuController(cal, lateral=None)
+    rng = random.Random(5)
+    since = []
+    for k in range(300):
+        lost = 150 <= k < 170                      # ESC_WheelSpeeds_F lost for 0.2 s
+        inp = VcuInputs(t_s=0.01 * k, pedal_pct=30.0, pedal_valid=True, imu_valid=True, sas_valid=True)
+        for a in "FR":
+            w = 5.0 / 0.33 + 0.02 * k
+            inp.axle[a] = AxleFeedback(inv_valid=True, inv_state=1, mcu_valid=True, mcu_mode=1,
+                                       avail_trac_torque_nm=250.0, trac_speed_rad_s=8.0 * w,
+                                       wheel_speed_l_rad_s=w + rng.gauss(0.0, 0.02),
+                                       wheel_speed_r_rad_s=w + 0.3 + rng.gauss(0.0, 0.02),
+                                       esc_valid=not (lost and a == "F"))
+        if k >= 170:
+            since.append(inp.axle["F"].wheel_speed_l_rad_s - inp.axle["F"].wheel_speed_r_rad_s)
+        vcu.step(inp)
+    fresh = SeenNoise.from_cal(cal.slip, cal.tasks.vcu_period_s, difference_std(cal.wheel_speed_sensor))
+    for x in since:
+        fresh.update(x)
+    assert vars(vcu.wheel_noise["F"]) == vars(fresh)
+    assert vcu.wheel_noise["R"].n == 300 - 4 and vcu.wheel_noise["R"].held > 0.0

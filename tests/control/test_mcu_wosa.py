@@ -225,7 +225,7 @@ def test_tv_motor_idles_on_sensor_noise_when_no_force_is_asked(cal):
     assert plain[50:].std() > 0.2, plain[50:].std()
     assert noisy[50:].std() < 0.1 * plain[50:].std(), (noisy[50:].std(), plain[50:].std())
     assert np.mean(noisy[50:] == 0.0) > 0.9                            # idle: the seen share at 1
-    asked, _ = _tv_commands(cal, 500.0, sensor.noise_std_rad_s)          # past idle_fade_n: no idle
+    asked, _ = _tv_commands(cal, 500.0, sensor.noise_std_rad_s)          # past [tv_lsd] engage_n: no idle
     asked_plain, _ = _tv_commands(plain_cal, 500.0, sensor.noise_std_rad_s)
     assert np.array_equal(asked, asked_plain)
 
