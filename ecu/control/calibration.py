@@ -167,6 +167,8 @@ class SlipCal(Config):
     launch_regulation_speed_m_s: NonNegative = 0.0   # below this Vx (0: off)
     launch_regulation_time_s: Positive = 0.025       # time constant of the wheel-speed error
     launch_regulation_alike_share: Fraction = 0.5    # ... while the lower wheel slip is >= this x the higher
+    launch_regulation_noise_sigmas: NonNegative = 0.0  # ... or, with the noise seen, within share x this x its noise
+    launch_regulation_noise_shift_n: NonNegative = 0.0  # ... and the TV shift within share x this
     engage_min_road_n: NonNegative = 0.0  # engage only while the axle's tyres carry at least this (COO, filtered)
     # walking pace with the wheel-speed noise seen (ecu.control.sensor_noise.SeenNoise on each axle's
     # wheel-speed difference, ecu.vcu.control; 0 on a noise-free sensor): engage only while the tyres

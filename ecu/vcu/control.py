@@ -76,6 +76,9 @@ class VcuController:
         sc, sensor = cal.slip, cal.wheel_speed_sensor
         self.diff_std_rad_s = difference_std(sensor)
         self.wheel_noise = {a: SeenNoise.from_cal(sc, self.ts_s, self.diff_std_rad_s) for a in AXLES}
+        # the noise of the two wheels' slip difference per unit of max(|Vx|, floor) [m/s] the wheels-alike
+        # test allows with the noise seen ([slip] launch_regulation_noise_sigmas; 0 on a noise-free sensor)
+        self.alike_noise_m_s = sc.launch_regulation_noise_sigmas * self.r_w * self.diff_std_rad_s
         # per-wheel slip control through the TV motor (active limited slip); needs the TV path
         self.lsd = ({a: TvLimitedSlip(cal) for a in AXLES}
                     if cal.tv_lsd is not None and cal.tv_lsd.enable else None)
@@ -217,6 +220,28 @@ class VcuController:
         noise.update(fb.wheel_speed_l_rad_s - fb.wheel_speed_r_rad_s)
         return noise.share()
 
+    def _wheels_alike(self, a: str, lo: float, hi: float, vx_m_s: float) -> bool:
+        """Both wheels of the axle slip alike (`SlipLimiter.wheels_alike`: the walking-pace regulation,
+        the grip ramp's pause, the rise preview's hold): the lower slip at least ``[slip]
+        launch_regulation_alike_share`` x the higher and no TV limited-slip shift; or, with the
+        wheel-speed noise seen (share > 0), the two slips within share x ``launch_regulation_noise_sigmas``
+        x the noise of their difference (r sqrt(2) sigma_w / max(|Vx|, floor)) and the shift within share x
+        ``launch_regulation_noise_shift_n`` (what the noise starts in the limited slip at walking pace; a
+        split's shift is past it within a few tasks). Noise at walking pace failed the ratio test on every sample after the
+        first cut (two slips near 0 or both negative: lo >= 0.5 hi cannot hold) and a few N of shift
+        the noise started did too, so the regulation handed the axle to the fuzzy rate while its wheels
+        were driven backwards (launch-low-mu noisy seeds 6, 7, 12, 16, 21, 26, 29: slip -0.10 to -0.18
+        at 0.55-0.7 s). On a noise-free sensor the share is exactly 0: the ratio test alone."""
+        sc = self.cal.slip
+        shift = self.lsd[a].shift_n if self.lsd is not None else 0.0
+        if lo >= sc.launch_regulation_alike_share * hi and shift == 0.0:
+            return True
+        share = self.slip[a].noise_share
+        if share <= 0.0 or self.alike_noise_m_s <= 0.0:
+            return False
+        width = share * self.alike_noise_m_s / max(abs(vx_m_s), sc.floor_speed_m_s)
+        return hi - lo <= width and abs(shift) <= share * sc.launch_regulation_noise_shift_n
+
     def _lsd_target(self, a: str) -> float | None:
         """Slip target of the axle limiter while the TV shift holds the slipping wheel: the
         friction-based target (ecu.control.friction) of the gripping wheel's capacity."""
@@ -313,8 +338,7 @@ class VcuController:
                 self.slip[a].ax_m_s2 = inp.ax_m_s2 if inp.imu_valid else 0.0
                 lo, hi = min(slips[a]), max(slips[a])
                 self.slip[a].noise_share = self._seen_noise_share(a, fb[a])
-                self.slip[a].wheels_alike = (lo >= cal.slip.launch_regulation_alike_share * hi
-                                             and (self.lsd is None or self.lsd[a].shift_n == 0.0))
+                self.slip[a].wheels_alike = self._wheels_alike(a, lo, hi, vx)
                 tgt = self._lsd_target(a) if lsd_on[a] else None
                 slip_factor[a] = self.slip[a].step(s, demand[a] * fx_f, fx_est[a], target=tgt)  # 4.8.2
             else:
