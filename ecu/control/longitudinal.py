@@ -336,7 +336,8 @@ class SlipLimiter:
         else:
             self.allowed_n += rate * cap * self.ts_s
         self.allowed_n = max(self.allowed_n, c.capacity_floor * cap - spin_down, c.factor_min * demand)
-        if self.vx_m_s < c.launch_regulation_speed_m_s and self.wheels_alike:
+        regulating = self.vx_m_s < c.launch_regulation_speed_m_s and self.wheels_alike
+        if regulating:
             self.allowed_n = self._launch_regulation_n(road_force_n, demand)
         # far under target for ``grip_time_s`` at the force it is allowed: the road has more grip
         # than the capacity says (a rise in friction): raise the allowed force at grip_rate_1_s
@@ -355,7 +356,14 @@ class SlipLimiter:
         if self.grip_hold_s > 0.0:
             self.grip_hold_s -= self.ts_s
             exit_err = max(exit_err, c.feedforward_error)
-        if self._grip_phase(err, exit_err):
+        if regulating and self.noise_share > 0.0:
+            # with the wheel-speed noise seen the regulation holds on through the walking-pace cycle
+            # (ecu.vcu.control._wheels_alike), whose backwards part (the tread unloading after a cut)
+            # is far under target: not more grip. The grip ramp on top of the regulation's P action
+            # spun a noisy launch's wheels from -0.15 to +0.28 (tests/control/test_long_plant_loop.py,
+            # noise and bias, seed 3); the search starts afresh when the regulation lets go
+            self.grip_s = self.grip_pause_s = 0.0
+        elif self._grip_phase(err, exit_err):
             if c.grip_rate_1_s > 0.0:
                 self.allowed_n += c.grip_rate_1_s * cap * self.ts_s
             else:                                            # 0: hand the demand back at once
