@@ -31,11 +31,10 @@ BYE       both  orderly goodbye
 """
 from __future__ import annotations
 
-import json
 import re
 import struct
 
-from hil_sim.core.jsonsafe import json_default, loads
+from hil_sim.core.jsonsafe import compact_dumps, loads
 
 MAX_BODY = 16 * 1024 * 1024             # any record a client accepts from its server
 
@@ -87,7 +86,7 @@ def pack(rtype: int, body: bytes = b"") -> bytes:
 
 
 def pack_json(rtype: int, obj) -> bytes:
-    return pack(rtype, json.dumps(obj, separators=(",", ":"), default=json_default).encode())
+    return pack(rtype, compact_dumps(obj))
 
 
 def unpack_json(body) -> object:
@@ -130,8 +129,8 @@ def unpack_frame(body) -> tuple[float, int, int, int, int, bytes]:
 
 def pack_side(topic: str, t_ns: int, payload) -> bytes:
     t = topic.encode()
-    body = SIDE_HEAD.pack(t_ns, len(t)) + t + json.dumps(payload, separators=(",", ":"),
-                                                        default=json_default).encode()
+    # compact_dumps: json.dumps(payload, separators=(",", ":"), default=json_default), the same bytes
+    body = SIDE_HEAD.pack(t_ns, len(t)) + t + compact_dumps(payload)
     return pack(SIDE, body)
 
 

@@ -67,3 +67,107 @@ def loads(data: bytes) -> Any:
         return _FAST_JSON.decode(data)
     except (ValueError, TypeError):
         return json.loads(data)
+
+
+# ------------------------------------------------------------------ compact dumps, faster
+_ENCODER = msgspec.json.Encoder()
+_RAW = msgspec.Raw
+# msgspec writes a float as Python's repr() (the shortest text that reads back the same
+# double) wherever repr() writes it in positional notation, 1e-4 <= |x| < 1e16 and 0
+# (tests/core/test_jsonsafe.py); outside, repr() writes an exponent ("1e-05", "1e+16") where
+# msgspec writes "0.00001", "1e16", so those values are handed over as repr()'s text
+_POSITIONAL_MIN, _POSITIONAL_END = 1e-4, 1e16
+
+
+class _NotPlain(Exception):
+    """A value `compact_dumps` leaves to ``json.dumps``."""
+
+
+def _plain_str(s: str) -> bool:
+    """True when ``json.dumps`` writes ``s`` as itself in quotes (printable ASCII, no ``"`` or ``\\``)."""
+    return s.isascii() and s.isprintable() and '"' not in s and "\\" not in s
+
+
+def _float_text(v: float) -> bytes:
+    """``json.dumps``' text of a float (``allow_nan``: NaN and the infinities as tokens)."""
+    if v != v:
+        return b"NaN"
+    if v in (math.inf, -math.inf):
+        return b"Infinity" if v > 0 else b"-Infinity"
+    return float.__repr__(v).encode()
+
+
+def _for_msgspec(obj):
+    """``obj`` (a dict or list) with every value whose msgspec text is not ``json.dumps``' as that
+    text (`msgspec.Raw`): a copy where one is, else ``obj`` itself; `_NotPlain` for anything
+    other than dicts with plain string keys, lists, tuples, str, int, float, bool and None."""
+    items = obj.items() if obj.__class__ is dict else enumerate(obj)
+    out = None if obj.__class__ is not tuple else list(obj)
+    for k, v in items:
+        if obj.__class__ is dict and (k.__class__ is not str or not _plain_str(k)):
+            raise _NotPlain
+        c = v.__class__
+        if c is float:
+            a = v if v >= 0.0 else -v
+            if _POSITIONAL_MIN <= a < _POSITIONAL_END or a == 0.0:
+                continue
+            new = _RAW(_float_text(v))
+        elif c is int or c is bool or v is None:
+            continue
+        elif c is str:
+            if _plain_str(v):
+                continue
+            new = _RAW(json.dumps(v).encode())
+        elif c is dict or c is list or c is tuple:
+            new = _for_msgspec(v)
+            if new is v:
+                continue
+        else:
+            raise _NotPlain
+        if out is None:
+            out = dict(obj) if obj.__class__ is dict else list(obj)
+        out[k] = new
+    return obj if out is None else out
+
+
+_NUMBERS = frozenset((float, int))
+_PLAIN_KEYS: set[tuple] = set()     # key tuples of flat records already found plain (`_plain_str`)
+_MAX_PLAIN_KEYS = 256
+
+
+def _plain_keys(obj: dict) -> bool:
+    keys = tuple(obj)
+    if keys in _PLAIN_KEYS:
+        return True
+    if not all(k.__class__ is str and _plain_str(k) for k in keys):
+        return False
+    if len(_PLAIN_KEYS) >= _MAX_PLAIN_KEYS:
+        _PLAIN_KEYS.clear()
+    _PLAIN_KEYS.add(keys)
+    return True
+
+
+def compact_dumps(obj) -> bytes:
+    """``json.dumps(obj, separators=(",", ":"), default=json_default).encode()``, the same bytes,
+    several times faster for the side channel's records (the plant's truth, a flat dict of
+    numbers, every 10 ms): msgspec's encoder, with the values it writes otherwise (floats with
+    an exponent in repr(), NaN, inf; strings that need escapes) handed over as ``json.dumps``
+    writes them; anything else (numpy values, other types, keys that are not plain strings)
+    goes to ``json.dumps``, which decides (and raises)."""
+    cls = obj.__class__
+    try:
+        if cls is dict and set(map(type, obj.values())) <= _NUMBERS and _plain_keys(obj):
+            # a flat record of numbers: only the floats outside repr()'s positional range differ
+            odd = [k for k, v in obj.items() if v and not _POSITIONAL_MIN <= abs(v) < _POSITIONAL_END]
+            if odd:
+                obj = dict(obj)
+                for k in odd:
+                    v = obj[k]
+                    if v.__class__ is float:
+                        obj[k] = _RAW(_float_text(v))
+            return _ENCODER.encode(obj)
+        if cls is dict or cls is list:
+            return _ENCODER.encode(_for_msgspec(obj))
+    except (_NotPlain, RecursionError, OverflowError, TypeError, ValueError):
+        pass
+    return json.dumps(obj, separators=(",", ":"), default=json_default).encode()

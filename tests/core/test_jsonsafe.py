@@ -4,6 +4,7 @@ import math
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from hil_sim.core.jsonsafe import json_default, jsonable
 
@@ -20,3 +21,41 @@ def test_jsonable_replaces_nan_and_inf_at_any_depth():
 def test_json_default_for_the_encoder():
     text = json.dumps({"n": np.int32(7), "s": {1}, "a": np.arange(2)}, default=json_default)
     assert json.loads(text) == {"n": 7, "s": [1], "a": [0, 1]}
+
+
+def _reference_dumps(obj) -> bytes:
+    return json.dumps(obj, separators=(",", ":"), default=json_default).encode()
+
+
+def test_compact_dumps_writes_json_dumps_bytes_for_floats_of_every_magnitude():
+    import random
+    import struct
+
+    from hil_sim.core.jsonsafe import compact_dumps
+
+    rng = random.Random(12)
+    edges = [0.0, -0.0, 1e-4, -1e-4, 9.999999999999999e-05, 1.0000000000000002e-4, 1e16, -1e16,
+             9999999999999998.0, 1.7976931348623157e308, 5e-324, math.nan, math.inf, -math.inf, 0.1, 100.0]
+    floats = edges + [struct.unpack("d", struct.pack("Q", rng.getrandbits(64)))[0] for _ in range(3000)] \
+        + [rng.uniform(-1, 1) * 10 ** rng.uniform(-9, 20) for _ in range(3000)]
+    for i in range(0, len(floats), 40):
+        record = {f"v{j}": v for j, v in enumerate(floats[i:i + 40])}
+        record["n"] = i
+        assert compact_dumps(record) == _reference_dumps(record)
+    assert compact_dumps(floats) == _reference_dumps(floats)
+
+
+def test_compact_dumps_writes_json_dumps_bytes_for_any_value():
+    from hil_sim.core.jsonsafe import compact_dumps
+
+    values = [{"s": "a\"b\\c\n\x7fé\u2028", "k\"": 1, "é": [1, 2.5e-9, (3, None)], "b": True, "z": None},
+              {1: "int key", "x": 1.0}, {"big": 2 ** 70, "neg": -2 ** 65, "u64": 2 ** 64 - 1, "i": 10 ** 17},
+              {"np": np.float64(1.5e-7), "i": np.int64(3), "f32": np.float32(0.1)}, {"b": b"\x01\xff", "set": {3}},
+              {"nested": {"deep": [{"a": math.nan}, [math.inf, -0.0]]}, "p": Path("/x")}, [], {}, [True, "x", 1e300],
+              {"t_s": 0.07, "x_m": 2.33, "y_m": -4.767601318953561e-25, "flag": 0, "big": 10 ** 20}]
+    for value in values:
+        assert compact_dumps(value) == _reference_dumps(value), value
+    with pytest.raises(ValueError):          # a circular structure fails as json.dumps fails
+        loop: list = []
+        loop.append(loop)
+        compact_dumps(loop)
