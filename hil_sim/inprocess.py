@@ -203,7 +203,7 @@ class InProcessLaunch(Launch):
         self.rec_thread.on_side = on_side
         link = self.rec_bus._sock
         rec = self.rec_thread
-        self.rec_bus.set_frame_sink(rec.take_frame)   # frames straight to the recorder, no messages
+        self.rec_bus.set_frame_sink(rec.take_frames, many=True)   # frames straight to the recorder, no messages
 
         def pump() -> None:
             if link.inbox and rec.error is None:

@@ -177,6 +177,7 @@ class HilSimBus(can.BusABC):
         self._replies: deque = deque()
         self._nodes: dict[int, str] = {}
         self._frame_sink = None             # set_frame_sink: the lane's frames go there, not to recv
+        self._frame_sink_many = False       # ... as one list per read
         self._match_cache: dict = {}        # (id, extended) -> passes the filters (_filter_match)
         self._match_for = None              # the filter list the cache is for
         self._closed = False
@@ -359,12 +360,16 @@ class HilSimBus(can.BusABC):
         flag_fields = _FLAG_FIELDS
         ts_offset = self._ts_offset
         sink = self._frame_sink
+        batch = [] if self._frame_sink_many else None
         for item in items:
             if item.__class__ is tuple:
                 ts, can_id, flags, dlc, snd, data = item
                 ext, rtr, err, fd, brs, esi, is_rx = flag_fields[flags]
                 if sink is not None:
-                    sink(ts + ts_offset, can_id, ext, rtr, err, fd, dlc, data, nodes.get(snd, ""))
+                    if batch is not None:
+                        batch.append((ts + ts_offset, can_id, ext, rtr, err, fd, dlc, data, nodes.get(snd, "")))
+                    else:
+                        sink(ts + ts_offset, can_id, ext, rtr, err, fd, dlc, data, nodes.get(snd, ""))
                     continue
                 m = HilSimMessage(ts + ts_offset, can_id, ext, rtr, err, channel, dlc, bytearray(data), fd,
                                   is_rx, brs, esi)
@@ -377,19 +382,23 @@ class HilSimBus(can.BusABC):
                 if want_welcome and got is not None:
                     welcome = got
                 ts_offset = self._ts_offset
+        if batch:
+            sink(batch)
         if want_welcome:
             return welcome
         return True
 
-    def set_frame_sink(self, sink) -> bool:
+    def set_frame_sink(self, sink, many: bool = False) -> bool:
         """In-process monitors (the bench's recorder): hand every frame the structured lane
         delivers to ``sink(timestamp_s, id, is_extended_id, is_remote_frame, is_error_frame,
         is_fd, dlc, data, sender)`` as it is read, in delivery order, instead of queueing a
-        message for `recv` (no message objects). False (nothing set) on a socket or with
+        message for `recv` (no message objects); ``many``: ``sink(frames)`` once per read with
+        the list of those tuples, in the same order. False (nothing set) on a socket or with
         filters: frames then come from `recv` as usual."""
         if not self._lane or self._filters is not None:
             return False
         self._frame_sink = sink
+        self._frame_sink_many = bool(many)
         return True
 
     def _wait_for(self, queue: deque, timeout: float | None) -> bool:

@@ -6,10 +6,14 @@ import os
 import threading
 import time
 from collections import defaultdict
+from operator import itemgetter
 from pathlib import Path
 from typing import Any, Callable
 
 from hil_sim.recording.writer import Recorder
+
+
+_first = itemgetter(0)
 
 
 def _default_sender(msg) -> str:
@@ -91,6 +95,15 @@ class RecorderThread(threading.Thread):
         as `_pump` records a received message (the default ``sender_of``: its sender)."""
         self.recorder.write_fields(t_s, can_id, extended, remote, error, fd, dlc, data, sender)
         self.frames += 1
+        if t_s and t_s > self.sim_time_s:
+            self.sim_time_s = float(t_s)
+
+    def take_frames(self, frames: list) -> None:
+        """`take_frame` of each frame's fields in ``frames``, in order (``bus.set_frame_sink(...,
+        many=True)``): written in one piece (`Recorder.write_fields_many`)."""
+        self.recorder.write_fields_many(frames)
+        self.frames += len(frames)
+        t_s = max(map(_first, frames))
         if t_s and t_s > self.sim_time_s:
             self.sim_time_s = float(t_s)
 

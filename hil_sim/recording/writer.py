@@ -380,6 +380,45 @@ class Recorder:
         self._put(cid, log_ns, body)
         self.decoded += 1
 
+    def write_fields_many(self, frames: list) -> None:
+        """`write_fields` of each ``(t, id, extended, remote, error, fd, dlc, data, process)`` in
+        ``frames``, in order: the same records, copy and decoded topics, written in one piece
+        (`_MessageAppender.add_many`) under one look at the lock and the flush clock (an in-process
+        bench hands its recorder every frame of a delivery so, `hil_sim.recording.pump`)."""
+        if not frames:
+            return
+        with self._lock:
+            if self._closed:
+                return
+            if self._append is None or (self._deferred is None and self._decoder is not None):
+                for f in frames:             # (live decoding: each frame's decoded record after it)
+                    self.write_fields(*f)
+                return
+            ns, node_of, frame_json = self._ns, self._senders.node_of, self._frame_json
+            kept, deferred, decoder = self._kept, self._deferred, self._decoder
+            log_times, datas = [], []
+            for t, can_id, extended, remote, error, fd, dlc, data, process in frames:
+                log_ns = ns(t)
+                node = process if error else node_of(can_id, extended, process)
+                data_hex = data.hex()
+                log_times.append(log_ns)
+                datas.append(frame_json(t, can_id, extended, dlc, data_hex, node, error, remote, fd, process))
+                if kept is not None:
+                    kept.frame(log_ns, t, can_id, extended, dlc, data if data.__class__ is bytes else bytes(data),
+                               data_hex, node, error, remote, fd, process)
+                if error:
+                    self.error_frames += 1
+                elif not remote and decoder is not None:
+                    deferred.append((t, log_ns, can_id, extended, data))
+            n = len(frames)
+            self._append.add_many([self._frame_channel] * n, log_times, datas)
+            self.frames += n
+            self._dirty = True
+            last = max(log_times)
+            if last > self._last_log_ns:
+                self._last_log_ns = last
+            self._flush_if_due()
+
     _BATCH = 1024                  # decoded records written between two looks at the flush clock
 
     def _write_decoded(self, frames: list) -> None:
