@@ -129,8 +129,7 @@ def _raw_lines(ns: dict, k: int, layout: tuple, fail: str) -> list[str]:
 def gated_encoder(codec: FrameCodec, defaults: dict, bounds: dict, late: str | None):
     """For a fast layout (`FrameCodec.fast`): ``f(signals, late_value)``, the payload
     ``codec.encode(values)`` gives for ``values`` = ``defaults`` updated by ``signals`` (the
-    signal ``late`` taking ``late_value`` when ``signals`` has none), in one pass over the
-    signals, or None when a value is not a float or an int, a signal named in ``bounds``
+    signals, or None when a value is not a float, an int or a bool, a signal named in ``bounds``
     lies outside its ``(low, high)``, or the layout does not cover a value (the caller then
     takes its general path). The raw values are computed by the lines `_compile` writes
     (`_raw_lines`). None for another layout."""
@@ -143,7 +142,8 @@ def gated_encoder(codec: FrameCodec, defaults: dict, bounds: dict, late: str | N
         name = layout[0]
         ns[f"_d{k}"] = defaults[name]
         src.append(f"        v = get({name!r}, {'late_value' if name == late else f'_d{k}'})")
-        src.append("        if v.__class__ is not float and v.__class__ is not int:")
+        # a bool (a flag) is encoded as the general path encodes it: as its int, unclamped when in range
+        src.append("        if v.__class__ is not float and v.__class__ is not int and v.__class__ is not bool:")
         src.append("            return None")
         if name in bounds:
             ns[f"_lo{k}"], ns[f"_hi{k}"] = bounds[name]

@@ -80,14 +80,21 @@ def test_gated_encoder_equals_the_general_path(db):
 
 
 def test_gated_encoder_takes_the_usual_frame(db):
-    """In-range floats and ints take the one pass (the general path is not run)."""
+    """In-range floats, ints and flags (bools) take the one pass (the general path is not run)."""
     tx = TxLayer(db, _Capture(), "VCU")
     e = tx.entry("VCU_AxleReq_F")
     calls = []
     gated = e.gated
-    e.gated = lambda signals, late: calls.append(1) or gated(signals, late)
+    e.gated = lambda signals, late: calls.append(gated(signals, late) is not None) or gated(signals, late)
     tx.send("VCU_AxleReq_F", {"ReqMode": 1, "TracForceTarget": 1500.0})
-    assert calls == [1] and tx.saturations == 0
+    assert calls == [True] and tx.saturations == 0
+    ref = TxLayer(db, _Capture(), "VCU")
+    ref.entry("VCU_AxleReq_F").gated = None
+    ref.entry("VCU_AxleReq_F").protector.counter = e.protector.counter      # one frame sent above
+    for flags in ({"TvEnable": True, "SpeedHold": False}, {"TvEnable": False, "SpeedHold": True}):
+        calls.clear()
+        assert tx.encode("VCU_AxleReq_F", dict(flags, ReqMode=1)) == ref.encode("VCU_AxleReq_F", dict(flags, ReqMode=1))
+        assert calls == [True]
     tx.send("VCU_AxleReq_F", {"TracForceTarget": 1e9})          # saturated: the general path
     assert tx.saturations == 1 and len(tx._bus.sent) == 2
     assert len({bytes(m.data[2:]) for m in tx._bus.sent}) == 2
