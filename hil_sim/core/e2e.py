@@ -21,7 +21,7 @@ from __future__ import annotations
 import enum
 
 from crccheck.crc import Crc8SaeJ1850
-from e2e.p01 import E2E_P01_DATAID_BOTH, e2e_p01_check, e2e_p01_protect
+from e2e.p01 import e2e_p01_check, e2e_p01_protect
 
 COUNTER_MODULUS = 15          # P01 alive counter runs 0..14
 COUNTER_MASK = 0x0F
@@ -57,7 +57,14 @@ class E2eStatus(enum.Enum):
     @property
     def data_usable(self) -> bool:
         """True when the frame's payload may be used."""
-        return self in (E2eStatus.OK, E2eStatus.OK_SOME_LOST, E2eStatus.INITIAL)
+        return self is _OK or self is _OK_SOME_LOST or self is _INITIAL
+
+
+# the members as module constants: an attribute of an Enum class is looked up through the enum
+# metaclass's __getattr__ hook (Python 3.11: ~0.4 us), and these are read for every received frame
+_OK, _OK_SOME_LOST, _INITIAL = E2eStatus.OK, E2eStatus.OK_SOME_LOST, E2eStatus.INITIAL
+_REPEATED, _WRONG_SEQUENCE, _WRONG_CRC = E2eStatus.REPEATED, E2eStatus.WRONG_SEQUENCE, E2eStatus.WRONG_CRC
+_NO_NEW_DATA = E2eStatus.NO_NEW_DATA
 
 
 def read_counter(data: bytes) -> int:
@@ -92,17 +99,17 @@ class SequenceTracker:
         self.lost = 0
         if last is None:
             self.last = counter
-            return E2eStatus.INITIAL
+            return _INITIAL
         delta = (counter - last) % self.modulus
         if delta == 0:
-            return E2eStatus.REPEATED
+            return _REPEATED
         self.last = counter       # accepted or resynchronised on this counter
         if delta == 1:
-            return E2eStatus.OK
+            return _OK
         if delta <= self.max_delta:
             self.lost = delta - 1
-            return E2eStatus.OK_SOME_LOST
-        return E2eStatus.WRONG_SEQUENCE
+            return _OK_SOME_LOST
+        return _WRONG_SEQUENCE
 
 
 class E2eProtector:
@@ -122,10 +129,14 @@ class E2eProtector:
 
     def protect(self, data: bytearray) -> bytearray:
         """Fill counter and CRC of ``data`` (len >= 2) in place; returns ``data``."""
-        data[1] = (data[1] & 0xF0) | self.counter
-        e2e_p01_protect(data, self.data_id, data_id_mode=E2E_P01_DATAID_BOTH,
-                        increment_counter=False)
-        self.counter = (self.counter + 1) % COUNTER_MODULUS
+        # = e2e_p01_protect(data, data_id, data_id_mode=E2E_P01_DATAID_BOTH, increment_counter=False)
+        # with the counter in place; called with the defaults (DATAID_BOTH, increment the counter
+        # first, mod 15) from the counter before, as keyword arguments cost that C function more
+        # than its CRC (the same bytes: tests/ecu_runtime/test_e2e.py)
+        counter = self.counter
+        data[1] = (data[1] & 0xF0) | (counter + COUNTER_MODULUS - 1) % COUNTER_MODULUS
+        e2e_p01_protect(data, self.data_id)
+        self.counter = (counter + 1) % COUNTER_MODULUS
         return data
 
 
@@ -162,14 +173,14 @@ class E2eChecker:
     def check(self, data: bytes | bytearray | None) -> E2eStatus:
         """Classify one received payload (``None``: nothing received this cycle)."""
         if data is None:
-            return E2eStatus.NO_NEW_DATA
+            return _NO_NEW_DATA
         if len(data) < 2:
-            return E2eStatus.WRONG_CRC
+            return _WRONG_CRC
         if not isinstance(data, bytearray):
             data = bytearray(data)
-        if not e2e_p01_check(data, self.data_id, data_id_mode=E2E_P01_DATAID_BOTH):
-            return E2eStatus.WRONG_CRC
+        if not e2e_p01_check(data, self.data_id):          # data_id_mode: DATAID_BOTH, the default
+            return _WRONG_CRC
         counter = data[1] & COUNTER_MASK
         if counter >= COUNTER_MODULUS:      # 15 is never sent by a P01 sender
-            return E2eStatus.WRONG_CRC
+            return _WRONG_CRC
         return self._seq.classify(counter)

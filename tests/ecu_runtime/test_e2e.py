@@ -116,3 +116,30 @@ def test_invalid_parameters():
         E2eProtector(70000)
     with pytest.raises(ValueError):
         E2eChecker(1, max_delta_counter=15)
+
+
+def test_protector_and_checker_equal_the_keyword_calls():
+    """`E2eProtector` calls the package with its defaults from the counter before (cheaper than
+    keyword arguments): the same bytes as ``increment_counter=False`` with the counter in
+    place, for every counter, length and data ID; the checker's default mode is DATAID_BOTH."""
+    import random
+
+    from e2e.p01 import E2E_P01_DATAID_BOTH, e2e_p01_protect
+
+    rng = random.Random(5)
+    for _ in range(3000):
+        data_id = rng.randrange(0x10000)
+        payload = bytearray(rng.randrange(256) for _ in range(rng.randint(2, 8)))
+        prot = E2eProtector(data_id, first_counter=rng.randrange(15))
+        for _ in range(2):
+            counter = prot.counter
+            ref = bytearray(payload)
+            ref[1] = (ref[1] & 0xF0) | counter
+            e2e_p01_protect(ref, data_id, data_id_mode=E2E_P01_DATAID_BOTH, increment_counter=False)
+            got = prot.protect(bytearray(payload))
+            assert got == ref and prot.counter == (counter + 1) % 15
+            assert e2e_p01_check(got, data_id, data_id_mode=E2E_P01_DATAID_BOTH)
+            noise = bytearray(got)
+            noise[rng.randrange(len(noise))] ^= 1 << rng.randrange(8)
+            assert e2e_p01_check(noise, data_id) == e2e_p01_check(noise, data_id,
+                                                                  data_id_mode=E2E_P01_DATAID_BOTH)
