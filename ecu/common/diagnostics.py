@@ -176,6 +176,7 @@ class RxDiagnostics:
                     faulty.add(message)
                 request(message, level, bad, now_s)
             for reason, messages, level in self._group_rows:
-                request(reason, level, all(m in faulty for m in messages), now_s)
+                # all(m in faulty for m in messages), without a generator closed early (every update)
+                request(reason, level, faulty.issuperset(messages), now_s)
         if not in_grace and dtc.untested:      # every monitor has a result now (ISO 14229 TNC bits)
             dtc.tests_completed(self._codes, now_s)

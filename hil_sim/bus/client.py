@@ -283,6 +283,10 @@ class HilSimBus(can.BusABC):
                         return False
                     chunk = self._sock.recv(_RECV_SIZE)
                 else:
+                    if self._lane:               # an empty in-process link: what its recv would raise
+                        link = self._sock
+                        if not (link.inbox or link.eof or link.gone):
+                            return False
                     chunk = self._sock.recv(_RECV_SIZE, socket.MSG_DONTWAIT)
             except BlockingIOError:
                 return False
