@@ -59,6 +59,7 @@ def dumps(payload: Any) -> bytes:
 
 
 _ROW_ENCODER = msgspec.json.Encoder(enc_hook=json_default)
+_STAMP_TEXT = msgspec.json.Encoder().encode
 
 
 def dumps_row(row: dict) -> bytes:
@@ -91,8 +92,9 @@ class FrameJson:
             tail = self._tails[key] = '",' + _ENCODER.encode(
                 {"sender": sender, "error_frame": error_frame, "remote_frame": remote_frame,
                  "fd": fd, "process": process})[1:]
-        # a float is written as repr(); NaN/inf as null, as dumps does
-        stamp = repr(t) if t - t == 0.0 else "null"
+        # a float is written as repr(); NaN/inf as null, as dumps does; msgspec writes repr()'s
+        # text where repr() is positional (1e-4 <= t < 1e16, hil_sim.core.jsonsafe), faster
+        stamp = _STAMP_TEXT(t).decode() if 1e-4 <= t < 1e16 else repr(t) if t - t == 0.0 else "null"
         return f'{{"timestamp":{stamp},{head}{data_hex}{tail}'.encode()
 
 
