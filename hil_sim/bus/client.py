@@ -381,6 +381,9 @@ class HilSimBus(can.BusABC):
                 rx_append(m)
             elif item.__class__ is int:          # TICK: the tick's time
                 self._ticks.append(item)
+            elif item.__class__ is P.PayloadSide and not self._reader.buf:
+                # one SIDE record with the dict its JSON reads back as (`P.PayloadSide`): a copy
+                self._side.append((*P.unpack_side(memoryview(item)[P.HEADER.size:]), dict(item.payload)))
             else:
                 got = self._parse(item, want_welcome)
                 if want_welcome and got is not None:
@@ -725,9 +728,13 @@ class HilSimBus(can.BusABC):
     def publish_side(self, topic: str, payload: dict, t_s: float | None = None) -> None:
         """Send a side-channel record (monitors receive it; the server stamps it unless ``t_s``)."""
         t_ns = -1 if t_s is None else int(round(t_s * 1e9))
-        rec = P.pack_side(topic, t_ns, payload)
         if self._lane and isinstance(payload, dict):
-            rec = P.ObjectSide(rec)          # its JSON is an object: the server need not parse it
+            # its JSON is an object: the server need not parse it; where reading it gives the dict
+            # again exactly, in-process monitors get a copy of the dict and need not parse it either
+            rec, back = P.pack_side_reads_back(topic, t_ns, payload)
+            rec = P.payload_side(rec, dict(payload)) if back else P.ObjectSide(rec)
+        else:
+            rec = P.pack_side(topic, t_ns, payload)
         self._send_raw(rec)
 
     def recv_side(self, timeout: float | None = None):
@@ -742,9 +749,9 @@ class HilSimBus(can.BusABC):
             raise RuntimeError("hilsim recv_side: this bus was opened without monitor=True")
         if not self._wait_for(self._side, timeout):
             return None
-        topic, t_ns, raw = self._side.popleft()
+        topic, t_ns, raw, *payload = self._side.popleft()     # payload: a `P.PayloadSide`'s (lane)
         raw = bytes(raw)
-        return topic, t_ns / 1e9, P.unpack_json(raw), raw
+        return topic, t_ns / 1e9, payload[0] if payload else P.unpack_json(raw), raw
 
     def server_stats(self, timeout: float = 5.0) -> dict:
         """The server's statistics (see :meth:`hil_sim.bus.server.BusServer.snapshot`)."""

@@ -34,7 +34,7 @@ from __future__ import annotations
 import re
 import struct
 
-from hil_sim.core.jsonsafe import compact_dumps, loads
+from hil_sim.core.jsonsafe import compact_dumps, dumps_reads_back, loads
 
 MAX_BODY = 16 * 1024 * 1024             # any record a client accepts from its server
 
@@ -128,10 +128,16 @@ def unpack_frame(body) -> tuple[float, int, int, int, int, bytes]:
 
 
 def pack_side(topic: str, t_ns: int, payload) -> bytes:
+    return pack_side_reads_back(topic, t_ns, payload)[0]
+
+
+def pack_side_reads_back(topic: str, t_ns: int, payload) -> tuple[bytes, bool]:
+    """``(pack_side(...), reads_back)``: whether reading the record's JSON gives ``payload`` again
+    exactly (`hil_sim.core.jsonsafe.dumps_reads_back`)."""
     t = topic.encode()
-    # compact_dumps: json.dumps(payload, separators=(",", ":"), default=json_default), the same bytes
-    body = SIDE_HEAD.pack(t_ns, len(t)) + t + compact_dumps(payload)
-    return pack(SIDE, body)
+    # dumps_reads_back: json.dumps(payload, separators=(",", ":"), default=json_default), the same bytes
+    text, back = dumps_reads_back(payload)
+    return pack(SIDE, SIDE_HEAD.pack(t_ns, len(t)) + t + text), back
 
 
 def unpack_side(body) -> tuple[str, int, bytes]:
@@ -155,6 +161,21 @@ class ObjectSide(bytes):
     know that the payload is an object (``check_side(..., known_object=True)``)."""
 
     __slots__ = ()
+
+
+class PayloadSide(ObjectSide):
+    """An `ObjectSide` (or, from the server to an in-process monitor, the SIDE record it made of
+    one) with ``payload``: a copy of the dict its JSON was made from, which is exactly what
+    reading that JSON gives (`hil_sim.core.jsonsafe.reads_back`: a flat record of str keys and
+    finite numbers, the plant's truth), so an in-process monitor need not parse it."""
+
+    payload: dict
+
+
+def payload_side(rec: bytes, payload: dict) -> PayloadSide:
+    out = PayloadSide(rec)
+    out.payload = payload
+    return out
 
 
 def check_side(topic: str, t_ns: int, payload: bytes, known_object: bool = False) -> None:

@@ -22,9 +22,10 @@ from .peer import Peer
 class RequestsMixin:
     """Client records, control requests, events and the thread-safe entry points (see the module docstring)."""
 
-    def _handle(self, c: Peer, rtype: int, body: bytes, object_side: bool = False) -> None:
+    def _handle(self, c: Peer, rtype: int, body: bytes, object_side: bool = False, as_dict=None) -> None:
         """One record of client ``c`` (``object_side``: a SIDE record of an in-process client
-        made from a dict, `P.ObjectSide`)."""
+        made from a dict, `P.ObjectSide`; ``as_dict``: the dict its JSON reads back as, `P.PayloadSide`,
+        handed on with the record to in-process monitors)."""
         if rtype == P.FRAME:
             self._check_frame_sender(c)
             _, can_id, flags, dlc, _, data = P.unpack_frame(body)
@@ -49,9 +50,10 @@ class RequestsMixin:
             if topic.startswith("/plant/") and c.node != self.truth_node:
                 raise P.ProtocolError(f"{topic} comes only from the plant ({self.truth_node}), not {c.node}")
             rec = P.repack_side_time(body, self.bus_time_ns() if t_ns < 0 else t_ns)
+            lane_rec = rec if as_dict is None else P.payload_side(rec, as_dict)
             for m in self._monitors:
                 if m is not c or m.receive_own:
-                    self._push_side(m, rec)
+                    self._push_side(m, lane_rec if m.lane else rec)
         elif rtype == P.FILTERS:
             if c.role == "control":
                 raise P.ProtocolError("FILTERS from a control connection")

@@ -92,11 +92,13 @@ class SessionMixin:
                 if item.__class__ is int:    # DONE(next wake), as `_handle` takes the record
                     self._on_done(c, P.check_time(item, "DONE wake", allow_none=True))
                     continue
-                object_side = item.__class__ is P.ObjectSide and not reader.buf   # its one record
+                cls = item.__class__
+                object_side = (cls is P.ObjectSide or cls is P.PayloadSide) and not reader.buf   # its one record
                 for rtype, body in reader.feed(item):
                     if c.cid not in self._clients:
                         return
-                    self._handle(c, rtype, body, object_side and rtype == P.SIDE)
+                    self._handle(c, rtype, body, object_side and rtype == P.SIDE,
+                                 item.payload if object_side and cls is P.PayloadSide else None)
                 if reader.error:
                     raise P.ProtocolError(reader.error)
         except P.ProtocolError as exc:

@@ -154,20 +154,31 @@ def compact_dumps(obj) -> bytes:
     an exponent in repr(), NaN, inf; strings that need escapes) handed over as ``json.dumps``
     writes them; anything else (numpy values, other types, keys that are not plain strings)
     goes to ``json.dumps``, which decides (and raises)."""
+    return dumps_reads_back(obj)[0]
+
+
+def dumps_reads_back(obj) -> tuple[bytes, bool]:
+    """``(compact_dumps(obj), reads_back)``: ``reads_back`` True when ``loads`` of those bytes
+    gives ``obj`` again value for value, with the same types and order (a flat dict of plain
+    string keys and finite floats and ints within 64 bits, e.g. the plant's truth)."""
     cls = obj.__class__
     try:
         if cls is dict and set(map(type, obj.values())) <= _NUMBERS and _plain_keys(obj):
             # a flat record of numbers: only the floats outside repr()'s positional range differ
             odd = [k for k, v in obj.items() if v and not _POSITIONAL_MIN <= abs(v) < _POSITIONAL_END]
+            back = True
             if odd:
                 obj = dict(obj)
                 for k in odd:
                     v = obj[k]
                     if v.__class__ is float:
+                        back = back and v - v == 0.0          # NaN, inf: read back as other objects
                         obj[k] = _RAW(_float_text(v))
-            return _ENCODER.encode(obj)
+                    else:
+                        back = back and -(1 << 63) <= v < (1 << 64)
+            return _ENCODER.encode(obj), back
         if cls is dict or cls is list:
-            return _ENCODER.encode(_for_msgspec(obj))
+            return _ENCODER.encode(_for_msgspec(obj)), False
     except (_NotPlain, RecursionError, OverflowError, TypeError, ValueError):
         pass
-    return json.dumps(obj, separators=(",", ":"), default=json_default).encode()
+    return json.dumps(obj, separators=(",", ":"), default=json_default).encode(), False

@@ -3,6 +3,7 @@ own credentials pass the peer check and the client limit, HELLO roles and the co
 apply, and the record limits drop a link that breaks them (no bypass of the bus hardening)."""
 from __future__ import annotations
 
+import math
 import os
 
 from hil_sim.bus import protocol as P
@@ -98,7 +99,9 @@ def _exchange(monkeypatch, channel: str, lane: bool) -> tuple[dict, list, dict]:
                     bus.publish_side("/test/side", {"k": k, "x": 0.1 * k, "nan": math.nan})
                 else:
                     bus.send(can.Message(arbitration_id=0x050, data=bytes([0xF0 + k] * 8), is_extended_id=False))
-                    bus.publish_side("/test/side", {"k": -k}, t_s=t)
+                    # a flat record of numbers (as the plant's truth): the lane hands the monitor its dict
+                    bus.publish_side("/test/side", {"k": -k, "tiny": 4.7e-25 * k, "big": 10 ** 17 + k, "x": 0.5},
+                                     t_s=t)
                 t = bus.clock_wait(t + 0.002)
                 while (m := bus.recv(0)) is not None:
                     got[name].append(fields(m))
@@ -147,6 +150,8 @@ def test_structured_lane_delivers_the_frames_of_the_byte_path(sockdir, monkeypat
     # (the two nodes' records of one tick come in the order the nodes ran: compared as sets)
     side_on, side_off = (sorted(repr(r) for r in got["SIDE"] if r[0] == "/test/side") for got in (lane, wire))
     assert len(side_on) == 12 and side_on == side_off
+    assert P.dumps_reads_back({"k": -1, "tiny": 4.7e-25, "big": 10 ** 17, "x": 0.5})[1]     # B's: a `P.PayloadSide`
+    assert not P.dumps_reads_back({"k": 1, "x": 0.1, "nan": math.nan})[1]                   # A's: its JSON is read
     # a monitor's frame sink (the in-process recorder) gets the fields of the messages, in order
     assert wire["SINK"] == [], "no sink on the byte path: its frames come from recv"
     assert lane["SINK"] == [(m[0], m[1], m[2], m[3], m[4], m[5], m[8], m[9], m[11]) for m in lane["MON"]]
