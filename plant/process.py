@@ -154,7 +154,13 @@ class PlantProcess:
         self.pending.append((k, self._seq) + cmd)
 
     def _drain(self) -> None:
+        ready = getattr(self.bus, "recv_ready", None)    # hilsim: what is read, in one call
         while True:
+            msgs = ready(1 << 30) if ready is not None else None
+            if msgs:
+                for msg in msgs:
+                    self._take(msg)
+                continue
             msg = self.bus.recv(0.0)
             if msg is None:
                 return

@@ -374,23 +374,32 @@ class Runtime:
 
     def _drain(self) -> None:
         recv, frame_time = self.bus.recv, self.clock.frame_time     # `_recv`, inline (every frame)
+        # a hilsim bus hands what it has already read in one call (`recv_ready`), the same frames
+        # in the same order as `recv(0)` one by one; `recv(0)` reads the connection for the rest
+        ready = getattr(self.bus, "recv_ready", None)
         hooks, on_frame = self._hooks, self.rx.on_frame
-        for _ in range(MAX_DRAIN):
-            try:
-                msg = recv(0.0)
-            except (can.CanError, OSError, EOFError) as exc:
-                raise BusLostError(f"receive failed: {exc}") from exc
-            if msg is None:
-                return
-            self.frames_rx += 1
-            t_s = frame_time(msg)
-            if hooks:                        # `_dispatch`, inline (every frame)
-                hook = hooks.get(msg.arbitration_id)
-                if hook is not None and not msg.is_extended_id:
-                    hook(msg, t_s)
-                    continue
-            if self.rx_on:
-                on_frame(msg, t_s)
+        n = 0
+        while n < MAX_DRAIN:
+            msgs = ready(MAX_DRAIN - n) if ready is not None else None
+            if not msgs:
+                try:
+                    msg = recv(0.0)
+                except (can.CanError, OSError, EOFError) as exc:
+                    raise BusLostError(f"receive failed: {exc}") from exc
+                if msg is None:
+                    return
+                msgs = (msg,)
+            n += len(msgs)
+            for msg in msgs:
+                self.frames_rx += 1
+                t_s = frame_time(msg)
+                if hooks:                        # `_dispatch`, inline (every frame)
+                    hook = hooks.get(msg.arbitration_id)
+                    if hook is not None and not msg.is_extended_id:
+                        hook(msg, t_s)
+                        continue
+                if self.rx_on:
+                    on_frame(msg, t_s)
 
     def _run_task(self, task: Task, wall: bool, c0: float) -> float:
         """Run ``task`` once; ``c0``: the thread's CPU time when the previous task of this

@@ -451,6 +451,33 @@ class HilSimBus(can.BusABC):
                 return None
         return super().recv(timeout)
 
+    def recv_ready(self, limit: int) -> list:
+        """The frames (at most ``limit``) that `recv(timeout=0)` would return now one by one from
+        what is already read, in order, with the same filter test and receive log, in one call
+        and without reading the connection (an empty list: nothing read is left; `recv` then
+        reads). A bench node's drain at each wake-up takes its frames so (`ecu.common.runtime`)."""
+        rx = self._rx
+        if not rx:
+            return []
+        filters = self._filters
+        cache = self._match_cache if filters is not None and self._match_for is filters else None
+        log = _CAN_LOG.isEnabledFor(self.RECV_LOGGING_LEVEL)
+        out = []
+        append, popleft = out.append, rx.popleft
+        while rx and len(out) < limit:
+            msg = popleft()
+            if filters is not None:
+                hit = None if cache is None else cache.get((msg.arbitration_id, msg.is_extended_id))
+                if hit is None:
+                    hit = self._filter_match(msg)
+                    cache = self._match_cache
+                if not hit:
+                    continue
+            if log:
+                _CAN_LOG.log(self.RECV_LOGGING_LEVEL, "Received: %s", msg)
+            append(msg)
+        return out
+
     def _filter_match(self, msg) -> bool:
         """`_matches_filters`, remembered per (ID, extended), on which alone it depends (an ECU
         has a filter per supervised message and tests every frame against them in turn);

@@ -177,3 +177,34 @@ def test_lane_side_record_not_from_a_dict_is_checked(sockdir):
         srv.stop()
     assert lane and ok_alive and not bad_alive
     assert any("not a JSON object" in d["reason"] for d in srv._dropped)
+
+
+def test_recv_ready_returns_what_recv_returns_one_by_one():
+    """`HilSimBus.recv_ready` (a node's drain): the queued frames `recv(0)` would return one by
+    one, in order, filtered the same way, at most ``limit``; nothing when nothing is queued."""
+    import can
+
+    from hil_sim.bus.client import HilSimBus, HilSimMessage
+
+    class Probe(HilSimBus):
+        def __init__(self, filters) -> None:          # no server: only the queue is exercised
+            from collections import deque
+
+            self._rx, self._match_cache, self._match_for = deque(), {}, None
+            self._filters_ready, self._lane, self._lost = False, False, False
+            can.BusABC.__init__(self, channel="probe", can_filters=filters)
+
+    frames = [HilSimMessage(0.001 * i, cid, ext, False, False, "probe", 1, bytearray([i]), False, True,
+                            False, False) for i, (cid, ext) in enumerate([(0x100, False), (0x200, False),
+                                                                          (0x100, True), (0x300, False)] * 5)]
+    for filters in (None, [{"can_id": 0x100, "can_mask": 0x7FF, "extended": False},
+                           {"can_id": 0x300, "can_mask": 0x7FF}]):
+        one, batch = Probe(filters), Probe(filters)
+        one._rx.extend(frames)
+        batch._rx.extend(frames)
+        want = [one.recv(0) for _ in range(len(one._rx)) if one._rx]
+        want = [m for m in want if m is not None]
+        got = batch.recv_ready(3)
+        got += batch.recv_ready(1000)
+        assert got == want and len(got) == (20 if filters is None else 10)
+        assert batch.recv_ready(10) == []
