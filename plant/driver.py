@@ -126,7 +126,11 @@ class Driver:
         gain = self._filter_gain
         want = self.target_deg if gain is None else sw + (self.target_deg - sw) * gain
         max_step = self._filter_max_step
-        step = max(-max_step, min(max_step, want - sw))
+        # max(-max_step, min(max_step, want - sw)) spelt out as min(a, b) and max(a, b) decide
+        # (b if b < a else a; b if b > a else a): the same value, without two calls every 1 ms
+        step = want - sw
+        step = step if step < max_step else max_step
+        step = step if step > -max_step else -max_step
         self.steering_wheel_deg = sw = sw + step
         self.steering_wheel_rate_deg_s = step / dt_s if dt_s > 0 else 0.0
         return sw

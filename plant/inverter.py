@@ -72,8 +72,13 @@ class Inverter:
         self.valid_frames += 1
         self.last_valid_s = t_s
         self.mode = inv_mode
-        self.trac_target = max(-self.trac_max, min(self.trac_max, trac_nm))
-        self.tv_target = max(-self.tv_max, min(self.tv_max, tv_nm))
+        # max(-m, min(m, x)) spelt out as min and max decide (b if b < a else a; b if b > a else a)
+        m = self.trac_max
+        x = trac_nm if trac_nm < m else m
+        self.trac_target = x if x > -m else -m
+        m = self.tv_max
+        x = tv_nm if tv_nm < m else m
+        self.tv_target = x if x > -m else -m
 
     def derate(self, pct: float) -> None:
         self.derate_pct = max(0.0, min(100.0, pct))
@@ -139,6 +144,8 @@ class Inverter:
 
 
 def _toward(value: float, target: float, max_step: float) -> float:
-    if value < target:
-        return min(target, value + max_step)
-    return max(target, value - max_step)
+    if value < target:                   # min(target, value + max_step), spelt out (every step)
+        v = value + max_step
+        return v if v < target else target
+    v = value - max_step                 # max(target, value - max_step)
+    return v if v > target else target

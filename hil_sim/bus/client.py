@@ -725,7 +725,9 @@ class HilSimBus(can.BusABC):
             raise RuntimeError("hilsim clock_wait: this bus was opened without clocked=True")
         if next_wake_s is not None and not 0 <= next_wake_s * 1e9 <= P.MAX_TIME_NS and next_wake_s >= 0:
             raise ValueError(f"hilsim clock_wait({next_wake_s!r}): at most {P.MAX_TIME_NS / 1e9:g} s")
-        wake = P.NO_WAKE if next_wake_s is None else max(0, int(round(next_wake_s * 1e9)))
+        wake = P.NO_WAKE if next_wake_s is None else int(round(next_wake_s * 1e9))
+        if wake < 0:                         # max(0, ...), spelt out (every tick)
+            wake = 0
         self._in_tick = False
         if self._lane:                       # the lane's DONE: the next wake, an int
             with self._send_lock:            # `_send_items(self._take_txbuf() + [wake])`, inline

@@ -202,7 +202,9 @@ class Medium:
             if eligible:
                 instant = bus_free
             elif arrivals:
-                instant = max(bus_free, arrivals[0][0])
+                instant = arrivals[0][0]         # max(bus_free, arrivals[0][0]), spelt out (every frame)
+                if not instant > bus_free:
+                    instant = bus_free
             else:
                 break
             if instant > limit:
