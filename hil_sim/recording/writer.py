@@ -400,12 +400,11 @@ class Recorder:
             for t, can_id, extended, remote, error, fd, dlc, data, process in frames:
                 log_ns = ns(t)
                 node = process if error else node_of(can_id, extended, process)
-                data_hex = data.hex()
                 log_times.append(log_ns)
-                datas.append(frame_json(t, can_id, extended, dlc, data_hex, node, error, remote, fd, process))
+                datas.append(frame_json(t, can_id, extended, dlc, data.hex(), node, error, remote, fd, process))
                 if kept is not None:
                     kept.frame(log_ns, t, can_id, extended, dlc, data if data.__class__ is bytes else bytes(data),
-                               data_hex, node, error, remote, fd, process)
+                               node, error, remote, fd, process)
                 if error:
                     self.error_frames += 1
                 elif not remote and decoder is not None:
