@@ -427,22 +427,9 @@ class HilSimBus(can.BusABC):
         same filter test and receive log, without the base class's timer and loop (a
         bench node calls this tens of thousands of times a run). Anything else (an empty
         queue: wait, time out) is the base class's own."""
-        rx = self._rx
-        filters = self._filters
-        cache = self._match_cache if filters is not None and self._match_for is filters else None
-        while rx:
-            msg = rx.popleft()
-            if filters is not None:
-                # `_filter_match`, its cache read inline (every frame of a filtering node)
-                hit = None if cache is None else cache.get((msg.arbitration_id, msg.is_extended_id))
-                if hit is None:
-                    hit = self._filter_match(msg)
-                    cache = self._match_cache
-                if not hit:
-                    continue
-            if _CAN_LOG.isEnabledFor(self.RECV_LOGGING_LEVEL):
-                _CAN_LOG.log(self.RECV_LOGGING_LEVEL, "Received: %s", msg)
-            return msg
+        got = self.recv_ready(1)
+        if got:
+            return got[0]
         if timeout is not None and timeout <= 0 and self._lane:
             # nothing queued and nothing on the in-process link: what the base class's one
             # non-blocking read would find (the drain at the end of every wake-up)
@@ -725,9 +712,12 @@ class HilSimBus(can.BusABC):
             raise RuntimeError("hilsim clock_wait: this bus was opened without clocked=True")
         if next_wake_s is not None and not 0 <= next_wake_s * 1e9 <= P.MAX_TIME_NS and next_wake_s >= 0:
             raise ValueError(f"hilsim clock_wait({next_wake_s!r}): at most {P.MAX_TIME_NS / 1e9:g} s")
-        wake = P.NO_WAKE if next_wake_s is None else int(round(next_wake_s * 1e9))
-        if wake < 0:                         # max(0, ...), spelt out (every tick)
-            wake = 0
+        if next_wake_s is None:
+            wake = P.NO_WAKE
+        else:
+            wake = int(round(next_wake_s * 1e9))
+            if wake < 0:                     # max(0, ...), spelt out (every tick)
+                wake = 0
         self._in_tick = False
         if self._lane:                       # the lane's DONE: the next wake, an int
             with self._send_lock:            # `_send_items(self._take_txbuf() + [wake])`, inline

@@ -208,3 +208,34 @@ def test_recv_ready_returns_what_recv_returns_one_by_one():
         got += batch.recv_ready(1000)
         assert got == want and len(got) == (20 if filters is None else 10)
         assert batch.recv_ready(10) == []
+
+
+def test_clock_wait_none_asks_for_no_wake(sockdir):
+    """``clock_wait(None)`` (no wake of its own, e.g. the process-fault timer) runs only in the
+    ticks others open: node B gets A's ticks (every 5 ms), not a tick every millisecond."""
+    import can
+
+    srv = LocalServer(channel="tlnone", expect_participants=2, name_to_id={}).start_thread()
+    ticks: dict[str, list] = {"A": [], "B": []}
+
+    def node(name: str):
+        def main() -> None:
+            bus = can.Bus(interface="hilsim", channel="tlnone", node=name, clocked=True)
+            t = bus.clock_wait(0.0)
+            while t < 0.05:
+                ticks[name].append(round(t, 6))
+                t = bus.clock_wait(t + 0.005 if name == "A" else None)
+            bus.shutdown()
+        return main
+
+    try:
+        srv._in_loop(lambda: [srv.spawn(n, node(n)) for n in ("A", "B")])
+        import time
+
+        deadline = time.monotonic() + 20.0
+        while time.monotonic() < deadline and not all(t.done for t in srv.tasks):
+            time.sleep(0.01)
+    finally:
+        srv.stop()
+    assert ticks["A"] and ticks["B"] == ticks["A"][:len(ticks["B"])] and len(ticks["B"]) >= len(ticks["A"]) - 1
+    assert all(round(b - a, 6) == 0.005 for a, b in zip(ticks["B"], ticks["B"][1:]))
