@@ -177,6 +177,7 @@ class HilSimBus(can.BusABC):
         self._replies: deque = deque()
         self._nodes: dict[int, str] = {}
         self._frame_sink = None             # set_frame_sink: the lane's frames go there, not to recv
+        self._frame_sink_many = False       # ... as one list per read
         self._match_cache: dict = {}        # (id, extended) -> passes the filters (_filter_match)
         self._match_for = None              # the filter list the cache is for
         self._closed = False
@@ -282,6 +283,10 @@ class HilSimBus(can.BusABC):
                         return False
                     chunk = self._sock.recv(_RECV_SIZE)
                 else:
+                    if self._lane:               # an empty in-process link: what its recv would raise
+                        link = self._sock
+                        if not (link.inbox or link.eof or link.gone):
+                            return False
                     chunk = self._sock.recv(_RECV_SIZE, socket.MSG_DONTWAIT)
             except BlockingIOError:
                 return False
@@ -359,12 +364,16 @@ class HilSimBus(can.BusABC):
         flag_fields = _FLAG_FIELDS
         ts_offset = self._ts_offset
         sink = self._frame_sink
+        batch = [] if self._frame_sink_many else None
         for item in items:
             if item.__class__ is tuple:
                 ts, can_id, flags, dlc, snd, data = item
                 ext, rtr, err, fd, brs, esi, is_rx = flag_fields[flags]
                 if sink is not None:
-                    sink(ts + ts_offset, can_id, ext, rtr, err, fd, dlc, data, nodes.get(snd, ""))
+                    if batch is not None:
+                        batch.append((ts + ts_offset, can_id, ext, rtr, err, fd, dlc, data, nodes.get(snd, "")))
+                    else:
+                        sink(ts + ts_offset, can_id, ext, rtr, err, fd, dlc, data, nodes.get(snd, ""))
                     continue
                 m = HilSimMessage(ts + ts_offset, can_id, ext, rtr, err, channel, dlc, bytearray(data), fd,
                                   is_rx, brs, esi)
@@ -372,24 +381,31 @@ class HilSimBus(can.BusABC):
                 rx_append(m)
             elif item.__class__ is int:          # TICK: the tick's time
                 self._ticks.append(item)
+            elif item.__class__ is P.PayloadSide and not self._reader.buf:
+                # one SIDE record with the dict its JSON reads back as (`P.PayloadSide`): a copy
+                self._side.append((*P.unpack_side(memoryview(item)[P.HEADER.size:]), dict(item.payload)))
             else:
                 got = self._parse(item, want_welcome)
                 if want_welcome and got is not None:
                     welcome = got
                 ts_offset = self._ts_offset
+        if batch:
+            sink(batch)
         if want_welcome:
             return welcome
         return True
 
-    def set_frame_sink(self, sink) -> bool:
+    def set_frame_sink(self, sink, many: bool = False) -> bool:
         """In-process monitors (the bench's recorder): hand every frame the structured lane
         delivers to ``sink(timestamp_s, id, is_extended_id, is_remote_frame, is_error_frame,
         is_fd, dlc, data, sender)`` as it is read, in delivery order, instead of queueing a
-        message for `recv` (no message objects). False (nothing set) on a socket or with
+        message for `recv` (no message objects); ``many``: ``sink(frames)`` once per read with
+        the list of those tuples, in the same order. False (nothing set) on a socket or with
         filters: frames then come from `recv` as usual."""
         if not self._lane or self._filters is not None:
             return False
         self._frame_sink = sink
+        self._frame_sink_many = bool(many)
         return True
 
     def _wait_for(self, queue: deque, timeout: float | None) -> bool:
@@ -411,22 +427,9 @@ class HilSimBus(can.BusABC):
         same filter test and receive log, without the base class's timer and loop (a
         bench node calls this tens of thousands of times a run). Anything else (an empty
         queue: wait, time out) is the base class's own."""
-        rx = self._rx
-        filters = self._filters
-        cache = self._match_cache if filters is not None and self._match_for is filters else None
-        while rx:
-            msg = rx.popleft()
-            if filters is not None:
-                # `_filter_match`, its cache read inline (every frame of a filtering node)
-                hit = None if cache is None else cache.get((msg.arbitration_id, msg.is_extended_id))
-                if hit is None:
-                    hit = self._filter_match(msg)
-                    cache = self._match_cache
-                if not hit:
-                    continue
-            if _CAN_LOG.isEnabledFor(self.RECV_LOGGING_LEVEL):
-                _CAN_LOG.log(self.RECV_LOGGING_LEVEL, "Received: %s", msg)
-            return msg
+        got = self.recv_ready(1)
+        if got:
+            return got[0]
         if timeout is not None and timeout <= 0 and self._lane:
             # nothing queued and nothing on the in-process link: what the base class's one
             # non-blocking read would find (the drain at the end of every wake-up)
@@ -434,6 +437,33 @@ class HilSimBus(can.BusABC):
             if not (link.inbox or link.eof or link.gone or self._closed or self._lost or self._is_shutdown):
                 return None
         return super().recv(timeout)
+
+    def recv_ready(self, limit: int) -> list:
+        """The frames (at most ``limit``) that `recv(timeout=0)` would return now one by one from
+        what is already read, in order, with the same filter test and receive log, in one call
+        and without reading the connection (an empty list: nothing read is left; `recv` then
+        reads). A bench node's drain at each wake-up takes its frames so (`ecu.common.runtime`)."""
+        rx = self._rx
+        if not rx:
+            return []
+        filters = self._filters
+        cache = self._match_cache if filters is not None and self._match_for is filters else None
+        log = _CAN_LOG.isEnabledFor(self.RECV_LOGGING_LEVEL)
+        out = []
+        append, popleft = out.append, rx.popleft
+        while rx and len(out) < limit:
+            msg = popleft()
+            if filters is not None:
+                hit = None if cache is None else cache.get((msg.arbitration_id, msg.is_extended_id))
+                if hit is None:
+                    hit = self._filter_match(msg)
+                    cache = self._match_cache
+                if not hit:
+                    continue
+            if log:
+                _CAN_LOG.log(self.RECV_LOGGING_LEVEL, "Received: %s", msg)
+            append(msg)
+        return out
 
     def _filter_match(self, msg) -> bool:
         """`_matches_filters`, remembered per (ID, extended), on which alone it depends (an ECU
@@ -682,7 +712,12 @@ class HilSimBus(can.BusABC):
             raise RuntimeError("hilsim clock_wait: this bus was opened without clocked=True")
         if next_wake_s is not None and not 0 <= next_wake_s * 1e9 <= P.MAX_TIME_NS and next_wake_s >= 0:
             raise ValueError(f"hilsim clock_wait({next_wake_s!r}): at most {P.MAX_TIME_NS / 1e9:g} s")
-        wake = P.NO_WAKE if next_wake_s is None else max(0, int(round(next_wake_s * 1e9)))
+        if next_wake_s is None:
+            wake = P.NO_WAKE
+        else:
+            wake = int(round(next_wake_s * 1e9))
+            if wake < 0:                     # max(0, ...), spelt out (every tick)
+                wake = 0
         self._in_tick = False
         if self._lane:                       # the lane's DONE: the next wake, an int
             with self._send_lock:            # `_send_items(self._take_txbuf() + [wake])`, inline
@@ -712,9 +747,13 @@ class HilSimBus(can.BusABC):
     def publish_side(self, topic: str, payload: dict, t_s: float | None = None) -> None:
         """Send a side-channel record (monitors receive it; the server stamps it unless ``t_s``)."""
         t_ns = -1 if t_s is None else int(round(t_s * 1e9))
-        rec = P.pack_side(topic, t_ns, payload)
         if self._lane and isinstance(payload, dict):
-            rec = P.ObjectSide(rec)          # its JSON is an object: the server need not parse it
+            # its JSON is an object: the server need not parse it; where reading it gives the dict
+            # again exactly, in-process monitors get a copy of the dict and need not parse it either
+            rec, back = P.pack_side_reads_back(topic, t_ns, payload)
+            rec = P.payload_side(rec, dict(payload)) if back else P.ObjectSide(rec)
+        else:
+            rec = P.pack_side(topic, t_ns, payload)
         self._send_raw(rec)
 
     def recv_side(self, timeout: float | None = None):
@@ -729,9 +768,9 @@ class HilSimBus(can.BusABC):
             raise RuntimeError("hilsim recv_side: this bus was opened without monitor=True")
         if not self._wait_for(self._side, timeout):
             return None
-        topic, t_ns, raw = self._side.popleft()
+        topic, t_ns, raw, *payload = self._side.popleft()     # payload: a `P.PayloadSide`'s (lane)
         raw = bytes(raw)
-        return topic, t_ns / 1e9, P.unpack_json(raw), raw
+        return topic, t_ns / 1e9, payload[0] if payload else P.unpack_json(raw), raw
 
     def server_stats(self, timeout: float = 5.0) -> dict:
         """The server's statistics (see :meth:`hil_sim.bus.server.BusServer.snapshot`)."""

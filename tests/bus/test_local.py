@@ -3,6 +3,7 @@ own credentials pass the peer check and the client limit, HELLO roles and the co
 apply, and the record limits drop a link that breaks them (no bypass of the bus hardening)."""
 from __future__ import annotations
 
+import math
 import os
 
 from hil_sim.bus import protocol as P
@@ -98,7 +99,9 @@ def _exchange(monkeypatch, channel: str, lane: bool) -> tuple[dict, list, dict]:
                     bus.publish_side("/test/side", {"k": k, "x": 0.1 * k, "nan": math.nan})
                 else:
                     bus.send(can.Message(arbitration_id=0x050, data=bytes([0xF0 + k] * 8), is_extended_id=False))
-                    bus.publish_side("/test/side", {"k": -k}, t_s=t)
+                    # a flat record of numbers (as the plant's truth): the lane hands the monitor its dict
+                    bus.publish_side("/test/side", {"k": -k, "tiny": 4.7e-25 * k, "big": 10 ** 17 + k, "x": 0.5},
+                                     t_s=t)
                 t = bus.clock_wait(t + 0.002)
                 while (m := bus.recv(0)) is not None:
                     got[name].append(fields(m))
@@ -147,6 +150,8 @@ def test_structured_lane_delivers_the_frames_of_the_byte_path(sockdir, monkeypat
     # (the two nodes' records of one tick come in the order the nodes ran: compared as sets)
     side_on, side_off = (sorted(repr(r) for r in got["SIDE"] if r[0] == "/test/side") for got in (lane, wire))
     assert len(side_on) == 12 and side_on == side_off
+    assert P.dumps_reads_back({"k": -1, "tiny": 4.7e-25, "big": 10 ** 17, "x": 0.5})[1]     # B's: a `P.PayloadSide`
+    assert not P.dumps_reads_back({"k": 1, "x": 0.1, "nan": math.nan})[1]                   # A's: its JSON is read
     # a monitor's frame sink (the in-process recorder) gets the fields of the messages, in order
     assert wire["SINK"] == [], "no sink on the byte path: its frames come from recv"
     assert lane["SINK"] == [(m[0], m[1], m[2], m[3], m[4], m[5], m[8], m[9], m[11]) for m in lane["MON"]]
@@ -172,3 +177,65 @@ def test_lane_side_record_not_from_a_dict_is_checked(sockdir):
         srv.stop()
     assert lane and ok_alive and not bad_alive
     assert any("not a JSON object" in d["reason"] for d in srv._dropped)
+
+
+def test_recv_ready_returns_what_recv_returns_one_by_one():
+    """`HilSimBus.recv_ready` (a node's drain): the queued frames `recv(0)` would return one by
+    one, in order, filtered the same way, at most ``limit``; nothing when nothing is queued."""
+    import can
+
+    from hil_sim.bus.client import HilSimBus, HilSimMessage
+
+    class Probe(HilSimBus):
+        def __init__(self, filters) -> None:          # no server: only the queue is exercised
+            from collections import deque
+
+            self._rx, self._match_cache, self._match_for = deque(), {}, None
+            self._filters_ready, self._lane, self._lost = False, False, False
+            can.BusABC.__init__(self, channel="probe", can_filters=filters)
+
+    frames = [HilSimMessage(0.001 * i, cid, ext, False, False, "probe", 1, bytearray([i]), False, True,
+                            False, False) for i, (cid, ext) in enumerate([(0x100, False), (0x200, False),
+                                                                          (0x100, True), (0x300, False)] * 5)]
+    for filters in (None, [{"can_id": 0x100, "can_mask": 0x7FF, "extended": False},
+                           {"can_id": 0x300, "can_mask": 0x7FF}]):
+        one, batch = Probe(filters), Probe(filters)
+        one._rx.extend(frames)
+        batch._rx.extend(frames)
+        want = [one.recv(0) for _ in range(len(one._rx)) if one._rx]
+        want = [m for m in want if m is not None]
+        got = batch.recv_ready(3)
+        got += batch.recv_ready(1000)
+        assert got == want and len(got) == (20 if filters is None else 10)
+        assert batch.recv_ready(10) == []
+
+
+def test_clock_wait_none_asks_for_no_wake(sockdir):
+    """``clock_wait(None)`` (no wake of its own, e.g. the process-fault timer) runs only in the
+    ticks others open: node B gets A's ticks (every 5 ms), not a tick every millisecond."""
+    import can
+
+    srv = LocalServer(channel="tlnone", expect_participants=2, name_to_id={}).start_thread()
+    ticks: dict[str, list] = {"A": [], "B": []}
+
+    def node(name: str):
+        def main() -> None:
+            bus = can.Bus(interface="hilsim", channel="tlnone", node=name, clocked=True)
+            t = bus.clock_wait(0.0)
+            while t < 0.05:
+                ticks[name].append(round(t, 6))
+                t = bus.clock_wait(t + 0.005 if name == "A" else None)
+            bus.shutdown()
+        return main
+
+    try:
+        srv._in_loop(lambda: [srv.spawn(n, node(n)) for n in ("A", "B")])
+        import time
+
+        deadline = time.monotonic() + 20.0
+        while time.monotonic() < deadline and not all(t.done for t in srv.tasks):
+            time.sleep(0.01)
+    finally:
+        srv.stop()
+    assert ticks["A"] and ticks["B"] == ticks["A"][:len(ticks["B"])] and len(ticks["B"]) >= len(ticks["A"]) - 1
+    assert all(round(b - a, 6) == 0.005 for a, b in zip(ticks["B"], ticks["B"][1:]))
