@@ -261,7 +261,7 @@ class AdmissionMixin:
                 self._lossless.append(c)
             if c.clocked and self.clock == "virtual":
                 self.vclock.join(c.cid, time.monotonic())
-        self._dirty.add(c)
+        self._dirty[c] = None
         self.log.info("client %s connected (%s%s%s%s)", c.node, role, ", clocked" if c.clocked else "",
                       ", monitor" if c.monitor else "", ", control token" if c.trusted else "")
         self.event("client_connected", node=c.node, client=c.cid, role=role, clocked=c.clocked,

@@ -85,7 +85,7 @@ class BarrierMixin:
         for cid in self.vclock.open(t, time.monotonic()):
             c = self._clients[cid]
             c.chunks.append(t if c.lane else rec)    # the lane's TICK: its time, an int
-            self._dirty.add(c)
+            self._dirty[c] = None
 
     def _check_deadlines(self) -> None:
         for cid, joined in self.vclock.expired(time.monotonic()):

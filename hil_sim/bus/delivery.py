@@ -73,9 +73,9 @@ class DeliveryMixin:
                 c.rx_frames += 1
                 # self._mark(c), inline (once per frame and receiver)
                 if not virtual or n + 1 >= LAZY_MAX_RECORDS:
-                    dirty.add(c)
+                    dirty[c] = None
                 elif not c.clocked:
-                    lazy.add(c)
+                    lazy[c] = None
 
     def _route(self, can_id: int, flags: int, sender: int) -> tuple[tuple[Peer, bool], ...]:
         """The CAN clients a frame goes to, in order, each with whether it gets the sender's own

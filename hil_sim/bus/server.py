@@ -174,8 +174,11 @@ class BusServer(AdmissionMixin, SessionMixin, BarrierMixin, DeliveryMixin, Reque
         self._routes: dict[tuple[int, int, int], tuple] = {}   # (id, flags, sender) -> receivers: _route
         self._next_cid = 1
         self._nodes: dict[int, str] = {0xFFFF: "babble"}
-        self._dirty: set[Peer] = set()
-        self._lazy: set[Peer] = set()     # virtual clock: non-clocked clients, flushed in batches
+        # clients with something queued to send, as ordered sets (dicts of None): `_flush_all` hands
+        # out their queues, and so wakes the in-process tasks, in the order they were marked (a tick's
+        # participants in the order they joined), not in the order of their hashes (memory addresses)
+        self._dirty: dict[Peer, None] = {}
+        self._lazy: dict[Peer, None] = {}     # virtual clock: non-clocked clients, flushed in batches
         self._lazy_t = time.monotonic()
         self._events: deque = deque(maxlen=1000)
         self._dropped: list[dict] = []
@@ -300,7 +303,7 @@ class BusServer(AdmissionMixin, SessionMixin, BarrierMixin, DeliveryMixin, Reque
                     self._read(data)
                 if mask & selectors.EVENT_WRITE and data.cid in self._clients:
                     data.blocked = False
-                    self._dirty.add(data)
+                    self._dirty[data] = None
 
     def _step(self) -> None:
         """Open the ticks that can open, drop late participants, hand out what is queued."""

@@ -9,7 +9,10 @@ read (`_push_control`); a full monitor counts an overrun (`_push_side`). On the 
 clock a clocked participant gets its queue with its TICK, other clients in batches
 (`_mark`, `_flush_lazy`); `_flush` writes what the socket takes and waits for
 writability for the rest; while a lossless queue holds the clock, clients that are not
-clocked are not read (`_pause_reads`). `_drop` ends a session.
+clocked are not read (`_pause_reads`). `_drop` ends a session. The clients to flush
+(``_dirty``, ``_lazy``) are ordered sets (dicts): queues are handed out in the order the
+clients were marked, so the side records that in-process tasks publish in one tick reach
+the monitors (the recording's ``/events``) in the same order in every run.
 """
 from __future__ import annotations
 
@@ -122,7 +125,7 @@ class SessionMixin:
             return
         c.chunks.append(rec)
         c.side_bytes += len(rec)
-        self._dirty.add(c)
+        self._dirty[c] = None
 
     def _push_side(self, m: Peer, rec: bytes) -> None:
         """Queue a side-channel record for a monitor within its limits (else an overrun)."""
@@ -181,21 +184,21 @@ class SessionMixin:
         of process wake-ups, per event rather than per frame. Order and content
         of what each client receives are unchanged. Wall clock: at once."""
         if self.clock != "virtual" or len(c.chunks) >= LAZY_MAX_RECORDS:
-            self._dirty.add(c)
+            self._dirty[c] = None
         elif not c.clocked:
-            self._lazy.add(c)
+            self._lazy[c] = None
 
     def _flush_lazy(self, force: bool = False) -> None:
         now = time.monotonic()
         if self._lazy and (force or now - self._lazy_t >= LAZY_FLUSH_S):
-            self._dirty |= self._lazy
-            self._lazy = set()
+            self._dirty.update(self._lazy)
+            self._lazy = {}
             self._lazy_t = now
 
     def _flush_all(self) -> None:
         if not self._dirty:
             return
-        dirty, self._dirty = self._dirty, set()
+        dirty, self._dirty = self._dirty, {}
         for c in dirty:
             if c.cid in self._clients and not c.blocked:
                 self._flush(c)
@@ -250,8 +253,8 @@ class SessionMixin:
         if c in self._can_clients:
             self._can_clients.remove(c)
             self._routes.clear()
-        self._dirty.discard(c)
-        self._lazy.discard(c)
+        self._dirty.pop(c, None)
+        self._lazy.pop(c, None)
         self._dropped.append({"node": c.node, "reason": reason, "overruns": c.overruns})
         del self._dropped[:-100]
         if c.hello or not clean:         # a bare connect-and-close is a probe, not a client
