@@ -583,16 +583,19 @@ class HilSimBus(can.BusABC):
         return buf if self._lane else b"".join(buf)
 
     def _send_items(self, items: list, now: bool = False) -> None:
-        """`_send_raw` on an in-process link's structured lane: records (bytes) and frame tuples
-        ``(id, flags, dlc, data)``, buffered within a tick the same way, handed over in order."""
+        """`_send_raw` on an in-process link's structured lane: records (bytes), frame tuples
+        ``(id, flags, dlc, data)`` and DONE (its next wake, an int), buffered within a tick the
+        same way, handed over in order: the lane's one way out."""
         if now and self._txbuf:
             items = self._take_txbuf() + items
         elif self._in_tick and not now:
             with self._send_lock:
-                self._txbuf.extend(items)
-                if len(self._txbuf) < TX_BUFFER_ITEMS:
+                buf = self._txbuf
+                buf.extend(items)
+                if len(buf) < TX_BUFFER_ITEMS:
                     return
-                items, self._txbuf = self._txbuf, []
+                self._txbuf = []
+            items = buf
         try:
             with self._send_lock:
                 self._sock.send_items(items)
@@ -600,45 +603,46 @@ class HilSimBus(can.BusABC):
             raise can.CanOperationError(f"hilsim bus send failed: {exc.strerror or exc}") from None
 
     @staticmethod
-    def _lane_item(msg: can.Message) -> tuple:
-        """``(id, flags, dlc, data)`` of a frame to send on the lane, checked as `_encode` checks
-        it (`P.check_frame`; a negative or non-integer id or dlc fails as struct packing does)."""
+    def _frame_fields(msg: can.Message) -> tuple:
+        """``(id, flags, dlc, data)`` of a message to send, checked (`P.check_frame`; a negative or
+        non-integer id or dlc fails as struct packing of the FRAME record does)."""
         flags = ((P.F_EXT if msg.is_extended_id else 0) | (P.F_RTR if msg.is_remote_frame else 0)
                  | (P.F_ERR if msg.is_error_frame else 0) | (P.F_FD if msg.is_fd else 0)
                  | (P.F_BRS if msg.bitrate_switch else 0) | (P.F_ESI if msg.error_state_indicator else 0))
         data = bytes(msg.data) if msg.data else b""
         can_id, dlc = msg.arbitration_id, msg.dlc
         if can_id.__class__ is not int or dlc.__class__ is not int or can_id < 0 or dlc < 0:
-            can_id, dlc = _index(can_id), _index(dlc)
+            try:
+                can_id, dlc = _index(can_id), _index(dlc)
+            except TypeError:
+                raise struct.error("required argument is not an integer") from None
             if can_id < 0 or dlc < 0:
                 raise struct.error(f"hilsim bus: cannot send id {can_id} dlc {dlc}: out of range")
         try:
             P.check_frame(can_id, flags, dlc, len(data))
         except P.ProtocolError as exc:
-            raise ValueError(f"hilsim bus: cannot send {can_id:#x}: {exc}") from None
+            raise _cannot_send(can_id, exc) from None
         return can_id, flags, dlc, data
 
     @staticmethod
-    def _encode(msg: can.Message) -> bytes:
-        flags = ((P.F_EXT if msg.is_extended_id else 0) | (P.F_RTR if msg.is_remote_frame else 0)
-                 | (P.F_ERR if msg.is_error_frame else 0) | (P.F_FD if msg.is_fd else 0)
-                 | (P.F_BRS if msg.bitrate_switch else 0) | (P.F_ESI if msg.error_state_indicator else 0))
-        data = bytes(msg.data) if msg.data else b""
-        try:
-            P.check_frame(msg.arbitration_id, flags, msg.dlc, len(data))
-        except P.ProtocolError as exc:
-            raise ValueError(f"hilsim bus: cannot send {msg.arbitration_id:#x}: {exc}") from None
-        return P.FRAME_HEAD.pack(P.FRAME_BODY.size + len(data), P.FRAME, msg.timestamp or 0.0,
-                                 msg.arbitration_id, flags, msg.dlc, 0) + data
+    def _frame_record(timestamp_s: float, fields: tuple) -> bytes:
+        """The FRAME record of checked ``(id, flags, dlc, data)`` (the socket's wire format)."""
+        can_id, flags, dlc, data = fields
+        return P.FRAME_HEAD.pack(P.FRAME_BODY.size + len(data), P.FRAME, timestamp_s, can_id, flags, dlc, 0) + data
+
+    def _send_frame(self, fields: tuple, timestamp_s: float = 0.0) -> None:
+        """Send checked ``(id, flags, dlc, data)``: the lane's tuple or the socket's FRAME record
+        (`send`, `send_fields`; buffered within a tick)."""
+        if self._lane:
+            self._send_items([fields])
+        else:
+            self._send_raw(self._frame_record(timestamp_s, fields))
 
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
         if self._lost:
             raise can.CanOperationError(f"hilsim bus server on channel '{self.channel}' shut down "
                                         "(no server on the channel now)")
-        if self._lane:
-            self._send_lane_frame(self._lane_item(msg))
-        else:
-            self._send_raw(self._encode(msg))
+        self._send_frame(self._frame_fields(msg), msg.timestamp or 0.0)
 
     def send_fields(self, can_id: int, is_extended_id: bool, data) -> None:
         """`send` of the classic data frame ``can.Message(arbitration_id=can_id,
@@ -653,36 +657,16 @@ class HilSimBus(can.BusABC):
         try:
             P.check_frame(can_id, flags, n, n)
         except P.ProtocolError as exc:
-            raise ValueError(f"hilsim bus: cannot send {can_id:#x}: {exc}") from None
-        if self._lane:
-            self._send_lane_frame((can_id, flags, n, data))
-        else:
-            self._send_raw(P.FRAME_HEAD.pack(P.FRAME_BODY.size + n, P.FRAME, 0.0, can_id, flags, n, 0) + data)
-
-    def _send_lane_frame(self, item: tuple) -> None:
-        """`_send_items` of one frame tuple (buffered within a tick, handed over in order)."""
-        if self._in_tick:
-            with self._send_lock:
-                buf = self._txbuf
-                buf.append(item)
-                if len(buf) < TX_BUFFER_ITEMS:
-                    return
-                self._txbuf = []
-            items = buf
-        else:
-            items = [item]
-        try:
-            with self._send_lock:
-                self._sock.send_items(items)
-        except OSError as exc:
-            raise can.CanOperationError(f"hilsim bus send failed: {exc.strerror or exc}") from None
+            raise _cannot_send(can_id, exc) from None
+        self._send_frame((can_id, flags, n, data))
 
     def send_many(self, msgs) -> None:
         """Send several frames in one socket write (they are queued together, in this order)."""
         if self._lane:
-            self._send_items([self._lane_item(m) for m in msgs])
+            self._send_items([self._frame_fields(m) for m in msgs])
         else:
-            self._send_raw(b"".join([self._encode(m) for m in msgs]))
+            record = self._frame_record
+            self._send_raw(b"".join([record(m.timestamp or 0.0, self._frame_fields(m)) for m in msgs]))
 
     def _apply_filters(self, filters) -> None:
         self._match_cache.clear()
@@ -719,18 +703,10 @@ class HilSimBus(can.BusABC):
             if wake < 0:                     # max(0, ...), spelt out (every tick)
                 wake = 0
         self._in_tick = False
-        if self._lane:                       # the lane's DONE: the next wake, an int
-            with self._send_lock:            # `_send_items(self._take_txbuf() + [wake])`, inline
-                items = self._txbuf
-                self._txbuf, self._txbuf_len = [], 0
-            items.append(wake)
-            try:
-                with self._send_lock:
-                    self._sock.send_items(items)
-            except OSError as exc:
-                raise can.CanOperationError(f"hilsim bus send failed: {exc.strerror or exc}") from None
+        if self._lane:                       # the lane's DONE: the next wake, an int, after the tick's output
+            self._send_items([wake], now=True)
         else:
-            self._send_raw(self._take_txbuf() + P.pack_i64(P.DONE, wake))
+            self._send_raw(P.pack_i64(P.DONE, wake), now=True)
         self._wait_for(self._ticks, None)
         self._last_tick_ns = self._ticks.popleft()
         self._in_tick = True
@@ -823,6 +799,11 @@ class HilSimBus(can.BusABC):
             finally:
                 s.close()
         return out
+
+
+def _cannot_send(can_id: int, exc: P.ProtocolError) -> ValueError:
+    """The error of a frame `P.check_frame` refuses to send (python-can raises ValueError)."""
+    return ValueError(f"hilsim bus: cannot send {can_id:#x}: {exc}")
 
 
 def _filters_json(filters) -> list | None:

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import math
 import random
+import struct
 
 import can
 import pytest
@@ -113,8 +114,8 @@ def test_send_fields_sends_what_send_sends(lane, monkeypatch, tmp_path):
             self._lane = lane
             self.items: list = []
 
-        def _send_lane_frame(self, item) -> None:
-            self.items.append(item)
+        def _send_items(self, items, now=False) -> None:
+            self.items.extend(items)
 
         def _send_raw(self, data, now=False) -> None:
             self.items.append(bytes(data))
@@ -132,3 +133,10 @@ def test_send_fields_sends_what_send_sends(lane, monkeypatch, tmp_path):
         with pytest.raises(ValueError) as eb:
             b.send(can.Message(arbitration_id=can_id, is_extended_id=ext, data=data, check=False))
         assert str(ea.value) == str(eb.value)
+    # an id that is negative or not an integer fails as packing the socket's record does, on both paths
+    for can_id in (-1, 1.5):
+        with pytest.raises(struct.error):
+            a.send_fields(can_id, False, bytearray(1))
+        with pytest.raises(struct.error):
+            b.send(can.Message(arbitration_id=can_id, data=bytearray(1), check=False))
+    assert len(a.items) == len(b.items) == 4
