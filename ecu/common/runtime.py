@@ -228,11 +228,18 @@ class Runtime:
             self.tx._bus, self._tx_bus = self._tx_bus, None
 
     def _dispatch(self, msg: can.Message, t_s: float) -> None:
+        """A received frame to its `listen` hook (an 11-bit ID), else, while receiving is on
+        (CommunicationControl), to RX supervision: the one rule for every frame received."""
         hook = self._hooks.get(msg.arbitration_id)
         if hook is not None and not msg.is_extended_id:
             hook(msg, t_s)
         elif self.rx_on:
             self.rx.on_frame(msg, t_s)
+
+    def _frame_handler(self) -> Callable[[can.Message, float], None]:
+        """`_dispatch`, or RX supervision's ``on_frame`` itself when no ID is hooked and receiving
+        is on (what `_dispatch` would call for every frame; only a hook can change either)."""
+        return self._dispatch if self._hooks or not self.rx_on else self.rx.on_frame
 
     @property
     def tasks(self) -> list[Task]:
@@ -352,8 +359,7 @@ class Runtime:
                     return
 
     def _wait_receiving(self, t_s: float) -> None:
-        clock, rx = self.clock, self.rx
-        hooks = self._hooks or not self.rx_on
+        clock, dispatch = self.clock, self._frame_handler()
         while self._stop_reason is None:
             remaining = t_s - clock.now_s()
             if remaining <= 0.0:
@@ -361,10 +367,7 @@ class Runtime:
             msg = self._recv(remaining)
             if msg is not None:
                 self.frames_rx += 1
-                if hooks:
-                    self._dispatch(msg, clock.frame_time(msg))
-                else:
-                    rx.on_frame(msg, clock.frame_time(msg))
+                dispatch(msg, clock.frame_time(msg))
 
     def _recv(self, timeout: float):
         try:
@@ -377,7 +380,7 @@ class Runtime:
         # a hilsim bus hands what it has already read in one call (`recv_ready`), the same frames
         # in the same order as `recv(0)` one by one; `recv(0)` reads the connection for the rest
         ready = getattr(self.bus, "recv_ready", None)
-        hooks, on_frame = self._hooks, self.rx.on_frame
+        dispatch = self._frame_handler()
         n = 0
         while n < MAX_DRAIN:
             msgs = ready(MAX_DRAIN - n) if ready is not None else None
@@ -390,16 +393,9 @@ class Runtime:
                     return
                 msgs = (msg,)
             n += len(msgs)
+            self.frames_rx += len(msgs)
             for msg in msgs:
-                self.frames_rx += 1
-                t_s = frame_time(msg)
-                if hooks:                        # `_dispatch`, inline (every frame)
-                    hook = hooks.get(msg.arbitration_id)
-                    if hook is not None and not msg.is_extended_id:
-                        hook(msg, t_s)
-                        continue
-                if self.rx_on:
-                    on_frame(msg, t_s)
+                dispatch(msg, frame_time(msg))
 
     def _run_task(self, task: Task, wall: bool, c0: float) -> float:
         """Run ``task`` once; ``c0``: the thread's CPU time when the previous task of this
