@@ -160,14 +160,7 @@ class Medium:
             self.dropped += 1
             return
         self._n += 1
-        if not self.bitrate:
-            bits = 0
-        elif frame.flags & (F_ERR | F_FD):
-            bits = bits_of(frame)
-        else:                            # bits_of, inline: a classic frame (every frame)
-            flags = frame.flags
-            bits = exact_frame_bits(frame.can_id, bool(flags & F_EXT), frame.dlc, frame.data, bool(flags & F_RTR))
-        heapq.heappush(arrivals, (t_ns, self._n, frame, bits))
+        heapq.heappush(arrivals, (t_ns, self._n, frame, bits_of(frame) if self.bitrate else 0))
 
     @property
     def pending(self) -> int:
