@@ -446,20 +446,14 @@ class HilSimBus(can.BusABC):
         rx = self._rx
         if not rx:
             return []
-        filters = self._filters
-        cache = self._match_cache if filters is not None and self._match_for is filters else None
+        match = None if self._filters is None else self._filter_match
         log = _CAN_LOG.isEnabledFor(self.RECV_LOGGING_LEVEL)
         out = []
         append, popleft = out.append, rx.popleft
         while rx and len(out) < limit:
             msg = popleft()
-            if filters is not None:
-                hit = None if cache is None else cache.get((msg.arbitration_id, msg.is_extended_id))
-                if hit is None:
-                    hit = self._filter_match(msg)
-                    cache = self._match_cache
-                if not hit:
-                    continue
+            if match is not None and not match(msg):
+                continue
             if log:
                 _CAN_LOG.log(self.RECV_LOGGING_LEVEL, "Received: %s", msg)
             append(msg)
