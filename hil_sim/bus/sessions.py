@@ -20,7 +20,6 @@ import selectors
 import time
 
 from . import protocol as P
-from .frame import BusFrame
 from .peer import Peer
 
 LOSSLESS_FACTOR = 4                 # a lossless client's hard limit, in multiples of its queue limit,
@@ -29,7 +28,6 @@ SIDE_QUEUE_BYTES = 8 << 20          # side-channel bytes queued per client
 LAZY_FLUSH_S = 0.02        # virtual clock: batch period for non-clocked clients (monitors, dump, ...)
 LAZY_MAX_RECORDS = 2000    # ... or as soon as a queue holds this many records
 _RECV_SIZE = 1 << 16        # larger recv() buffers cost an mmap per call
-_NOT_OWN = ~P.F_OWN
 
 
 class SessionMixin:
@@ -76,21 +74,15 @@ class SessionMixin:
         self._arrival_ns = self.wall_ns() if self.clock == "wall" else self.now_ns
         reader = c.reader
         clients, cid = self._clients, c.cid
-        enqueue = self.medium.enqueue
         try:
             for item in items:
                 if cid not in clients:
                     return
                 if item.__class__ is tuple:
                     # a frame of an in-process node's structured lane (fields the client checked
-                    # with `P.check_frame`), inline: the FRAME record's sender checks, then
-                    # `_enqueue_frame`
-                    if not c.hello or c.role == "control":
-                        self._check_frame_sender(c)
-                    can_id, flags, dlc, data = item
-                    c.seq += 1
-                    c.tx_frames += 1
-                    enqueue(BusFrame(can_id, flags & _NOT_OWN, dlc, data, cid, c.node, c.seq), self._arrival_ns)
+                    # with `P.check_frame`): the FRAME record's sender checks, then the medium
+                    self._check_frame_sender(c)
+                    self._enqueue_frame(c, *item)
                     continue
                 if item.__class__ is int:    # DONE(next wake), as `_handle` takes the record
                     self._on_done(c, P.check_time(item, "DONE wake", allow_none=True))
