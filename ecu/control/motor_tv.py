@@ -32,7 +32,6 @@ Sign: positive tau_TV increases F_TV (more drive on the left wheel), see
 """
 from __future__ import annotations
 
-
 from .axle_model import tv_mode, tv_model
 from .calibration import TV_LSD_ENGAGE_N, Calibration
 from .motor_common import MotorWosaController
