@@ -315,11 +315,10 @@ class SlipLimiter:
             # ``engage_noise_road_n``: one noisy sample engaged the limiter at 700-910 N carried
             # (seeds 2 and 15, tyres still linear), the capacity learnt there gave a target of 0.017
             # and the walking-pace regulation held ~1250 N to 1.5 s (0.914-0.925 mu m g)
+            # (noise_share 0: + 0.0, the bound itself)
             walking = self.vx_m_s < c.launch_regulation_speed_m_s
-            min_road = c.engage_min_road_n
-            if walking and self.noise_share > 0.0:
-                min_road += self.noise_share * c.engage_noise_road_n
-            if err <= 0.0 or (road < min_road and walking):
+            min_road = c.engage_min_road_n + self.noise_share * c.engage_noise_road_n
+            if err <= 0.0 or (walking and road < min_road):
                 self.factor = self.state = 1.0
                 return 1.0
             self.allowed_n = demand                          # engage
