@@ -355,14 +355,7 @@ class SlipLimiter:
         if self.grip_hold_s > 0.0:
             self.grip_hold_s -= self.ts_s
             exit_err = max(exit_err, c.feedforward_error)
-        if regulating and self.noise_share > 0.0:
-            # with the wheel-speed noise seen the regulation holds on through the walking-pace cycle
-            # (ecu.vcu.control._wheels_alike), whose backwards part (the tread unloading after a cut)
-            # is far under target: not more grip. The grip ramp on top of the regulation's P action
-            # spun a noisy launch's wheels from -0.15 to +0.28 (tests/control/test_long_plant_loop.py,
-            # noise and bias, seed 3); the search starts afresh when the regulation lets go
-            self.grip_s = self.grip_pause_s = 0.0
-        elif self._grip_phase(err, exit_err):
+        if self._grip_phase(err, exit_err, regulating and self.noise_share > 0.0):
             if c.grip_rate_1_s > 0.0:
                 self.allowed_n += c.grip_rate_1_s * cap * self.ts_s
             else:                                            # 0: hand the demand back at once
@@ -375,8 +368,7 @@ class SlipLimiter:
         self.factor = self.state = _clamp(self.allowed_n / demand, c.factor_min, 1.0)
         return self.factor
 
-
-    def _grip_phase(self, err: float, exit_err: float) -> bool:
+    def _grip_phase(self, err: float, exit_err: float, noisy_regulation: bool = False) -> bool:
         """Advance the grip phase (more grip than the capacity says) by one task; True: ramp now.
 
         Found after ``grip_time_s`` under ``grip_error``; the ramp then runs while the error stays
@@ -390,7 +382,17 @@ class SlipLimiter:
         the torque for ~0.1 s with a timing-dependent count of stalls (or never came: near the
         asphalt limit with the capacity under-learnt the error sits in the dead band). Only while
         both wheels slip alike: on split friction (TV limited slip) the pause let the ramp go on
-        against the ice wheel (split-mu-ice-left 4317 -> 3868-4124 N)."""
+        against the ice wheel (split-mu-ice-left 4317 -> 3868-4124 N).
+
+        ``noisy_regulation``: no grip phase (the search starts afresh when it ends). With the wheel-speed
+        noise seen the walking-pace regulation holds on through the walking-pace cycle
+        (ecu.vcu.control._wheels_alike), whose backwards part (the tread unloading after a cut) is far
+        under target: not more grip. The grip ramp on top of the regulation's P action spun a noisy
+        launch's wheels from -0.15 to +0.28 (tests/control/test_long_plant_loop.py, noise and bias,
+        seed 3)."""
+        if noisy_regulation:
+            self.grip_s = self.grip_pause_s = 0.0
+            return False
         c = self.c
         if c.grip_time_s <= 0.0:
             return False
