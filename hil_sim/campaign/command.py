@@ -103,8 +103,9 @@ def run(args: argparse.Namespace) -> int:
     write_md(matrix.name, ordered, out / "campaign.md", wall)
     write_heatmap(ordered, out / "heatmap.png")
     n_pass = sum(1 for r in ordered if r.get("passed") is True)
+    n_criteria = sum(1 for r in ordered if r.get("criteria_ok") is True)
     print(f"campaign {matrix.name}: {len(ordered)} runs, {n_pass} passed, {len(ordered) - n_pass} not; "
-          f"wall {wall:.1f} s; {out / 'campaign.md'}")
+          f"{n_criteria} met their scenario's [pass] criteria; wall {wall:.1f} s; {out / 'campaign.md'}")
     return EXIT_OK if n_pass == len(matrix.jobs) else EXIT_FAIL
 
 

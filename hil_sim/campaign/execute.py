@@ -27,7 +27,7 @@ RESULT_FILE = "result.json"
 COLUMNS = ("scenario", "controller", "seed", "fault", "detected", "detection_ms", "dtc", "reaction_ok",
            "completed", "max_abs_beta_deg", "max_abs_lateral_deviation_m", "passed", "trace_sha256", "run_dir",
            "dtc_node", "limit_ms", "within_limit", "safe_state", "safe_ok", "expectation", "status",
-           "exit_code", "wall_s", "why")
+           "exit_code", "wall_s", "why", "criteria_ok")
 
 
 class ExecutorError(RuntimeError):

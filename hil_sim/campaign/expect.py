@@ -141,7 +141,10 @@ def evaluate(run, fault, exp: Expectation) -> dict:
     out = {"completed": bool(s.get("completed")), "max_abs_beta_deg": s.get("max_abs_beta_deg"),
            "max_abs_lateral_deviation_m": s.get("max_abs_lateral_deviation_m"),
            "detected": "", "detection_ms": "", "dtc": "", "within_limit": "", "reaction_ok": "",
-           "safe_state": exp.safe_state, "safe_ok": "", "why": []}
+           "safe_state": exp.safe_state, "safe_ok": "", "why": [],
+           # the scenario's own [pass] criteria (summary.json "passed"): reported, not the campaign's
+           # outcome, which is the fault expectation's (a faulted run may miss a lane-change target)
+           "criteria_ok": bool(s.get("passed"))}
     dtcs = run.dtc_events()
     if fault is None:                        # baseline: a clean run stores no DTC and completes
         out["dtc"] = " ".join(sorted({f"{e.get('code')}@{e.get('node')}" for e in dtcs}))

@@ -45,10 +45,13 @@ def write_csv(rows: list[dict], path: Path) -> None:
 
 def write_md(name: str, rows: list[dict], path: Path, wall_s: float | None = None) -> None:
     cols = ("scenario", "controller", "seed", "fault", "dtc", "detected", "detection_ms", "limit_ms", "reaction_ok",
-            "safe_ok", "completed", "max_abs_beta_deg", "max_abs_lateral_deviation_m", "passed", "status", "why")
+            "safe_ok", "completed", "max_abs_beta_deg", "max_abs_lateral_deviation_m", "passed", "criteria_ok",
+            "status", "why")
     n_pass = sum(1 for r in rows if _true(r.get("passed")))
+    n_criteria = sum(1 for r in rows if _true(r.get("criteria_ok")))
     lines = [f"# Campaign {name}", "",
-             f"{len(rows)} runs, {n_pass} passed, {len(rows) - n_pass} not"
+             f"{len(rows)} runs, {n_pass} passed, {len(rows) - n_pass} not; "
+             f"{n_criteria} met their scenario's [pass] criteria"
              + (f"; wall time {wall_s:.0f} s" if wall_s is not None else "") + ".", "",
              "| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
     for r in rows:

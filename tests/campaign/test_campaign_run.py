@@ -82,3 +82,21 @@ def test_a_run_that_cannot_start_is_a_row_and_the_others_go_on(tmp_path):
     row = run_job(job.to_dict(), str(tmp_path / "r0"))
     assert row["status"] == "bad input" and row["passed"] is False and "gone.toml" in row["why"]
     assert json.loads((tmp_path / "r0" / "result.json").read_text())["row"]["status"] == "bad input"
+
+
+def test_a_campaign_reports_whether_each_run_met_its_scenarios_pass_criteria(tmp_path):
+    """The campaign's outcome is the fault expectation's (a clean run: no DTC, completed); the
+    scenario's own [pass] criteria are a column and a count beside it: a seed sweep reads them."""
+    m = tmp_path / "criteria.toml"
+    m.write_text('name = "criteria"\nscenarios = ["launch-high-mu", "launch-low-mu"]\nduration_s = 1.5\n'
+                 'overrides = { slip_control = false }\nbaseline = true\n')
+    out = tmp_path / "out"
+    r = campaign(m, "--out", out, "--jobs", "2")
+    assert r.returncode == 0, r.stdout + r.stderr        # both clean runs meet the expectation
+    got = {g["scenario"]: g for g in rows(out)}
+    for g in got.values():
+        summary = json.loads(Path(g["run_dir"], "summary.json").read_text())
+        assert g["criteria_ok"] == str(summary["passed"])
+    assert (got["launch-high-mu"]["criteria_ok"], got["launch-low-mu"]["criteria_ok"]) == ("True", "False")
+    assert "2 passed, 0 not; 1 met their scenario's [pass] criteria" in r.stdout
+    assert "1 met their scenario's [pass] criteria" in (out / "campaign.md").read_text()
