@@ -319,11 +319,14 @@ class Launch:
         """The nodes the start still waits for: each ECU until its frames are on the bus (the
         recorder saw one of the messages the DBC has it send: any interface), the plant until
         it said ready."""
-        waiting = [NODE_OF[n] for n in self.participants
-                   if n != "plant" and n in NODE_OF and NODE_OF[n] not in self.nodes_seen]
+        waiting = [node for node in self._gate_ecus() if node not in self.nodes_seen]
         if not self.plant_ready:
             waiting.append("PLANT")
         return waiting
+
+    def _gate_ecus(self) -> list[str]:
+        """The ECU nodes (DBC names) the start gate waits for, in participant order."""
+        return [NODE_OF[n] for n in self.participants if n != "plant" and n in NODE_OF]
 
     def _open_start_gate(self) -> None:
         """Wait until every node is up (`start_waiting`), then let the plant start (its time 0).
@@ -374,7 +377,7 @@ class Launch:
         the DBC senders of the frame IDs: any interface) until every one was seen."""
         from hil_sim.core.dbc import load_dbc
 
-        want = {NODE_OF[n] for n in self.participants if n != "plant" and n in NODE_OF}
+        want = set(self._gate_ecus())
         node_of_id = {m.frame_id: node for m in load_dbc().messages for node in (m.senders or ()) if node in want}
         seen = self.nodes_seen
 
