@@ -156,6 +156,7 @@ class Launch:
         self.t_launch: float | None = None         # when the participants were started (monotonic)
         self.t_start_gate: float | None = None     # wall clock: when the gate opened (monotonic)
         self._gate = None
+        self._recorder_sender_of = None            # wall clock: the recorder's sender_of, unwrapped
         self._last_frame_t_s = 0.0                 # wall clock: bus time of the latest frame recorded
 
     # ------------------------------------------------------------------ argv
@@ -356,6 +357,9 @@ class Launch:
                     t_bus = self._last_frame_t_s
                     self.recorder.write_side("/events", t_bus, {"kind": "start_gate", "t_s": t_bus, "up_s": up,
                                                                 "go_s": round(self.t_start_gate - t0, 3)})
+                    # every node seen: the recorder's own sender_of again, from its next round
+                    # (`RecorderThread._pump`), not a wrapper call per frame for the whole run
+                    self.rec_thread.sender_of = self._recorder_sender_of
                     return
                 for name, child in self.children.items():
                     if not child.alive():
@@ -460,7 +464,8 @@ class Launch:
         self.rec_bus = can.Bus(interface=self.cfg.interface, channel=self.cfg.channel, **kwargs)
         self.rec_thread = RecorderThread(self.rec_bus, self.recorder, self.rec_stop)
         if self.wall_start_gate():
-            self.rec_thread.sender_of = self._see_senders(self.rec_thread.sender_of)
+            self._recorder_sender_of = self.rec_thread.sender_of      # back once the gate opens
+            self.rec_thread.sender_of = self._see_senders(self._recorder_sender_of)
         self.rec_thread.on_side = on_side
         self.rec_thread.start()
 
