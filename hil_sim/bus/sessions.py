@@ -38,6 +38,10 @@ class SessionMixin:
             chunk = c.sock.recv(_RECV_SIZE)
         except (BlockingIOError, InterruptedError):
             return
+        except ConnectionResetError:
+            # the peer closed with records of ours unread (a Unix socket then resets, not EOF):
+            # a disconnect like any other, judged by what it left pending
+            chunk = b""
         except OSError as exc:
             self._drop(c, f"socket error: {exc}")
             return

@@ -1,6 +1,7 @@
 """Server and python-can client in one process: delivery rules, robustness, control."""
 from __future__ import annotations
 
+import select
 import socket
 import threading
 import time
@@ -120,6 +121,9 @@ def test_garbage_and_truncated_clients_are_dropped_others_keep_receiving(make_se
         cut = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
         cut.connect(str(server.path))
         cut.sendall(P.pack_json(P.HELLO, {"node": "CUT"}) + P.pack_frame(0, 0x1, 0, 8, 0, bytes(8))[:12])
+        # closed with the server's welcome unread: the server's read then fails with ECONNRESET,
+        # not EOF (it raced before; now always so) and it is still a disconnect mid-record
+        assert select.select([cut], [], [], 10.0)[0] == [cut]
         cut.close()
         tx.send(can.Message(arbitration_id=0x123, is_extended_id=False, data=b"\x01"))
         assert [m.arbitration_id for m in drain(rx, 1)] == [0x123]
