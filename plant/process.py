@@ -36,6 +36,7 @@ import can
 
 from hil_sim.core.busargs import add_bus_arguments, open_bus
 from hil_sim.core.clock import BusLostError, make_clock
+from hil_sim.core.drain import FrameDrain
 from hil_sim.core.dbc import load_dbc
 from hil_sim.core.exitcodes import EXIT_ERROR, EXIT_OK
 from hil_sim.core.faults import FaultSpec
@@ -137,6 +138,7 @@ class PlantProcess:
         self.wakeups = 0
         self.truth_records = 0
         self.has_side = hasattr(bus, "publish_side")
+        self._frames = FrameDrain(bus)   # each wake-up takes every command frame that has arrived
         self.t0 = 0.0                    # clock time of plant time 0 (wall clock: the start)
         self._inv_dtcs: dict[tuple[str, str], bool] = {}   # (axle, "lost"|"invalid") -> active
 
@@ -154,17 +156,10 @@ class PlantProcess:
         self.pending.append((k, self._seq) + cmd)
 
     def _drain(self) -> None:
-        ready = getattr(self.bus, "recv_ready", None)    # hilsim: what is read, in one call
-        while True:
-            msgs = ready(1 << 30) if ready is not None else None
-            if msgs:
-                for msg in msgs:
-                    self._take(msg)
-                continue
-            msg = self.bus.recv(0.0)
-            if msg is None:
-                return
-            self._take(msg)
+        take = self._take
+        for msgs in self._frames.batches():
+            for msg in msgs:
+                take(msg)
 
     def _wait(self, t_s: float) -> float:
         """Wait until plant time t_s (clock time t0 + t_s); returns the plant time reached."""

@@ -32,6 +32,7 @@ from typing import Callable
 import can
 
 from hil_sim.core.clock import BusLostError, Clock
+from hil_sim.core.drain import FrameDrain
 from ecu.common.dtc import Dtc, FaultMemory
 from ecu.common.rx import RxLayer, RxMessage
 from hil_sim.core.jsonsafe import jsonable
@@ -188,6 +189,7 @@ class Runtime:
         self.frames_rx = 0
         self.wakeups = 0
         self._publish = getattr(bus, "publish_side", None)
+        self._frames = FrameDrain(bus, lost_error=True)    # every wake-up takes what has arrived
         self._side_failed = False
         self.bus_lost_error: str | None = None
         self._measures: dict[str, array] = {}
@@ -376,23 +378,8 @@ class Runtime:
             raise BusLostError(f"receive failed: {exc}") from exc
 
     def _drain(self) -> None:
-        recv, frame_time = self.bus.recv, self.clock.frame_time     # `_recv`, inline (every frame)
-        # a hilsim bus hands what it has already read in one call (`recv_ready`), the same frames
-        # in the same order as `recv(0)` one by one; `recv(0)` reads the connection for the rest
-        ready = getattr(self.bus, "recv_ready", None)
-        dispatch = self._frame_handler()
-        n = 0
-        while n < MAX_DRAIN:
-            msgs = ready(MAX_DRAIN - n) if ready is not None else None
-            if not msgs:
-                try:
-                    msg = recv(0.0)
-                except (can.CanError, OSError, EOFError) as exc:
-                    raise BusLostError(f"receive failed: {exc}") from exc
-                if msg is None:
-                    return
-                msgs = (msg,)
-            n += len(msgs)
+        dispatch, frame_time = self._frame_handler(), self.clock.frame_time
+        for msgs in self._frames.batches(MAX_DRAIN):
             self.frames_rx += len(msgs)
             for msg in msgs:
                 dispatch(msg, frame_time(msg))

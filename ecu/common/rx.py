@@ -33,15 +33,11 @@ import can
 
 from hil_sim.core.codec import FrameCodec
 from hil_sim.core.dbc import STATUS_COUNTER, cycle_time_s, e2e_data_id, start_value as _start_value
-from hil_sim.core.e2e import E2eChecker, E2eStatus, SequenceTracker
+from hil_sim.core.e2e import (E2E_INITIAL, E2E_OK, E2E_OK_SOME_LOST, E2E_REPEATED, E2E_WRONG_CRC,
+                              E2E_WRONG_SEQUENCE, E2eChecker, E2eStatus, SequenceTracker)
 
 OK, NEVER, TIMEOUT, CRC, SEQUENCE, REPEATED = "ok", "never", "timeout", "crc", "sequence", "repeated"
-_E2E_TO_STATUS = {E2eStatus.WRONG_CRC: CRC, E2eStatus.WRONG_SEQUENCE: SEQUENCE,
-                  E2eStatus.REPEATED: REPEATED}
-_E2E_OK = E2eStatus.OK     # the common result: usable, one counter step, nothing lost
-# module constants: an Enum class attribute is read through the enum metaclass's __getattr__ (slow)
-_E2E_INITIAL, _E2E_SOME_LOST, _E2E_WRONG_SEQUENCE = (E2eStatus.INITIAL, E2eStatus.OK_SOME_LOST,
-                                                     E2eStatus.WRONG_SEQUENCE)
+_E2E_TO_STATUS = {E2E_WRONG_CRC: CRC, E2E_WRONG_SEQUENCE: SEQUENCE, E2E_REPEATED: REPEATED}
 
 
 
@@ -218,11 +214,11 @@ class RxLayer:
         if checker is not None:
             st = checker.check(data)
             rm.last_e2e = st
-            if st is _E2E_OK:               # the common result: one counter step, nothing lost
+            if st is E2E_OK:               # the common result: one counter step, nothing lost
                 step = 1
             else:
-                if st is _E2E_WRONG_SEQUENCE and rm.status in (TIMEOUT, NEVER):
-                    st = _E2E_INITIAL  # after a timeout the counter resynchronises: no error
+                if st is E2E_WRONG_SEQUENCE and rm.status in (TIMEOUT, NEVER):
+                    st = E2E_INITIAL  # after a timeout the counter resynchronises: no error
                 if not st.data_usable:
                     kind = _E2E_TO_STATUS[st]
                     rm.errors[kind] += 1
@@ -230,7 +226,7 @@ class RxLayer:
                         self.bad_frames += 1
                     self._bad(rm, kind, t_s)
                     return rm
-                if st is _E2E_SOME_LOST:
+                if st is E2E_OK_SOME_LOST:
                     rm.lost_frames += checker.lost
                     step = 1 + checker.lost
                 # INITIAL (the only other usable result): no step, `step` stays None
@@ -244,15 +240,15 @@ class RxLayer:
         seq = rm._seq
         if seq is not None:
             st = seq.classify(int(values[STATUS_COUNTER]))
-            if st is _E2E_WRONG_SEQUENCE and rm.status in (TIMEOUT, NEVER):
-                st = _E2E_INITIAL
-            if st is not _E2E_OK and not st.data_usable:
+            if st is E2E_WRONG_SEQUENCE and rm.status in (TIMEOUT, NEVER):
+                st = E2E_INITIAL
+            if st is not E2E_OK and not st.data_usable:
                 kind = _E2E_TO_STATUS[st]
                 rm.errors[kind] += 1
                 self._bad(rm, kind, t_s)
                 return rm
             rm.lost_frames += seq.lost
-            step = None if st is _E2E_INITIAL else 1 + seq.lost
+            step = None if st is E2E_INITIAL else 1 + seq.lost
         if checker is not None or seq is not None:
             late = rm._age_step(step, t_s)
             if self.max_latency_cycles is not None and late > self.max_latency_cycles * rm.cycle_s + 1e-9:

@@ -283,10 +283,8 @@ class HilSimBus(can.BusABC):
                         return False
                     chunk = self._sock.recv(_RECV_SIZE)
                 else:
-                    if self._lane:               # an empty in-process link: what its recv would raise
-                        link = self._sock
-                        if not (link.inbox or link.eof or link.gone):
-                            return False
+                    if self._lane_empty():       # what its non-blocking recv would raise
+                        return False
                     chunk = self._sock.recv(_RECV_SIZE, socket.MSG_DONTWAIT)
             except BlockingIOError:
                 return False
@@ -303,6 +301,14 @@ class HilSimBus(can.BusABC):
             return self._parse(chunk, want_welcome)
         finally:
             self._read_lock.release()
+
+    def _lane_empty(self) -> bool:
+        """An in-process link (the structured lane) with nothing to read, still open at both
+        ends: a non-blocking read would find nothing (`_pump`, `recv`, every drain)."""
+        if not self._lane:
+            return False
+        link = self._sock
+        return not (link.inbox or link.eof or link.gone)
 
     def _readable(self, timeout: float) -> bool:
         """Wait up to ``timeout`` s until the connection has data (an in-process link waits its own way)."""
@@ -430,12 +436,11 @@ class HilSimBus(can.BusABC):
         got = self.recv_ready(1)
         if got:
             return got[0]
-        if timeout is not None and timeout <= 0 and self._lane:
+        if timeout is not None and timeout <= 0 and self._lane_empty() \
+                and not (self._closed or self._lost or self._is_shutdown):
             # nothing queued and nothing on the in-process link: what the base class's one
             # non-blocking read would find (the drain at the end of every wake-up)
-            link = self._sock
-            if not (link.inbox or link.eof or link.gone or self._closed or self._lost or self._is_shutdown):
-                return None
+            return None
         return super().recv(timeout)
 
     def recv_ready(self, limit: int) -> list:
@@ -598,13 +603,17 @@ class HilSimBus(can.BusABC):
 
     @staticmethod
     def _frame_fields(msg: can.Message) -> tuple:
-        """``(id, flags, dlc, data)`` of a message to send, checked (`P.check_frame`; a negative or
-        non-integer id or dlc fails as struct packing of the FRAME record does)."""
+        """``(id, flags, dlc, data)`` of a message to send, checked (`_checked_fields`)."""
         flags = ((P.F_EXT if msg.is_extended_id else 0) | (P.F_RTR if msg.is_remote_frame else 0)
                  | (P.F_ERR if msg.is_error_frame else 0) | (P.F_FD if msg.is_fd else 0)
                  | (P.F_BRS if msg.bitrate_switch else 0) | (P.F_ESI if msg.error_state_indicator else 0))
-        data = bytes(msg.data) if msg.data else b""
-        can_id, dlc = msg.arbitration_id, msg.dlc
+        return HilSimBus._checked_fields(msg.arbitration_id, flags, msg.dlc, bytes(msg.data) if msg.data else b"")
+
+    @staticmethod
+    def _checked_fields(can_id, flags: int, dlc, data: bytes) -> tuple:
+        """``(id, flags, dlc, data)`` checked for sending (`P.check_frame`, refused with
+        `_cannot_send`'s ValueError; a negative or non-integer id or dlc fails as struct packing
+        of the FRAME record does): the one check of `send`, `send_fields` and `send_many`."""
         if can_id.__class__ is not int or dlc.__class__ is not int or can_id < 0 or dlc < 0:
             try:
                 can_id, dlc = _index(can_id), _index(dlc)
@@ -632,27 +641,25 @@ class HilSimBus(can.BusABC):
         else:
             self._send_raw(self._frame_record(timestamp_s, fields))
 
+    def _no_server(self) -> can.CanOperationError:
+        """What sending raises while no server is on the channel (``on_server_end="wait"``)."""
+        return can.CanOperationError(f"hilsim bus server on channel '{self.channel}' shut down "
+                                     "(no server on the channel now)")
+
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
         if self._lost:
-            raise can.CanOperationError(f"hilsim bus server on channel '{self.channel}' shut down "
-                                        "(no server on the channel now)")
+            raise self._no_server()
         self._send_frame(self._frame_fields(msg), msg.timestamp or 0.0)
 
     def send_fields(self, can_id: int, is_extended_id: bool, data) -> None:
-        """`send` of the classic data frame ``can.Message(arbitration_id=can_id,
-        is_extended_id=is_extended_id, data=data)`` (dlc ``len(data)``) without building the
-        message: the same checks, the same record or lane tuple (the TX layer sends its frames so)."""
-        if self._lost or can_id.__class__ is not int or can_id < 0:
-            self.send(can.Message(arbitration_id=can_id, is_extended_id=is_extended_id, data=data, check=False))
-            return
-        flags = P.F_EXT if is_extended_id else 0
+        """`send` of ``can.Message(arbitration_id=can_id, is_extended_id=is_extended_id,
+        data=data)`` (a classic data frame, dlc ``len(data)``) without building the message
+        (the TX layer sends its frames so)."""
+        if self._lost:
+            raise self._no_server()
         data = bytes(data)
         n = len(data)
-        try:
-            P.check_frame(can_id, flags, n, n)
-        except P.ProtocolError as exc:
-            raise _cannot_send(can_id, exc) from None
-        self._send_frame((can_id, flags, n, data))
+        self._send_frame(self._checked_fields(can_id, P.F_EXT if is_extended_id else 0, n, data))
 
     def send_many(self, msgs) -> None:
         """Send several frames in one socket write (they are queued together, in this order)."""

@@ -1,9 +1,12 @@
 """The server's in-memory CAN frame: what the medium arbitrates and delivers."""
 from __future__ import annotations
 
+from functools import lru_cache
+
 from .protocol import F_ERR, F_EXT, F_FD, F_RTR
 
 
+@lru_cache(maxsize=4096)      # every frame asks, for a few IDs (a sweep of extended IDs: evicted)
 def arbitration_key(can_id: int, flags: int) -> int:
     """Integer whose order is CAN arbitration order (lower wins).
 
@@ -35,8 +38,7 @@ class BusFrame:
         self.sender = sender            # connection index the server assigned
         self.sender_name = sender_name  # node name, the deterministic tie-break
         self.seq = seq                  # per-sender sequence number (FIFO per sender)
-        # arbitration_key; a standard data frame's inline (every frame)
-        self.key = arbitration_key(can_id, flags) if flags & (F_ERR | F_EXT | F_RTR) else (can_id & 0x7FF) << 21
+        self.key = arbitration_key(can_id, flags)
 
     def replace(self, **changes) -> "BusFrame":
         f = BusFrame(self.can_id, self.flags, self.dlc, self.data, self.sender, self.sender_name, self.seq)

@@ -107,14 +107,14 @@ class BusStats:
 
 
 class Medium:
-    """One CAN bus segment: see the module docstring."""
+    """One CAN bus segment: see the module docstring. ``enqueue(frame, t_ns)`` queues a frame
+    (through the faults when there are any: the `faults` setter binds it)."""
 
     def __init__(self, bitrate: int = 500_000, faults: FaultSet | None = None,
                  stats: BusStats | None = None, max_pending: int | None = None) -> None:
         if bitrate < 0:
             raise ValueError(f"bitrate {bitrate}: expected >= 0 bit/s (0 = unlimited)")
         self.bitrate = int(bitrate)
-        self._faulty = False             # bool(faults), kept by the `faults` setter (every frame asks)
         self.faults = faults if faults is not None else FaultSet()
         self.stats = stats if stats is not None else BusStats()
         self._arrivals: list = []        # heap (t_ns, n, frame, bits)
@@ -134,7 +134,9 @@ class Medium:
     @faults.setter
     def faults(self, faults: FaultSet) -> None:
         self._faults = faults
-        self._faulty = bool(faults)
+        # ``enqueue(frame, t_ns)``: queue ``frame`` for transmission from bus time ``t_ns``; bound
+        # here (every frame calls it): straight to the queue without faults, through them with
+        self.enqueue = self._enqueue_faulty if faults else self._queue
 
     def set_faults(self, faults: FaultSet) -> None:
         self.faults = faults
@@ -143,13 +145,10 @@ class Medium:
     def duration_ns(self, bits: int) -> int:
         return 0 if self.bitrate == 0 else (bits * 1_000_000_000 + self.bitrate - 1) // self.bitrate
 
-    def enqueue(self, frame: BusFrame, t_ns: int) -> None:
-        """Queue ``frame`` for transmission from bus time ``t_ns``."""
-        if self._faulty:
-            for f, t in self._faults.apply(frame, t_ns):
-                self._queue(f, t)
-        else:
-            self._queue(frame, t_ns)
+    def _enqueue_faulty(self, frame: BusFrame, t_ns: int) -> None:
+        """`enqueue` through the faults: what they make of the frame (dropped, delayed, changed...)."""
+        for f, t in self._faults.apply(frame, t_ns):
+            self._queue(f, t)
 
     def _queue(self, frame: BusFrame, t_ns: int) -> None:
         # the frame's length is computed on arrival rather than when it wins the bus: with the
@@ -180,7 +179,7 @@ class Medium:
 
     def run_until(self, t_ns: int, inclusive: bool = False) -> list[tuple[int, BusFrame]]:
         limit = t_ns if inclusive else t_ns - 1
-        if self._faulty and self._faults.has_babble() and limit >= self._babble_from:
+        if self._faults and self._faults.has_babble() and limit >= self._babble_from:
             babble_ns = self.duration_ns(frame_bits(0, False, 8, bytes(8)))
             for f, t in self.faults.babble(self._babble_from, limit, babble_ns):
                 self._queue(f, t)

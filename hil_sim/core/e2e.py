@@ -57,14 +57,15 @@ class E2eStatus(enum.Enum):
     @property
     def data_usable(self) -> bool:
         """True when the frame's payload may be used."""
-        return self is _OK or self is _OK_SOME_LOST or self is _INITIAL
+        return self is E2E_OK or self is E2E_OK_SOME_LOST or self is E2E_INITIAL
 
 
-# the members as module constants: an attribute of an Enum class is looked up through the enum
-# metaclass's __getattr__ hook (Python 3.11: ~0.4 us), and these are read for every received frame
-_OK, _OK_SOME_LOST, _INITIAL = E2eStatus.OK, E2eStatus.OK_SOME_LOST, E2eStatus.INITIAL
-_REPEATED, _WRONG_SEQUENCE, _WRONG_CRC = E2eStatus.REPEATED, E2eStatus.WRONG_SEQUENCE, E2eStatus.WRONG_CRC
-_NO_NEW_DATA = E2eStatus.NO_NEW_DATA
+# the members as module constants, for every reader of check results (RX supervision too): an
+# attribute of an Enum class is looked up through the enum metaclass's __getattr__ hook (Python
+# 3.11: ~0.4 us), and these are read for every received frame
+E2E_OK, E2E_OK_SOME_LOST, E2E_INITIAL = E2eStatus.OK, E2eStatus.OK_SOME_LOST, E2eStatus.INITIAL
+E2E_REPEATED, E2E_WRONG_SEQUENCE, E2E_WRONG_CRC = E2eStatus.REPEATED, E2eStatus.WRONG_SEQUENCE, E2eStatus.WRONG_CRC
+E2E_NO_NEW_DATA = E2eStatus.NO_NEW_DATA
 
 
 def read_counter(data: bytes) -> int:
@@ -99,17 +100,17 @@ class SequenceTracker:
         self.lost = 0
         if last is None:
             self.last = counter
-            return _INITIAL
+            return E2E_INITIAL
         delta = (counter - last) % self.modulus
         if delta == 0:
-            return _REPEATED
+            return E2E_REPEATED
         self.last = counter       # accepted or resynchronised on this counter
         if delta == 1:
-            return _OK
+            return E2E_OK
         if delta <= self.max_delta:
             self.lost = delta - 1
-            return _OK_SOME_LOST
-        return _WRONG_SEQUENCE
+            return E2E_OK_SOME_LOST
+        return E2E_WRONG_SEQUENCE
 
 
 class E2eProtector:
@@ -173,14 +174,14 @@ class E2eChecker:
     def check(self, data: bytes | bytearray | None) -> E2eStatus:
         """Classify one received payload (``None``: nothing received this cycle)."""
         if data is None:
-            return _NO_NEW_DATA
+            return E2E_NO_NEW_DATA
         if len(data) < 2:
-            return _WRONG_CRC
+            return E2E_WRONG_CRC
         if not isinstance(data, bytearray):
             data = bytearray(data)
         if not e2e_p01_check(data, self.data_id):          # data_id_mode: DATAID_BOTH, the default
-            return _WRONG_CRC
+            return E2E_WRONG_CRC
         counter = data[1] & COUNTER_MASK
         if counter >= COUNTER_MODULUS:      # 15 is never sent by a P01 sender
-            return _WRONG_CRC
+            return E2E_WRONG_CRC
         return self._seq.classify(counter)

@@ -105,17 +105,24 @@ class TxLayer:
 
     def _encode(self, e: _TxEntry, name: str, signals: dict | None) -> bytearray:
         gated = e.gated
+        data = None
         if gated is not None and (not signals or signals.keys() <= e.names):
             # values in range and known: the payload in one pass (`gated_encoder`); the same
-            # bytes and counters as the general path below, which takes everything else
-            counter = e.status_counter
-            data = gated(signals or _NO_SIGNALS, counter)
-            if data is not None:
-                if counter is not None and (not signals or STATUS_COUNTER not in signals):
-                    e.status_counter = (counter + 1) & 0x0F
-                if e.protector is not None:
-                    e.protector.protect(data)
-                return data
+            # bytes as the general path (`_encode_checked`), which takes everything else
+            data = gated(signals or _NO_SIGNALS, e.status_counter)
+        if data is None:
+            data = self._encode_checked(e, name, signals)
+        # both paths: the status counter they packed advances, then the E2E counter and CRC
+        if e.status_counter is not None and (not signals or STATUS_COUNTER not in signals):
+            e.status_counter = (e.status_counter + 1) & 0x0F
+        if e.protector is not None:
+            e.protector.protect(data)
+        return data
+
+    def _encode_checked(self, e: _TxEntry, name: str, signals: dict | None) -> bytearray:
+        """The payload with every value checked: unknown signals refused, NaN/inf replaced by the
+        start value, values clamped into the DBC range (counted); the status counter packed (it
+        advances in `_encode`)."""
         values = dict(e.defaults)
         if signals:
             values.update(signals)
@@ -146,11 +153,7 @@ class TxLayer:
             self.saturated[key] = self.saturated.get(key, 0) + 1
         if e.status_counter is not None and (not signals or STATUS_COUNTER not in signals):
             values[STATUS_COUNTER] = e.status_counter
-            e.status_counter = (e.status_counter + 1) & 0x0F
-        data = e.codec.encode(values)
-        if e.protector is not None:
-            e.protector.protect(data)
-        return data
+        return e.codec.encode(values)
 
     @property
     def _bus(self):
