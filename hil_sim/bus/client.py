@@ -451,8 +451,18 @@ class HilSimBus(can.BusABC):
         rx = self._rx
         if not rx:
             return []
-        match = None if self._filters is None else self._filter_match
         log = _CAN_LOG.isEnabledFor(self.RECV_LOGGING_LEVEL)
+        n = len(rx)
+        if n <= limit and not log:
+            # all of it (a drain's usual case), in two passes without a test per frame of the count
+            # taken: the n frames there now (what another thread appends meanwhile stays queued)
+            popleft = rx.popleft
+            msgs = [popleft() for _ in range(n)]
+            if self._filters is None:
+                return msgs
+            match = self._filter_match
+            return [msg for msg in msgs if match(msg)]
+        match = None if self._filters is None else self._filter_match
         out = []
         append, popleft = out.append, rx.popleft
         while rx and len(out) < limit:

@@ -28,6 +28,7 @@ killed (the default action of SIGTERM). The loop polls the outside clients' sock
 from __future__ import annotations
 
 import errno
+import gc
 import heapq
 import logging
 import os
@@ -323,6 +324,7 @@ class LocalServer(BusServer):
         self.pollers: list[Callable[[], None]] = []
         self.first_tick_wall: float | None = None
         self.first_tick_cpu: float | None = None       # process CPU time at the first tick [s]
+        self._unfreeze = False                         # `_freeze_start_up` froze the heap: `_close` thaws it
         self.error: str | None = None
         self._looping = threading.Event()
         # set when a task ends or the loop fails: a supervisor waits on it instead of polling
@@ -344,6 +346,9 @@ class LocalServer(BusServer):
                 task.kill()
         super()._close()
         self.graveyard.clear()
+        if self._unfreeze:
+            self._unfreeze = False
+            gc.unfreeze()
 
     def start_thread(self) -> "LocalServer":
         super().start_thread()
@@ -429,7 +434,19 @@ class LocalServer(BusServer):
         if self.first_tick_wall is None:
             self.first_tick_wall = time.monotonic()
             self.first_tick_cpu = time.process_time()
+            self._freeze_start_up()
         super()._open_tick(t)
+
+    def _freeze_start_up(self) -> None:
+        """At the first tick: what the process holds by then (the nodes' controllers, DBC, codecs,
+        numpy and casadi objects...) goes to the cyclic collector's permanent generation
+        (`gc.freeze`), so that the run's full collections no longer walk it (one costs ~55 ms of
+        a 12 s run's ~1.7 CPU-s in one process; each process of the 5-process bench walks only its
+        own heap). `_close` gives it back (`gc.unfreeze`), unless something in the process had
+        frozen objects before (a campaign's fork server: those stay as it left them). Reference
+        counting frees objects as before; no output depends on when the collector runs."""
+        self._unfreeze = gc.get_freeze_count() == 0
+        gc.freeze()
 
     # -- loop
     def _loop(self) -> None:

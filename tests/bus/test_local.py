@@ -239,3 +239,43 @@ def test_clock_wait_none_asks_for_no_wake(sockdir):
         srv.stop()
     assert ticks["A"] and ticks["B"] == ticks["A"][:len(ticks["B"])] and len(ticks["B"]) >= len(ticks["A"]) - 1
     assert all(round(b - a, 6) == 0.005 for a, b in zip(ticks["B"], ticks["B"][1:]))
+
+
+def test_start_up_heap_frozen_from_the_first_tick_and_thawed_at_close(sockdir):
+    """The in-process server moves what the process holds at the first tick to the collector's
+    permanent generation (the run's full collections skip it) and gives it back when it closes,
+    unless the process had frozen objects before (those stay frozen)."""
+    import gc
+    import time
+
+    import can
+
+    def run(channel: str) -> tuple[int, int]:
+        srv = LocalServer(channel=channel, expect_participants=1, name_to_id={}).start_thread()
+        seen: list[int] = []
+
+        def node() -> None:
+            bus = can.Bus(interface="hilsim", channel=channel, node="N", clocked=True)
+            t = bus.clock_wait(0.0)
+            seen.append(gc.get_freeze_count())
+            bus.clock_wait(t + 0.001)
+            bus.shutdown()
+        try:
+            srv._in_loop(lambda: srv.spawn("n", node))
+            deadline = time.monotonic() + 20.0
+            while time.monotonic() < deadline and any(t.alive for t in srv.tasks):
+                time.sleep(0.01)
+        finally:
+            srv.stop()
+        return seen[0], gc.get_freeze_count()
+
+    gc.unfreeze()
+    in_run, after = run("tfreeze1")
+    assert in_run > 0 and after == 0
+    gc.freeze()                              # frozen before (a fork server): left frozen
+    try:
+        before = gc.get_freeze_count()
+        in_run, after = run("tfreeze2")
+        assert in_run >= before > 0 and after >= before
+    finally:
+        gc.unfreeze()
