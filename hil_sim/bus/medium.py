@@ -29,14 +29,18 @@ from .protocol import F_ERR, F_EXT, F_FD, F_RTR
 from .timing import ERROR_FRAME_BITS, exact_frame_bits, fd_frame_bits, frame_bits
 
 
+_ERR_OR_FD = F_ERR | F_FD
+
+
 def bits_of(frame: BusFrame) -> int:
     """Bits on the wire of a server frame (exact stuffing, IFS included)."""
     flags = frame.flags
-    if flags & (F_ERR | F_FD):
+    if flags & _ERR_OR_FD:
         if flags & F_ERR:
             return ERROR_FRAME_BITS
-        return fd_frame_bits(bool(flags & F_EXT), len(frame.data))
-    return exact_frame_bits(frame.can_id, bool(flags & F_EXT), frame.dlc, frame.data, bool(flags & F_RTR))
+        return fd_frame_bits((flags & F_EXT) != 0, len(frame.data))
+    # the flags as bools by comparison, not bool() calls (every frame)
+    return exact_frame_bits(frame.can_id, (flags & F_EXT) != 0, frame.dlc, frame.data, (flags & F_RTR) != 0)
 
 
 class BusStats:
