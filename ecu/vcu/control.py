@@ -215,9 +215,14 @@ class VcuController:
         on the axle's wheel speeds (`SeenNoise` on their difference, one update per task with the
         ESC's samples; exactly 0 on a noise-free sensor), held: the sensor's noise does not go away
         while a motion masks it (the launch's spin-up: the estimate read 0 at the noisy engagements
-        of seeds 2 and 15), decaying by the model's std in ``[slip] noise_hold_s``."""
+        of seeds 2 and 15), decaying by the model's std in ``[slip] noise_hold_s``. Only a fresh ESC
+        sample (``fb.esc_fresh``) updates it, as in the TV motor (`TvMotorController._idle_share`): on
+        the wall clock a task can run before the next frame, and the held sample repeated gives a
+        second difference that is no sensor noise (x, x, y: a = y - x, then -(y - x)), which the lag-one
+        product reads as noise and a noise-free sensor then shows a share."""
         noise = self.wheel_noise[a]
-        noise.update(fb.wheel_speed_l_rad_s - fb.wheel_speed_r_rad_s)
+        if fb.esc_fresh:
+            noise.update(fb.wheel_speed_l_rad_s - fb.wheel_speed_r_rad_s)
         return noise.share()
 
     def _wheels_alike(self, a: str, lo: float, hi: float, vx_m_s: float) -> bool:

@@ -64,6 +64,7 @@ class VcuInputSide:
                             for a in AXLES)
         self.diagnostics = RxDiagnostics(rt, RX_DIAGNOSTICS, grace_s=grace_s, groups=RX_GROUPS)
         self.vx_ref_m_s = 0.0
+        self._esc_rx = {a: 0 for a in AXLES}   # ESC_WheelSpeeds_x frames used at the last read (esc_fresh)
         self.plausibility = None
         if cal is not None and cal.plausibility is not None:
             from ecu.vcu.plausibility import Plausibility, PlausibilityInputs
@@ -124,6 +125,8 @@ class VcuInputSide:
             fb.wheel_speed_l_rad_s = float(s["WheelSpeedL"])
             fb.wheel_speed_r_rad_s = float(s["WheelSpeedR"])
             fb.esc_valid = esc.valid and int(s["EscStatus"]) == SENSOR_OK
+            fb.esc_fresh = esc.rx_count != self._esc_rx[a]
+            self._esc_rx[a] = esc.rx_count
         if self.plausibility is not None:
             self._plausibility(inp, now_s)
         return inp

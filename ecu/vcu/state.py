@@ -26,6 +26,7 @@ class AxleFeedback:
     wheel_speed_l_rad_s: float = 0.0
     wheel_speed_r_rad_s: float = 0.0
     esc_valid: bool = False       # ESC_WheelSpeeds_x passes RX supervision
+    esc_fresh: bool = True        # a new ESC_WheelSpeeds_x frame since the last task (False: the sample is held)
 
 
 @dataclass

@@ -216,6 +216,32 @@ def test_vcu_reset_forgets_the_wheel_speed_noise_it_saw(cal):
         assert vars(vcu.wheel_noise[a]) == vars(fresh.wheel_noise[a])
 
 
+def test_vcu_seen_noise_takes_fresh_esc_samples_only(cal):
+    """On the wall clock a VCU task can run before the next ESC_WheelSpeeds_x frame and read the held
+    sample again (AxleFeedback.esc_fresh False). A held sample of a moving wheel-speed difference
+    (the slip of one wheel rising, noise-free: 0.05 rad/s per task, quantised to the DBC's 0.01)
+    makes second differences -v, 2v, -v: the pattern of white noise, so a noise-free sensor read
+    as noisy (share 1.0 with every 4th task a held one). Only fresh samples update the estimate
+    (as in the TV motor): share 0, as without the held tasks."""
+    from ecu.vcu.control import VcuController
+    from ecu.vcu.state import AxleFeedback
+
+    def share(fresh_flag: bool) -> float:
+        vcu = VcuController(cal, lateral=None)
+        d, out = 0.0, 0.0
+        for k in range(300):
+            held = k % 4 == 3
+            if not held:
+                d = round((10.0 + 0.05 * k) / 0.01) * 0.01
+            fb = AxleFeedback(wheel_speed_l_rad_s=d, wheel_speed_r_rad_s=0.0, esc_valid=True,
+                              esc_fresh=not (held and fresh_flag))
+            out = vcu._seen_noise_share("F", fb)
+        return out
+
+    assert share(fresh_flag=False) > 0.5          # every sample taken: the held ones read as noise
+    assert share(fresh_flag=True) == 0.0
+
+
 def test_vcu_seen_noise_starts_afresh_after_an_esc_dropout(cal):
     """The seen-noise estimator of an axle (SeenNoise on its wheel-speed difference, ecu.vcu.control)
     forgets the samples from before its ESC frame was lost, as the slip limiter it feeds does: after

@@ -127,6 +127,27 @@ def test_inputs_in_si(db, bus_pair, clock):
     assert rt.dtc.active() == [] and rt.mode.mode == "normal"
 
 
+def test_esc_fresh_marks_a_held_wheel_speed_sample(db, bus_pair, clock):
+    """AxleFeedback.esc_fresh: a new ESC_WheelSpeeds_x frame since the last read (the VCU's seen
+    noise takes fresh samples only); a read with no new frame of that axle holds the old sample."""
+    from hil_sim.core.tx import TxLayer
+
+    a, b = bus_pair
+    rt = Runtime("VCU", b, clock, db, handle_signals=False)
+    side = VcuInputSide(rt)
+    tx = TxLayer(db, a, "plant")
+    _send_sensors(tx)
+    drain(b, rt.rx, 0.0)
+    inp = side.read(0.0)
+    assert inp.axle["F"].esc_fresh and inp.axle["R"].esc_fresh
+    inp = side.read(0.01)                                   # no frame since: both held
+    assert not inp.axle["F"].esc_fresh and not inp.axle["R"].esc_fresh
+    tx.send("ESC_WheelSpeeds_R", {"WheelSpeedL": 79.5, "WheelSpeedR": 79.75})   # same values, a new frame
+    drain(b, rt.rx, 0.01)
+    inp = side.read(0.01)
+    assert not inp.axle["F"].esc_fresh and inp.axle["R"].esc_fresh
+
+
 def test_sensor_status_fault_and_lost_imu(db, bus_pair, clock):
     from hil_sim.core.tx import TxLayer
 
