@@ -65,6 +65,8 @@ class TvLimitedSlip:
         self.table = load_table(self.c.table)
         self.track_m = cal.vehicle.track_m
         self.floor_speed_m_s = cal.slip.floor_speed_m_s
+        # the rate filter's gain per task (low-pass of dd/dt over rate_filter_s)
+        self._a_rate = 1.0 - math.exp(-self.ts_s / self.c.rate_filter_s) if self.c.rate_filter_s > 0.0 else 1.0
         # F_TV capacity: 600 N m of vectoring torque at each wheel (docs/vehicle.md)
         self.f_tv_max_n = 2.0 * cal.vehicle.tv_wheel_torque_max_nm / cal.vehicle.wheel_radius_m
         # noise floor of the slip-difference width [m/s]: noise_sigmas x the standard deviation of
@@ -143,8 +145,7 @@ class TvLimitedSlip:
         d = s_l - s_r + self.track_m * yaw_rate_rad_s / max(abs(vx_m_s), self.floor_speed_m_s)
         # loop-delay compensation as in the axle limiter: d_p = d + T_p dd/dt (filtered rate)
         if self.d_prev is not None:
-            a = 1.0 - math.exp(-self.ts_s / c.rate_filter_s) if c.rate_filter_s > 0.0 else 1.0
-            self.d_rate_1_s += a * ((d - self.d_prev) / self.ts_s - self.d_rate_1_s)
+            self.d_rate_1_s += self._a_rate * ((d - self.d_prev) / self.ts_s - self.d_rate_1_s)
         self.d_prev = d
         d_p = d + c.prediction_time_s * self.d_rate_1_s
         # the target width, at least the noise floor: at walking pace (V_x under the floor speed) an
