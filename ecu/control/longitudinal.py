@@ -226,6 +226,8 @@ class SlipLimiter:
         self._a_rate = 1.0 if tau <= 0.0 else 1.0 - math.exp(-self.ts_s / tau)
         tau = self.c.road_force_filter_s
         self._a_road = 1.0 if tau <= 0.0 else 1.0 - math.exp(-self.ts_s / tau)
+        c = self.c                                            # the grip ramp's exit (hysteresis, _grip_phase)
+        self._grip_exit_error = c.grip_error if c.grip_exit_error is None else max(c.grip_exit_error, c.grip_error)
         self.reset()
 
     def reset(self) -> None:
@@ -244,6 +246,7 @@ class SlipLimiter:
         self.grip_hold_s = 0.0                                # grip ramp held on after a rise preview
         self.grip_pause_s = 0.0                               # grip ramp paused (error near the exit)
         self._grip_over = False                               # the last grip-phase task was over target
+        self.err_now = 0.0                                    # this task's error of the measured slip
 
     @property
     def active(self) -> bool:
@@ -269,8 +272,11 @@ class SlipLimiter:
                                  c.target_min), c.target_max)
         self.target = target
         err = self.slip_pred - self.target
+        err_now = slip_max - self.target                      # the measured slip's (the grip search's)
         if c.relative_error:
             err /= max(self.target, 1e-3)
+            err_now /= max(self.target, 1e-3)
+        self.err_now = err_now
         rate = float(self.table(err))
         if c.feedforward_margin > 0.0 and demand_n is not None and road_force_n is not None:
             return self._step_force(err, rate, abs(demand_n), road_force_n, capacity_n)
@@ -350,8 +356,8 @@ class SlipLimiter:
         # after a rise preview (the front found the grip of the road the rear meets now, preview_grip)
         # the ramp goes on for preview_rise_hold_s unless the wheels slide past the feed-forward
         # error: the rear's slip swings through the grip band while its force rises (tyre
-        # relaxation), which would stop the ramp and start the 80 ms search again
-        exit_err = c.grip_error if c.grip_exit_error is None else max(c.grip_exit_error, c.grip_error)
+        # relaxation), which would stop the ramp and start the grip_time_s search again
+        exit_err = self._grip_exit_error
         if self.grip_hold_s > 0.0:
             self.grip_hold_s -= self.ts_s
             exit_err = max(exit_err, c.feedforward_error)
@@ -371,7 +377,18 @@ class SlipLimiter:
     def _grip_phase(self, err: float, exit_err: float, noisy_regulation: bool = False) -> bool:
         """Advance the grip phase (more grip than the capacity says) by one task; True: ramp now.
 
-        Found after ``grip_time_s`` under ``grip_error``; the ramp then runs while the error stays
+        Found after ``grip_time_s`` under ``grip_error``; at speed (from ``launch_regulation_speed_m_s``)
+        a task of the search counts only with the measured slip's error (``err_now``) under it too,
+        not the predicted one's alone. The prediction s + T_p ds/dt leads the slip: in the ice
+        regulation's dip after a cut (a fast fall, a slower recovery) it goes under grip_error a task
+        or two before the slip and, on the wall clock, the phase drift and held ESC samples made that
+        dip the 8 tasks of the search where the slip itself stayed under it for 7 at most: the ramp
+        then put 8 capacity/s over the ice's capacity (160-170 N a task; the virtual clock's largest
+        step 65.5 N) and the slip overshot (launch-low-mu band 0.06-0.16 in the wall runs). With both
+        the dip counts from the slip's crossing to the prediction's way back (the prediction leads on
+        the recovery too), while a friction rise, the slip staying low, counts as before (friction-rise
+        0.39 -> 0.38 s). At walking pace the search is the predicted slip's as before (the regulation's
+        starved axle recovers through it). The ramp then runs while the error stays
         under ``exit_err``. Over it it pauses (over the target for one task only, a slip-rate
         spike; two tasks over the target or one past the feed-forward error end the phase, as a
         friction drop does), for at most ``grip_pause_s``, while the limiter's own regulation acts, and goes on
@@ -399,7 +416,8 @@ class SlipLimiter:
         ts, eps = self.ts_s, 1e-9
         was_over, self._grip_over = self._grip_over, False
         if self.grip_s < c.grip_time_s - eps:                # searching
-            self.grip_s = self.grip_s + ts if err < c.grip_error else 0.0
+            e = max(err, self.err_now) if self.vx_m_s >= c.launch_regulation_speed_m_s else err
+            self.grip_s = self.grip_s + ts if e < c.grip_error else 0.0
             return self.grip_s >= c.grip_time_s - eps
         if err < (c.grip_error if self.grip_pause_s > 0.0 else exit_err):
             self.grip_s += ts

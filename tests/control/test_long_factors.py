@@ -351,3 +351,70 @@ def test_rise_preview_starts_the_grip_ramp_and_holds_it_on(cal):
     s2.preview_grip(5000.0)
     s2.step(0.6, 9000.0, 1800.0)                             # sliding past the feed-forward error
     assert not s2.gripping
+
+
+def _settled_on_ice(cal, vx_m_s=9.0):
+    """A limiter at speed that learnt an ice capacity (~2000 N) and regulates at its target (the
+    slip brought down gently: no slip-rate transient in the prediction)."""
+    s = SlipLimiter(cal)
+    s.vx_m_s = vx_m_s
+    for _ in range(30):
+        s.step(0.6, 8000.0, 2000.0)                          # spinning: engages, learns ~2000 N
+    slip = 0.6
+    for _ in range(60):
+        slip = max(s.target, slip - 0.02)
+        s.step(slip, 8000.0, 2000.0)
+    assert s.allowed_n != math.inf and not s.gripping
+    return s
+
+
+def test_grip_search_takes_no_regulation_dip_for_more_grip(cal):
+    """Issue 15 item 6, launch-low-mu on the wall clock: after a cut of the ice regulation the slip
+    dips under grip_error (a fast fall, a slower recovery) and comes back. The search counted the
+    predicted slip s + T_p ds/dt alone; the wall clock's phase drift and held samples made some of
+    those dips the 8 tasks of grip_time_s long (on the virtual clock at most 7), the ramp then put
+    8 capacity/s over the ice's capacity (a 160-170 N step a task; the virtual clock's largest
+    65.5 N) and the slip overshot (band 0.08-0.16). At speed a task counts now only with both the
+    predicted and the measured slip under grip_error: the prediction leads the slip, so on the
+    recovery it is back over grip_error first. Dips to 0 (falling in 10-30 ms, back in 60-100 ms)
+    whose measured part under grip_error lasts up to 9 tasks, at every 1 ms phase, with and without a held sample: no
+    grip step (the predicted slip alone fired on 11 of them). A low slip that stays (a friction
+    rise: the tyre carries the force at 0.5 s*) finds the grip within grip_time_s and a task."""
+    c = cal.slip
+    ts = cal.tasks.vcu_period_s
+    ramp_n = c.grip_rate_1_s * 2000.0 * ts                    # a grip step on this capacity (160 N)
+
+    def dip(t_s: float, fall_s: float, rise_s: float, depth: float) -> float:
+        if t_s < 0.0 or t_s >= fall_s + rise_s:
+            return 0.0
+        return depth * (t_s / fall_s if t_s < fall_s else 1.0 - (t_s - fall_s) / rise_s)
+
+    n_dips = 0
+    for fall_s in (0.01, 0.02, 0.03):
+        for rise_s in (0.06, 0.08, 0.1):
+            for depth in (1.0,):
+                for phase_ms in range(10):
+                    for held in (None, 3, 5):
+                        s = _settled_on_ice(cal)
+                        target = s.target
+                        slips = [target * (1.0 - dip(k * ts + phase_ms * 1e-3 - 0.02, fall_s, rise_s, depth))
+                                 for k in range(int((fall_s + rise_s) / ts) + 5)]
+                        if held is not None:
+                            slips[held] = slips[held - 1]    # the VCU read the last sample again
+                        runs = "".join("u" if x / target - 1.0 < c.grip_error else " " for x in slips).split()
+                        if max(map(len, runs)) > 9:
+                            continue
+                        n_dips += 1
+                        for x in slips + [target] * 5:
+                            a0 = s.allowed_n
+                            s.step(x, 8000.0, 2000.0)
+                            assert s.allowed_n - a0 < 0.5 * ramp_n, (fall_s, rise_s, depth, phase_ms, held)
+                            assert not s.gripping, (fall_s, rise_s, depth, phase_ms, held)
+    assert n_dips >= 200
+    s = _settled_on_ice(cal)                                  # a rise: the low slip stays
+    steps = []
+    for _ in range(int(round(c.grip_time_s / ts)) + 1):
+        a0 = s.allowed_n
+        s.step(0.5 * s.target, 8000.0, 2000.0)
+        steps.append(s.allowed_n - a0)
+    assert s.gripping and max(steps) >= 0.9 * ramp_n
