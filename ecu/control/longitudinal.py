@@ -247,6 +247,7 @@ class SlipLimiter:
         self.grip_pause_s = 0.0                               # grip ramp paused (error near the exit)
         self._grip_over = False                               # the last grip-phase task was over target
         self.err_now = 0.0                                    # this task's error of the measured slip
+        self._regulated = False                               # the last task's allowed force was the walking-pace regulation's
 
     @property
     def active(self) -> bool:
@@ -344,6 +345,13 @@ class SlipLimiter:
         regulating = self.vx_m_s < c.launch_regulation_speed_m_s and self.wheels_alike
         if regulating:
             self.allowed_n = self._launch_regulation_n(road_force_n, demand)
+        elif self._regulated:
+            # the regulation handed the axle over (3 m/s): a grip phase found under it (its ramp an
+            # offset on the carried force there) would go on as a ramp of the allowed force, on the
+            # predicted slip's search alone: a new search from here (wall clock: slip 0.19-0.20 at
+            # 3.4-4.1 m/s after the hand-over)
+            self.grip_s = self.grip_pause_s = 0.0
+        self._regulated = regulating
         # far under target for ``grip_time_s`` at the force it is allowed: the road has more grip
         # than the capacity says (a rise in friction): raise the allowed force at grip_rate_1_s
         # of the capacity per second while that lasts (the capacity follows the carried force,

@@ -418,3 +418,27 @@ def test_grip_search_takes_no_regulation_dip_for_more_grip(cal):
         s.step(0.5 * s.target, 8000.0, 2000.0)
         steps.append(s.allowed_n - a0)
     assert s.gripping and max(steps) >= 0.9 * ramp_n
+
+
+def test_grip_phase_found_under_the_walking_pace_regulation_ends_at_the_hand_over(cal):
+    """Under the walking-pace regulation a grip phase (the predicted slip's search, as it was) is an
+    offset on the carried force the regulation starts from each task. Once the regulation hands the
+    axle over (launch_regulation_speed_m_s) that phase went on as a ramp of the allowed force, 160 N
+    a task over the ice's capacity: on the wall clock the slip reached 0.19-0.20 at 3.4-4.1 m/s, just
+    after the hand-over (launch-low-mu). The search starts afresh there instead."""
+    c = cal.slip
+    ts = cal.tasks.vcu_period_s
+    s = SlipLimiter(cal)
+    s.vx_m_s, s.ax_m_s2 = 2.9, 2.5
+    demand, carried = 8000.0, 2000.0
+    for _ in range(5):
+        s.step(0.01, demand, carried)
+    s.step(0.2, demand, carried)                              # over target: engaged
+    for _ in range(int(round(c.grip_time_s / ts)) + 2):      # far under target: grip found (regulating)
+        s.step(0.3 * s.target, demand, carried)
+    assert s.gripping
+    s.vx_m_s = c.launch_regulation_speed_m_s + 0.1            # handed over
+    a0 = s.allowed_n
+    s.step(0.3 * s.target, demand, carried)
+    assert not s.gripping
+    assert s.allowed_n - a0 < 0.5 * c.grip_rate_1_s * carried * ts
