@@ -59,7 +59,7 @@ def json_exact(message) -> bool:
 
 class FrameDecoder:
     """The DBC's messages by (ID, extended), each with its topic, E2E data ID and fast
-    codec. ``decode`` returns ``(entry, row)`` or ``None`` for a frame that is not in
+    codec. ``decode`` returns ``(entry, row, exact)`` or ``None`` for a frame that is not in
     the DBC or does not decode; those are counted (``unknown_ids``, ``decode_errors``,
     ``error_ids``: the first error per ID)."""
 
@@ -78,14 +78,10 @@ class FrameDecoder:
                 m, message_topic(channel, m.name), 0, data_id, codec if codec.fast else None,
                 codec.fast and json_exact(m))
 
-    def decode(self, t: float, can_id: int, extended: bool, data: bytes) -> tuple[DbcMessage, dict] | None:
-        """The decoded row ``{"timestamp": t, signal: value, ..., "e2e_ok"}`` of one frame."""
-        got = self.decode_exact(t, can_id, extended, data)
-        return None if got is None else (got[0], got[1])
-
-    def decode_exact(self, t: float, can_id: int, extended: bool, data: bytes) -> tuple[DbcMessage, dict, bool] | None:
-        """`decode` with a third item, ``exact``: the row is what reading its JSON back gives (the
-        message's codec decoded it, it is `json_exact` and the timestamp is a finite float)."""
+    def decode(self, t: float, can_id: int, extended: bool, data: bytes) -> tuple[DbcMessage, dict, bool] | None:
+        """``(entry, row, exact)`` of one frame: its decoded row ``{"timestamp": t, signal: value, ...,
+        "e2e_ok"}``, and whether the row is what reading its JSON back gives (the message's codec
+        decoded it, it is `json_exact` and the timestamp is a finite float)."""
         entry = self.by_id.get((can_id, extended))
         if entry is None:
             self.unknown_ids += 1
@@ -111,17 +107,3 @@ class FrameDecoder:
             row["e2e_ok"] = e2e_p01_ok(data, entry.e2e_data_id)
         # (a timestamp that is not a finite float is not read back as itself)
         return entry, row, codec is not None and entry.exact and t.__class__ is float and t - t == 0.0
-
-    def decode_many(self, frames: list) -> tuple[list, list, list, list]:
-        """`decode_exact` of every frame ``(t, log ns, id, extended, data)`` in turn: ``(entries, log
-        times, rows, exact)`` of those that decode, in their order."""
-        decode = self.decode_exact
-        entries, times, rows, exact = [], [], [], []
-        for t, log_ns, can_id, extended, data in frames:
-            got = decode(t, can_id, extended, data)
-            if got is not None:
-                entries.append(got[0])
-                times.append(log_ns)
-                rows.append(got[1])
-                exact.append(got[2])
-        return entries, times, rows, exact

@@ -7,7 +7,7 @@ wrote it; `KeptCopy` keeps them in write order (the file's order): the raw frame
 fields the ``/can/`` record was made of (the payload as bytes: its hex, which only the trace
 hash needs, is derived then), a decoded
 topic's record as its row where the row is what reading its JSON gives (`FrameDecoder.
-decode_many` proves it per message: the compiled codec's integers and finite floats; the
+decode` proves it per message: the compiled codec's integers and finite floats; the
 others are decoded from their JSON bytes as the reader would), every other record as the
 JSON bytes written. `KeptCopy.recording` assembles them with the reader's own code
 (`reader._assemble`: the other records are decoded from the very bytes in the file), so the
@@ -86,24 +86,18 @@ class KeptCopy:
 
     def decoded_rows(self, channel_ids: list, log_ns: list, rows: list, data: list) -> None:
         """Decoded-topic records, in write order: ``rows[i]`` must be what `loads` gives for
-        ``data[i]`` (`hil_sim.recording.decoding.FrameDecoder.decode_many` says which rows are)."""
+        ``data[i]`` (`hil_sim.recording.decoding.FrameDecoder.decode` says which rows are)."""
         if not self.usable:
             return
         self._n += len(rows)
         if self._n > self.limit:
             self.drop()
             return
-        for kept, new in zip(self.decoded, (channel_ids, log_ns, rows, data)):
-            kept.extend(new)
-
-    def decoded_row(self, channel_id: int, log_ns: int, row: dict, data: bytes) -> None:
-        """`decoded_rows` of one record."""
-        if self.usable and self._count():
-            cids, lts, rows, datas = self.decoded
-            cids.append(channel_id)
-            lts.append(log_ns)
-            rows.append(row)
-            datas.append(data)
+        cids, lts, kept_rows, datas = self.decoded
+        cids += channel_ids
+        lts += log_ns
+        kept_rows += rows
+        datas += data
 
     def add_metadata(self, name: str, metadata: dict) -> None:
         if self.usable:

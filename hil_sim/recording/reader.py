@@ -259,7 +259,7 @@ def _decode_raw(frames: Frames, channel: str, msg_rows: dict, msg_times: dict) -
         got = decoder.decode(t, int(frames.id[i]), bool(frames.extended[i]), frames.data[i])
         if got is None:
             continue
-        entry, row = got
+        entry, row, _exact = got
         name = entry.message.name            # (its topic is /<channel>/<name>)
         msg_rows[name].append(row)
         msg_times[name].append(t)

@@ -301,6 +301,11 @@ class Recorder:
 
     def _put(self, channel_id: int, log_ns: int, data: bytes) -> None:
         """One record to the file (the flush clock looked at after it)."""
+        self._append_record(channel_id, log_ns, data)
+        self._flush_if_due()
+
+    def _append_record(self, channel_id: int, log_ns: int, data: bytes) -> None:
+        """One record to the file (`_put` without the look at the flush clock)."""
         if self._append is not None:
             self._append.add(channel_id, log_ns, data)
         else:
@@ -309,7 +314,6 @@ class Recorder:
         self._dirty = True
         if log_ns > self._last_log_ns:
             self._last_log_ns = log_ns
-        self._flush_if_due()
 
     def _flush_if_due(self) -> None:
         now = time.monotonic()
@@ -347,110 +351,98 @@ class Recorder:
         with self._lock:
             if self._closed:
                 return
-            log_ns = self._ns(t)
-            # the record {"timestamp", "id", "extended", "dlc", "data", "sender", "error_frame",
-            # "remote_frame", "fd", "process"} as dumps writes it
-            node = process if error else self._senders.node_of(can_id, extended, process)
-            self._add(self._frame_channel, log_ns, self._frame_json(
-                t, can_id, extended, dlc, data.hex(), node, error, remote, fd, process))
-            if self._kept is not None:
-                self._kept.frame(log_ns, t, can_id, extended, dlc, data if data.__class__ is bytes else bytes(data),
-                                 node, error, remote, fd, process)
-            self.frames += 1
-            if error:
-                self.error_frames += 1
-                return
-            if remote or self._decoder is None:
-                return
-            if self._deferred is not None:
-                self._deferred.append((t, log_ns, can_id, extended, data))
-                return
-            self._write_decoded_one(t, log_ns, can_id, extended, data)
-
-    def _write_decoded_one(self, t: float, log_ns: int, can_id: int, extended: bool, data: bytes) -> None:
-        """`_write_decoded` of one frame (live decoding: one a frame), the same record and kept row."""
-        got = self._decoder.decode_exact(t, can_id, extended, data)
-        if got is None:
-            return
-        entry, row, exact = got
-        body = dumps_row(row)
-        cid = entry.channel_id or self._message_channel(entry)
-        if self._kept is not None:
-            self._kept.decoded_row(cid, log_ns, row if exact else loads(body), body)
-        self._put(cid, log_ns, body)
-        self.decoded += 1
-
-    def write_fields_many(self, frames: list) -> None:
-        """`write_fields` of each ``(t, id, extended, remote, error, fd, dlc, data, process)`` in
-        ``frames``, in order: the same records, copy and decoded topics, written in one piece
-        (`_MessageAppender.add_many`) under one look at the lock and the flush clock (an in-process
-        bench hands its recorder every frame of a delivery so, `hil_sim.recording.pump`)."""
-        if not frames:
-            return
-        with self._lock:
-            if self._closed:
-                return
-            if self._append is None or (self._deferred is None and self._decoder is not None):
-                for f in frames:             # (live decoding: each frame's decoded record after it)
-                    self.write_fields(*f)
-                return
-            ns, node_of, frame_json = self._ns, self._senders.node_of, self._frame_json
-            kept, deferred, decoder = self._kept, self._deferred, self._decoder
-            log_times, datas = [], []
-            for t, can_id, extended, remote, error, fd, dlc, data, process in frames:
-                log_ns = ns(t)
-                node = process if error else node_of(can_id, extended, process)
-                log_times.append(log_ns)
-                datas.append(frame_json(t, can_id, extended, dlc, data.hex(), node, error, remote, fd, process))
-                if kept is not None:
-                    kept.frame(log_ns, t, can_id, extended, dlc, data if data.__class__ is bytes else bytes(data),
-                               node, error, remote, fd, process)
-                if error:
-                    self.error_frames += 1
-                elif not remote and decoder is not None:
-                    deferred.append((t, log_ns, can_id, extended, data))
-            n = len(frames)
-            self._append.add_many([self._frame_channel] * n, log_times, datas)
-            self.frames += n
-            self._dirty = True
-            last = max(log_times)
-            if last > self._last_log_ns:
-                self._last_log_ns = last
+            self._frame(t, can_id, extended, remote, error, fd, dlc, data, process)
             self._flush_if_due()
+
+    def write_fields_many(self, frames) -> None:
+        """`write_fields` of each ``(t, id, extended, remote, error, fd, dlc, data, process)`` in
+        ``frames``, in order, under one look at the lock and the flush clock (an in-process bench
+        hands its recorder every frame of a delivery so, `hil_sim.recording.pump`)."""
+        with self._lock:
+            if self._closed or not frames:
+                return
+            frame = self._frame
+            for fields in frames:
+                frame(*fields)
+            self._flush_if_due()
+
+    def _frame(self, t: float, can_id: int, extended: bool, remote: bool, error: bool, fd: bool,
+               dlc: int, data: bytes, process: str) -> None:
+        """One frame's ``/can/`` record, and (decoding live) its decoded record after it, or (deferred)
+        the frame kept for the close; the lock held, the flush clock left to the caller."""
+        log_ns = self._ns(t)
+        # the record {"timestamp", "id", "extended", "dlc", "data", "sender", "error_frame",
+        # "remote_frame", "fd", "process"} as dumps writes it
+        node = process if error else self._senders.node_of(can_id, extended, process)
+        self._append_record(self._frame_channel, log_ns, self._frame_json(
+            t, can_id, extended, dlc, data.hex(), node, error, remote, fd, process))
+        if self._kept is not None:
+            self._kept.frame(log_ns, t, can_id, extended, dlc, data if data.__class__ is bytes else bytes(data),
+                             node, error, remote, fd, process)
+        self.frames += 1
+        if error:
+            self.error_frames += 1
+        elif remote or self._decoder is None:
+            pass
+        elif self._deferred is not None:
+            self._deferred.append((t, log_ns, can_id, extended, data))
+        else:
+            self._write_decoded(((t, log_ns, can_id, extended, data),))
 
     _BATCH = 1024                  # decoded records written between two looks at the flush clock
 
-    def _write_decoded(self, frames: list) -> None:
-        """The decoded-topic records of ``frames`` (``(t, log ns, id, extended, data)``, in order), as
-        one `_add` each would write them: each channel registered just before its first record, the
-        flush clock looked at every `_BATCH` records; the kept copy takes the rows themselves where
-        they are what reading their JSON gives (`FrameDecoder.decode_many`), else that JSON read."""
-        entries, log_ns, rows, exact = self._decoder.decode_many(frames)
-        n = len(rows)
-        if not n:
-            return
-        datas = [dumps_row(row) for row in rows]
-        first: dict[int, int] = {}             # a channel not registered yet: the index of its first record
-        for i, entry in enumerate(entries):
-            if not entry.channel_id and id(entry) not in first:
-                first[id(entry)] = i
-        cuts = sorted(set(first.values()) | set(range(0, n, self._BATCH)) | {n})
-        cids: list[int] = []
-        for a, b in zip(cuts, cuts[1:]):
-            seg = [self._message_channel(entries[a])] + [e.channel_id for e in entries[a + 1:b]]
-            cids += seg
-            if self._append is not None:
-                self._append.add_many(seg, log_ns[a:b], datas[a:b])
-            else:
-                for cid, lt, data in zip(seg, log_ns[a:b], datas[a:b]):
-                    self._writer.add_message(channel_id=cid, log_time=lt, data=data, publish_time=lt)
-            self._dirty = True
-            self._flush_if_due()
-        self._last_log_ns = max(self._last_log_ns, max(log_ns))
-        self.decoded += n
-        if self._kept is not None:
-            self._kept.decoded_rows(cids, log_ns, [row if ok else loads(data)
-                                                   for row, ok, data in zip(rows, exact, datas)], datas)
+    def _write_decoded(self, frames) -> None:
+        """The decoded-topic records of ``frames`` (``(t, log ns, id, extended, data)``, in order: one
+        frame's as it is written when decoding live, all at close when deferred), each channel
+        registered just before its first record, written in one piece (`_MessageAppender.add_many`)
+        between registrations and every `_BATCH` records (a look at the flush clock); the kept copy
+        takes a row itself where it is what reading its JSON gives (`FrameDecoder.decode`: ``exact``),
+        else that JSON read."""
+        decode, kept, batch = self._decoder.decode, self._kept, self._BATCH
+        cids, log_times, datas, rows = [], [], [], []
+        a = 0                                  # the first record not written yet
+        for t, log_ns, can_id, extended, data in frames:
+            got = decode(t, can_id, extended, data)
+            if got is None:
+                continue
+            entry, row, exact = got
+            cid = entry.channel_id
+            if not cid or len(datas) - a >= batch:
+                if len(datas) > a:
+                    self._put_many(cids[a:], log_times[a:], datas[a:])
+                    a = len(datas)
+                if not cid:
+                    cid = self._message_channel(entry)
+            body = dumps_row(row)
+            cids.append(cid)
+            log_times.append(log_ns)
+            datas.append(body)
+            if kept is not None:
+                rows.append(row if exact else loads(body))
+        if a == 0:
+            if not datas:
+                return
+            self._put_many(cids, log_times, datas)
+        elif a < len(datas):
+            self._put_many(cids[a:], log_times[a:], datas[a:])
+        self.decoded += len(datas)
+        if kept is not None:
+            kept.decoded_rows(cids, log_times, rows, datas)
+
+    def _put_many(self, cids: list, log_times: list, datas: list) -> None:
+        """`_put` of each record in turn, the flush clock looked at after the last."""
+        if self._append is None:
+            for cid, lt, data in zip(cids, log_times, datas):
+                self._writer.add_message(channel_id=cid, log_time=lt, data=data, publish_time=lt)
+        elif len(datas) == 1:
+            self._append.add(cids[0], log_times[0], datas[0])
+        else:
+            self._append.add_many(cids, log_times, datas)
+        self._dirty = True
+        last = max(log_times)
+        if last > self._last_log_ns:
+            self._last_log_ns = last
+        self._flush_if_due()
 
     def write_side(self, topic: str, t_s: float, payload: Mapping, sent_json: bytes | None = None) -> None:
         """Record one side-channel record (``/plant/truth``, ``/events``, ...). ``sent_json``: the

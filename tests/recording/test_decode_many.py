@@ -1,7 +1,8 @@
-"""The recorder's batch paths at close: `FrameDecoder.decode_many` is `decode` frame by frame, and
-live decoding one frame at a time writes what the batch path writes for it; a
-row it calls exact is what reading its JSON back gives, to the bit; the decoded-message tables of
-a `Recording` are built when first read, the same tables as built at once."""
+"""The recorder's one path for frames and decoded records: `Recorder.write_fields_many` of a
+delivery writes what `write_fields` frame by frame writes (the file byte for byte, the kept rows bit
+for bit), decoding live or deferred to the close, and the decoded records of both are the same; a
+row `FrameDecoder.decode` calls exact is what reading its JSON back gives, to the bit; the
+decoded-message tables of a `Recording` are built when first read, the same tables as built at once."""
 from __future__ import annotations
 
 import math
@@ -9,6 +10,7 @@ import random
 import threading
 
 import numpy as np
+import pytest
 
 from hil_sim.core.dbc import load_dbc
 from hil_sim.core.jsonsafe import loads
@@ -32,50 +34,65 @@ def _frames(db, n: int, seed: int) -> list:
     return out
 
 
-def test_decode_many_is_decode_frame_by_frame():
-    db = load_dbc()
-    frames = _frames(db, 3000, seed=7)
-    one, many = FrameDecoder(db, "eawd0"), FrameDecoder(db, "eawd0")
-    want = []
-    for t, lt, can_id, ext, data in frames:
-        got = one.decode(t, can_id, ext, data)
-        if got is not None:
-            want.append((got[0].topic, lt, got[1]))
-    entries, times, rows, exact = many.decode_many(frames)
-    assert [(e.topic, lt, r) for e, lt, r in zip(entries, times, rows)] == want
-    for (_t, _lt, w), r in zip(want, rows):
-        assert [type(v) for v in w.values()] == [type(v) for v in r.values()]
-    assert (many.unknown_ids, many.decode_errors, many.error_ids) == (one.unknown_ids, one.decode_errors,
-                                                                      one.error_ids)
-    assert one.unknown_ids > 0 and one.decode_errors > 0          # the odd frames are there
-    assert 0 < sum(exact) < len(exact)
-
-
-def _live(path, db, frames, batch: bool):
-    """``frames`` through a live-decoding recorder that keeps its copy: one `_write_decoded_one` a
-    frame, or (``batch``) `_write_decoded` of a one-frame list; the file's bytes and the kept rows."""
+def _write(path, db, frames, decode, batches: bool):
+    """``frames`` through a recorder that keeps its copy (the flush clock off): `write_fields` a frame,
+    or (``batches``) `write_fields_many` of runs of 1-40 frames; the file's bytes, the kept decoded
+    rows and the stats."""
     from hil_sim.recording import Recorder
 
-    rec = Recorder(path, db, "eawd0", chunk_size=2048, flush_interval_s=1e9, keep=True)
-    if batch:
-        rec._write_decoded_one = lambda *frame: rec._write_decoded([frame])
-    for k, (t, _lt, can_id, ext, data) in enumerate(frames):
-        rec.write_fields(t, can_id, ext, False, False, False, len(data), data, "P")
-        if k % 50 == 0:
-            rec.write_side("/plant/truth", t, {"k": k})
+    rec = Recorder(path, db, "eawd0", chunk_size=2048, flush_interval_s=1e9, keep=True, decode=decode)
+    fields = [(t, can_id, ext, False, False, False, len(data), data, "P") for t, _lt, can_id, ext, data in frames]
+    fields[7:7] = [(0.007, 0x0, False, False, True, False, 0, b"", "P"),       # an error frame, a remote frame
+                   (0.007, frames[3][2], frames[3][3], True, False, False, 0, b"", "P")]
+    rnd = random.Random(2)
+    for block in range(0, len(fields), 50):              # a side record after every 50 frames
+        k, end = block, min(block + 50, len(fields))
+        while k < end:
+            n = min(rnd.randint(1, 40), end - k)
+            if batches:
+                rec.write_fields_many(fields[k:k + n])
+            else:
+                for f in fields[k:k + n]:
+                    rec.write_fields(*f)
+            k += n
+        rec.write_side("/plant/truth", fields[end - 1][0], {"k": block})
     rec.close()
     cids, lts, rows, datas = rec._kept.decoded
     return path.read_bytes(), (cids, lts, [_bits(r) for r in rows], datas), rec.stats
 
 
-def test_live_decoding_one_frame_at_a_time_is_the_batch_path_of_one_frame(tmp_path):
+@pytest.mark.parametrize("decode", [True, "deferred"])
+def test_a_delivery_at_once_is_its_frames_one_by_one(tmp_path, decode):
     db = load_dbc()
     frames = _frames(db, 3000, seed=5)
-    one = _live(tmp_path / "one.mcap", db, frames, batch=False)
-    batch = _live(tmp_path / "batch.mcap", db, frames, batch=True)
-    assert len(one[0]) > 50_000 and one[0] == batch[0]              # the same file, byte for byte
-    assert one[1] == batch[1] and len(one[1][0]) > 2000            # the same kept rows, bit for bit
-    assert one[2] == batch[2] and one[2]["decode_errors"] > 0 and one[2]["unknown_ids"] > 0
+    one = _write(tmp_path / "one.mcap", db, frames, decode, batches=False)
+    many = _write(tmp_path / "many.mcap", db, frames, decode, batches=True)
+    assert len(one[0]) > 50_000 and one[0] == many[0]               # the same file, byte for byte
+    assert one[1] == many[1] and len(one[1][0]) > 2000             # the same kept rows, bit for bit
+    assert one[2] == many[2] and one[2]["decode_errors"] > 0 and one[2]["unknown_ids"] > 0
+    assert one[2]["error_frames"] == 1
+
+
+def test_live_and_deferred_decoding_write_the_same_decoded_records(tmp_path):
+    """The decoded records, decoding live (each after its frame) and at close, are the same records
+    per topic; only where they are in the file differs."""
+    from hil_sim.recording import read_recording
+
+    db = load_dbc()
+    frames = _frames(db, 3000, seed=9)
+    got = {}
+    for decode in (True, "deferred"):
+        _write(tmp_path / f"{decode}.mcap", db, frames, decode, batches=True)
+        rec = read_recording(tmp_path / f"{decode}.mcap", require_truth=False)
+        got[decode] = {name: [_bits(r) for r in table_rows(rec, name)] for name in rec.messages}
+    assert got[True] == got["deferred"] and sum(map(len, got[True].values())) > 2000
+
+
+def table_rows(rec, name: str) -> list[dict]:
+    table = rec.messages[name]
+    cols = list(table)
+    return [{c: (v.item() if hasattr(v, "item") else v) for c, v in zip(cols, vals)}
+            for vals in zip(*(table[c] for c in cols))]
 
 
 def _bits(row: dict) -> list:
@@ -89,10 +106,12 @@ def test_an_exact_row_is_what_its_json_reads_back_as():
     assert all(json_exact(m) for m in db.messages)
     dec = FrameDecoder(db, "eawd0")
     frames = _frames(db, 6000, seed=11)
-    entries, times, rows, exact = dec.decode_many(frames)
     checked = 0
-    for entry, lt, row, ok in zip(entries, times, rows, exact):
-        t, _lt, _id, _ext, data = frames[lt // 1_000_000]
+    for t, _lt, can_id, ext, data in frames:
+        got = dec.decode(t, can_id, ext, data)
+        if got is None:
+            continue
+        entry, row, ok = got
         # not exact: a payload of another length (cantools decoded it) or a timestamp not a finite float
         assert ok == (len(data) == entry.message.length and isinstance(t, float) and math.isfinite(t))
         if ok:

@@ -184,7 +184,7 @@ def test_a_non_finite_timestamp_takes_the_log_time_in_the_file_and_in_the_copy(t
             for cid, body in zip(cids, (frame, row_json, truth)):
                 w.add_message(channel_id=cid, log_time=log_ns, data=body, publish_time=log_ns)
             kept.frame(log_ns, value, lat.frame_id, False, len(data), data, "VCU", False, False, False, "VCU")
-            kept.decoded_row(cids[1], log_ns, row, row_json)
+            kept.decoded_rows([cids[1]], [log_ns], [row], [row_json])
             kept.message(cids[2], log_ns, truth)
         w.finish()
     want_t = [0.01, 0.02, 0.03, 0.04, 0.05, 0.06]
