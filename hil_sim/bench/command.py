@@ -59,8 +59,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--timeout", type=float, default=None,
                    help="wall-clock limit for the run [s] (default: generous, from the duration)")
     p.add_argument("--start-timeout", type=float, default=None, metavar="S",
-                   help="wall clock: every node up (ECUs sending, the plant built) within S seconds, "
-                        "else the bench stops with one line naming the late node(s) (default 60)")
+                   help="wall clock: every node up within S seconds of the processes' launch (the time "
+                        "origin of the start_gate event's up_s too): each ECU has sent a frame of a message "
+                        "the DBC has it send, the plant said ready at its start gate (built, on the bus); "
+                        "else the bench stops with one line naming each late node and the rule it "
+                        "failed, exit 3 (default 120)")
     add_bus_arguments(p)
 
 

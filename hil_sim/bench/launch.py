@@ -27,7 +27,9 @@ STOP_FAST_WAIT_S = 0.5          # a stop by signal: how long the processes get t
 # SIGTERM (milliseconds normally; on a loaded 2-core machine 1 s was not always enough, and the
 # SIGKILL then lost an ECU's task statistics from the recording)
 STOP_WAIT_S = 5.0
-START_TIMEOUT_S = 60.0          # wall clock: every node up within this (`Launch._open_start_gate`)
+# wall clock: every node up within this of the launch (`Launch._open_start_gate`); a VCU took 40.4 s
+# to come up beside a pytest run on the 2 loaded cores, so 60 s was tight
+START_TIMEOUT_S = 120.0
 # wall clock: the gate opens this long after the last node came up. A test run (dlc-high-mu, load 6)
 # that started the moment the last one was up had every ECU's frames 33-50 ms apart in the plant's
 # first 10 ms (the processes' first second after their imports): DTCs at the run's start
@@ -153,6 +155,7 @@ class Launch:
         self.stop_event = None                     # set by the supervisor: a stop ends the start wait
         self.nodes_seen: dict[str, float] = {}     # wall clock: ECU -> when the recorder saw its first frame
         self.plant_ready = False                   # wall clock: the plant said ready at its gate
+        self.t_plant_ready: float | None = None    # ... when (monotonic)
         self.t_launch: float | None = None         # when the participants were started (monotonic)
         self.t_start_gate: float | None = None     # wall clock: when the gate opened (monotonic)
         self._gate = None
@@ -293,10 +296,9 @@ class Launch:
         return list(self.participants)
 
     def wall_start_gate(self) -> bool:
-        """The wall clock's start barrier applies: a plant among the participants (any
-        interface). Before it the ECUs were started first and the plant once they sent, on
-        hilsim only (on socketcan all four together: the plant could start its manoeuvre before
-        the VCU ran), and the plant's time 0 was whenever it had been built."""
+        """The wall clock's start barrier applies: a plant among the participants (any interface).
+        Every process starts at once, the plant with ``--start-gate`` (`_start_gated`); its time 0
+        comes when every node is up (`_open_start_gate`)."""
         return self.cfg.clock == "wall" and "plant" in self.participants
 
     def _start_gated(self, child: Child, env: dict) -> None:
@@ -329,52 +331,86 @@ class Launch:
         """The ECU nodes (DBC names) the start gate waits for, in participant order."""
         return [NODE_OF[n] for n in self.participants if n != "plant" and n in NODE_OF]
 
-    def _open_start_gate(self) -> None:
-        """Wait until every node is up (`start_waiting`), then let the plant start (its time 0).
-        Every node up, it waits ``START_SETTLE_S`` more (the last processes' first second). A
-        process that exits meanwhile, a stop, or the start timeout (``--start-timeout``)
-        without every node up ends the bench with a message naming the node(s)."""
-        import select
+    def start_late(self, timeout_s: float) -> str:
+        """The start timeout's one line: the nodes not up within ``timeout_s`` of the launch, each
+        with the rule it failed (an ECU: no frame of a message the DBC has it send; the plant: no
+        ready at its start gate)."""
+        waiting = self.start_waiting()
+        ecus = [n for n in waiting if n != "PLANT"]
+        rules = []
+        if ecus:
+            rules.append(f"no frame from {', '.join(ecus)} (a message the DBC has {'it' if len(ecus) == 1 else 'each'} "
+                         "send) on the bus")
+        if "PLANT" in waiting:
+            rules.append("the plant did not say ready at its start gate (built and on the bus)")
+        return f"start: {', '.join(waiting)} not up within {timeout_s:g} s of the launch: {'; '.join(rules)}"
 
+    def _open_start_gate(self) -> None:
+        """Wait until every node is up (`_wait_until_up`), then let the plant start (its time 0,
+        `_let_plant_go`); the gate's pipe ends are closed either way (the plant sees GO closed
+        without a byte when the run does not start)."""
         r_ready, w_go = self._gate
-        timeout_s = float(getattr(self.cfg, "start_timeout_s", None) or START_TIMEOUT_S)
-        t0 = self.t_launch
-        deadline = time.monotonic() + timeout_s
-        t_plant = None
         try:
-            while True:
-                if not self.plant_ready and select.select([r_ready], [], [], 0.0)[0]:
-                    self.plant_ready = os.read(r_ready, 1) == b"r"   # b"": it exited (below)
-                    t_plant = time.monotonic()
-                if not self.start_waiting() and time.monotonic() >= max(t_plant, *self.nodes_seen.values()) \
-                        + START_SETTLE_S:
-                    os.write(w_go, b"g")
-                    self.t_start_gate = time.monotonic()
-                    up = {node: round(t - t0, 3) for node, t in self.nodes_seen.items()}
-                    up["PLANT"] = round(t_plant - t0, 3)
-                    # on the recording's time line: the latest frame's bus time (the ECUs' events
-                    # carry their own clocks' times)
-                    t_bus = self._last_frame_t_s
-                    self.recorder.write_side("/events", t_bus, {"kind": "start_gate", "t_s": t_bus, "up_s": up,
-                                                                "go_s": round(self.t_start_gate - t0, 3)})
-                    # every node seen: the recorder's own sender_of again, from its next round
-                    # (`RecorderThread._pump`), not a wrapper call per frame for the whole run
-                    self.rec_thread.sender_of = self._recorder_sender_of
-                    return
-                for name, child in self.children.items():
-                    if not child.alive():
-                        raise BenchFailure(f"process '{name}' exited at start (code {child.proc.returncode}) "
-                                           f"before the run began; last log lines:\n" + child.tail())
-                if self.stop_event is not None and self.stop_event.is_set():
-                    return                  # a signal: the supervisor stops (the plant sees GO closed)
-                if time.monotonic() > deadline:
-                    raise BenchFailure(f"start: {', '.join(self.start_waiting())} not up within {timeout_s:g} s "
-                                       f"(the run starts once every ECU sends and the plant is built)")
-                time.sleep(0.02)
+            if self._wait_until_up(r_ready):
+                self._let_plant_go(w_go)
         finally:
             os.close(r_ready)
             os.close(w_go)
             self._gate = None
+
+    def _wait_until_up(self, r_ready: int) -> bool:
+        """Poll until every node is up (`start_waiting`) and ``START_SETTLE_S`` has passed since the
+        last came up (the last processes' first second). False: a stop (signal). A process that
+        exits meanwhile, or the start timeout (``--start-timeout``, counted from the launch like
+        the nodes' up times) without every node up: `BenchFailure` naming the node(s)."""
+        timeout_s = float(self.cfg.start_timeout_s or START_TIMEOUT_S)
+        deadline = self.t_launch + timeout_s
+        while True:
+            if not self.plant_ready and self._plant_said_ready(r_ready):
+                self.t_plant_ready = time.monotonic()
+            if not self.start_waiting() and \
+                    time.monotonic() >= max(self.t_plant_ready, *self.nodes_seen.values()) + START_SETTLE_S:
+                return True
+            self._check_alive_at_start()
+            if self.stop_event is not None and self.stop_event.is_set():
+                return False                # a signal: the supervisor stops (the plant sees GO closed)
+            if time.monotonic() > deadline:
+                raise BenchFailure(self.start_late(timeout_s))
+            time.sleep(0.02)
+
+    def _check_alive_at_start(self) -> None:
+        """`BenchFailure` naming a process that exited before the run began, with its last log lines."""
+        for name, child in self.children.items():
+            if not child.alive():
+                raise BenchFailure(f"process '{name}' exited at start (code {child.proc.returncode}) "
+                                   f"before the run began; last log lines:\n" + child.tail())
+
+    def _plant_said_ready(self, r_ready: int) -> bool:
+        """The plant's ready byte, if it is there (a read of b"": it exited, `_wait_until_up` says)."""
+        import select
+
+        if not select.select([r_ready], [], [], 0.0)[0]:
+            return False
+        self.plant_ready = os.read(r_ready, 1) == b"r"
+        return self.plant_ready
+
+    def _let_plant_go(self, w_go: int) -> None:
+        """Open the gate (the plant's time 0), record when each node was up and when the gate opened
+        (a ``start_gate`` event, seconds since the launch), and give the recorder its own
+        ``sender_of`` back."""
+        os.write(w_go, b"g")
+        self.t_start_gate = time.monotonic()
+        t0 = self.t_launch
+        up = {node: round(t - t0, 3) for node, t in self.nodes_seen.items()}
+        up["PLANT"] = round(self.t_plant_ready - t0, 3)
+        # on the recording's time line: the latest frame's bus time (the ECUs' events carry their
+        # own clocks' times)
+        t_bus = self._last_frame_t_s
+        self.recorder.write_side("/events", t_bus, {"kind": "start_gate", "t_s": t_bus, "up_s": up,
+                                                    "go_s": round(self.t_start_gate - t0, 3)})
+        # every node seen: the recorder's own sender_of again, from its next round
+        # (`RecorderThread._pump`), not a wrapper call per frame for the whole run
+        self.rec_thread.sender_of = self._recorder_sender_of
 
     def _see_senders(self, sender_of: Callable) -> Callable:
         """The recorder's ``sender_of``, noting which ECUs the bus has carried frames from (by

@@ -7,6 +7,7 @@ to 4 s (the first saturation, the settling of the slip regulation) to keep the w
 from __future__ import annotations
 
 import json
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -156,11 +157,90 @@ def test_a_node_that_never_comes_up_stops_the_wall_clock_bench_with_one_line(tmp
     assert proc.returncode == 3, proc.stderr[-800:]
     last = proc.stderr.strip().splitlines()[-1]
     # the plant may not be built within 3 s either on a loaded machine: it is named too then
-    assert last.startswith("hil-sim bench: start: VCU") and "not up within 3 s" in last, last
+    assert last.startswith("hil-sim bench: start: VCU") and "not up within 3 s of the launch" in last, last
+    assert "no frame from VCU (a message the DBC has it send) on the bus" in last, last
+    assert ("PLANT" in last) == ("the plant did not say ready at its start gate" in last), last
     assert not s.get("completed") and not s.get("sim_time_s") and s["failure"].startswith("start: VCU"), s
+    assert no_processes_left(ch)
+
+
+@pytest.mark.slow
+def test_a_plant_that_never_says_ready_is_named_with_its_rule(tmp_path):
+    """The plant never gets to its start gate (its process sleeps for a minute): the one line names
+    it with the rule it failed (ready at the gate), not the ECUs' (a frame on the bus)."""
+    proc, s, ch = _late_bench(tmp_path / "noplant", "plant", 60.0, "--scenario", "launch-high-mu",
+                              "--duration", "2", "--start-timeout", "3")
+    assert proc.returncode == 3, proc.stderr[-800:]
+    last = proc.stderr.strip().splitlines()[-1]
+    # (an ECU not sending within 3 s on a loaded machine is named too, before the plant)
+    assert re.match(r"hil-sim bench: start: (VCU, |MCU_F, |MCU_R, )*PLANT not up within 3 s of the launch: ", last), last
+    assert last.endswith("the plant did not say ready at its start gate (built and on the bus)"), last
+    assert not s.get("completed") and not s.get("sim_time_s"), s
     assert no_processes_left(ch)
 
 
 def test_start_timeout_needs_the_wall_clock(tmp_path):
     proc, _ = bench(tmp_path / "x", "--scenario", "launch-high-mu", "--start-timeout", "3")
     assert proc.returncode == 2 and "--start-timeout 3: expected a limit > 0 s, with --clock wall only" in proc.stderr
+
+
+def _gate_launch(tmp_path, **cfg):
+    from types import SimpleNamespace
+
+    from hil_sim.bench.launch import Launch
+
+    return Launch(SimpleNamespace(out_dir=tmp_path, clock="wall", **cfg))
+
+
+def test_the_start_timeout_line_names_each_late_node_with_the_rule_it_failed(tmp_path):
+    launch = _gate_launch(tmp_path, start_timeout_s=3.0)
+    launch.nodes_seen = {"MCU_F": 1.0}
+    assert launch.start_late(3.0) == (
+        "start: VCU, MCU_R, PLANT not up within 3 s of the launch: no frame from VCU, MCU_R (a message the "
+        "DBC has each send) on the bus; the plant did not say ready at its start gate (built and on the bus)")
+    launch.nodes_seen = {"MCU_F": 1.0, "MCU_R": 1.0, "VCU": 2.0}
+    assert launch.start_late(120.0) == ("start: PLANT not up within 120 s of the launch: the plant did not "
+                                        "say ready at its start gate (built and on the bus)")
+    launch.nodes_seen, launch.plant_ready = {"MCU_F": 1.0, "MCU_R": 1.0}, True
+    assert launch.start_late(3.0) == ("start: VCU not up within 3 s of the launch: no frame from VCU (a message "
+                                      "the DBC has it send) on the bus")
+
+
+class _Clock:
+    """``time`` for `hil_sim.bench.launch` on a clock of its own: ``sleep`` moves it on."""
+
+    def __init__(self, now: float):
+        self.now = now
+
+    def monotonic(self) -> float:
+        return self.now
+
+    def sleep(self, dt: float) -> None:
+        self.now += dt
+
+
+@pytest.mark.parametrize("timeout_s,default", [(5.0, False), (None, True)])
+def test_the_start_timeout_counts_from_the_launch(tmp_path, monkeypatch, timeout_s, default):
+    """The start timeout has the nodes' up times' origin, the launch: a wait that begins 4 s after
+    it (the processes slow to start) gives up 5 s after the launch, not 5 s after the wait began;
+    without ``--start-timeout`` the limit is `START_TIMEOUT_S` (120 s: a VCU took 40.4 s to come up
+    beside a pytest run)."""
+    import os
+
+    from hil_sim.bench import launch as L
+
+    assert L.START_TIMEOUT_S == 120.0
+    clock = _Clock(100.0)
+    monkeypatch.setattr(L, "time", clock)
+    launch = _gate_launch(tmp_path, start_timeout_s=timeout_s)
+    launch.t_launch = 100.0
+    clock.now = 104.0                        # the participants took 4 s to start
+    r_ready, w_ready = os.pipe()             # a plant that never says ready
+    try:
+        with pytest.raises(L.BenchFailure, match="not up within"):
+            launch._wait_until_up(r_ready)
+    finally:
+        os.close(r_ready)
+        os.close(w_ready)
+    limit = L.START_TIMEOUT_S if default else timeout_s
+    assert 100.0 + limit < clock.now <= 100.0 + limit + 0.05, clock.now
