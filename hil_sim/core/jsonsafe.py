@@ -97,41 +97,53 @@ def _float_text(v: float) -> bytes:
     return float.__repr__(v).encode()
 
 
-def _for_msgspec(obj):
-    """``obj`` (a dict or list) with every value whose msgspec text is not ``json.dumps``' as that
-    text (`msgspec.Raw`): a copy where one is, else ``obj`` itself; `_NotPlain` for anything
+_INT_MIN, _INT_END = -(1 << 63), 1 << 64     # the integers msgspec reads back as themselves
+
+
+def _for_msgspec(obj) -> tuple:
+    """``(value, reads_back)``: ``obj`` (a dict, list or tuple) with every value whose msgspec text
+    is not ``json.dumps``' as that text (`msgspec.Raw`: the floats outside repr()'s positional range,
+    NaN and the infinities; strings that need escapes), a copy where one is, else ``obj`` itself;
+    ``reads_back``: ``obj`` is a flat dict of numbers that `loads` of the text gives back value for
+    value (finite floats, integers within 64 bits, e.g. the plant's truth). `_NotPlain` for anything
     other than dicts with plain string keys, lists, tuples, str, int, float, bool and None."""
-    items = obj.items() if obj.__class__ is dict else enumerate(obj)
-    out = None if obj.__class__ is not tuple else list(obj)
-    for k, v in items:
-        if obj.__class__ is dict and (k.__class__ is not str or not _plain_str(k)):
-            raise _NotPlain
+    is_dict = obj.__class__ is dict
+    if is_dict and not _plain_keys(obj):
+        raise _NotPlain
+    out = None
+    back = is_dict
+    for k, v in (obj.items() if is_dict else enumerate(obj)):
         c = v.__class__
         if c is float:
-            a = v if v >= 0.0 else -v
-            if _POSITIONAL_MIN <= a < _POSITIONAL_END or a == 0.0:
+            if _POSITIONAL_MIN <= (v if v >= 0.0 else -v) < _POSITIONAL_END or v == 0.0:
                 continue
+            back = back and v - v == 0.0              # NaN, inf: read back as other objects
             new = _RAW(_float_text(v))
-        elif c is int or c is bool or v is None:
+        elif c is int:
+            back = back and _INT_MIN <= v < _INT_END
+            continue
+        elif c is bool or v is None:
+            back = False
             continue
         elif c is str:
+            back = False
             if _plain_str(v):
                 continue
             new = _RAW(json.dumps(v).encode())
         elif c is dict or c is list or c is tuple:
-            new = _for_msgspec(v)
+            back = False
+            new = _for_msgspec(v)[0]
             if new is v:
                 continue
         else:
             raise _NotPlain
         if out is None:
-            out = dict(obj) if obj.__class__ is dict else list(obj)
+            out = dict(obj) if is_dict else list(obj)
         out[k] = new
-    return obj if out is None else out
+    return (obj if out is None else out), back
 
 
-_NUMBERS = frozenset((float, int))
-_PLAIN_KEYS: set[tuple] = set()     # key tuples of flat records already found plain (`_plain_str`)
+_PLAIN_KEYS: set[tuple] = set()     # key tuples of dicts already found plain (`_plain_str`)
 _MAX_PLAIN_KEYS = 256
 
 
@@ -161,24 +173,10 @@ def dumps_reads_back(obj) -> tuple[bytes, bool]:
     """``(compact_dumps(obj), reads_back)``: ``reads_back`` True when ``loads`` of those bytes
     gives ``obj`` again value for value, with the same types and order (a flat dict of plain
     string keys and finite floats and ints within 64 bits, e.g. the plant's truth)."""
-    cls = obj.__class__
-    try:
-        if cls is dict and set(map(type, obj.values())) <= _NUMBERS and _plain_keys(obj):
-            # a flat record of numbers: only the floats outside repr()'s positional range differ
-            odd = [k for k, v in obj.items() if v and not _POSITIONAL_MIN <= abs(v) < _POSITIONAL_END]
-            back = True
-            if odd:
-                obj = dict(obj)
-                for k in odd:
-                    v = obj[k]
-                    if v.__class__ is float:
-                        back = back and v - v == 0.0          # NaN, inf: read back as other objects
-                        obj[k] = _RAW(_float_text(v))
-                    else:
-                        back = back and -(1 << 63) <= v < (1 << 64)
-            return _ENCODER.encode(obj), back
-        if cls is dict or cls is list:
-            return _ENCODER.encode(_for_msgspec(obj)), False
-    except (_NotPlain, RecursionError, OverflowError, TypeError, ValueError):
-        pass
+    if obj.__class__ is dict or obj.__class__ is list:
+        try:
+            value, back = _for_msgspec(obj)
+            return _ENCODER.encode(value), back
+        except (_NotPlain, RecursionError, OverflowError, TypeError, ValueError):
+            pass
     return json.dumps(obj, separators=(",", ":"), default=json_default).encode(), False

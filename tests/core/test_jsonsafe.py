@@ -59,3 +59,30 @@ def test_compact_dumps_writes_json_dumps_bytes_for_any_value():
         loop: list = []
         loop.append(loop)
         compact_dumps(loop)
+
+
+def test_reads_back_says_when_loads_gives_the_record_again():
+    """`dumps_reads_back`'s flag: True for a flat record of plain keys, finite floats and 64-bit
+    integers (the plant's truth), and then `loads` of its bytes gives the record key by key, type by
+    type and bit by bit; False for NaN, infinities, larger integers, other values or nesting."""
+    import random
+    import struct
+
+    from hil_sim.core.jsonsafe import dumps_reads_back, loads
+
+    rng = random.Random(4)
+
+    def bits(d):
+        return [(k, type(v), v.hex() if isinstance(v, float) else v) for k, v in d.items()]
+
+    for _ in range(500):
+        rec = {f"x{j}": struct.unpack("d", struct.pack("Q", rng.getrandbits(64)))[0] for j in range(20)}
+        rec = {k: v for k, v in rec.items() if math.isfinite(v)}
+        rec.update(n=rng.getrandbits(63), m=-(1 << 63), u=(1 << 64) - 1, z=0.0, nz=-0.0, tiny=5e-324)
+        text, back = dumps_reads_back(rec)
+        assert back and text == _reference_dumps(rec) and bits(loads(text)) == bits(rec)
+    for odd in (math.nan, math.inf, -math.inf, 1 << 64, -(1 << 63) - 1, True, None, "s", [1.0], {"a": 1.0}):
+        text, back = dumps_reads_back({"t_s": 0.01, "v": odd})
+        assert not back and text == _reference_dumps({"t_s": 0.01, "v": odd}), odd
+    assert dumps_reads_back({}) == (b"{}", True)
+    assert dumps_reads_back([1.0, 2]) == (b"[1.0,2]", False)            # not a record
