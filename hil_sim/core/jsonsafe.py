@@ -73,10 +73,13 @@ def loads(data: bytes) -> Any:
 _ENCODER = msgspec.json.Encoder()
 _RAW = msgspec.Raw
 # msgspec writes a float as Python's repr() (the shortest text that reads back the same
-# double) wherever repr() writes it in positional notation, 1e-4 <= |x| < 1e16 and 0
-# (tests/core/test_jsonsafe.py); outside, repr() writes an exponent ("1e-05", "1e+16") where
-# msgspec writes "0.00001", "1e16", so those values are handed over as repr()'s text
+# double) wherever repr() writes it in positional notation, 1e-4 <= |x| < 1e16 and 0, and where
+# repr()'s exponent has two digits or more and a minus, |x| < 1e-9 ("4.5e-20"; the plant's truth
+# has many such, a straight run's lateral states) (tests/core/test_jsonsafe.py); in between,
+# repr() writes "1e-05", "2.5e-07", "1e+16" where msgspec writes "0.00001", "2.5e-7", "1e16", so
+# those values (and NaN, the infinities) are handed over as repr()'s text
 _POSITIONAL_MIN, _POSITIONAL_END = 1e-4, 1e16
+_SMALL_END = 1e-9
 
 
 class _NotPlain(Exception):
@@ -115,7 +118,8 @@ def _for_msgspec(obj) -> tuple:
     for k, v in (obj.items() if is_dict else enumerate(obj)):
         c = v.__class__
         if c is float:
-            if _POSITIONAL_MIN <= (v if v >= 0.0 else -v) < _POSITIONAL_END or v == 0.0:
+            a = v if v >= 0.0 else -v
+            if _POSITIONAL_MIN <= a < _POSITIONAL_END or a < _SMALL_END:
                 continue
             back = back and v - v == 0.0              # NaN, inf: read back as other objects
             new = _RAW(_float_text(v))
@@ -162,8 +166,8 @@ def _plain_keys(obj: dict) -> bool:
 def compact_dumps(obj) -> bytes:
     """``json.dumps(obj, separators=(",", ":"), default=json_default).encode()``, the same bytes,
     several times faster for the side channel's records (the plant's truth, a flat dict of
-    numbers, every 10 ms): msgspec's encoder, with the values it writes otherwise (floats with
-    an exponent in repr(), NaN, inf; strings that need escapes) handed over as ``json.dumps``
+    numbers, every 10 ms): msgspec's encoder, with the values it writes otherwise (floats of
+    1e-9 <= |x| < 1e-4 or |x| >= 1e16, NaN, inf; strings that need escapes) handed over as ``json.dumps``
     writes them; anything else (numpy values, other types, keys that are not plain strings)
     goes to ``json.dumps``, which decides (and raises)."""
     return dumps_reads_back(obj)[0]

@@ -35,9 +35,13 @@ def test_compact_dumps_writes_json_dumps_bytes_for_floats_of_every_magnitude():
 
     rng = random.Random(12)
     edges = [0.0, -0.0, 1e-4, -1e-4, 9.999999999999999e-05, 1.0000000000000002e-4, 1e16, -1e16,
-             9999999999999998.0, 1.7976931348623157e308, 5e-324, math.nan, math.inf, -math.inf, 0.1, 100.0]
+             9999999999999998.0, 1.7976931348623157e308, 5e-324, math.nan, math.inf, -math.inf, 0.1, 100.0,
+             1e-9, -1e-9, 9.999999999999999e-10, 1.0000000000000001e-09, 2.5e-7, 1e-10, -4.5e-20, 2.2250738585072014e-308]
+    below = struct.unpack("Q", struct.pack("d", 1e-9))[0]       # the doubles just below 1e-9
     floats = edges + [struct.unpack("d", struct.pack("Q", rng.getrandbits(64)))[0] for _ in range(3000)] \
-        + [rng.uniform(-1, 1) * 10 ** rng.uniform(-9, 20) for _ in range(3000)]
+        + [rng.uniform(-1, 1) * 10 ** rng.uniform(-9, 20) for _ in range(3000)] \
+        + [rng.uniform(-10, 10) * 10.0 ** rng.randint(-323, -9) for _ in range(3000)] \
+        + [struct.unpack("d", struct.pack("Q", below - k))[0] for k in range(1, 200)]
     for i in range(0, len(floats), 40):
         record = {f"v{j}": v for j, v in enumerate(floats[i:i + 40])}
         record["n"] = i
