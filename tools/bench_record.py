@@ -10,12 +10,14 @@ then times, best of ``repeats``, in one sitting:
 - `FrameCodec` encode/decode vs cantools ``encode``/``decode_simple``, µs per call, every DBC message;
 - ``Recorder.write_side`` of a truth record with and without ``sent_json``, µs per record;
 - the frames through a recorder that decodes live (``decode=True``: each frame as it is written) and
-  one that defers it to the close (the bench's), µs per frame with the close.
+  one that defers it to the close (the process bench's), µs per frame with the close, and deferred
+  with each millisecond's frames handed over at once (``write_fields_many``: the in-process bench's).
 
 `run_benchmark()` returns the same figures as a dict.
 """
 from __future__ import annotations
 
+import itertools
 import json
 import subprocess
 import sys
@@ -63,15 +65,21 @@ def _rewrite(src, path: Path):
     return rec, rows
 
 
-def _write_frames(frames: list, path: Path, db, channel: str, decode) -> None:
+def _write_frames(frames: list, path: Path, db, channel: str, decode, batched: bool = False) -> None:
     """``frames`` (`_frame_fields`) through a recorder decoding ``decode`` (True: each frame as it is
-    written; "deferred": all at close), closed."""
+    written; "deferred": all at close), closed; ``batched``: each millisecond's frames in one
+    ``write_fields_many``."""
     from hil_sim.recording import Recorder
 
     rec = Recorder(path, db, channel, decode=decode)
-    write = rec.write_fields
-    for fields in frames:
-        write(*fields)
+    if batched:
+        write_many = rec.write_fields_many
+        for _ms, group in itertools.groupby(frames, key=lambda f: int(f[0] * 1000.0)):
+            write_many(list(group))
+    else:
+        write = rec.write_fields
+        for fields in frames:
+            write(*fields)
     rec.close()
 
 
@@ -111,8 +119,10 @@ def run_benchmark(recording: str | None = None, repeats: int = 5, verbose: bool 
         frames = _frame_fields(src)
         live = _cpu(lambda: _write_frames(frames, tmp / "live.mcap", db, src.channel, True), repeats)
         deferred = _cpu(lambda: _write_frames(frames, tmp / "deferred.mcap", db, src.channel, "deferred"), repeats)
+        batched = _cpu(lambda: _write_frames(frames, tmp / "batched.mcap", db, src.channel, "deferred", True), repeats)
         res["decode_us_per_frame"] = {"frames": len(frames), "live": round(live / len(frames) * 1e6, 2),
-                                      "deferred": round(deferred / len(frames) * 1e6, 2)}
+                                      "deferred": round(deferred / len(frames) * 1e6, 2),
+                                      "deferred_batched": round(batched / len(frames) * 1e6, 2)}
 
         enc_new = enc_ct = dec_new = dec_ct = 0.0
         for m in db.messages:
@@ -148,7 +158,8 @@ def run_benchmark(recording: str | None = None, repeats: int = 5, verbose: bool 
               f"{t['encoded_again']} us encoded again")
         d = res["decode_us_per_frame"]
         print(f"a frame recorded and decoded (close included): {d['live']} us decoding live, "
-              f"{d['deferred']} us deferred to the close")
+              f"{d['deferred']} us deferred to the close, {d['deferred_batched']} us so with each ms's "
+              f"frames at once")
     return res
 
 

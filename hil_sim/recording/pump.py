@@ -100,7 +100,7 @@ class RecorderThread(threading.Thread):
 
     def take_frames(self, frames: list) -> None:
         """`take_frame` of each frame's fields in ``frames``, in order (``bus.set_frame_sink(...,
-        many=True)``): written in one piece (`Recorder.write_fields_many`)."""
+        many=True)``): under one look at the lock and the flush clock (`Recorder.write_fields_many`)."""
         self.recorder.write_fields_many(frames)
         self.frames += len(frames)
         t_s = max(map(_first, frames))

@@ -395,7 +395,8 @@ class Recorder:
         """The decoded-topic records of ``frames`` (``(t, log ns, id, extended, data)``, in order: one
         frame's as it is written when decoding live, all at close when deferred), each channel
         registered just before its first record, written in one piece (`_MessageAppender.add_many`)
-        between registrations and every `_BATCH` records (a look at the flush clock); the kept copy
+        between registrations and every `_BATCH` records (then a look at the flush clock: the caller
+        looks after the last); the kept copy
         takes a row itself where it is what reading its JSON gives (`FrameDecoder.decode`: ``exact``),
         else that JSON read."""
         decode, kept, batch = self._decoder.decode, self._kept, self._BATCH
@@ -411,6 +412,7 @@ class Recorder:
                 if len(datas) > a:
                     self._put_many(cids[a:], log_times[a:], datas[a:])
                     a = len(datas)
+                    self._flush_if_due()
                 if not cid:
                     cid = self._message_channel(entry)
             body = dumps_row(row)
@@ -430,7 +432,7 @@ class Recorder:
             kept.decoded_rows(cids, log_times, rows, datas)
 
     def _put_many(self, cids: list, log_times: list, datas: list) -> None:
-        """`_put` of each record in turn, the flush clock looked at after the last."""
+        """`_append_record` of each record in turn (the flush clock left to the caller)."""
         if self._append is None:
             for cid, lt, data in zip(cids, log_times, datas):
                 self._writer.add_message(channel_id=cid, log_time=lt, data=data, publish_time=lt)
@@ -442,7 +444,6 @@ class Recorder:
         last = max(log_times)
         if last > self._last_log_ns:
             self._last_log_ns = last
-        self._flush_if_due()
 
     def write_side(self, topic: str, t_s: float, payload: Mapping, sent_json: bytes | None = None) -> None:
         """Record one side-channel record (``/plant/truth``, ``/events``, ...). ``sent_json``: the
