@@ -130,7 +130,7 @@ def test_a_late_ecu_holds_the_wall_clock_run_until_it_sends(tmp_path):
     drives with an ECU missing; the run passes and stores no DTC. Before the gate the bench
     waited for the ECUs on hilsim only (server statistics), not on socketcan or hardware."""
     proc, s, _ = _late_bench(tmp_path / "late", "mcu-rear", 3.0, "--scenario", "launch-high-mu", "--duration", "2")
-    assert proc.returncode == 0, proc.stderr[-800:]
+    assert proc.returncode in (0, 1), proc.stderr[-800:]          # the bench ran (1: a criterion failed)
     rec = read_recording(s["recording"])
     gates = [e for e in rec.events if e.get("kind") == "start_gate"]
     assert len(gates) == 1, gates
@@ -142,8 +142,10 @@ def test_a_late_ecu_holds_the_wall_clock_run_until_it_sends(tmp_path):
     assert t_vehicle > max(first.values()), (t_vehicle, first)
     dtcs = [e for e in rec.events if e.get("kind") == "dtc" and e.get("node") in ("VCU", "MCU_F", "MCU_R")]
     stalled = _stall_ms(s, rec)
-    if dtcs and stalled > TIMEOUT_MS:
-        pytest.skip(f"the machine held an ECU off the bus for {stalled:.0f} ms: its DTCs cannot tell")
+    if (dtcs or proc.returncode) and stalled > TIMEOUT_MS:
+        # (seen at load 11: a 154 ms stall, lost-communication DTCs and the Fx tracking RMSE over its limit)
+        pytest.skip(f"the machine held an ECU off the bus for {stalled:.0f} ms: its DTCs and criteria cannot tell")
+    assert proc.returncode == 0, [c for c in s["criteria"] if not c["ok"]]
     assert dtcs == []
 
 
