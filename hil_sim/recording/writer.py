@@ -65,6 +65,8 @@ _MESSAGE_OPCODE = 0x05
 _MESSAGE_FIXED = 2 + 4 + 8 + 8               # the record's length without its data
 
 
+_BATCH = 1024                  # the close's decoded records written between two looks at the flush clock
+
 _INDEX_HEAD = struct.Struct("<BQHI")      # MCAP MessageIndex record: opcode, length, channel, records' bytes
 _INDEX_OPCODE = 0x07
 
@@ -389,29 +391,26 @@ class Recorder:
         else:
             self._write_decoded(((t, log_ns, can_id, extended, data),))
 
-    _BATCH = 1024                  # decoded records written between two looks at the flush clock
-
     def _write_decoded(self, frames) -> None:
         """The decoded-topic records of ``frames`` (``(t, log ns, id, extended, data)``, in order: one
         frame's as it is written when decoding live, all at close when deferred), each channel
         registered just before its first record, written in one piece (`_MessageAppender.add_many`)
-        between registrations and every `_BATCH` records (then a look at the flush clock: the caller
-        looks after the last); the kept copy
-        takes a row itself where it is what reading its JSON gives (`FrameDecoder.decode`: ``exact``),
-        else that JSON read."""
-        decode, kept, batch = self._decoder.decode, self._kept, self._BATCH
+        between registrations and every `_BATCH` records (then a look at the flush clock; the caller
+        looks after the last); the kept copy takes a row itself where it is what reading its JSON
+        gives (`FrameDecoder.decode`: ``exact``), else that JSON read."""
+        decode, kept = self._decoder.decode, self._kept
         cids, log_times, datas, rows = [], [], [], []
-        a = 0                                  # the first record not written yet
+        n = a = 0                              # records made, the first not written yet
         for t, log_ns, can_id, extended, data in frames:
             got = decode(t, can_id, extended, data)
             if got is None:
                 continue
             entry, row, exact = got
             cid = entry.channel_id
-            if not cid or len(datas) - a >= batch:
-                if len(datas) > a:
+            if not cid or n - a >= _BATCH:
+                if n > a:
                     self._put_many(cids[a:], log_times[a:], datas[a:])
-                    a = len(datas)
+                    a = n
                     self._flush_if_due()
                 if not cid:
                     cid = self._message_channel(entry)
@@ -421,13 +420,14 @@ class Recorder:
             datas.append(body)
             if kept is not None:
                 rows.append(row if exact else loads(body))
+            n += 1
         if a == 0:
-            if not datas:
+            if not n:
                 return
             self._put_many(cids, log_times, datas)
-        elif a < len(datas):
+        elif a < n:
             self._put_many(cids[a:], log_times[a:], datas[a:])
-        self.decoded += len(datas)
+        self.decoded += n
         if kept is not None:
             kept.decoded_rows(cids, log_times, rows, datas)
 
