@@ -35,9 +35,13 @@ def test_compact_dumps_writes_json_dumps_bytes_for_floats_of_every_magnitude():
 
     rng = random.Random(12)
     edges = [0.0, -0.0, 1e-4, -1e-4, 9.999999999999999e-05, 1.0000000000000002e-4, 1e16, -1e16,
-             9999999999999998.0, 1.7976931348623157e308, 5e-324, math.nan, math.inf, -math.inf, 0.1, 100.0]
+             9999999999999998.0, 1.7976931348623157e308, 5e-324, math.nan, math.inf, -math.inf, 0.1, 100.0,
+             1e-9, -1e-9, 9.999999999999999e-10, 1.0000000000000001e-09, 2.5e-7, 1e-10, -4.5e-20, 2.2250738585072014e-308]
+    below = struct.unpack("Q", struct.pack("d", 1e-9))[0]       # the doubles just below 1e-9
     floats = edges + [struct.unpack("d", struct.pack("Q", rng.getrandbits(64)))[0] for _ in range(3000)] \
-        + [rng.uniform(-1, 1) * 10 ** rng.uniform(-9, 20) for _ in range(3000)]
+        + [rng.uniform(-1, 1) * 10 ** rng.uniform(-9, 20) for _ in range(3000)] \
+        + [rng.uniform(-10, 10) * 10.0 ** rng.randint(-323, -9) for _ in range(3000)] \
+        + [struct.unpack("d", struct.pack("Q", below - k))[0] for k in range(1, 200)]
     for i in range(0, len(floats), 40):
         record = {f"v{j}": v for j, v in enumerate(floats[i:i + 40])}
         record["n"] = i
@@ -59,3 +63,30 @@ def test_compact_dumps_writes_json_dumps_bytes_for_any_value():
         loop: list = []
         loop.append(loop)
         compact_dumps(loop)
+
+
+def test_reads_back_says_when_loads_gives_the_record_again():
+    """`dumps_reads_back`'s flag: True for a flat record of plain keys, finite floats and 64-bit
+    integers (the plant's truth), and then `loads` of its bytes gives the record key by key, type by
+    type and bit by bit; False for NaN, infinities, larger integers, other values or nesting."""
+    import random
+    import struct
+
+    from hil_sim.core.jsonsafe import dumps_reads_back, loads
+
+    rng = random.Random(4)
+
+    def bits(d):
+        return [(k, type(v), v.hex() if isinstance(v, float) else v) for k, v in d.items()]
+
+    for _ in range(500):
+        rec = {f"x{j}": struct.unpack("d", struct.pack("Q", rng.getrandbits(64)))[0] for j in range(20)}
+        rec = {k: v for k, v in rec.items() if math.isfinite(v)}
+        rec.update(n=rng.getrandbits(63), m=-(1 << 63), u=(1 << 64) - 1, z=0.0, nz=-0.0, tiny=5e-324)
+        text, back = dumps_reads_back(rec)
+        assert back and text == _reference_dumps(rec) and bits(loads(text)) == bits(rec)
+    for odd in (math.nan, math.inf, -math.inf, 1 << 64, -(1 << 63) - 1, True, None, "s", [1.0], {"a": 1.0}):
+        text, back = dumps_reads_back({"t_s": 0.01, "v": odd})
+        assert not back and text == _reference_dumps({"t_s": 0.01, "v": odd}), odd
+    assert dumps_reads_back({}) == (b"{}", True)
+    assert dumps_reads_back([1.0, 2]) == (b"[1.0,2]", False)            # not a record
