@@ -148,6 +148,33 @@ def test_esc_fresh_marks_a_held_wheel_speed_sample(db, bus_pair, clock):
     assert not inp.axle["F"].esc_fresh and inp.axle["R"].esc_fresh
 
 
+def test_esc_fresh_counts_usable_frames_only(db, bus_pair, clock):
+    """esc_fresh follows the RX layer's usable frames: the same ESC_WheelSpeeds_R frame again (its
+    AliveCounter repeated, E2E REPEATED) is no new sample, and every frame across the 4-bit
+    counter's wrap (0..14) is one."""
+    from hil_sim.core.tx import TxLayer
+
+    a, b = bus_pair
+    rt = Runtime("VCU", b, clock, db, handle_signals=False)
+    side = VcuInputSide(rt)
+    tx = TxLayer(db, a, "plant")
+    _send_sensors(tx)
+    drain(b, rt.rx, 0.0)
+    side.read(0.0)
+    fresh = []
+    for k in range(1, 21):                                  # 20 frames: the counter wraps once
+        t = 0.01 * k
+        tx.send("ESC_WheelSpeeds_R", {"WheelSpeedL": 79.5, "WheelSpeedR": 79.75})
+        msg = b.recv(timeout=0)
+        rt.rx.on_frame(msg, t)
+        fresh.append(side.read(t).axle["R"].esc_fresh)
+        if k == 5:                                          # the same frame once more
+            rt.rx.on_frame(msg, t + 0.005)
+            assert not side.read(t + 0.005).axle["R"].esc_fresh
+    assert all(fresh)
+    assert rt.rx.get("ESC_WheelSpeeds_R").errors["repeated"] == 1
+
+
 def test_sensor_status_fault_and_lost_imu(db, bus_pair, clock):
     from hil_sim.core.tx import TxLayer
 
