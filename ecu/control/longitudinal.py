@@ -346,10 +346,10 @@ class SlipLimiter:
         if regulating:
             self.allowed_n = self._launch_regulation_n(road_force_n, demand)
         elif self._regulated:
-            # the regulation handed the axle over (3 m/s): a grip phase found under it (its ramp an
-            # offset on the carried force there) would go on as a ramp of the allowed force, on the
-            # predicted slip's search alone: a new search from here (wall clock: slip 0.19-0.20 at
-            # 3.4-4.1 m/s after the hand-over)
+            # the regulation handed the axle over (at ``launch_regulation_speed_m_s``, or the wheels
+            # no longer alike): a grip phase found under it (its ramp an offset on the carried force
+            # there) would go on as a ramp of the allowed force, on the predicted slip's search alone:
+            # a new search from here (wall clock: slip 0.19-0.20 at 3.4-4.1 m/s after the hand-over)
             self.grip_s = self.grip_pause_s = 0.0
         self._regulated = regulating
         # far under target for ``grip_time_s`` at the force it is allowed: the road has more grip

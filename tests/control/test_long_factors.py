@@ -374,7 +374,7 @@ def test_grip_search_takes_no_regulation_dip_for_more_grip(cal):
     predicted slip s + T_p ds/dt alone; the wall clock's phase drift and held samples made some of
     those dips the 8 tasks of grip_time_s long (on the virtual clock at most 7), the ramp then put
     8 capacity/s over the ice's capacity (a 160-170 N step a task; the virtual clock's largest
-    65.5 N) and the slip overshot (band 0.08-0.16). At speed a task counts now only with both the
+    65.5 N) and the slip overshot (band 0.06-0.16). At speed a task counts now only with both the
     predicted and the measured slip under grip_error: the prediction leads the slip, so on the
     recovery it is back over grip_error first. Dips to 0 (falling in 10-30 ms, back in 60-100 ms)
     whose measured part under grip_error lasts up to 9 tasks, at every 1 ms phase, with and without a held sample: no
