@@ -70,23 +70,31 @@ class ReplayBus(can.BusABC):
 
 
 class ReplayClock:
+    """A virtual clock on the ECU's own time: ``zero_s`` is the recording time of its 0
+    (0 on a virtual-clock recording; `hil_sim.replay_wall.ecu_origin` on a wall one),
+    ``start_s`` the own time it starts at."""
+
     kind = "virtual"
 
-    def __init__(self, bus: ReplayBus):
+    def __init__(self, bus: ReplayBus, zero_s: float = 0.0, start_s: float = 0.0):
         self._bus = bus
-        self._now = 0.0
+        self._zero = zero_s
+        self._now = start_s
 
     def now_s(self) -> float:
         return self._now
 
     def wait_until(self, t_s: float) -> float:
         self._now = max(self._now, t_s)
-        self._bus.advance(self._now)
+        self._bus.advance(self._now + self._zero)
         return self._now
 
     def frame_time(self, msg: can.Message) -> float:
         ts = msg.timestamp
-        return self._now if ts is None or ts > self._now else float(ts)
+        if ts is None:
+            return self._now
+        ts = float(ts) - self._zero
+        return self._now if ts > self._now else ts
 
 
 @dataclass
@@ -96,10 +104,18 @@ class ReplayResult:
     diffs: list[MessageDiff]
     task_stats: dict = field(default_factory=dict)   # the ECU's tasks, timed as on the bench
     run_cpu_s: float = 0.0                           # thread CPU time of the ECU's runtime loop
+    origin: object = None        # wall-clock recording: the `hil_sim.replay_wall.ReplayOrigin` it ran from
+    modes: object = None         # wall-clock recording: the `hil_sim.replay_wall.ModeCheck`
 
     @property
     def identical(self) -> bool:
         return all(d.ok for d in self.diffs)
+
+    @property
+    def ok(self) -> bool:
+        """The replay's verdict: outputs identical (virtual-clock recording); on a wall-clock
+        one no mode entry the recorded ECU did not have (`hil_sim.replay_wall`)."""
+        return self.identical if self.modes is None else self.modes.ok
 
 
 def _vcu_options(meta: dict):
@@ -138,9 +154,25 @@ def replay_ecu(rec, ecu: str, db, calibration=None, end_s: float | None = None,
     if not recorded:
         raise ValueError(f"the recording has no frames sent by {node}")
     horizon = end_s if end_s is not None else last_own
+    meta = rec.meta or {}
+    wall = meta.get("clock") == "wall"
     bus = ReplayBus(inputs)
-    clock = ReplayClock(bus)
-    rt = Runtime(node=node, bus=bus, clock=clock, db=db)
+    if wall:
+        # the ECU's own time, its tasks' releases and its first run as recorded; the RX and run
+        # window settings the bench gives a wall-clock ECU (ecu.common.process, hil_sim.bench.launch)
+        from ecu.common.diagnostics import RunWindow
+        from hil_sim.replay_wall import ecu_origin
+
+        origin = ecu_origin(rec, node, {fid: [m.timestamp for m in f] for fid, f in recorded.items()}, db)
+        clock = ReplayClock(bus, origin.zero_s, origin.start_s)
+        rt = Runtime(node=node, bus=bus, clock=clock, db=db, rx_error_debounce=1)
+        duration = (meta.get("scenario") or {}).get("duration_s")
+        if isinstance(duration, (int, float)) and duration > 0:
+            RunWindow(None, float(duration)).attach(rt)
+    else:
+        origin = None
+        clock = ReplayClock(bus)
+        rt = Runtime(node=node, bus=bus, clock=clock, db=db)
     rt.handle_signals = False
     cal = load_calibration(calibration)
     if ecu == "vcu":
@@ -159,9 +191,10 @@ def replay_ecu(rec, ecu: str, db, calibration=None, end_s: float | None = None,
 
         axle = "F" if ecu == "mcu-front" else "R"
         McuProcess(rt, McuController(cal, axle), axle)
+    zero = origin.zero_s if origin is not None else 0.0
     cpu0 = time.thread_time()
     try:
-        rt.run(until_s=horizon)
+        rt.run(until_s=horizon if origin is None else horizon - zero)
     finally:
         run_cpu_s = time.thread_time() - cpu0
         bus.shutdown()
@@ -169,10 +202,28 @@ def replay_ecu(rec, ecu: str, db, calibration=None, end_s: float | None = None,
     for t, msg in bus.sent:
         replayed.setdefault(msg.arbitration_id, []).append((t, bytes(msg.data)))
     rec_out = {fid: [(x.timestamp, bytes(x.data)) for x in frames] for fid, frames in recorded.items()}
-    diffs = compare_outputs(rec_out, replayed, db, start_s=0.0, end_s=horizon,
+    start = 0.0 if origin is None else zero + origin.start_s
+    diffs = compare_outputs(rec_out, replayed, db, start_s=start, end_s=horizon,
                             faults=fault_windows(rec, db), include_wallclock=include_wallclock)
-    return ReplayResult(ecu, horizon, diffs, rt.task_stats(), run_cpu_s)
+    res = ReplayResult(ecu, horizon, diffs, rt.task_stats(), run_cpu_s, origin=origin)
+    if origin is not None:
+        from hil_sim.replay_wall import compare_modes
+
+        res.modes = compare_modes(rec, node, bus.events)
+    return res
 
 
 def print_result(res: ReplayResult) -> None:
-    print_diffs(f"process replay of {res.ecu} up to t = {res.end_s:.3f} s", res.diffs, res.identical)
+    title = f"process replay of {res.ecu} up to t = {res.end_s:.3f} s"
+    if res.modes is None:
+        print_diffs(title, res.diffs, res.identical)
+        return
+    from hil_sim.replay_wall import print_modes
+
+    print_modes(res.ecu, res.modes, res.origin)
+    print_diffs(title + " (recording time)", res.diffs, res.identical)
+    if res.ok:
+        print(f"replay consistent with the wall-clock recording: {res.ecu} entered no mode the recorded one did not")
+    else:
+        print(f"REPLAY DIFFERS from the wall-clock recording: {res.ecu} "
+              + ("mode entries not in the recording" if res.modes.have_events else "mode entries not comparable"))

@@ -189,7 +189,7 @@ def run_ecu_replay(args: argparse.Namespace) -> int:
         return EXIT_BAD_INPUT
     if not args.quiet:
         print_result(res)
-    return EXIT_OK if res.identical else EXIT_FAIL
+    return EXIT_OK if res.ok else EXIT_FAIL
 
 
 def prepare(args: argparse.Namespace) -> tuple[list[RecordedFrame], list[str], Skipped]:

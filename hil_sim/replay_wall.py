@@ -1,0 +1,175 @@
+"""What process replay of a wall-clock recording needs: the replayed ECU's time origin, and
+the comparison of its mode entries with the recorded ECU's.
+
+On the virtual clock every node's time 0 is the bus's, and the replay starts there. On the
+wall clock each ECU has a clock of its own (`hil_sim.core.clock.WallClock`, near 0 when the
+process made it), the ECUs come up at different times and the plant waits at the start gate
+(`hil_sim.core.start_gate`): the other nodes' frames begin seconds into the recording. The
+replayed ECU must run on the recorded one's own time, so that its task releases fall where the
+recorded ones did (the runtime releases each task on multiples of its period from its clock's
+0, `ecu.common.runtime.Task.rebase`) and its first task run is the recorded first one.
+
+The origin rule (`ecu_origin`), in recording (bus) time:
+
+- the zero of the ECU's clock: the bus's ``client_connected`` event of the node in
+  ``/events`` (the ECU makes its clock right after it connects, `ecu.common.process`); the
+  first one (a restarted ECU's later lives are not replayed apart);
+- without it (a recording with no bus events): from the ECU's own frames: the median phase
+  of its first message's frames against that message's cycle (so the replayed releases are
+  late by the frames' median latency), the other messages' phases choosing among the
+  candidates a cycle apart, placed one longest cycle before its first own frame;
+- the replay starts at the ECU's ``process_start`` event (its own time, just before its
+  first task run), else half a cycle before the release of its first own frame.
+
+A wall-clock replay cannot be bit for bit: the recorded ECU read its inputs when the
+scheduler let it, the replayed one at its releases; an overloaded ECU skipped releases the
+replay runs. So on a wall recording the check is the ECU's behaviour (`compare_modes`): every
+mode the replayed ECU entered (with its reasons) the recorded one entered too, within
+``MODE_TOLERANCE_S``; the output table is reported alongside, as the signal differences.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+MODE_TOLERANCE_S = 0.1       # a replayed mode entry matches a recorded one this close in time
+
+
+@dataclass(frozen=True)
+class ReplayOrigin:
+    zero_s: float            # recording time of the ECU clock's 0 [s]
+    start_s: float           # the ECU's own time at which the replay starts [s]
+    how: str                 # which rule found them
+
+    def describe(self) -> str:
+        return (f"replayed on its own clock: its 0 at recording time {self.zero_s:.6f} s ({self.how}), "
+                f"started at its t = {self.start_s:.3f} s (recording time {self.zero_s + self.start_s:.3f} s)")
+
+
+def _wrap(x: np.ndarray, period_s: float) -> np.ndarray:
+    return (x + period_s / 2) % period_s - period_s / 2
+
+
+def _phase(times: np.ndarray, period_s: float) -> float:
+    """A time on the grid of period ``period_s`` that ``times`` keep: the median of their
+    offsets from the first, wrapped into one period (twice: the second around the first's median)."""
+    t0 = float(times[0])
+    t0 += float(np.median(_wrap(times - t0, period_s)))
+    return t0 + float(np.median(_wrap(times - t0, period_s)))
+
+
+def _frames_zero(own: dict, db) -> float:
+    """The clock zero from the ECU's own frames (``own``: frame ID -> times in order)."""
+    from hil_sim.core.dbc import cycle_time_s
+
+    cycles = {}
+    for fid, times in own.items():
+        try:
+            c = cycle_time_s(db.get_message_by_frame_id(fid))
+        except KeyError:
+            c = None
+        if c and len(times) >= 2:
+            cycles[fid] = c
+    first = min(own, key=lambda f: own[f][0])
+    first_t = float(own[first][0])
+    if not cycles:
+        return first_t
+    fast = first if first in cycles else min(cycles, key=cycles.get)
+    c_fast, c_slow = cycles[fast], max(cycles.values())
+    grid = _phase(np.asarray(own[fast], float), c_fast)
+    phases = {fid: _phase(np.asarray(own[fid], float), c) for fid, c in cycles.items()}
+
+    def misfit(cand: float) -> float:
+        return sum(abs(float(_wrap(np.asarray(phases[f] - cand), c))) for f, c in cycles.items())
+
+    n = max(1, int(round(c_slow / c_fast)))
+    cand = min((grid + j * c_fast for j in range(n)), key=misfit)
+    target = first_t - c_slow
+    return cand + round((target - cand) / c_slow) * c_slow
+
+
+def ecu_origin(rec, node: str, own: dict, db) -> ReplayOrigin:
+    """Where the replay of ``node`` starts on a wall-clock recording (module docstring).
+    ``own``: the node's recorded frames, frame ID -> times in order."""
+    events = rec.events or []
+    connect = next((e for e in events if e.get("source") == "bus" and e.get("kind") == "client_connected"
+                    and e.get("node") == node and isinstance(e.get("t_s"), (int, float))), None)
+    if connect is not None:
+        zero, how = float(connect["t_s"]), f"{node} connected to the bus then"
+    else:
+        zero, how = _frames_zero(own, db), f"the phase of {node}'s own frames"
+    start = next((float(e["t_s"]) for e in events if e.get("node") == node and e.get("kind") == "process_start"
+                  and e.get("source") is None and isinstance(e.get("t_s"), (int, float))), None)
+    first_t = min(float(t[0]) for t in own.values())
+    if start is None or not 0.0 <= start <= first_t - zero:
+        start = max(0.0, first_t - zero - _first_cycle(own, db) / 2)
+        how += "; start half a cycle before its first own frame"
+    else:
+        how += "; start at its process_start event"
+    return ReplayOrigin(zero, start, how)
+
+
+def _first_cycle(own: dict, db) -> float:
+    from hil_sim.core.dbc import cycle_time_s
+
+    first = min(own, key=lambda f: own[f][0])
+    try:
+        return cycle_time_s(db.get_message_by_frame_id(first)) or 0.0
+    except KeyError:
+        return 0.0
+
+
+@dataclass
+class ModeCheck:
+    recorded: list = field(default_factory=list)     # (t own [s], mode, reasons) the recorded ECU entered
+    replayed: list = field(default_factory=list)     # the same, of the replayed ECU
+    unmatched: list = field(default_factory=list)    # replayed entries with no recorded counterpart
+    have_events: bool = True                         # the recording has the node's events
+
+    @property
+    def ok(self) -> bool:
+        return self.have_events and not self.unmatched
+
+
+def _entries(events, node: str | None) -> list:
+    out = []
+    for e in events:
+        if e.get("kind") != "mode" or (node is not None and e.get("node") != node):
+            continue
+        reasons = e.get("reasons") or {}
+        out.append((float(e.get("t_s", 0.0)), str(e.get("mode")), tuple(sorted(reasons.items()))))
+    return out
+
+
+def compare_modes(rec, node: str, replayed_events, tolerance_s: float = MODE_TOLERANCE_S) -> ModeCheck:
+    """Every mode entry of the replayed ECU (own time, mode, reasons) against the recorded
+    ECU's mode events (its own time too): one with the same mode and reasons within
+    ``tolerance_s`` matches it."""
+    events = rec.events or []
+    chk = ModeCheck(have_events=any(e.get("node") == node and e.get("source") is None for e in events))
+    chk.recorded = _entries(events, node)
+    chk.replayed = _entries(replayed_events, None)
+    for t, mode, reasons in chk.replayed:
+        if not any(m == mode and r == reasons and abs(tr - t) <= tolerance_s for tr, m, r in chk.recorded):
+            chk.unmatched.append((t, mode, reasons))
+    return chk
+
+
+def print_modes(ecu: str, chk: ModeCheck, origin: ReplayOrigin) -> None:
+    def fmt(entry) -> str:
+        t, mode, reasons = entry
+        why = ", ".join(f"{k}->{v}" for k, v in reasons) or "no active reasons"
+        return f"{mode} at t = {t:.3f} s (recording {origin.zero_s + t:.3f} s; {why})"
+
+    print(f"wall-clock recording: {ecu} {origin.describe()}")
+    print("compared: the mode entries (mode and reasons, within "
+          f"{MODE_TOLERANCE_S:g} s); the outputs below are the signal differences, not a criterion "
+          "(task phases and input timing differ from the recorded run)")
+    if not chk.have_events:
+        print(f"the recording has no events of {ecu}: its mode entries cannot be compared")
+        return
+    print(f"mode entries: {len(chk.recorded)} recorded, {len(chk.replayed)} replayed, "
+          f"{len(chk.unmatched)} not in the recording")
+    for entry in chk.unmatched[:10]:
+        print(f"  replayed, not recorded: {fmt(entry)}")
