@@ -1,7 +1,8 @@
 """Process replay (openpilot style): each ECU run against the recorded inputs of a
 virtual-clock bench run with a medium fault reproduces its recorded outputs bit for bit (the
 frames the bus dropped are missing in the recording, not differences), and a changed
-calibration is caught as a difference (exit 1). Rest-bus simulation (`hil-sim restbus`):
+calibration is caught as a difference (exit 1). A wall-clock recording whose nodes came up late
+is replayed from where the ECU started (`hil_sim.replay_wall`). Rest-bus simulation (`hil-sim restbus`):
 live ECUs against the replayed rest of the network reproduce the run's whole raw trace."""
 import subprocess
 import sys
@@ -89,6 +90,94 @@ def test_a_changed_calibration_shows_up_as_a_difference(recording, tmp_path):
     proc = replay(recording, "--ecu", "vcu", "--calibration", str(changed))
     assert proc.returncode == 1
     assert "OUTPUTS DIFFER" in proc.stdout and "VCU_AxleReq_F" in proc.stdout
+
+
+LATE_S = 1.7        # how late the nodes came up on the bus: a wall-clock run's start gate
+
+
+def _started_late(rec):
+    """``rec`` as a wall-clock bench records a run whose nodes came up ``LATE_S`` into it: every
+    frame, bus event and fault window ``LATE_S`` later, the ECUs' own events on their own clocks
+    (which started when they connected) as they were."""
+    import dataclasses
+
+    def later(spec):
+        return {**spec, "start_s": spec["start_s"] + LATE_S, "end_s": spec["end_s"] + LATE_S}
+
+    events = []
+    for e in rec.events:
+        if e.get("source") == "bus":
+            e = {**e, "t_s": e["t_s"] + LATE_S}
+            if isinstance(e.get("spec"), dict):
+                e["spec"] = later(e["spec"])
+        events.append(e)
+    meta = {**rec.meta, "clock": "wall", "faults": [later(f) for f in rec.meta["faults"]]}
+    return dataclasses.replace(rec, frames=dataclasses.replace(rec.frames, t_s=rec.frames.t_s + LATE_S),
+                               events=events, meta=meta)
+
+
+@pytest.mark.parametrize("ecu", ["vcu", "mcu-front"])
+def test_replay_of_a_late_start_wall_recording_starts_with_the_ecu(recording, ecu, capsys):
+    """A wall-clock recording: the ECU came up 1.7 s into it (before: the replay started at t = 0,
+    the VCU saw no input for 1.7 s and went to safe mode at 0.3 s). The replay runs on the ECU's
+    own clock from where it connected: no mode entry the recorded ECU did not have, and (its
+    inputs at the recorded times, its releases on the recorded grid) its outputs as recorded."""
+    from hil_sim.core.dbc import load_dbc
+    from hil_sim.ecu_replay import ECU_NODES, replay_ecu
+    from hil_sim.recording import read_recording
+
+    rec = read_recording(recording, require_truth=False)
+    res = replay_ecu(_started_late(rec), ecu, load_dbc())
+    assert res.identical, [(d.name, d.identical, d.compared, d.missing, d.extra) for d in res.diffs]
+    assert sum(d.compared for d in res.diffs) > 200          # 1.5 s of a 10 ms and a 20 ms message at least
+    assert abs(res.origin.zero_s - LATE_S) < 1e-9 and res.origin.start_s == 0.0
+    assert ECU_NODES[ecu] in res.origin.how
+    assert res.modes.have_events and res.modes.unmatched == [] and res.ok
+    assert res.modes.replayed == res.modes.recorded and res.modes.recorded      # the fault's mode changes
+    if ecu == "vcu":
+        assert all(m != "safe" for _t, m, _r in res.modes.replayed)
+    from hil_sim.ecu_replay import print_result
+
+    print_result(res)
+    out = capsys.readouterr().out
+    assert "compared: the mode entries" in out and f"its 0 at recording time {LATE_S:.6f} s" in out
+    assert "replay consistent with the wall-clock recording" in out
+
+
+def test_a_mode_entry_the_wall_recording_lacks_fails_the_replay(recording):
+    """The recorded MCU_F's mode events taken out of the wall recording: the replayed MCU's
+    entries (the drop fault's safe mode) have no recorded counterpart: the replay fails."""
+    import dataclasses
+
+    from hil_sim.core.dbc import load_dbc
+    from hil_sim.ecu_replay import replay_ecu
+    from hil_sim.recording import read_recording
+
+    late = _started_late(read_recording(recording, require_truth=False))
+    late = dataclasses.replace(late, events=[e for e in late.events
+                                             if not (e.get("node") == "MCU_F" and e.get("kind") == "mode")])
+    res = replay_ecu(late, "mcu-front", load_dbc())
+    assert res.identical and not res.ok
+    assert "safe" in {m for _t, m, _r in res.modes.unmatched}
+
+
+def test_late_start_wall_recording_without_bus_events_uses_the_frames(recording):
+    """No ``client_connected`` / ``process_start`` (a recording without bus events): the origin
+    comes from the phase of the ECU's own frames; the MCU's outputs are still as recorded, the
+    replay reports no mode entry the recording lacks."""
+    import dataclasses
+
+    from hil_sim.core.dbc import load_dbc
+    from hil_sim.ecu_replay import replay_ecu
+    from hil_sim.recording import read_recording
+
+    late = _started_late(read_recording(recording, require_truth=False))
+    late = dataclasses.replace(late, events=[e for e in late.events
+                                             if e.get("kind") not in ("client_connected", "process_start")])
+    res = replay_ecu(late, "mcu-rear", load_dbc())
+    assert "own frames" in res.origin.how
+    assert LATE_S - 0.03 < res.origin.zero_s < LATE_S      # a cycle's phase, one 20 ms cycle before
+    assert res.ok and res.identical
 
 
 def test_bad_recording_is_one_line_exit_2(tmp_path):
