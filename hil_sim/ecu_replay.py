@@ -12,6 +12,12 @@ set aside, wall-clock signals left out); a difference means the ECU code (or its
 calibration) changed behaviour. This is the regression safety net openpilot gets
 from ``selfdrive/test/process_replay``; `hil_sim.restbus` is its counterpart
 through the real bus and processes.
+
+On a wall-clock recording (``/bench/meta`` clock ``wall``) the ECU came up when it did and the
+others' frames began later still (the start gate): the replayed ECU runs on the recorded one's
+own time from its first task run (`hil_sim.replay_wall.ecu_origin`), with the run window and RX
+settings the bench gives a wall-clock ECU, and the verdict is its mode entries against the
+recorded ones (`hil_sim.replay_wall.compare_modes`); the output table is the signal differences.
 """
 from __future__ import annotations
 

@@ -168,7 +168,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--quiet", "-q", action="store_true", help="no summary line")
     p.add_argument("--ecu", choices=("vcu", "mcu-front", "mcu-rear"), default=None,
                    help="process replay: run this ECU against the recorded inputs (no bus) and compare "
-                        "its outputs with the recorded ones; exit 0 identical, 1 different")
+                        "its outputs with the recorded ones; exit 0 identical, 1 different (a wall-clock "
+                        "recording: from where the ECU started; exit 0 when it entered no mode the recorded "
+                        "one did not, the outputs' differences reported)")
     p.add_argument("--calibration", default=None, help="with --ecu: calibration file (default: shipped)")
     p.add_argument("--include-wallclock", action="store_true",
                    help="with --ecu: compare signals the DBC declares wall-clock measurements too "
