@@ -169,7 +169,8 @@ def replay_ecu(rec, ecu: str, db, calibration=None, end_s: float | None = None,
         from ecu.common.diagnostics import RunWindow
         from hil_sim.replay_wall import ecu_origin
 
-        origin = ecu_origin(rec, node, {fid: [m.timestamp for m in f] for fid, f in recorded.items()}, db)
+        rec_times = {fid: [m.timestamp for m in f] for fid, f in recorded.items()}
+        origin = ecu_origin(rec, node, rec_times, db)
         clock = ReplayClock(bus, origin.zero_s, origin.start_s)
         rt = Runtime(node=node, bus=bus, clock=clock, db=db, rx_error_debounce=1)
         duration = (meta.get("scenario") or {}).get("duration_s")
@@ -207,6 +208,12 @@ def replay_ecu(rec, ecu: str, db, calibration=None, end_s: float | None = None,
     replayed: dict[int, list] = {}
     for t, msg in bus.sent:
         replayed.setdefault(msg.arbitration_id, []).append((t, bytes(msg.data)))
+    if origin is not None:
+        # release times -> the recorded frames' median delivery after their releases (the pairing)
+        from hil_sim.replay_wall import delivery_lag
+
+        lag = delivery_lag(rec_times, db, zero)
+        replayed = {fid: [(t + lag.get(fid, 0.0), d) for t, d in frames] for fid, frames in replayed.items()}
     rec_out = {fid: [(x.timestamp, bytes(x.data)) for x in frames] for fid, frames in recorded.items()}
     start = 0.0 if origin is None else zero + origin.start_s
     diffs = compare_outputs(rec_out, replayed, db, start_s=start, end_s=horizon,
@@ -229,7 +236,10 @@ def print_result(res: ReplayResult) -> None:
     print_modes(res.ecu, res.modes, res.origin)
     print_diffs(title + " (recording time)", res.diffs, res.identical)
     if res.ok:
-        print(f"replay consistent with the wall-clock recording: {res.ecu} entered no mode the recorded one did not")
+        print(f"replay consistent with the wall-clock recording: {res.ecu} entered safe mode only where "
+              "the recorded one did")
+    elif res.modes.have_events:
+        print(f"REPLAY DIFFERS from the wall-clock recording: {res.ecu} entered safe mode where the recorded "
+              f"one did not ({len(res.modes.failing)} times)")
     else:
-        print(f"REPLAY DIFFERS from the wall-clock recording: {res.ecu} "
-              + ("mode entries not in the recording" if res.modes.have_events else "mode entries not comparable"))
+        print(f"REPLAY NOT CHECKED: the wall-clock recording has no events of {res.ecu} to compare its modes with")

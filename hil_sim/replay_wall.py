@@ -12,28 +12,41 @@ recorded ones did (the runtime releases each task on multiples of its period fro
 The origin rule (`ecu_origin`), in recording (bus) time:
 
 - the zero of the ECU's clock: the bus's ``client_connected`` event of the node in
-  ``/events`` (the ECU makes its clock right after it connects, `ecu.common.process`); the
-  first one (a restarted ECU's later lives are not replayed apart);
-- without it (a recording with no bus events): from the ECU's own frames: the median phase
-  of its first message's frames against that message's cycle (so the replayed releases are
-  late by the frames' median latency), the other messages' phases choosing among the
-  candidates a cycle apart, placed one longest cycle before its first own frame;
-- the replay starts at the ECU's ``process_start`` event (its own time, just before its
-  first task run), else half a cycle before the release of its first own frame.
+  ``/events`` (the ECU makes its clock right after it connects, `ecu.common.process`; the
+  first one: a restarted ECU's later lives are not replayed apart), when its own frames keep
+  to that clock's grid (each message's median delivery within the first half cycle after a
+  release);
+- else (a loaded machine made the clock late, or no bus events) from the ECU's own frames: the
+  median phase of its first message against that message's cycle, the other messages' phases
+  choosing among the candidates a cycle apart (the status task's longer period), the one
+  nearest the connection (without one: a longest cycle before the first own frame). The
+  replayed releases then lie at the frames' median delivery, a little later than the recorded
+  ones (the task's run to its send and the bus);
+- the replay starts half a cycle before the release its first own frame left in (the
+  multiple of that message's cycle on its clock at or before the frame; the nearest one on the
+  frames' grid), so that its first task run is the recorded first one (the ``process_start``
+  event is not used: the first run is the next release after it, and it can lie a hair before
+  one).
 
 A wall-clock replay cannot be bit for bit: the recorded ECU read its inputs when the
 scheduler let it, the replayed one at its releases; an overloaded ECU skipped releases the
 replay runs. So on a wall recording the check is the ECU's behaviour (`compare_modes`): every
-mode the replayed ECU entered (with its reasons) the recorded one entered too, within
-``MODE_TOLERANCE_S``; the output table is reported alongside, as the signal differences.
+safe-mode entry of the replayed ECU (with its reasons) the recorded one had too, within
+``MODE_TOLERANCE_S``; other mode entries it did not have are listed (a one-task degraded
+entry can be the replay's input timing), and the output table is reported alongside, as the
+signal differences. For that table a replayed frame is stamped with its release plus the
+recorded frames' median delivery after their releases (per message, `delivery_lag`): the
+recorded frames are delivery times, the replayed ones release times.
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
 
 MODE_TOLERANCE_S = 0.1       # a replayed mode entry matches a recorded one this close in time
+VERDICT_MODES = ("safe",)    # an unmatched entry into these fails the replay; others are reported
 
 
 @dataclass(frozen=True)
@@ -59,22 +72,26 @@ def _phase(times: np.ndarray, period_s: float) -> float:
     return t0 + float(np.median(_wrap(times - t0, period_s)))
 
 
-def _frames_zero(own: dict, db) -> float:
-    """The clock zero from the ECU's own frames (``own``: frame ID -> times in order)."""
+def _cycles(own: dict, db) -> dict:
+    """Frame ID -> cycle time [s] of the ECU's own cyclic messages (two frames at least)."""
     from hil_sim.core.dbc import cycle_time_s
 
-    cycles = {}
+    out = {}
     for fid, times in own.items():
         try:
             c = cycle_time_s(db.get_message_by_frame_id(fid))
         except KeyError:
             c = None
         if c and len(times) >= 2:
-            cycles[fid] = c
+            out[fid] = c
+    return out
+
+
+def _frames_zero(own: dict, cycles: dict, near_s: float) -> float:
+    """The clock zero from the ECU's own frames: the median phase of its first (else fastest)
+    message against its cycle, the other messages' phases choosing among the candidates that
+    cycle apart (their tasks' longer periods), the one nearest ``near_s``."""
     first = min(own, key=lambda f: own[f][0])
-    first_t = float(own[first][0])
-    if not cycles:
-        return first_t
     fast = first if first in cycles else min(cycles, key=cycles.get)
     c_fast, c_slow = cycles[fast], max(cycles.values())
     grid = _phase(np.asarray(own[fast], float), c_fast)
@@ -85,8 +102,17 @@ def _frames_zero(own: dict, db) -> float:
 
     n = max(1, int(round(c_slow / c_fast)))
     cand = min((grid + j * c_fast for j in range(n)), key=misfit)
-    target = first_t - c_slow
-    return cand + round((target - cand) / c_slow) * c_slow
+    return cand + round((near_s - cand) / c_slow) * c_slow
+
+
+def _keeps_grid(own: dict, cycles: dict, zero_s: float) -> bool:
+    """Each own message's frames, in the median, within the first half cycle after the
+    releases of a clock with this zero (they are delivered after their task ran)."""
+    for fid, c in cycles.items():
+        med = float(np.median(_wrap(np.asarray(own[fid], float) - zero_s, c)))
+        if not 0.0 <= med < c / 2:
+            return False
+    return True
 
 
 def ecu_origin(rec, node: str, own: dict, db) -> ReplayOrigin:
@@ -95,29 +121,36 @@ def ecu_origin(rec, node: str, own: dict, db) -> ReplayOrigin:
     events = rec.events or []
     connect = next((e for e in events if e.get("source") == "bus" and e.get("kind") == "client_connected"
                     and e.get("node") == node and isinstance(e.get("t_s"), (int, float))), None)
-    if connect is not None:
+    cycles = _cycles(own, db)
+    first = min(own, key=lambda f: own[f][0])
+    first_t = float(own[first][0])
+    cycle = cycles.get(first) or (min(cycles.values()) if cycles else 0.0)
+    to_release = math.floor              # the frames come after their release
+    if connect is not None and (not cycles or _keeps_grid(own, cycles, float(connect["t_s"]))):
         zero, how = float(connect["t_s"]), f"{node} connected to the bus then"
+    elif cycles:
+        near = float(connect["t_s"]) if connect is not None else first_t - max(cycles.values())
+        zero = _frames_zero(own, cycles, near)
+        how = (f"the median phase of {node}'s own frames"
+               + (", nearest to where it connected" if connect is not None else ""))
+        to_release = round               # this grid is at the frames' median latency
     else:
-        zero, how = _frames_zero(own, db), f"the phase of {node}'s own frames"
-    start = next((float(e["t_s"]) for e in events if e.get("node") == node and e.get("kind") == "process_start"
-                  and e.get("source") is None and isinstance(e.get("t_s"), (int, float))), None)
-    first_t = min(float(t[0]) for t in own.values())
-    if start is None or not 0.0 <= start <= first_t - zero:
-        start = max(0.0, first_t - zero - _first_cycle(own, db) / 2)
-        how += "; start half a cycle before its first own frame"
+        zero, how = first_t, f"{node}'s first own frame"
+    # the first task run: the release its first own frame left in; start half a cycle before it
+    if cycle > 0.0:
+        release = to_release((first_t - zero) / cycle + 1e-9) * cycle
+        start = max(0.0, release - cycle / 2)
     else:
-        how += "; start at its process_start event"
+        start = max(0.0, first_t - zero)
     return ReplayOrigin(zero, start, how)
 
 
-def _first_cycle(own: dict, db) -> float:
-    from hil_sim.core.dbc import cycle_time_s
-
-    first = min(own, key=lambda f: own[f][0])
-    try:
-        return cycle_time_s(db.get_message_by_frame_id(first)) or 0.0
-    except KeyError:
-        return 0.0
+def delivery_lag(own: dict, db, zero_s: float) -> dict:
+    """Frame ID -> the median of the recorded frames' delivery after their releases on a clock
+    with this zero [s] (wrapped into half a cycle either side; 0 for a message without a cycle)."""
+    cycles = _cycles(own, db)
+    return {fid: float(np.median(_wrap(np.asarray(own[fid], float) - zero_s, cycles[fid])))
+            if fid in cycles else 0.0 for fid in own}
 
 
 @dataclass
@@ -129,7 +162,12 @@ class ModeCheck:
 
     @property
     def ok(self) -> bool:
-        return self.have_events and not self.unmatched
+        return self.have_events and not self.failing
+
+    @property
+    def failing(self) -> list:
+        """The unmatched entries into a `VERDICT_MODES` mode."""
+        return [u for u in self.unmatched if u[1] in VERDICT_MODES]
 
 
 def _entries(events, node: str | None) -> list:
@@ -163,13 +201,15 @@ def print_modes(ecu: str, chk: ModeCheck, origin: ReplayOrigin) -> None:
         return f"{mode} at t = {t:.3f} s (recording {origin.zero_s + t:.3f} s; {why})"
 
     print(f"wall-clock recording: {ecu} {origin.describe()}")
-    print("compared: the mode entries (mode and reasons, within "
-          f"{MODE_TOLERANCE_S:g} s); the outputs below are the signal differences, not a criterion "
-          "(task phases and input timing differ from the recorded run)")
+    print(f"compared: the mode entries (mode and reasons, within {MODE_TOLERANCE_S:g} s; an entry into "
+          f"{'/'.join(VERDICT_MODES)} the recorded ECU did not have fails); the outputs below are the signal "
+          "differences, not a criterion (task phases and input timing differ from the recorded run; replayed "
+          "frames stamped at their release plus the recorded median delivery lag)")
     if not chk.have_events:
         print(f"the recording has no events of {ecu}: its mode entries cannot be compared")
         return
     print(f"mode entries: {len(chk.recorded)} recorded, {len(chk.replayed)} replayed, "
-          f"{len(chk.unmatched)} not in the recording")
+          f"{len(chk.unmatched)} not in the recording, {len(chk.failing)} of them into "
+          f"{'/'.join(VERDICT_MODES)} (a brief degraded entry can be the replay's input timing)")
     for entry in chk.unmatched[:10]:
         print(f"  replayed, not recorded: {fmt(entry)}")

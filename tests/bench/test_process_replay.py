@@ -180,6 +180,25 @@ def test_late_start_wall_recording_without_bus_events_uses_the_frames(recording)
     assert res.ok and res.identical
 
 
+def test_a_clock_made_late_after_connecting_takes_the_frames_phase(recording):
+    """The MCU connected 6 ms before it made its clock (a loaded machine): its frames come
+    7 ms after that grid's releases, more than half a cycle; the zero is their median phase
+    (near the connection), the replay's first run still the recorded first, outputs as recorded."""
+    import dataclasses
+
+    from hil_sim.core.dbc import load_dbc
+    from hil_sim.ecu_replay import replay_ecu
+    from hil_sim.recording import read_recording
+
+    late = _started_late(read_recording(recording, require_truth=False))
+    events = [{**e, "t_s": e["t_s"] - 0.006} if e.get("kind") == "client_connected" and e.get("node") == "MCU_R"
+              else e for e in late.events]
+    res = replay_ecu(dataclasses.replace(late, events=events), "mcu-rear", load_dbc())
+    assert "median phase" in res.origin.how and "connected" in res.origin.how
+    assert abs(res.origin.zero_s - LATE_S) < 0.001
+    assert res.ok and res.identical
+
+
 def test_bad_recording_is_one_line_exit_2(tmp_path):
     bad = tmp_path / "x.mcap"
     bad.write_bytes(b"not an mcap file at all")
