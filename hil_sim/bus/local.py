@@ -338,17 +338,21 @@ class LocalServer(BusServer):
             _SERVERS[str(self.path)] = self
 
     def _close(self) -> None:
-        with _LOCK:
-            if _SERVERS.get(str(self.path)) is self:
-                del _SERVERS[str(self.path)]
-        for task in list(self._tasks.values()):
-            if task.alive:
-                task.kill()
-        super()._close()
-        self.graveyard.clear()
-        if self._unfreeze:
-            self._unfreeze = False
-            gc.unfreeze()
+        try:
+            with _LOCK:
+                if _SERVERS.get(str(self.path)) is self:
+                    del _SERVERS[str(self.path)]
+            for task in list(self._tasks.values()):
+                if task.alive:
+                    task.kill()
+            super()._close()
+            self.graveyard.clear()
+        finally:
+            # thawed whatever the close met (an error removing the socket file, a task that
+            # would not die): a process that runs on (pytest, a campaign) keeps no frozen bench
+            if self._unfreeze:
+                self._unfreeze = False
+                gc.unfreeze()
 
     def start_thread(self) -> "LocalServer":
         super().start_thread()

@@ -6,6 +6,8 @@ from __future__ import annotations
 import math
 import os
 
+import pytest
+
 from hil_sim.bus import protocol as P
 from hil_sim.bus.local import LocalServer, LocalSocket
 
@@ -277,5 +279,29 @@ def test_start_up_heap_frozen_from_the_first_tick_and_thawed_at_close(sockdir):
         before = gc.get_freeze_count()
         in_run, after = run("tfreeze2")
         assert in_run >= before > 0 and after >= before
+    finally:
+        gc.unfreeze()
+
+
+def test_a_close_that_fails_still_thaws_the_start_up_heap(sockdir, monkeypatch):
+    """The heap frozen at the first tick is given back even when the server's close fails part way
+    (an OSError removing its socket file): a process that goes on (pytest's hil_bench fixture, a
+    campaign) would otherwise keep that bench, and every bench after it, frozen (`_freeze_start_up`
+    freezes without thawing once the process holds frozen objects)."""
+    import gc
+
+    from hil_sim.bus.server import BusServer
+
+    def failing_close(self) -> None:
+        raise PermissionError("socket file")
+    srv = LocalServer(channel="tfreeze3", expect_participants=1, name_to_id={})
+    gc.unfreeze()
+    try:
+        srv._freeze_start_up()
+        assert gc.get_freeze_count() > 0 and srv._unfreeze
+        monkeypatch.setattr(BusServer, "_close", failing_close)
+        with pytest.raises(PermissionError):
+            srv._close()
+        assert gc.get_freeze_count() == 0 and not srv._unfreeze
     finally:
         gc.unfreeze()
