@@ -27,7 +27,7 @@ STOP_FAST_WAIT_S = 0.5          # a stop by signal: how long the processes get t
 # SIGTERM (milliseconds normally; on a loaded 2-core machine 1 s was not always enough, and the
 # SIGKILL then lost an ECU's task statistics from the recording)
 STOP_WAIT_S = 5.0
-# wall clock: every node up within this of the launch (`Launch._open_start_gate`); a VCU took 40.4 s
+# wall clock: every node up within this of the launch (`Launch._wait_until_up`); a VCU took 40.4 s
 # to come up beside a pytest run on the 2 loaded cores, so 60 s was tight
 START_TIMEOUT_S = 120.0
 # wall clock: the gate opens this long after the last node came up. A test run (dlc-high-mu, load 6)

@@ -105,7 +105,7 @@ _INT_MIN, _INT_END = -(1 << 63), 1 << 64     # the integers msgspec reads back a
 
 def _for_msgspec(obj) -> tuple:
     """``(value, reads_back)``: ``obj`` (a dict, list or tuple) with every value whose msgspec text
-    is not ``json.dumps``' as that text (`msgspec.Raw`: the floats outside repr()'s positional range,
+    is not ``json.dumps``' as that text (`msgspec.Raw`: the floats of 1e-9 <= |x| < 1e-4 or |x| >= 1e16,
     NaN and the infinities; strings that need escapes), a copy where one is, else ``obj`` itself;
     ``reads_back``: ``obj`` is a flat dict of numbers that `loads` of the text gives back value for
     value (finite floats, integers within 64 bits, e.g. the plant's truth). `_NotPlain` for anything

@@ -269,6 +269,7 @@ def test_start_up_heap_frozen_from_the_first_tick_and_thawed_at_close(sockdir):
                 time.sleep(0.01)
         finally:
             srv.stop()
+            srv._thread.join()               # its close done (stop's join gives up after 5 s)
         return seen[0], gc.get_freeze_count()
 
     gc.unfreeze()
