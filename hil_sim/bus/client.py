@@ -447,7 +447,9 @@ class HilSimBus(can.BusABC):
         """The frames (at most ``limit``) that `recv(timeout=0)` would return now one by one from
         what is already read, in order, with the same filter test and receive log, in one call
         and without reading the connection (an empty list: nothing read is left; `recv` then
-        reads). A bench node's drain at each wake-up takes its frames so (`ecu.common.runtime`)."""
+        reads). A bench node's drain at each wake-up takes its frames so (`hil_sim.core.drain`).
+        One reader at a time, as for `recv` (python-can's buses): another thread may read the
+        connection meanwhile (its frames are appended, left for the next call), not take frames."""
         rx = self._rx
         if not rx:
             return []
