@@ -397,8 +397,19 @@ class Launch:
     def _let_plant_go(self, w_go: int) -> None:
         """Open the gate (the plant's time 0), record when each node was up and when the gate opened
         (a ``start_gate`` event, seconds since the launch), and give the recorder its own
-        ``sender_of`` back."""
-        os.write(w_go, b"g")
+        ``sender_of`` back. A plant that exited since it said ready (its end of the pipe closed):
+        `BenchFailure` naming it, as a process that exits during the wait."""
+        try:
+            os.write(w_go, b"g")
+        except BrokenPipeError:
+            plant = self.children.get("plant")
+            if plant is not None and plant.proc is not None:
+                try:
+                    plant.proc.wait(1.0)            # closed its end: it is exiting
+                except subprocess.TimeoutExpired:
+                    pass
+            self._check_alive_at_start()
+            raise BenchFailure("start: the plant closed its start gate (GO) before the run began") from None
         self.t_start_gate = time.monotonic()
         t0 = self.t_launch
         up = {node: round(t - t0, 3) for node, t in self.nodes_seen.items()}

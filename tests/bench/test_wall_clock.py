@@ -246,3 +246,27 @@ def test_the_start_timeout_counts_from_the_launch(tmp_path, monkeypatch, timeout
         os.close(w_ready)
     limit = L.START_TIMEOUT_S if default else timeout_s
     assert 100.0 + limit < clock.now <= 100.0 + limit + 0.05, clock.now
+
+
+def test_a_plant_that_exits_after_saying_ready_fails_the_start_with_its_name(tmp_path):
+    """The plant exits between its ready and the GO (its end of the gate closed): the bench stops
+    with the line of a process that exits at start (exit 3), not an uncaught BrokenPipeError."""
+    import os
+
+    from hil_sim.bench import launch as L
+
+    launch = _gate_launch(tmp_path, start_timeout_s=None)
+    (tmp_path / "plant.log").write_text("plant: killed\n")
+    plant = L.Child("plant", [sys.executable, "-c", "pass"], tmp_path / "plant.log")
+    plant.proc = subprocess.Popen(plant.argv)
+    plant.proc.wait()                        # exited (the bench waits for that up to 1 s)
+    launch.children = {"plant": plant}
+    r_go, w_go = os.pipe()
+    os.close(r_go)                           # the plant's end, closed as it exited
+    try:
+        with pytest.raises(L.BenchFailure, match=r"process 'plant' exited at start \(code 0\) before the run "
+                                                 r"began; last log lines:\n    plant: killed"):
+            launch._let_plant_go(w_go)
+    finally:
+        os.close(w_go)
+    assert launch.t_start_gate is None
