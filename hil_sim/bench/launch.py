@@ -27,7 +27,7 @@ STOP_FAST_WAIT_S = 0.5          # a stop by signal: how long the processes get t
 # SIGTERM (milliseconds normally; on a loaded 2-core machine 1 s was not always enough, and the
 # SIGKILL then lost an ECU's task statistics from the recording)
 STOP_WAIT_S = 5.0
-# wall clock: every node up within this of the launch (`Launch._open_start_gate`); a VCU took 40.4 s
+# wall clock: every node up within this of the launch (`Launch._wait_until_up`); a VCU took 40.4 s
 # to come up beside a pytest run on the 2 loaded cores, so 60 s was tight
 START_TIMEOUT_S = 120.0
 # wall clock: the gate opens this long after the last node came up. A test run (dlc-high-mu, load 6)
@@ -397,8 +397,19 @@ class Launch:
     def _let_plant_go(self, w_go: int) -> None:
         """Open the gate (the plant's time 0), record when each node was up and when the gate opened
         (a ``start_gate`` event, seconds since the launch), and give the recorder its own
-        ``sender_of`` back."""
-        os.write(w_go, b"g")
+        ``sender_of`` back. A plant that exited since it said ready (its end of the pipe closed):
+        `BenchFailure` naming it, as a process that exits during the wait."""
+        try:
+            os.write(w_go, b"g")
+        except BrokenPipeError:
+            plant = self.children.get("plant")
+            if plant is not None and plant.proc is not None:
+                try:
+                    plant.proc.wait(1.0)            # closed its end: it is exiting
+                except subprocess.TimeoutExpired:
+                    pass
+            self._check_alive_at_start()
+            raise BenchFailure("start: the plant closed its start gate (GO) before the run began") from None
         self.t_start_gate = time.monotonic()
         t0 = self.t_launch
         up = {node: round(t - t0, 3) for node, t in self.nodes_seen.items()}
