@@ -139,6 +139,7 @@ def replay_ecu(rec, ecu: str, db, calibration=None, end_s: float | None = None,
     its outputs with the recorded ones (`hil_sim.output_compare`: by message and time;
     frames under the run's medium faults set aside; wall-clock signals left out unless
     ``include_wallclock``)."""
+    from ecu.common.process import rx_settings
     from ecu.common.runtime import Runtime
     from ecu.control.calibration import load_calibration
 
@@ -172,14 +173,15 @@ def replay_ecu(rec, ecu: str, db, calibration=None, end_s: float | None = None,
         rec_times = {fid: [m.timestamp for m in f] for fid, f in recorded.items()}
         origin = ecu_origin(rec, node, rec_times, db)
         clock = ReplayClock(bus, origin.zero_s, origin.start_s)
-        rt = Runtime(node=node, bus=bus, clock=clock, db=db, rx_error_debounce=1)
+        rt = Runtime(node=node, bus=bus, clock=clock, db=db, **rx_settings("wall"))
         duration = (meta.get("scenario") or {}).get("duration_s")
         if isinstance(duration, (int, float)) and duration > 0:
             RunWindow(None, float(duration)).attach(rt)
     else:
         origin = None
         clock = ReplayClock(bus)
-        rt = Runtime(node=node, bus=bus, clock=clock, db=db)
+        # the RX supervision the bench ECU had: a recorded CRC error or late frame, same reaction
+        rt = Runtime(node=node, bus=bus, clock=clock, db=db, **rx_settings("virtual"))
     rt.handle_signals = False
     cal = load_calibration(calibration)
     if ecu == "vcu":

@@ -30,6 +30,18 @@ from hil_sim.core.process import CommandError
 
 log = logging.getLogger("ecu.process")
 MAX_LATENCY_CYCLES = 1.5      # RX data age limit (ecu.common.rx), in cycles of the message
+RX_TIMEOUT_CYCLES = 3.0       # RX timeout (ecu.common.rx), in cycles of the message
+
+
+def rx_settings(clock_kind: str, rx_timeout_cycles: float = RX_TIMEOUT_CYCLES) -> dict:
+    """The RX supervision a bench ECU runs with (`Runtime` keyword arguments); process replay
+    builds its ECU with the same, so a recorded RX error or late frame gets the same reaction.
+
+    CRC/counter errors count from the first bad frame (issue 11: within 1 frame); frames later
+    than 1.5 cycles on their counter's schedule are stale (virtual clock: senders keep their
+    schedule exactly; on the wall clock an overloaded sender skips releases)."""
+    return {"rx_timeout_factor": rx_timeout_cycles, "rx_error_debounce": 1,
+            "rx_max_latency_cycles": MAX_LATENCY_CYCLES if clock_kind == "virtual" else None}
 
 
 class EcuInputError(CommandError):
@@ -46,7 +58,7 @@ def add_common_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--run-duration", type=float, default=None, metavar="S",
                         help="wall clock: the run is S seconds from the vehicle's first frame; DTCs and "
                              "modes are monitored only within it (ecu.common.diagnostics.RunWindow)")
-    parser.add_argument("--rx-timeout-cycles", type=float, default=3.0, metavar="K",
+    parser.add_argument("--rx-timeout-cycles", type=float, default=RX_TIMEOUT_CYCLES, metavar="K",
                         help="RX timeout in cycle times (default: %(default)s)")
     parser.add_argument("--nvm", metavar="FILE", default=None,
                         help="non-volatile memory file (fault memory, written calibration values); "
@@ -99,11 +111,7 @@ def run_ecu(args: argparse.Namespace, node: str, prog: str,
         while True:
             # one pass per power cycle: a UDS ECUReset ends the runtime with "ecu_reset" and the
             # ECU is built anew on the same bus and clock (its NVM store outlives the runtime)
-            # CRC/counter errors count from the first bad frame (issue 11: within 1 frame); frames
-            # later than 1.5 cycles on their counter's schedule are stale (virtual clock: senders
-            # keep their schedule exactly; on the wall clock an overloaded sender skips releases)
-            rt = Runtime(node, bus, clock, db, rx_timeout_factor=args.rx_timeout_cycles, rx_error_debounce=1,
-                         rx_max_latency_cycles=MAX_LATENCY_CYCLES if clock.kind == "virtual" else None)
+            rt = Runtime(node, bus, clock, db, **rx_settings(clock.kind, args.rx_timeout_cycles))
             if window is not None:
                 window.attach(rt)            # before setup: the RX diagnostics take it
             setup(rt)

@@ -38,6 +38,30 @@ def test_replayed_ecu_outputs_equal_the_recording(recording, ecu):
     assert "outputs identical to the recording" in proc.stdout
 
 
+@pytest.fixture(scope="module")
+def rx_error_recording(tmp_path_factory):
+    """A run whose ECUs see CRC/counter errors (corrupt) and late frames (delay): the RX
+    reactions the bench ECU had (`ecu.common.process.rx_settings`) must come out of replay too."""
+    out = tmp_path_factory.mktemp("replay-rx") / "run"
+    proc = subprocess.run([sys.executable, "-m", "hil_sim", "bench", "--scenario", "launch-high-mu",
+                           "--duration", "1.5", "--out", str(out), "--quiet", "--no-plots", "--in-process",
+                           "--fault", "corrupt:VCU_AxleReq_F@0.6-0.65",
+                           "--fault", "delay:ESC_WheelSpeeds_F@0.8-1.1,ms=25",
+                           "-c", "rx" + uuid.uuid4().hex[:8]], capture_output=True, text=True, cwd=ROOT,
+                          timeout=240)
+    assert proc.returncode in (0, 1), proc.stderr
+    return out / "recording.mcap"
+
+
+@pytest.mark.parametrize("ecu", ["vcu", "mcu-front"])
+def test_replay_reproduces_the_ecus_reactions_to_rx_errors_and_late_frames(rx_error_recording, ecu):
+    # before: replay's runtime had the default debounce of 2 errors and no data-age limit, so
+    # the MCU's first-bad-frame reaction and the VCU's stale-ESC reaction were differences
+    proc = replay(rx_error_recording, "--ecu", ecu)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    assert "outputs identical to the recording" in proc.stdout
+
+
 def test_the_fault_is_in_the_recording_and_not_a_difference(recording):
     proc = replay(recording, "--ecu", "vcu")
     row = next(ln for ln in proc.stdout.splitlines() if "VCU_AxleReq_F" in ln)
