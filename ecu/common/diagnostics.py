@@ -64,6 +64,7 @@ class RunWindow:
         if self.closed:
             rt.dtc.cycle_closed = True
             rt.mode.frozen = True
+            rt.stop_lateness()
         return self
 
     def _vehicle_messages(self) -> list:
@@ -88,11 +89,13 @@ class RunWindow:
             self.start_s = min(first)
             self.end_s = self.start_s + self.duration_s - self.guard_s
             self.rt.event("run_start", start_s=self.start_s, end_s=self.end_s)
+            self.rt.restart_lateness()           # the tasks' worst stall counts within the run
         if now_s < self.end_s:
             return IN_RUN
         self.closed = True                       # the operation cycle ends: statuses and mode freeze
         self.rt.dtc.cycle_closed = True        # not the tester's DTC setting: a session change keeps it
         self.rt.mode.frozen = True
+        self.rt.stop_lateness()
         self.rt.event("run_end", end_s=self.end_s)
         return AFTER
 

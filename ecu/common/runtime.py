@@ -16,8 +16,12 @@ One `Runtime` per ECU process (interfaces.md §3). Each wake-up:
    the task once and counts the rest as skipped.
 
 Task execution is measured on ``time.perf_counter`` (the only wall-time read,
-and only for statistics): p50/p99/max, and in wall mode start jitter and
-deadline misses (a task not finished by ``release + deadline``).
+and only for statistics): p50/p99/max, and in wall mode start jitter,
+deadline misses (a task not finished by ``release + deadline``) and the largest start
+lateness (release to start) with the time it happened: a stalled machine, not the
+controller, when it is many periods (hil_sim/bench/realtime.py). With a `RunWindow`
+(ecu.common.diagnostics) the lateness counts from the run's start and not after its end
+(`restart_lateness`, `stop_lateness`): the start-up and shutdown of the others are no run.
 """
 from __future__ import annotations
 
@@ -89,6 +93,9 @@ class Task:
         self.cpu_s = array("d")     # CPU time of this thread per run (immune to preemption; with
                                     # the runtime's bookkeeping of the task before it: _run_task)
         self.jitter_s = array("d")  # wall mode: start - release
+        self.late_max_s: float | None = None      # wall mode: the largest start lateness ...
+        self.late_max_at_s: float | None = None   # ... and the start time (this ECU's clock)
+        self.owed_ns: int | None = None           # wall mode: the first release an overrun skipped
 
     @property
     def period_s(self) -> float:
@@ -118,6 +125,8 @@ class Task:
             "mean_s": (sum(ex) / len(ex)) if ex else math.nan,
             "jitter_p99_s": _percentile(jit, 0.99) if jit else None,
             "jitter_max_s": jit[-1] if jit else None,
+            "late_max_s": self.late_max_s,
+            "late_max_at_s": self.late_max_at_s,
             "deadline_misses": self.deadline_misses,
             "skipped": self.skipped,
         }
@@ -197,6 +206,7 @@ class Runtime:
         self._hooks: dict[int, Callable] = {}     # 11-bit ID -> fn(msg, t_s): frames outside RX supervision
         self.rx_on = True                          # CommunicationControl: normal frames received
         self._tx_bus = None                        # CommunicationControl: the real bus while TX is off
+        self._track_late = True                    # wall mode: the tasks' largest lateness is kept
 
     # -- configuration ---------------------------------------------------------------
 
@@ -391,6 +401,15 @@ class Runtime:
         runtime's bookkeeping of a task (a few microseconds) counting for the next."""
         release_ns = task.next_ns
         start_s = self.clock.now_s()
+        if wall:
+            # lateness: from the first release this run stands for (an overrun's skipped ones
+            # included: a stall inside a task counts as one between tasks does); before the
+            # task, which may start or end the run (RunWindow)
+            owed = task.owed_ns
+            late = start_s - (release_ns if owed is None else owed) / _NS
+            task.owed_ns = None
+            if self._track_late and (task.late_max_s is None or late > task.late_max_s):
+                task.late_max_s, task.late_max_at_s = max(0.0, late), start_s
         t0 = _perf_counter()
         task.fn(start_s)
         dt = _perf_counter() - t0
@@ -416,6 +435,7 @@ class Runtime:
             if task.next_ns < now_ns:
                 # overran: run the latest passed release at once (late, jitter recorded), skip older
                 missed = (now_ns - task.next_ns) // task.period_ns
+                task.owed_ns = task.next_ns
                 task.skipped += missed
                 task.next_ns += missed * task.period_ns
         elif task.next_ns <= (start_ns := int(round(start_s * _NS))):        # _ns, inline
@@ -448,9 +468,20 @@ class Runtime:
                          "mean_s": (sum(v) / len(v)) if v else math.nan}
         return out
 
+    def restart_lateness(self) -> None:
+        """Forget the tasks' largest start lateness so far (the run starts now) and keep it again."""
+        for t in self._tasks:
+            t.late_max_s = t.late_max_at_s = None
+        self._track_late = True
+
+    def stop_lateness(self) -> None:
+        """Keep the tasks' largest start lateness as it is now (the run has ended)."""
+        self._track_late = False
+
     def task_stats(self) -> dict[str, dict]:
         """Per task: period, runs, p50/p99/max/mean execution wall time [s],
-        start jitter and deadline misses (wall mode), skipped releases."""
+        start jitter, deadline misses and the largest start lateness with its start time
+        (``late_max_s``, ``late_max_at_s``; wall mode), skipped releases."""
         return {t.name: t.stats() for t in self._tasks}
 
     def publish_task_stats(self) -> dict:

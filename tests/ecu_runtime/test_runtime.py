@@ -215,3 +215,71 @@ def test_wall_overrun_runs_late_once_then_skips(db, bus_pair):
     st = rt.task_stats()["a"]
     assert st["skipped"] == 1 and st["deadline_misses"] == 1      # release 0.02 skipped
     assert st["jitter_max_s"] == pytest.approx(0.005)              # 0.03 started at 0.035
+
+
+def _driven_wall_runtime(db):
+    """A runtime on a wall clock the test drives (``t[0]``): waiting advances it, nothing arrives."""
+    t = [0.0]
+    clock = WallClock(monotonic=lambda: t[0], sleep=lambda dt: t.__setitem__(0, t[0] + dt))
+
+    class Bus:
+        def recv(self, timeout=None):
+            if timeout:
+                t[0] += timeout
+            return None
+
+        def send(self, msg):
+            pass
+
+    return t, Runtime("VCU", Bus(), clock, db, handle_signals=False)
+
+
+def test_wall_largest_start_lateness_and_when(db):
+    """A 10 ms task whose second run (at 0.01) stalls the ECU for 47 ms: the next run (release
+    0.02) starts at 0.057, 37 ms late, the largest lateness, kept with its start time; a smaller
+    stall later does not replace it."""
+    t, rt = _driven_wall_runtime(db)
+    starts = []
+
+    def task(now):
+        starts.append(round(now, 4))
+        if len(starts) == 2:
+            t[0] += 0.047                 # the machine stalls this task
+        if len(starts) == 6:
+            t[0] += 0.013
+
+    rt.every(0.010, task, name="a")
+    rt.run(until_s=0.15)
+    st = rt.task_stats()["a"]
+    assert st["late_max_s"] == pytest.approx(0.037)
+    assert st["late_max_at_s"] == pytest.approx(0.057)
+
+
+def test_lateness_restarts_with_the_run_and_stops_at_its_end(db):
+    """`restart_lateness` forgets a stall before the run; after `stop_lateness` a stall is not kept."""
+    t, rt = _driven_wall_runtime(db)
+    n = [0]
+
+    def task(now):
+        n[0] += 1
+        if n[0] in (2, 8):
+            t[0] += 0.030                 # stalls before the run and after its end
+        if n[0] == 5:
+            t[0] += 0.014                 # in the run: the next run starts 4 ms late
+        if n[0] == 3:
+            rt.restart_lateness()         # the run starts (RunWindow)
+        if n[0] == 7:
+            rt.stop_lateness()            # the run ends
+
+    rt.every(0.010, task, name="a")
+    rt.run(until_s=0.2)
+    st = rt.task_stats()["a"]
+    assert st["late_max_s"] == pytest.approx(0.004)
+
+
+def test_virtual_clock_keeps_no_lateness(db, bus_pair):
+    rt = Runtime("VCU", bus_pair[0], FakeClock(), db, handle_signals=False)
+    rt.every(0.010, lambda now: None, name="a")
+    rt.run(until_s=0.05)
+    st = rt.task_stats()["a"]
+    assert st["late_max_s"] is None and st["late_max_at_s"] is None
