@@ -15,6 +15,39 @@ def fmt_value(v) -> str:
     return metric_registry.fmt_value("", v)
 
 
+def realtime_text(block: dict | None) -> str | None:
+    """The console's "real time" row: ``kept`` or ``LOST: VCU.control started 132 ms late at
+    t = 3.21 s``; None without a block (an old summary)."""
+    if not block:
+        return None
+    kept = block.get("kept")
+    if kept is None:
+        return "unknown (no task lateness reported)"
+    w = block.get("worst")
+    if kept and block.get("clock") != "wall":
+        return "kept (virtual clock: by construction)"
+    if kept or not w:
+        return "kept"
+    if w.get("t_s") is not None:
+        at = f"at t = {w['t_s']:.2f} s"
+    elif w.get("ecu_t_s") is not None:
+        at = f"at ECU time {w['ecu_t_s']:.2f} s"
+    else:
+        at = ""
+    return f"LOST: {w['node']}.{w['task']} started {w['lateness_ms']:.0f} ms late {at}".rstrip()
+
+
+def result_text(summary: dict) -> str:
+    """The result row's words: PASSED, FAILED, or on the wall clock with real time lost
+    "FAILED (real time lost)" (the criteria still decide: the verdict is the same)."""
+    if summary.get("passed"):
+        return "PASSED"
+    rt = summary.get("realtime") or {}
+    if summary.get("clock") == "wall" and rt.get("kept") is False:
+        return "FAILED (real time lost)"
+    return "FAILED"
+
+
 def print_summary(summary: dict, quiet: bool = False) -> None:
     console = Console(stderr=False, highlight=False)
     t = Table(title=f"{summary.get('scenario')} | controller {summary.get('controller')} | "
@@ -46,8 +79,12 @@ def print_summary(summary: dict, quiet: bool = False) -> None:
         if summary.get("clock") == "wall":
             jit = max((v.get("jitter_p99_ms") or 0.0) for v in timing.values())
             t.add_row("deadline misses / start jitter p99", f"{misses} / {fmt_value(jit)}", "- / ms", "")
+    rt_text = realtime_text(summary.get("realtime"))
+    if rt_text is not None:
+        lost = rt_text.startswith("LOST")
+        t.add_row("real time", f"[red]{escape(rt_text)}[/]" if lost else escape(rt_text), "", "")
     t.add_row("completed", metric_registry.fmt_value("completed", summary.get("completed")), "", "")
-    verdict = "[green]PASSED[/]" if summary.get("passed") else "[red]FAILED[/]"
+    verdict = "[green]PASSED[/]" if summary.get("passed") else f"[red]{result_text(summary)}[/]"
     t.add_row("result", verdict, "", "")
     console.print(t)
     console.print(f"run folder: {summary.get('out_dir')}  (summary.json, recording.mcap, plots, logs/)")

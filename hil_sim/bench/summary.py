@@ -1,5 +1,6 @@
 """Scoring a finished bench run: the recording read back, the metrics and pass
-criteria of the scenario, the ECU task timing, the plots, and ``summary.json``."""
+criteria of the scenario, the ECU task timing and whether real time was kept
+(hil_sim/bench/realtime.py), the plots, and ``summary.json``."""
 from __future__ import annotations
 
 import json
@@ -25,6 +26,7 @@ def score(cfg, out: Path, *, wall_s: float, run_wall_s: float | None, failure: s
     `Recorder`; when it kept a copy (``keep=True``) the run is scored from that copy, which is
     what reading the file gives (hil_sim/recording/kept.py), else the file is read."""
     from hil_sim.metrics import check_pass, compute_metrics
+    from hil_sim.bench.realtime import realtime_block
     from hil_sim.recording import RecordingError, read_recording
 
     sc = cfg.scenario
@@ -73,6 +75,7 @@ def score(cfg, out: Path, *, wall_s: float, run_wall_s: float | None, failure: s
             # the plant's end); start-up and reporting are in startup_s / total_wall_s
             summary["realtime_factor"] = round(sim_t / summary["wall_time_s"], 2)
         summary["task_timing"] = task_timing(rec.events)
+        summary["realtime"] = realtime_block(cfg.clock, rec.events)
         passed, rows = check_pass(metrics, sc.pass_criteria)
         summary["completed"] = bool(metrics.get("completed"))
         summary["passed"] = bool(passed) and failure is None and stop_reason is None

@@ -30,7 +30,8 @@ import pytest
 
 REPO = Path(__file__).resolve().parents[2]
 CODE_ROOTS = ("ecu", "plant", "hil_sim", "tools")
-DATA_GLOBS = ("dbc/*.dbc", "scenarios/*.toml", "scenarios/campaigns/*.toml", "ecu/data/**/*.toml", "plant/data/**/*.toml")
+DATA_GLOBS = ("dbc/*.dbc", "scenarios/*.toml", "scenarios/campaigns/*.toml", "ecu/data/**/*.toml", "plant/data/**/*.toml",
+              "hil_sim/bench/*.toml")
 # in the wheel, dbc/ and scenarios/ live under hil_sim/ (package-dir mapping)
 WHEEL_NAME = {"dbc": "hil_sim/_dbc", "scenarios": "hil_sim/_scenarios"}
 
