@@ -15,7 +15,9 @@ publishes the last truth record with done = 1 and exits 0.
 
 Virtual clock: `bus.clock_wait(t)` is the only wait; the plant is woken 100 times per second.
 Wall clock: the same schedule on the monotonic clock, frames stamped on arrival; a late
-wake-up integrates the missed steps (late wake-ups are counted and logged).
+wake-up integrates the missed steps (late wake-ups are counted and logged; the largest lateness
+and its plant time go to a ``task_stats`` event of node PLANT at the end, task ``step``, as the
+ECUs report theirs: hil_sim/bench/realtime.py judges them).
 
 Plant faults (`--fault`, grammar of hil_sim/core/faults.py): sensor stuck / bias / noise on the
 sensor channels of plant/sensors.py and motor derate (factor = torque fraction left) / trip
@@ -135,6 +137,8 @@ class PlantProcess:
         self.pending: list = []          # (k_apply, seq, axle, trac, tv, mode, ok)
         self._seq = 0
         self.late_wakeups = 0
+        self.late_max_s: float | None = None      # wall: the largest wake-up lateness ...
+        self.late_max_at_s: float | None = None   # ... and the plant time of that wake-up
         self.wakeups = 0
         self.truth_records = 0
         self.has_side = hasattr(bus, "publish_side")
@@ -231,6 +235,19 @@ class PlantProcess:
                                                   "fault": spec.format(), "spec": spec.to_dict()},
                                       t_s=self.sim.t_s + self.t0 if self.clock.kind == "virtual" else None)
 
+    def publish_stats(self) -> None:
+        """Wall clock: the wake-up loop's timing as a ``task_stats`` event (node PLANT, task
+        ``step``: period, wake-ups, late ones, the largest lateness and its plant time, which
+        is the run's time: ``run_start_s`` 0)."""
+        if not self.has_side:
+            return
+        period = self.io.next_tx_time(0.0) or 0.01
+        self.bus.publish_side("/events", {
+            "source": "plant", "node": "PLANT", "kind": "task_stats", "clock": "wall",
+            "t_s": self.sim.t_s, "run_start_s": 0.0,
+            "tasks": {"step": {"period_s": period, "runs": self.wakeups, "late_wakeups": self.late_wakeups,
+                               "late_max_s": self.late_max_s, "late_max_at_s": self.late_max_at_s}}})
+
     def publish_truth(self, done: bool = False) -> None:
         if not self.has_side:
             return
@@ -260,8 +277,11 @@ class PlantProcess:
             self._drain()
             self._take_injected_faults()
             k_now = min(int(round(t / self.h)), k_end)
-            if wall and k_now > int(round(next_wake / self.h)):
-                self.late_wakeups += 1
+            if wall:
+                if k_now > int(round(next_wake / self.h)):
+                    self.late_wakeups += 1
+                if self.late_max_s is None or t - next_wake > self.late_max_s:
+                    self.late_max_s, self.late_max_at_s = max(0.0, t - next_wake), t
             self.advance_to(k_now)
             # the frames of the TX time we woke for (wall: a late wake-up still sends them,
             # sampled now; virtual: t is exactly that time)
@@ -270,6 +290,8 @@ class PlantProcess:
                 if self._on_grid(t_tx):
                     self.io.send_due(t_tx)
                 self.publish_truth(done=True)
+                if wall:
+                    self.publish_stats()
                 return EXIT_OK
             if self._on_grid(t_tx):
                 self.io.send_due(t_tx)

@@ -2,7 +2,8 @@
 
 Virtual clock: every task runs at its release in simulated time, however slow the machine:
 kept by construction. Wall clock: from each ECU task's largest start lateness within the run
-(``late_max_s`` / ``late_max_at_s`` of the ``task_stats`` events, ecu/common/runtime.py)
+(``late_max_s`` / ``late_max_at_s`` of the ``task_stats`` events, ecu/common/runtime.py; the
+plant's wake-up loop reports its own as node PLANT, task ``step``: plant/process.py)
 against the rule of ``realtime.toml`` (next to this module): a task later than
 ``max_lateness_periods`` of its periods lost real time. The run's verdict does not change
 (its criteria decide); this says whether the machine kept up.
@@ -40,8 +41,8 @@ def realtime_block(clock: str, events, rule: RealtimeRule | None = None) -> dict
     ``kept``: True / False, or None on the wall clock when no ECU reported its lateness
     (no ``task_stats`` event with ``late_max_s``). ``worst``: the task furthest beyond (or
     closest to) its bound: node, task, lateness [ms], period [ms], bound [ms], ``t_s`` (time
-    from the run's start, the node's ``run_start``; None without one) and ``ecu_t_s`` (the
-    ECU's own clock)."""
+    from the run's start: the node's ``run_start`` event, or the stats' ``run_start_s``; None
+    without either) and ``ecu_t_s`` (the node's own clock)."""
     rule = rule or load_rule()
     rule_d = {"max_lateness_periods": rule.max_lateness_periods,
               "rule": f"a task starting more than {rule.max_lateness_periods:g} of its periods "
@@ -58,6 +59,8 @@ def realtime_block(clock: str, events, rule: RealtimeRule | None = None) -> dict
         if e.get("kind") != "task_stats" or not isinstance(e.get("tasks"), dict):
             continue
         node = str(e.get("node"))
+        t0 = e.get("run_start_s")          # the plant's times are the run's: 0
+        t0 = float(t0) if isinstance(t0, (int, float)) else starts.get(node)
         for name, st in e["tasks"].items():
             late, period = st.get("late_max_s"), st.get("period_s")
             if not isinstance(late, (int, float)) or not isinstance(period, (int, float)) or period <= 0:
@@ -65,7 +68,6 @@ def realtime_block(clock: str, events, rule: RealtimeRule | None = None) -> dict
             bound = rule.max_lateness_periods * period
             if late / bound > worst_ratio:
                 at = st.get("late_max_at_s")
-                t0 = starts.get(node)
                 worst_ratio = late / bound
                 worst = {"node": node, "task": name, "lateness_ms": round(late * 1e3, 3),
                          "period_ms": round(period * 1e3, 3), "bound_ms": round(bound * 1e3, 3),

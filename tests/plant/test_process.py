@@ -120,3 +120,44 @@ def test_commands_drive_the_car_and_loss_ramps_down(sockdir):
     steps = [a - b for a, b in zip(torques, torques[1:])]
     assert max(steps) <= 1000.0 * 0.010 + 1e-6          # ramp rate 1000 N m/s, never a step
     assert torques[-1] == pytest.approx(0.0, abs=1e-9)
+
+
+def test_wall_clock_plant_reports_its_largest_wake_up_lateness():
+    """On a wall clock the test drives, the wake-up at 0.10 s happens 45 ms late (the machine
+    stalls the plant): the end's ``task_stats`` event of node PLANT names that lateness and the
+    plant time it woke at."""
+    from hil_sim.core.clock import WallClock
+    from plant.process import PlantProcess
+
+    t = [0.0]
+
+    class Bus:
+        def __init__(self):
+            self.side = []
+
+        def set_filters(self, filters):
+            pass
+
+        def recv(self, timeout=None):
+            if timeout:
+                t[0] = round(t[0] + timeout + 1e-12, 9)     # to the deadline (on a 1 ns grid)
+                if t[0] == 0.1:
+                    t[0] = 0.145           # the stall
+            return None
+
+        def send(self, msg, timeout=None):
+            pass
+
+        def publish_side(self, topic, payload, t_s=None):
+            self.side.append((topic, payload))
+
+    bus = Bus()
+    proc = PlantProcess(_scenario(0.3), bus, WallClock(monotonic=lambda: t[0], sleep=None), load_dbc())
+    assert proc.run() == 0
+    stats = [p for topic, p in bus.side if topic == "/events" and p.get("kind") == "task_stats"]
+    assert len(stats) == 1 and stats[0]["node"] == "PLANT" and stats[0]["run_start_s"] == 0.0
+    step = stats[0]["tasks"]["step"]
+    assert step["period_s"] == pytest.approx(0.01)
+    assert step["late_max_s"] == pytest.approx(0.045, abs=1e-6)
+    assert step["late_max_at_s"] == pytest.approx(0.145, abs=1e-6)
+    assert step["late_wakeups"] >= 1
