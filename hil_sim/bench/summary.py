@@ -93,8 +93,9 @@ def score(cfg, out: Path, *, wall_s: float, run_wall_s: float | None, failure: s
 
 
 def task_timing(events) -> dict:
-    """Per ECU task: runs, p99 execution time, start jitter, deadline misses (from the
-    ``task_stats`` events the ECUs publish when they stop)."""
+    """Per ECU task (and the plant's wake-up loop on the wall clock): runs, p99 execution time,
+    start jitter, deadline misses, the largest start lateness (from the ``task_stats`` events
+    the ECUs publish when they stop)."""
     out = {}
     for e in events:
         if e.get("kind") != "task_stats" or not isinstance(e.get("tasks"), dict):
@@ -106,5 +107,6 @@ def task_timing(events) -> dict:
             out[f"{e.get('node')}.{name}"] = {
                 "runs": st.get("runs"), "p99_ms": ms(st.get("p99_s")), "max_ms": ms(st.get("max_s")),
                 "cpu_p99_ms": ms(st.get("cpu_p99_s")), "jitter_p99_ms": ms(st.get("jitter_p99_s")),
-                "deadline_misses": st.get("deadline_misses"), "skipped": st.get("skipped")}
+                "deadline_misses": st.get("deadline_misses"), "skipped": st.get("skipped"),
+                "late_max_ms": ms(st.get("late_max_s"))}
     return out

@@ -84,3 +84,10 @@ def test_console_prints_the_real_time_row(capsys, monkeypatch):
     out = capsys.readouterr().out
     assert "real time" in out and "LOST: VCU.control started 132 ms late at t = 3.21 s" in out
     assert "FAILED (real time lost)" in out
+
+
+def test_task_timing_carries_the_largest_lateness():
+    from hil_sim.bench.summary import task_timing
+
+    timing = task_timing([_stats("VCU", control=(0.132, 4.71))])
+    assert timing["VCU.control"]["late_max_ms"] == 132.0
