@@ -16,8 +16,8 @@ publishes the last truth record with done = 1 and exits 0.
 Virtual clock: `bus.clock_wait(t)` is the only wait; the plant is woken 100 times per second.
 Wall clock: the same schedule on the monotonic clock, frames stamped on arrival; a late
 wake-up integrates the missed steps (late wake-ups are counted and logged; the largest lateness
-and its plant time go to a ``task_stats`` event of node PLANT at the end, task ``step``, as the
-ECUs report theirs: hil_sim/bench/realtime.py judges them).
+and its plant time go to a ``plant_stats`` event of node PLANT at the end, task ``step``, shaped
+as the ECUs' ``task_stats``: hil_sim/bench/realtime.py judges both).
 
 Plant faults (`--fault`, grammar of hil_sim/core/faults.py): sensor stuck / bias / noise on the
 sensor channels of plant/sensors.py and motor derate (factor = torque fraction left) / trip
@@ -236,14 +236,14 @@ class PlantProcess:
                                       t_s=self.sim.t_s + self.t0 if self.clock.kind == "virtual" else None)
 
     def publish_stats(self) -> None:
-        """Wall clock: the wake-up loop's timing as a ``task_stats`` event (node PLANT, task
+        """Wall clock: the wake-up loop's timing as a ``plant_stats`` event (node PLANT, task
         ``step``: period, wake-ups, late ones, the largest lateness and its plant time, which
         is the run's time: ``run_start_s`` 0)."""
         if not self.has_side:
             return
         period = self.io.next_tx_time(0.0) or 0.01
         self.bus.publish_side("/events", {
-            "source": "plant", "node": "PLANT", "kind": "task_stats", "clock": "wall",
+            "source": "plant", "node": "PLANT", "kind": "plant_stats", "clock": "wall",
             "t_s": self.sim.t_s, "run_start_s": 0.0,
             "tasks": {"step": {"period_s": period, "runs": self.wakeups, "late_wakeups": self.late_wakeups,
                                "late_max_s": self.late_max_s, "late_max_at_s": self.late_max_at_s}}})

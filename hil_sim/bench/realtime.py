@@ -3,7 +3,8 @@
 Virtual clock: every task runs at its release in simulated time, however slow the machine:
 kept by construction. Wall clock: from each ECU task's largest start lateness within the run
 (``late_max_s`` / ``late_max_at_s`` of the ``task_stats`` events, ecu/common/runtime.py; the
-plant's wake-up loop reports its own as node PLANT, task ``step``: plant/process.py)
+plant's wake-up loop reports its own in a ``plant_stats`` event, node PLANT, task ``step``:
+plant/process.py)
 against the rule of ``realtime.toml`` (next to this module): a task later than
 ``max_lateness_periods`` of its periods lost real time. The run's verdict does not change
 (its criteria decide); this says whether the machine kept up.
@@ -15,6 +16,7 @@ from pathlib import Path
 from hil_sim.core.config import Config, Positive, load
 
 RULE_PATH = Path(__file__).with_name("realtime.toml")
+STATS_KINDS = ("task_stats", "plant_stats")     # the ECUs' events; the plant's (wall clock)
 
 
 class RealtimeRule(Config):
@@ -56,7 +58,7 @@ def realtime_block(clock: str, events, rule: RealtimeRule | None = None) -> dict
     worst = None
     worst_ratio = -1.0
     for e in events:
-        if e.get("kind") != "task_stats" or not isinstance(e.get("tasks"), dict):
+        if e.get("kind") not in STATS_KINDS or not isinstance(e.get("tasks"), dict):
             continue
         node = str(e.get("node"))
         t0 = e.get("run_start_s")          # the plant's times are the run's: 0

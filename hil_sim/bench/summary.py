@@ -93,9 +93,8 @@ def score(cfg, out: Path, *, wall_s: float, run_wall_s: float | None, failure: s
 
 
 def task_timing(events) -> dict:
-    """Per ECU task (and the plant's wake-up loop on the wall clock): runs, p99 execution time,
-    start jitter, deadline misses, the largest start lateness (from the ``task_stats`` events
-    the ECUs publish when they stop)."""
+    """Per ECU task: runs, p99 execution time, start jitter, deadline misses, the largest start
+    lateness (from the ``task_stats`` events the ECUs publish when they stop)."""
     out = {}
     for e in events:
         if e.get("kind") != "task_stats" or not isinstance(e.get("tasks"), dict):

@@ -30,7 +30,7 @@ def test_a_stall_beyond_the_bound_loses_real_time_and_names_the_task():
 
 
 def test_the_plants_stall_is_on_the_runs_time():
-    plant = {"kind": "task_stats", "node": "PLANT", "clock": "wall", "run_start_s": 0.0,
+    plant = {"kind": "plant_stats", "node": "PLANT", "clock": "wall", "run_start_s": 0.0,
              "tasks": {"step": {"period_s": 0.01, "runs": 500, "late_max_s": 0.041, "late_max_at_s": 2.5}}}
     rt = realtime_block("wall", [_stats("VCU", control=(0.003, 1.0)), plant], RULE)
     assert rt["kept"] is False and (rt["worst"]["node"], rt["worst"]["t_s"]) == ("PLANT", 2.5)

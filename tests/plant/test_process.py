@@ -124,7 +124,7 @@ def test_commands_drive_the_car_and_loss_ramps_down(sockdir):
 
 def test_wall_clock_plant_reports_its_largest_wake_up_lateness():
     """On a wall clock the test drives, the wake-up at 0.10 s happens 45 ms late (the machine
-    stalls the plant): the end's ``task_stats`` event of node PLANT names that lateness and the
+    stalls the plant): the end's ``plant_stats`` event of node PLANT names that lateness and the
     plant time it woke at."""
     from hil_sim.core.clock import WallClock
     from plant.process import PlantProcess
@@ -154,7 +154,7 @@ def test_wall_clock_plant_reports_its_largest_wake_up_lateness():
     bus = Bus()
     proc = PlantProcess(_scenario(0.3), bus, WallClock(monotonic=lambda: t[0], sleep=None), load_dbc())
     assert proc.run() == 0
-    stats = [p for topic, p in bus.side if topic == "/events" and p.get("kind") == "task_stats"]
+    stats = [p for topic, p in bus.side if topic == "/events" and p.get("kind") == "plant_stats"]
     assert len(stats) == 1 and stats[0]["node"] == "PLANT" and stats[0]["run_start_s"] == 0.0
     step = stats[0]["tasks"]["step"]
     assert step["period_s"] == pytest.approx(0.01)
