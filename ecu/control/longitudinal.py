@@ -242,12 +242,20 @@ class SlipLimiter:
         self.target = self.c.target
         self.engaged_once = False
         self.sliding = False                                  # over target past the feed-forward error
+        self.reset_grip()
+        self.err_now = 0.0                                    # this task's error of the measured slip
+        self._regulated = False                               # the last task's allowed force was the walking-pace regulation's
+
+    def reset_grip(self) -> None:
+        """Start the grip search (``_grip_phase``) afresh: its whole state, at every place it
+        must restart (an engagement, the walking-pace hand-over, the end of a grip phase). Before,
+        a grip phase survived a disengagement (grip_s 0.13 s seen at a re-engagement: ``gripping``
+        at once, without the ``grip_time_s`` search, and the rear's rise preview queued from a start
+        long past), and the hand-over kept the rise preview's hold and the last task's over flag."""
         self.grip_s = 0.0                                     # time far under target while engaged
         self.grip_hold_s = 0.0                                # grip ramp held on after a rise preview
         self.grip_pause_s = 0.0                               # grip ramp paused (error near the exit)
         self._grip_over = False                               # the last grip-phase task was over target
-        self.err_now = 0.0                                    # this task's error of the measured slip
-        self._regulated = False                               # the last task's allowed force was the walking-pace regulation's
 
     @property
     def active(self) -> bool:
@@ -330,6 +338,7 @@ class SlipLimiter:
                 return 1.0
             self.allowed_n = demand                          # engage
             self.engaged_once = True
+            self.reset_grip()                                # a new engagement: a new grip search
         spin_down = self._spin_down_n()
         if err > 0.0:
             self.allowed_n += rate * cap * self.ts_s
@@ -350,7 +359,7 @@ class SlipLimiter:
             # no longer alike): a grip phase found under it (its ramp an offset on the carried force
             # there) would go on as a ramp of the allowed force, on the predicted slip's search alone:
             # a new search from here (wall clock: slip 0.19-0.20 at 3.4-4.1 m/s after the hand-over)
-            self.grip_s = self.grip_pause_s = 0.0
+            self.reset_grip()
         self._regulated = regulating
         # far under target for ``grip_time_s`` at the force it is allowed: the road has more grip
         # than the capacity says (a rise in friction): raise the allowed force at grip_rate_1_s
@@ -416,7 +425,7 @@ class SlipLimiter:
         launch's wheels from -0.15 to +0.28 (tests/control/test_long_plant_loop.py, noise and bias,
         seed 3)."""
         if noisy_regulation:
-            self.grip_s = self.grip_pause_s = 0.0
+            self.reset_grip()
             return False
         c = self.c
         if c.grip_time_s <= 0.0:
@@ -437,7 +446,7 @@ class SlipLimiter:
             self.grip_s += ts
             self.grip_pause_s += ts
             return False
-        self.grip_s = self.grip_pause_s = self.grip_hold_s = 0.0
+        self.reset_grip()
         return False
 
     @property
@@ -478,6 +487,8 @@ class SlipLimiter:
         self.engaged_once = True
         limit = c.feedforward_margin * capacity_n
         if self.allowed_n > limit:
+            if self.allowed_n == math.inf:                   # engages here: a new grip search
+                self.reset_grip()
             self.allowed_n = limit
 
     def _launch_regulation_n(self, road_force_n: float, demand_n: float) -> float:
