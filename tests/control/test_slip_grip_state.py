@@ -36,10 +36,8 @@ def _search(s: SlipLimiter, low: float) -> int:
     return -1
 
 
-def test_a_grip_phase_does_not_survive_a_disengagement(cal):
-    """Before: the grip ramp reached the demand, the limiter disengaged with grip_s past
-    grip_time_s, and at the next engagement it was ``gripping`` at once (no 80 ms search)."""
-    c = cal.slip
+def _disengaged_after_grip(cal):
+    """A limiter whose grip ramp reached the demand: disengaged straight out of a grip phase."""
     s = SlipLimiter(cal)
     s.vx_m_s = 8.0
     for _ in range(30):
@@ -47,15 +45,33 @@ def test_a_grip_phase_does_not_survive_a_disengagement(cal):
     assert s.allowed_n != math.inf
     low = 0.3 * TARGET                                       # relative error -0.7: more grip
     n_search = _search(s, low)
-    assert n_search == _tasks(s, c.grip_time_s)
+    assert n_search == _tasks(s, cal.slip.grip_time_s)
     _step(s, low, demand_n=0.5 * s.allowed_n)                # the ramp reaches the demand: disengage
     assert s.allowed_n == math.inf and s.factor == 1.0 and not s.gripping
+    return s, low, n_search
+
+
+def test_a_grip_phase_does_not_survive_a_disengagement(cal):
+    """Before: the grip ramp reached the demand, the limiter disengaged with grip_s past
+    grip_time_s, and at the next engagement it was ``gripping`` at once (no 80 ms search)."""
+    c = cal.slip
+    s, low, n_search = _disengaged_after_grip(cal)
     just_over = (1.0 + 0.5 * c.feedforward_error) * TARGET   # over target, under the sliding error
     assert _step(s, just_over) < 1.0                         # engages again
     assert not s.gripping and s.grip_s == 0.0                # a new search, not the old phase
     _step(s, 0.6)                                            # spinning: cut to the road's force
     assert s.allowed_n < 0.5 * DEMAND_N
     assert _search(s, low) == n_search                       # found after grip_time_s again
+
+
+def test_an_engagement_by_the_friction_preview_starts_a_new_grip_search(cal):
+    """The front-to-rear friction preview (preview_capacity) engages a disengaged limiter at the
+    feed-forward level of the road ahead: a new engagement, so a new search too. Before, the old
+    phase went on there (split-mu-launch and split-mu-ice-left/right moved with this)."""
+    s, low, n_search = _disengaged_after_grip(cal)
+    s.preview_capacity(0.5 * s.capacity_n)
+    assert s.allowed_n != math.inf and not s.gripping and s.grip_s == 0.0
+    assert _search(s, low) == n_search
 
 
 def _regulated_with_held_ramp(cal):
