@@ -23,8 +23,8 @@ SUMMARY = "0 ok/passed, 1 check failed, 2 bad input, 3 bench/tool failure, 4 sto
 # (tests/core/test_exitcodes.py checks that it is)
 TABLE = (
     (EXIT_OK, "EXIT_OK", "ok, passed",
-     "bench pass criteria hold; replay outputs identical; send sent; dump/stats ended by -n, -T, "
-     "--duration"),
+     "bench pass criteria hold; replay outputs identical (a wall-clock recording: no safe-mode "
+     "entry the recorded ECU did not have); send sent; dump/stats ended by -n, -T, --duration"),
     (EXIT_FAIL, "EXIT_FAIL", "the check failed",
      "bench pass criteria; replay/restbus outputs differ; campaign expectation"),
     (EXIT_BAD_INPUT, "EXIT_BAD_INPUT", "bad input",
