@@ -127,17 +127,24 @@ def test_inputs_in_si(db, bus_pair, clock):
     assert rt.dtc.active() == [] and rt.mode.mode == "normal"
 
 
-def test_esc_fresh_marks_a_held_wheel_speed_sample(db, bus_pair, clock):
-    """AxleFeedback.esc_fresh: a new ESC_WheelSpeeds_x frame since the last read (the VCU's seen
-    noise takes fresh samples only); a read with no new frame of that axle holds the old sample."""
+def _side_with_sensors(db, bus_pair, clock):
+    """A VCU input side whose RX layer has taken one frame of every sensor at t = 0; the
+    plant's TX layer and the VCU's bus end to send more."""
     from hil_sim.core.tx import TxLayer
 
     a, b = bus_pair
     rt = Runtime("VCU", b, clock, db, handle_signals=False)
-    side = VcuInputSide(rt)
+    side = VcuInputSide(rt)                 # before the frames: it sets up the RX supervision
     tx = TxLayer(db, a, "plant")
     _send_sensors(tx)
     drain(b, rt.rx, 0.0)
+    return side, tx, b, rt
+
+
+def test_esc_fresh_marks_a_held_wheel_speed_sample(db, bus_pair, clock):
+    """AxleFeedback.esc_fresh: a new ESC_WheelSpeeds_x frame since the last read (the VCU's seen
+    noise takes fresh samples only); a read with no new frame of that axle holds the old sample."""
+    side, tx, b, rt = _side_with_sensors(db, bus_pair, clock)
     inp = side.read(0.0)
     assert inp.axle["F"].esc_fresh and inp.axle["R"].esc_fresh
     inp = side.read(0.01)                                   # no frame since: both held
@@ -152,14 +159,7 @@ def test_esc_fresh_counts_usable_frames_only(db, bus_pair, clock):
     """esc_fresh follows the RX layer's usable frames: the same ESC_WheelSpeeds_R frame again (its
     AliveCounter repeated, E2E REPEATED) is no new sample, and every frame across the 4-bit
     counter's wrap (0..14) is one."""
-    from hil_sim.core.tx import TxLayer
-
-    a, b = bus_pair
-    rt = Runtime("VCU", b, clock, db, handle_signals=False)
-    side = VcuInputSide(rt)
-    tx = TxLayer(db, a, "plant")
-    _send_sensors(tx)
-    drain(b, rt.rx, 0.0)
+    side, tx, b, rt = _side_with_sensors(db, bus_pair, clock)
     side.read(0.0)
     fresh = []
     for k in range(1, 21):                                  # 20 frames: the counter wraps once
