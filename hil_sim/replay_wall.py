@@ -105,14 +105,16 @@ def _frames_zero(own: dict, cycles: dict, near_s: float) -> float:
     return cand + round((near_s - cand) / c_slow) * c_slow
 
 
+def _median_offsets(own: dict, cycles: dict, zero_s: float) -> dict:
+    """Frame ID -> the median of its frames' offsets from the releases of a clock with this
+    zero [s], wrapped into half a cycle either side (the messages with a cycle)."""
+    return {fid: float(np.median(_wrap(np.asarray(own[fid], float) - zero_s, c))) for fid, c in cycles.items()}
+
+
 def _keeps_grid(own: dict, cycles: dict, zero_s: float) -> bool:
     """Each own message's frames, in the median, within the first half cycle after the
     releases of a clock with this zero (they are delivered after their task ran)."""
-    for fid, c in cycles.items():
-        med = float(np.median(_wrap(np.asarray(own[fid], float) - zero_s, c)))
-        if not 0.0 <= med < c / 2:
-            return False
-    return True
+    return all(0.0 <= med < cycles[fid] / 2 for fid, med in _median_offsets(own, cycles, zero_s).items())
 
 
 def ecu_origin(rec, node: str, own: dict, db) -> ReplayOrigin:
@@ -148,9 +150,8 @@ def ecu_origin(rec, node: str, own: dict, db) -> ReplayOrigin:
 def delivery_lag(own: dict, db, zero_s: float) -> dict:
     """Frame ID -> the median of the recorded frames' delivery after their releases on a clock
     with this zero [s] (wrapped into half a cycle either side; 0 for a message without a cycle)."""
-    cycles = _cycles(own, db)
-    return {fid: float(np.median(_wrap(np.asarray(own[fid], float) - zero_s, cycles[fid])))
-            if fid in cycles else 0.0 for fid in own}
+    offsets = _median_offsets(own, _cycles(own, db), zero_s)
+    return {fid: offsets.get(fid, 0.0) for fid in own}
 
 
 @dataclass
