@@ -21,6 +21,7 @@ from pathlib import Path
 
 from ecu.vcu.options import CONTROLLERS
 from hil_sim import metric_registry
+from hil_sim.core.childenv import child_env
 from hil_sim.core.exitcodes import EXIT_BAD_INPUT, EXIT_ERROR, EXIT_FAIL, EXIT_OK
 
 DEFAULT_CONTROLLERS = tuple(c for c in CONTROLLERS if c != "off")
@@ -93,7 +94,7 @@ def run(args: argparse.Namespace) -> int:
             argv.append("--no-yaw-ref-limit")
         if getattr(args, "in_process", False):
             argv.append("--in-process")
-        proc = subprocess.run(argv, capture_output=True, text=True)
+        proc = subprocess.run(argv, capture_output=True, text=True, env=child_env())
         summary_path = run_dir / "summary.json"
         summary = json.loads(summary_path.read_text()) if summary_path.exists() else {}
         summary["exit_code"] = proc.returncode

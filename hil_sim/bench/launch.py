@@ -16,6 +16,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
 
+from hil_sim.core.childenv import PACKAGE_ROOT as ROOT, child_env
 from hil_sim.core.config import to_builtins
 from plant.setup import write_setup
 
@@ -36,7 +37,6 @@ START_TIMEOUT_S = 120.0
 START_SETTLE_S = 1.0
 PLANT_SETUP_FILE = "plant_setup.json"   # the plant's part of the scenario, in the run folder
 NODE_OF = {"plant": "PLANT", "vcu": "VCU", "mcu-front": "MCU_F", "mcu-rear": "MCU_R"}
-ROOT = Path(__file__).resolve().parents[2]      # the folder holding the hil_sim, ecu and plant packages
 
 
 @functools.lru_cache(maxsize=1)
@@ -164,9 +164,7 @@ class Launch:
 
     # ------------------------------------------------------------------ argv
     def env(self) -> dict:
-        env = dict(os.environ)
-        root = str(ROOT)
-        env["PYTHONPATH"] = root + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
+        env = child_env()
         env.setdefault("PYTHONUNBUFFERED", "1")
         env["HILSIM_RUN_DIR"] = str(self.out)
         return env

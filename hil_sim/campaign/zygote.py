@@ -40,6 +40,8 @@ import sys
 import threading
 import time
 
+from hil_sim.core.childenv import child_env
+
 ENV_SWITCH = "HILSIM_CAMPAIGN_FORK"
 READY_TIMEOUT_S = 300.0        # warming up: imports, tables, the compiled plant (a cold numba cache: ~15 s)
 START_TIMEOUT_S = 30.0         # a fork takes milliseconds: a zygote that does not answer is given up
@@ -70,7 +72,7 @@ class Zygote:
 
     def __init__(self) -> None:
         code = "from hil_sim.campaign.zygote import serve; serve()"
-        env = dict(os.environ)
+        env = child_env()
         env[RESTORE_ENV] = json.dumps({k: os.environ.get(k) for k in ONE_THREAD_ENV})
         env.update(ONE_THREAD_ENV)
         self.proc = subprocess.Popen([sys.executable, "-c", code], stdin=subprocess.PIPE, stdout=subprocess.PIPE,
