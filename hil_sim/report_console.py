@@ -16,8 +16,10 @@ def fmt_value(v) -> str:
 
 
 def realtime_text(block: dict | None) -> str | None:
-    """The console's "real time" row: ``kept`` or ``LOST: VCU.control started 132 ms late at
-    t = 3.21 s``; None without a block (an old summary)."""
+    """The console's "real time" row: ``kept``, ``LOST: VCU.control started 132 ms late at
+    t = 3.21 s``, or for a stall that hit several of a node's tasks ``LOST: VCU stalled:
+    control, uds started up to 224 ms late at t = 6.62 s``; None without a block (an old
+    summary)."""
     if not block:
         return None
     kept = block.get("kept")
@@ -34,6 +36,10 @@ def realtime_text(block: dict | None) -> str | None:
         at = f"at ECU time {w['ecu_t_s']:.2f} s"
     else:
         at = ""
+    stalled = w.get("stalled_tasks") or []
+    if len(stalled) > 1:          # the whole process stalled: say so, not only its last task
+        return (f"LOST: {w['node']} stalled: {', '.join(stalled)} started up to "
+                f"{w['lateness_ms']:.0f} ms late {at}").rstrip()
     return f"LOST: {w['node']}.{w['task']} started {w['lateness_ms']:.0f} ms late {at}".rstrip()
 
 
@@ -83,7 +89,8 @@ def print_summary(summary: dict, quiet: bool = False) -> None:
     if rt_text is not None:
         lost = rt_text.startswith("LOST")
         t.add_row("real time", f"[red]{escape(rt_text)}[/]" if lost else escape(rt_text), "", "")
-    t.add_row("completed", metric_registry.fmt_value("completed", summary.get("completed")), "", "")
+    if "completed" not in crit and "completed" not in {m.name for m in KEY_METRICS}:   # once, criterion or not
+        t.add_row("completed", metric_registry.fmt_value("completed", summary.get("completed")), "", "")
     verdict = "[green]PASSED[/]" if summary.get("passed") else f"[red]{result_text(summary)}[/]"
     t.add_row("result", verdict, "", "")
     console.print(t)

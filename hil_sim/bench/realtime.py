@@ -37,6 +37,22 @@ def _run_starts(events) -> dict[str, float]:
     return out
 
 
+def _stalled_with(tasks: dict, at_s, rule: RealtimeRule) -> list[str]:
+    """The node's tasks, in its run order, that lost real time in the same stall as the one at
+    ``at_s`` (their largest lateness beyond the bound and within one bound of ``at_s``): a
+    stalled process delays all its tasks, and the one it runs last is the latest, so the
+    worst task alone does not say which work the stall hit."""
+    out = []
+    for name, st in tasks.items():
+        late, period, t = st.get("late_max_s"), st.get("period_s"), st.get("late_max_at_s")
+        if not all(isinstance(v, (int, float)) for v in (late, period, t, at_s)) or period <= 0:
+            continue
+        bound = rule.max_lateness_periods * period
+        if late > bound and abs(t - at_s) <= bound:
+            out.append(name)
+    return out
+
+
 def realtime_block(clock: str, events, rule: RealtimeRule | None = None) -> dict:
     """The ``realtime`` block of a run on ``clock`` from its events.
 
@@ -44,7 +60,8 @@ def realtime_block(clock: str, events, rule: RealtimeRule | None = None) -> dict
     (no ``task_stats`` event with ``late_max_s``). ``worst``: the task furthest beyond (or
     closest to) its bound: node, task, lateness [ms], period [ms], bound [ms], ``t_s`` (time
     from the run's start: the node's ``run_start`` event, or the stats' ``run_start_s``; None
-    without either) and ``ecu_t_s`` (the node's own clock)."""
+    without either), ``ecu_t_s`` (the node's own clock) and ``stalled_tasks`` (`_stalled_with`:
+    the node's tasks that lost real time in the same stall)."""
     rule = rule or load_rule()
     rule_d = {"max_lateness_periods": rule.max_lateness_periods,
               "rule": f"a task starting more than {rule.max_lateness_periods:g} of its periods "
@@ -74,7 +91,8 @@ def realtime_block(clock: str, events, rule: RealtimeRule | None = None) -> dict
                 worst = {"node": node, "task": name, "lateness_ms": round(late * 1e3, 3),
                          "period_ms": round(period * 1e3, 3), "bound_ms": round(bound * 1e3, 3),
                          "t_s": round(at - t0, 3) if at is not None and t0 is not None else None,
-                         "ecu_t_s": round(at, 3) if at is not None else None}
+                         "ecu_t_s": round(at, 3) if at is not None else None,
+                         "stalled_tasks": _stalled_with(e["tasks"], at, rule)}
     if worst is None:
         return {"clock": clock, "kept": None, **rule_d,
                 "why": "no ECU reported its tasks' start lateness", "worst": None}

@@ -24,9 +24,22 @@ def test_a_stall_beyond_the_bound_loses_real_time_and_names_the_task():
     rt = realtime_block("wall", events, RULE)
     assert rt["kept"] is False
     assert rt["worst"] == {"node": "VCU", "task": "control", "lateness_ms": 132.0, "period_ms": 10.0,
-                           "bound_ms": 20.0, "t_s": 3.21, "ecu_t_s": 4.71}
+                           "bound_ms": 20.0, "t_s": 3.21, "ecu_t_s": 4.71, "stalled_tasks": ["control"]}
     assert rt["max_lateness_periods"] == 2.0
     assert realtime_text(rt) == "LOST: VCU.control started 132 ms late at t = 3.21 s"
+
+
+def test_a_stall_of_the_whole_process_names_the_node_and_every_task_it_hit():
+    """A stalled ECU delays all its tasks; the one it runs last (uds) is the latest. The row
+    names the node's stall and its tasks, not the last task alone; a task late at another
+    time, or within its bound, is not part of it."""
+    events = [{"kind": "run_start", "node": "VCU", "start_s": 1.5},
+              _stats("VCU", control=(0.218, 8.10), tx=(0.221, 8.103), uds=(0.224, 8.106),
+                     diag=(0.004, 2.0), bg=(0.030, 5.0))]
+    rt = realtime_block("wall", events, RULE)
+    assert rt["kept"] is False
+    assert (rt["worst"]["task"], rt["worst"]["stalled_tasks"]) == ("uds", ["control", "tx", "uds"])
+    assert realtime_text(rt) == "LOST: VCU stalled: control, tx, uds started up to 224 ms late at t = 6.61 s"
 
 
 def test_the_plants_stall_is_on_the_runs_time():
@@ -84,6 +97,17 @@ def test_console_prints_the_real_time_row(capsys, monkeypatch):
     out = capsys.readouterr().out
     assert "real time" in out and "LOST: VCU.control started 132 ms late at t = 3.21 s" in out
     assert "FAILED (real time lost)" in out
+
+
+def test_console_prints_completed_once_also_when_it_is_a_criterion(capsys, monkeypatch):
+    monkeypatch.setenv("COLUMNS", "200")
+    crit = {"criterion": "completed", "metric": "completed", "op": "==", "limit": True, "value": True,
+            "ok": True, "reason": "ok"}
+    for criteria, rows in (([crit], 1), ([], 1)):
+        print_summary({"scenario": "launch-low-mu", "controller": "wosa", "clock": "virtual", "passed": True,
+                       "completed": True, "criteria": criteria})
+        out = capsys.readouterr().out
+        assert sum(1 for line in out.splitlines() if line.strip("│┃ ").startswith("completed")) == rows, out
 
 
 def test_task_timing_carries_the_largest_lateness():
