@@ -538,7 +538,7 @@ class CooFx:
     the estimate lags one task.
     """
 
-    def __init__(self, cal: Calibration, ts_s: float | None = None):
+    def __init__(self, cal: Calibration, ts_s: float | None = None, compiled: bool | None = None):
         ts = cal.tasks.vcu_period_s if ts_s is None else ts_s
         self.n = cal.drivetrain.sun_to_carrier
         mdl = traction_model(cal, "exogenous")
@@ -547,32 +547,54 @@ class CooFx:
         c = cal.coo_fx
         self.wosa = LinearWosa(mdl.A, mdl.E, C, ts, c.q * np.eye(2), c.r * np.eye(2), E=mdl.B,
                                substeps=c.substeps)                          # (4.25)-(4.28)
-        self.x = np.zeros(6)
-        self.force_n = np.zeros(2)
-        self._init = False
+        # the same step compiled (ecu.control.coo_fx_compiled: checked bit for bit against this
+        # numpy form at start, else None); ``compiled=False``: the numpy form
+        from .coo_fx_compiled import compiled_coo_fx
+
+        self._kernel = compiled_coo_fx(self.wosa) if compiled is None or compiled else None
+        if compiled and self._kernel is None:
+            raise RuntimeError("CooFx: the compiled step is not available (numba, or its check failed)")
+        self.reset()
+
+    @property
+    def compiled(self) -> bool:
+        return self._kernel is not None
 
     def reset(self) -> None:
         self.x = np.zeros(6)
-        self.force_n = np.zeros(2)
+        self._x_next = np.empty(6)          # the compiled step's output buffer (swapped with x)
+        self._u = (0.0, 0.0)
         self._init = False
+
+    @property
+    def force_n(self) -> np.ndarray:
+        """The last step's [F_xL, F_xR]."""
+        return np.array(self._u)
 
     def step(self, trac_torque_nm: float, wheel_l_rad_s: float, wheel_r_rad_s: float,
              vx_m_s: float = 0.0) -> tuple[float, float]:
-        y = np.array([wheel_l_rad_s, wheel_r_rad_s])
         if not self._init:
             w_m = (wheel_l_rad_s + wheel_r_rad_s) / (2.0 * self.n)
             self.x = np.array([vx_m_s, w_m, 0.0, 0.0, wheel_l_rad_s, wheel_r_rad_s])
             self._init = True
+        if self._kernel is not None:
+            kernel, p = self._kernel
+            x, nxt = self.x, self._x_next
+            u = kernel(p, x, nxt, float(wheel_l_rad_s), float(wheel_r_rad_s), float(trac_torque_nm))
+            self.x, self._x_next = nxt, x
+            self._u = u
+            return u
+        y = np.array([wheel_l_rad_s, wheel_r_rad_s])
         w = np.array([trac_torque_nm])
         u = self.wosa.control(self.x, y, w)                                  # (4.28)
         self.x = self.wosa.predict_state(self.x, u, w)
-        self.force_n = u
-        return tuple(u.tolist())
+        self._u = u = tuple(u.tolist())
+        return u
 
     @property
     def axle_force_n(self) -> float:
         """F_xL + F_xR of `force_n`: numpy's sum of the two, as a Python float."""
-        f_l, f_r = self.force_n.tolist()
+        f_l, f_r = self._u
         return 0.0 + f_l + f_r
 
 

@@ -1,0 +1,96 @@
+"""The compiled CooFx step (ecu/control/coo_fx_compiled.py) gives the numpy form's bits.
+
+The VCU's tyre-force observer runs compiled by default; the bench's traces are those of the numpy
+form, so the compiled step must give its bits: each state and force, signed zeros included, over
+inputs spanning many magnitudes, a closed loop (its own states fed back, as in the VCU) and a
+recorded-like drive, and ``HILSIM_VCU_COMPILED=0`` / ``compiled=False`` keep the numpy form.
+"""
+import math
+import random
+
+import numpy as np
+import pytest
+
+from ecu.control import coo_fx_compiled
+from ecu.control.calibration import load_calibration
+from ecu.control.longitudinal import CooFx
+
+pytest.importorskip("numba")
+
+
+def _bits(v: float) -> tuple:
+    return (float(v), math.copysign(1.0, float(v)))
+
+
+def _value(rng: random.Random) -> float:
+    kind = rng.random()
+    if kind < 0.05:
+        return rng.choice((0.0, -0.0))
+    return rng.choice((-1.0, 1.0)) * rng.uniform(0.5, 2.0) * 10.0 ** rng.uniform(-6, 5)
+
+
+@pytest.fixture(scope="module")
+def cal():
+    return load_calibration()
+
+
+def test_compiled_by_default_and_switch_off(cal, monkeypatch):
+    assert CooFx(cal).compiled
+    assert not CooFx(cal, compiled=False).compiled
+    monkeypatch.setenv("HILSIM_VCU_COMPILED", "0")
+    assert not CooFx(cal).compiled
+
+
+def test_kernel_is_the_numpy_form_bit_for_bit(cal):
+    """One step from random states and inputs (every magnitude, signed zeros): next state and
+    forces as numpy gives them."""
+    wosa = CooFx(cal).wosa
+    kernel, p = coo_fx_compiled.compiled_coo_fx(wosa)
+    rng = random.Random(21)
+    out = np.empty(6)
+    for _ in range(5000):
+        x = np.array([_value(rng) for _ in range(6)])
+        wl, wr, tq = _value(rng), _value(rng), _value(rng)
+        ref_x, ref_u = coo_fx_compiled.numpy_step(wosa, x, wl, wr, tq)
+        u = kernel(p, x, out, wl, wr, tq)
+        assert [_bits(v) for v in u] == [_bits(v) for v in ref_u.tolist()], (x.tolist(), wl, wr, tq)
+        assert [_bits(v) for v in out.tolist()] == [_bits(v) for v in ref_x.tolist()], (x.tolist(), wl, wr, tq)
+
+
+def test_closed_loop_steps_are_the_numpy_form(cal):
+    """CooFx fed with a launch-like drive (torque ramp, wheels spinning up, noise): every force
+    and state of the compiled observer equals the numpy one, over its own fed-back states."""
+    fast, ref = CooFx(cal), CooFx(cal, compiled=False)
+    assert fast.compiled and not ref.compiled
+    rng = random.Random(22)
+    vx = 0.0
+    for k in range(3000):
+        if k == 1500:                       # an ESC loss and back: the observer starts again
+            fast.reset()
+            ref.reset()
+        tq = min(250.0, 0.5 * k) + rng.gauss(0.0, 2.0)
+        vx += 0.01 * 2.0
+        wl = vx / cal.vehicle.wheel_radius_m * (1.0 + 0.05 * math.sin(0.01 * k)) + rng.gauss(0.0, 0.05)
+        wr = vx / cal.vehicle.wheel_radius_m * (1.0 + 0.02 * math.cos(0.013 * k)) + rng.gauss(0.0, 0.05)
+        a, b = fast.step(tq, wl, wr, vx), ref.step(tq, wl, wr, vx)
+        assert [_bits(v) for v in a] == [_bits(v) for v in b], k
+        assert _bits(fast.axle_force_n) == _bits(ref.axle_force_n)
+        assert fast.x.tolist() == ref.x.tolist(), k
+    assert fast.force_n.tolist() == ref.force_n.tolist()
+
+
+def test_other_shapes_get_no_kernel(cal):
+    from ecu.control.wosa import LinearWosa
+
+    assert coo_fx_compiled.compiled_coo_fx(LinearWosa([[0.0]], [[1.0]], [[1.0]], 0.01, 1.0, 0.0)) is None
+
+
+def test_a_kernel_that_differs_is_refused(cal):
+    """The start-up check refuses a kernel that is not the numpy form (as another CPU's BLAS
+    kernel would make it): CooFx then keeps the numpy form."""
+    wosa = CooFx(cal).wosa
+    kernel, p = coo_fx_compiled.compiled_coo_fx(wosa)
+    assert coo_fx_compiled.self_check(kernel, p, wosa)
+    p_off = p.copy()
+    p_off[25] = np.nextafter(p_off[25], np.inf)          # one bit off in A_bar[1, 1]
+    assert not coo_fx_compiled.self_check(kernel, p_off, wosa)
