@@ -147,10 +147,19 @@ class LookupTable:
 
     def __call__(self, x, x2=None):
         if self.ndim == 1:
-            if isinstance(x, np.ndarray):
-                return np.interp(x, self.grids[0], self.values)
-            i, f = self._locate(self._g[0], float(x))
-            v = self._v
+            if type(x) is not float:
+                if isinstance(x, np.ndarray):
+                    return np.interp(x, self.grids[0], self.values)
+                x = float(x)
+            # _locate, inline (the VCU looks up ~7 tables per task): the same operations
+            g, v = self._g[0], self._v
+            if x <= g[0]:
+                return v[0] + 0.0 * (v[1] - v[0])
+            if x >= g[-1]:
+                i = len(g) - 2
+                return v[i] + 1.0 * (v[i + 1] - v[i])
+            i = bisect.bisect_right(g, x) - 1
+            f = (x - g[i]) / (g[i + 1] - g[i])
             return v[i] + f * (v[i + 1] - v[i])
         if x2 is None:
             raise TypeError(f"lookup table '{self.name}' has two inputs")

@@ -72,13 +72,27 @@ class TvAllocator:
         return {a: (mz_nm * self.weights[a] / wsum if avail[a] else 0.0) for a in AXLES}
 
     def allocate(self, mz_nm: float, available: dict | None = None) -> dict:
-        """F_TV targets [N] per axle from the fuzzy surface (Fig. 5.12), within capacity."""
-        out = {}
-        lim = self.f_tv_max_n
-        for a, mz_axle in self.split(mz_nm, available).items():
-            f = float(self.table(mz_axle)) if mz_axle != 0.0 else 0.0
-            out[a] = max(-lim, min(lim, f))
-        return out
+        """F_TV targets [N] per axle from the fuzzy surface (Fig. 5.12), within capacity: each
+        axle's share of `split` through the table (every VCU task: `split` written out for the
+        two axles, the same operations)."""
+        if available is None:
+            on_f = on_r = True
+        else:
+            on_f, on_r = bool(available.get("F", False)), bool(available.get("R", False))
+        w = self.weights
+        wsum = 0                                  # sum() over the available axles, in order
+        if on_f:
+            wsum = wsum + w["F"]
+        if on_r:
+            wsum = wsum + w["R"]
+        lim, table = self.f_tv_max_n, self.table
+        if wsum <= 0.0:
+            return {"F": max(-lim, min(lim, 0.0)), "R": max(-lim, min(lim, 0.0))}
+        mz_f = mz_nm * w["F"] / wsum if on_f else 0.0
+        mz_r = mz_nm * w["R"] / wsum if on_r else 0.0
+        f_f = float(table(mz_f)) if mz_f != 0.0 else 0.0
+        f_r = float(table(mz_r)) if mz_r != 0.0 else 0.0
+        return {"F": max(-lim, min(lim, f_f)), "R": max(-lim, min(lim, f_r))}
 
     def achieved_yaw_moment_nm(self, f_tv_n: dict) -> float:
         """Sum of -(T/2) F_TV over the axles (what the actuators would deliver)."""

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-AXLES = ("F", "R")
+AXLES = ("F", "R")      # the default factories below spell the two out (one per task: no comprehension)
 
 
 @dataclass
@@ -41,7 +41,7 @@ class VcuInputs:
     ay_m_s2: float = 0.0
     yaw_rate_rad_s: float = 0.0
     imu_valid: bool = False
-    axle: dict[str, AxleFeedback] = field(default_factory=lambda: {a: AxleFeedback() for a in AXLES})
+    axle: dict[str, AxleFeedback] = field(default_factory=lambda: {"F": AxleFeedback(), "R": AxleFeedback()})
 
 
 @dataclass
@@ -58,7 +58,7 @@ class AxleRequest:
 
 @dataclass
 class VcuOutputs:
-    axle: dict[str, AxleRequest] = field(default_factory=lambda: {a: AxleRequest() for a in AXLES})
+    axle: dict[str, AxleRequest] = field(default_factory=lambda: {"F": AxleRequest(), "R": AxleRequest()})
     # VCU_Status
     vcu_mode: int = 0             # 0 Init 1 Normal 2 Degraded 3 Safe
     lat_ctrl_state: int = 0       # 0 Off 1 Active 2 Inhibited
@@ -80,6 +80,6 @@ class VcuOutputs:
     # VCU_Long
     fx_target_n: float = 0.0
     front_share: float = 0.5
-    fx_adj_factor: dict[str, float] = field(default_factory=lambda: {a: 1.0 for a in AXLES})
-    slip_adj_factor: dict[str, float] = field(default_factory=lambda: {a: 1.0 for a in AXLES})
+    fx_adj_factor: dict[str, float] = field(default_factory=lambda: {"F": 1.0, "R": 1.0})
+    slip_adj_factor: dict[str, float] = field(default_factory=lambda: {"F": 1.0, "R": 1.0})
     slip_est_max: float = 0.0
