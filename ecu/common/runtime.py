@@ -388,11 +388,24 @@ class Runtime:
             raise BusLostError(f"receive failed: {exc}") from exc
 
     def _drain(self) -> None:
-        dispatch, frame_time = self._frame_handler(), self.clock.frame_time
+        frame_time, on_frame = self.clock.frame_time, self.rx.on_frame
+        if not self._hooks and self.rx_on:          # `_frame_handler`: RX supervision itself
+            for msgs in self._frames.batches(MAX_DRAIN):
+                self.frames_rx += len(msgs)
+                for msg in msgs:
+                    on_frame(msg, frame_time(msg))
+            return
+        hooks = self._hooks
         for msgs in self._frames.batches(MAX_DRAIN):
             self.frames_rx += len(msgs)
             for msg in msgs:
-                dispatch(msg, frame_time(msg))
+                # `_dispatch`, inline (every frame of an ECU with UDS hooks: one call less per frame)
+                t_s = frame_time(msg)
+                hook = hooks.get(msg.arbitration_id)
+                if hook is not None and not msg.is_extended_id:
+                    hook(msg, t_s)
+                elif self.rx_on:
+                    on_frame(msg, t_s)
 
     def _run_task(self, task: Task, wall: bool, c0: float) -> float:
         """Run ``task`` once; ``c0``: the thread's CPU time when the previous task of this
