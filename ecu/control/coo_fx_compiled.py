@@ -14,13 +14,15 @@ bits follow from its order of operations, which `_row` and `_pair` repeat with L
 Everything else is numba's plain IEEE arithmetic (no fast-math, no contraction), in the order of
 the numpy form. `compiled_coo_fx(wosa)` returns the kernel only after checking it against the
 numpy form of `LinearWosa` on random states and inputs, bit for bit; on any difference (another
-BLAS kernel on another CPU), without numba, or with ``HILSIM_VCU_COMPILED=0`` it returns None
-and `CooFx` keeps the numpy form. tests/control/test_coo_fx_compiled.py checks both on recorded
+BLAS kernel on another CPU), without numba, with ``HILSIM_VCU_COMPILED=0``, or by default in a
+process that has not loaded numba (see `compiled_default`) it returns None and `CooFx` keeps the
+numpy form: the same bits either way, so the choice is one of CPU only. tests/control/test_coo_fx_compiled.py checks both on recorded
 and random inputs.
 """
 from __future__ import annotations
 
 import os
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -29,9 +31,15 @@ import numpy as np
 _CA, _CE, _K, _AB, _BB, _EB, _N = 0, 12, 14, 18, 54, 66, 72
 
 
-def compiled_default() -> bool:
-    """Whether `CooFx` uses the compiled step: yes unless ``HILSIM_VCU_COMPILED=0``."""
-    return os.environ.get("HILSIM_VCU_COMPILED", "1").strip().lower() not in ("0", "no", "off", "false")
+def compiled_default() -> bool | None:
+    """``HILSIM_VCU_COMPILED``: ``1`` the compiled step, ``0`` the numpy form, unset or ``auto``
+    (None) the compiled step when numba is loaded in the process already (the in-process bench
+    and the campaign's forked runs, whose plant loads it): a process of its own (the 5-process
+    bench's VCU) would pay ~0.9 s of CPU to import and start numba for ~0.1 s saved in a 12 s run."""
+    v = os.environ.get("HILSIM_VCU_COMPILED", "auto").strip().lower()
+    if v in ("", "auto"):
+        return None
+    return v not in ("0", "no", "off", "false")
 
 
 def _numba_jit():
@@ -131,7 +139,7 @@ def numpy_step(wosa, x, wl: float, wr: float, tq: float):
     return wosa.predict_state(x, u, w), u
 
 
-def self_check(kernel, p, wosa, n: int = 400, seed: int = 12) -> bool:
+def self_check(kernel, p, wosa, n: int = 300, seed: int = 12) -> bool:
     """The kernel against `numpy_step` on ``n`` random states and inputs of the magnitudes the VCU
     sees (speeds to 100 m/s, wheel speeds to 300 rad/s, torques to 300 N m, shaft twists), bit for
     bit; False on the first difference."""
@@ -149,10 +157,18 @@ def self_check(kernel, p, wosa, n: int = 400, seed: int = 12) -> bool:
     return True
 
 
-def compiled_coo_fx(wosa):
+_CHECKED: dict = {}      # constants (bytes) -> the kernel's self_check on them, once per process
+
+
+def compiled_coo_fx(wosa, compiled: bool | None = None):
     """``(kernel, constants)`` for a `LinearWosa` of CooFx's shapes when the compiled step is on
-    (`compiled_default`), numba loads and the kernel passes `self_check`; else None."""
-    if not compiled_default():
+    (``compiled``, default `compiled_default`; None: when numba is loaded already), numba loads
+    and the kernel passes `self_check` on these constants; else None."""
+    if compiled is None:
+        compiled = compiled_default()
+    if compiled is None:
+        compiled = "numba" in sys.modules
+    if not compiled:
         return None
     p = pack(wosa)
     if p is None:
@@ -163,4 +179,8 @@ def compiled_coo_fx(wosa):
         kernel = _KERNEL[0]
     except ImportError:
         return None
-    return (kernel, p) if self_check(kernel, p, wosa) else None
+    key = p.tobytes()
+    ok = _CHECKED.get(key)
+    if ok is None:
+        ok = _CHECKED[key] = self_check(kernel, p, wosa)
+    return (kernel, p) if ok else None

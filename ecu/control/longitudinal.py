@@ -548,10 +548,10 @@ class CooFx:
         self.wosa = LinearWosa(mdl.A, mdl.E, C, ts, c.q * np.eye(2), c.r * np.eye(2), E=mdl.B,
                                substeps=c.substeps)                          # (4.25)-(4.28)
         # the same step compiled (ecu.control.coo_fx_compiled: checked bit for bit against this
-        # numpy form at start, else None); ``compiled=False``: the numpy form
+        # numpy form at start, else None); ``compiled``: True / False, None its default
         from .coo_fx_compiled import compiled_coo_fx
 
-        self._kernel = compiled_coo_fx(self.wosa) if compiled is None or compiled else None
+        self._kernel = compiled_coo_fx(self.wosa, compiled)
         if compiled and self._kernel is None:
             raise RuntimeError("CooFx: the compiled step is not available (numba, or its check failed)")
         self.reset()

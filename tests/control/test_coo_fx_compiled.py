@@ -6,7 +6,10 @@ inputs spanning many magnitudes, a closed loop (its own states fed back, as in t
 recorded-like drive, and ``HILSIM_VCU_COMPILED=0`` / ``compiled=False`` keep the numpy form.
 """
 import math
+import os
 import random
+import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -35,10 +38,30 @@ def cal():
 
 
 def test_compiled_by_default_and_switch_off(cal, monkeypatch):
-    assert CooFx(cal).compiled
+    monkeypatch.delenv("HILSIM_VCU_COMPILED", raising=False)
+    assert CooFx(cal).compiled                       # numba is loaded here (importorskip)
     assert not CooFx(cal, compiled=False).compiled
     monkeypatch.setenv("HILSIM_VCU_COMPILED", "0")
     assert not CooFx(cal).compiled
+    assert CooFx(cal, compiled=True).compiled
+
+
+def _fresh(env: dict) -> str:
+    code = ("import sys; from ecu.control.calibration import load_calibration; "
+            "from ecu.control.longitudinal import CooFx; c = CooFx(load_calibration()); "
+            "print(c.compiled, 'numba' in sys.modules)")
+    run = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True,
+                         env={**os.environ, **env})
+    return run.stdout.split()
+
+
+def test_a_process_without_numba_keeps_the_numpy_form(monkeypatch):
+    """By default a process that has not loaded numba (the 5-process bench's VCU) does not load it
+    for the observer; HILSIM_VCU_COMPILED=1 does."""
+    env = {k: v for k, v in os.environ.items() if k != "HILSIM_VCU_COMPILED"}
+    monkeypatch.setattr(os, "environ", env)
+    assert _fresh({}) == ["False", "False"]
+    assert _fresh({"HILSIM_VCU_COMPILED": "1"}) == ["True", "True"]
 
 
 def test_kernel_is_the_numpy_form_bit_for_bit(cal):
