@@ -25,10 +25,14 @@ import bisect
 import time
 from collections import deque
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import can
 
 from hil_sim.output_compare import MessageDiff, compare_outputs, fault_windows, print_diffs
+
+if TYPE_CHECKING:                    # only for the annotations: replay_wall is loaded on a wall recording
+    from hil_sim.replay_wall import ModeCheck, ReplayOrigin
 
 ECU_NODES = {"vcu": "VCU", "mcu-front": "MCU_F", "mcu-rear": "MCU_R"}
 
@@ -110,8 +114,8 @@ class ReplayResult:
     diffs: list[MessageDiff]
     task_stats: dict = field(default_factory=dict)   # the ECU's tasks, timed as on the bench
     run_cpu_s: float = 0.0                           # thread CPU time of the ECU's runtime loop
-    origin: object = None        # wall-clock recording: the `hil_sim.replay_wall.ReplayOrigin` it ran from
-    modes: object = None         # wall-clock recording: the `hil_sim.replay_wall.ModeCheck`
+    origin: ReplayOrigin | None = None    # wall-clock recording: the origin it ran from
+    modes: ModeCheck | None = None        # wall-clock recording: its mode entries against the recorded ones
 
     @property
     def identical(self) -> bool:
