@@ -80,6 +80,16 @@ class KeptCopy:
         if self.usable and self._count():
             self.frames.append((log_ns, t, can_id, extended, dlc, data, sender, error, remote, fd, process))
 
+    def frames_many(self, rows: list) -> None:
+        """`frame` of each row (its arguments as a tuple) in turn."""
+        if not self.usable:
+            return
+        self._n += len(rows)
+        if self._n > self.limit:
+            self.drop()
+            return
+        self.frames += rows
+
     def message(self, channel_id: int, log_ns: int, data: bytes) -> None:
         if self.usable and self._count():
             self.messages.append((None, self.channels[channel_id], _Message(log_ns, data)))

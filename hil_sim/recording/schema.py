@@ -79,6 +79,24 @@ class FrameJson:
         self._heads: dict[tuple, str] = {}
         self._tails: dict[tuple, str] = {}
 
+    def parts(self, can_id: int, extended: bool, dlc: int, sender: str, error_frame: bool, remote_frame: bool,
+              fd: bool, process: str = "") -> tuple[bytes, bytes]:
+        """``(before, after)``: the record's bytes before its payload's hex, from just after the
+        timestamp (``,"id":...,"data":"``), and after it (`__call__`'s pieces, from its caches):
+        ``b'{"timestamp":' + stamp + before + hex + after`` is `__call__`'s result."""
+        key = (can_id, extended, dlc)
+        head = self._heads.get(key)
+        if head is None:
+            head = self._heads[key] = _ENCODER.encode(
+                {"id": can_id, "extended": extended, "dlc": dlc})[1:-1] + ',"data":"'
+        key = (sender, error_frame, remote_frame, fd, process)
+        tail = self._tails.get(key)
+        if tail is None:
+            tail = self._tails[key] = '",' + _ENCODER.encode(
+                {"sender": sender, "error_frame": error_frame, "remote_frame": remote_frame,
+                 "fd": fd, "process": process})[1:]
+        return ("," + head).encode(), tail.encode()
+
     def __call__(self, t: float, can_id: int, extended: bool, dlc: int, data_hex: str,
                  sender: str, error_frame: bool, remote_frame: bool, fd: bool, process: str = "") -> bytes:
         key = (can_id, extended, dlc)

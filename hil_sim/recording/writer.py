@@ -25,6 +25,7 @@ from hil_sim.recording.schema import (BENCH_METADATA, DEFAULT_CHANNEL, DEFAULT_C
                                       FRAME_SCHEMA_NAME, META_SCHEMA, META_SCHEMA_NAME, PROFILE,
                                       RECORDER_METADATA, TOPIC_META, FrameJson, can_topic, dumps, dumps_row,
                                       message_schema, side_schema)
+from hil_sim.recording.schema import _STAMP_TEXT
 
 
 class _DirectFile:
@@ -258,6 +259,7 @@ class Recorder:
         self._kept = KeptCopy(can_topic(channel)) if keep else None
         self._frame_channel = self._channel_for(can_topic(channel), FRAME_SCHEMA_NAME, FRAME_SCHEMA)
         self._frame_json = FrameJson()
+        self._frame_parts: dict[tuple, tuple] = {}   # `_frames_batch`: (id, ...) -> (before, after, node)
         from hil_sim.recording.senders import SenderMap, shipped_sender_map
 
         self._senders = SenderMap(db) if db is not None else shipped_sender_map()
@@ -363,10 +365,55 @@ class Recorder:
         with self._lock:
             if self._closed or not frames:
                 return
-            frame = self._frame
-            for fields in frames:
-                frame(*fields)
+            if self._append is not None and (self._decoder is None or self._deferred is not None):
+                self._frames_batch(frames)
+            else:
+                frame = self._frame
+                for fields in frames:
+                    frame(*fields)
             self._flush_if_due()
+
+    def _frames_batch(self, frames) -> None:
+        """`_frame` of each frame in ``frames``, in order, when no decoded record comes between
+        two frames' records (decoding deferred or off): the same ``/can/`` records (the bytes
+        `FrameJson` makes: the pieces around the timestamp and the payload, cached per id,
+        flags, dlc and process, with the sending node), written in one piece
+        (`_MessageAppender.add_many`: the same bytes, statistics, indexes and chunks as one
+        `add` each), the same kept copy and deferred list."""
+        parts = self._frame_parts
+        kept, deferred = self._kept, self._deferred
+        stamp_text = _STAMP_TEXT
+        isfinite = math.isfinite
+        log_times, datas = [], []
+        kept_rows = [] if kept is not None else None
+        errors = 0
+        for t, can_id, extended, remote, error, fd, dlc, data, process in frames:
+            log_ns = int(round(t * 1e9)) if t is not None and isfinite(t) and t >= 0 else 0   # `_ns`
+            key = (can_id, extended, dlc, remote, error, fd, process)
+            got = parts.get(key)
+            if got is None:
+                node = process if error else self._senders.node_of(can_id, extended, process)
+                got = parts[key] = (*self._frame_json.parts(can_id, extended, dlc, node, error, remote, fd,
+                                                            process), node)
+            before, after, node = got
+            # FrameJson's stamp: msgspec's text where repr() is positional, else repr(), NaN/inf null
+            stamp = stamp_text(t) if 1e-4 <= t < 1e16 else (repr(t) if t - t == 0.0 else "null").encode()
+            log_times.append(log_ns)
+            datas.append(b'{"timestamp":' + stamp + before + data.hex().encode() + after)
+            if kept_rows is not None:
+                kept_rows.append((log_ns, t, can_id, extended, dlc, data if data.__class__ is bytes else bytes(data),
+                                  node, error, remote, fd, process))
+            if error:
+                errors += 1
+            elif remote or deferred is None:
+                pass
+            else:
+                deferred.append((t, log_ns, can_id, extended, data))
+        self._put_many([self._frame_channel] * len(datas), log_times, datas)
+        if kept_rows is not None:
+            kept.frames_many(kept_rows)
+        self.frames += len(datas)
+        self.error_frames += errors
 
     def _frame(self, t: float, can_id: int, extended: bool, remote: bool, error: bool, fd: bool,
                dlc: int, data: bytes, process: str) -> None:

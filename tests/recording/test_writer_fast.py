@@ -107,3 +107,56 @@ def test_reader_orders_like_mcap_log_time_order(tmp_path):
     got = [bytes(d).hex() for d in read_recording(path).frames.data]
     assert len(got) == 300 and got == expected
     assert got != [f"{k & 0xFF:02x}" for k in range(300)]     # the late frames are out of file order
+
+
+@pytest.mark.parametrize("decode", ["deferred", False, True])
+def test_frames_many_at_once_are_the_same_file_and_copy_as_one_by_one(tmp_path, decode, monkeypatch):
+    """`Recorder.write_fields_many` (the in-process bench's recorder: one delivery's frames at a
+    time, batched into one write when no decoded record comes between them) against
+    `write_fields` frame by frame: the same file byte for byte, the same kept copy and counts,
+    with odd frames (error, remote, FD, extended, unknown ids, non-finite and negative times,
+    several processes) and chunks that fill in the middle of a batch."""
+    db = load_dbc()
+    imu = db.get_message_by_name("IMU_Data")
+    cmd = db.get_message_by_name("MCU_F_InvCmd")
+    frames = []
+    for k in range(600):
+        t = 0.001 * k
+        frames.append((t, imu.frame_id, False, False, False, False, 8, bytes([k & 0xFF] * 8), "PLANT"))
+        frames.append((t, cmd.frame_id, False, False, False, False, 8, bytearray([1, k & 0xFF, 0, 0, 0, 0, 0, 0]),
+                       "MCU_F" if k % 5 else "tool-1"))
+        if k % 50 == 7:
+            frames += [(t, 0x1ABCDE, True, False, False, False, 2, b"\x01\x02", "x"),
+                       (t, 0x7FF, False, True, False, False, 3, b"", ""),
+                       (t, 0, False, False, True, False, 0, b"", "bus"),
+                       (t, 0x123, False, False, False, True, 12, bytes(range(12)), "MCU_F"),
+                       (float("nan") if k % 100 == 7 else -1.0, 0x7FE, False, False, False, False, 2, b"\x00\x01",
+                        "TESTER")]
+    files, copies = [], []
+    one = _MessageAppender.add
+    for many in (True, False):
+        path = tmp_path / f"{many}.mcap"
+        rec = Recorder(path, db, chunk_size=3000, flush_interval_s=1e9, decode=decode, keep=True)
+        rec.write_meta({"scenario": "x"})
+        adds = []
+        monkeypatch.setattr(_MessageAppender, "add", lambda self, *a: (adds.append(a[0]), one(self, *a))[1])
+        if many:
+            for a in range(0, len(frames), 7):
+                rec.write_fields_many(frames[a:a + 7])
+                if a % 70 == 0:
+                    rec.write_side("/plant/truth", frames[a][0], {"t_s": frames[a][0], "vx": 0.5 * a})
+        else:
+            for a in range(0, len(frames), 7):
+                for fields in frames[a:a + 7]:
+                    rec.write_fields(*fields)
+                if a % 70 == 0:
+                    rec.write_side("/plant/truth", frames[a][0], {"t_s": frames[a][0], "vx": 0.5 * a})
+        copies.append((list(rec._kept.frames), rec.frames, rec.error_frames))
+        frame_adds = adds.count(rec._frame_channel)
+        # batched: a call's frames go to the file in one `add_many`, not one `add` each (decoding
+        # live puts each frame's decoded record after it: frame by frame)
+        assert frame_adds == (0 if many and decode is not True else len(frames))
+        rec.close()
+        files.append(path.read_bytes())
+    assert len(files[0]) > 20_000 and files[0] == files[1]
+    assert copies[0] == copies[1] and copies[0][1] == len(frames) and copies[0][2] == 12
