@@ -61,6 +61,10 @@ class PlantSim:
         # `state` (a list, what every reader gets) is converted from it once per step at most
         self._on_arrays = getattr(self.advance, "on_arrays", None)
         self._ua = np.zeros(9)           # the input u as the array the compiled step reads
+        # on a uniform road the inputs of the steps up to the next driver update do not depend on
+        # the state: they are computed first, one row each, and integrated in one compiled call
+        self._on_rows = getattr(self.advance, "on_rows", None)
+        self._us = np.zeros((DRIVER_PERIOD_STEPS, 9))
         self.state = initial_state(self.p, scenario.initial.speed_kph / 3.6)
         self.k = 0                       # step counter: t = k h
         self.override = None
@@ -102,6 +106,9 @@ class PlantSim:
 
     def step(self, n: int = 1) -> None:
         """Advance n steps of 1 ms."""
+        if self._on_rows is not None and not self.road.zones and self._on_arrays is not None:
+            self._step_rows(n)
+            return
         h = self.h
         p = self.p
         bp = p.body
@@ -152,6 +159,57 @@ class PlantSim:
                 self._state = self.advance(self.state, self.u, 1)
             self.k = k = k + 1
             if k % DRIVER_PERIOD_STEPS == 0:
+                self._track_path()
+
+    def _step_rows(self, n: int) -> None:
+        """`step` on a uniform road with the compiled stepper: per stretch up to the next driver
+        update (every `DRIVER_PERIOD_STEPS`), the driver update at its start, then each step's
+        input (steering filter, inverters: the same calls in the same order as `step` makes
+        them, none of which reads the vehicle state on a uniform road) into a row, then one
+        compiled call for the stretch (`on_rows`: the same numbers as one call a step), then the
+        path tracking at its end."""
+        h = self.h
+        ratio = self.p.body.steering_ratio
+        inv_f, inv_r = self.inverters["F"], self.inverters["R"]
+        update_f, update_r = inv_f.update, inv_r.update
+        steer_filter = self.driver.steer_filter
+        radians = math.radians
+        override = self.override
+        mu = self.road.mu
+        mus = (mu,) * 4
+        us = self._us
+        if us[0, 5] != mu or us[-1, 8] != mu:
+            us[:, 5:] = mu
+        on_rows = self._on_rows
+        period = DRIVER_PERIOD_STEPS
+        while n > 0:
+            k = self.k
+            if k % period == 0 and k:
+                self._driver_update()
+            m = period - k % period
+            if m > n:
+                m = n
+            for j in range(m):
+                sw_deg = steer_filter(h)
+                if override is None:
+                    t = (k + j) * h
+                    tf, vf = update_f(t, h)
+                    tr, vr = update_r(t, h)
+                else:
+                    tf, vf, tr, vr = override
+                delta = radians(sw_deg) / ratio
+                row = us[j]
+                row[0] = delta
+                row[1] = tf
+                row[2] = vf
+                row[3] = tr
+                row[4] = vr
+            self.u = (delta, tf, vf, tr, vr) + mus
+            self._x = on_rows(self._x, us[:m] if m < period else us)
+            self._state = None
+            self.k = k = k + m
+            n -= m
+            if k % period == 0:
                 self._track_path()
 
     def _track_path(self) -> None:

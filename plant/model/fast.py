@@ -262,6 +262,49 @@ def _rk2_run(s, u, n, h, bc, tc):
     return x
 
 
+def _rk2_rows(s, us, n, h, bc, tc):
+    """`_rk2_run` of ``n`` steps with each row of ``us`` in turn, the state carried over: one
+    call for several outer steps, each with its own input (the same loop body, so the same
+    numbers as one `_rk2_run` call per row)."""
+    hh = 0.5 * h
+    x = s.copy()
+    y = np.empty(N_STATE)
+    for j in range(us.shape[0]):
+        u = us[j]
+        for _ in range(n):
+            k1 = _deriv(x, u, bc, tc)
+            for i in range(N_STATE):
+                y[i] = x[i] + h * k1[i]
+            k2 = _deriv(y, u, bc, tc)
+            for i in range(N_STATE):
+                x[i] = x[i] + hh * (k1[i] + k2[i])
+    return x
+
+
+def _rk4_rows(s, us, n, h, bc, tc):
+    """`_rk4_run` of ``n`` steps with each row of ``us`` in turn (see `_rk2_rows`)."""
+    hh = 0.5 * h
+    h6 = h / 6.0
+    x = s.copy()
+    y = np.empty(N_STATE)
+    for j in range(us.shape[0]):
+        u = us[j]
+        for _ in range(n):
+            k1 = _deriv(x, u, bc, tc)
+            for i in range(N_STATE):
+                y[i] = x[i] + hh * k1[i]
+            k2 = _deriv(y, u, bc, tc)
+            for i in range(N_STATE):
+                y[i] = x[i] + hh * k2[i]
+            k3 = _deriv(y, u, bc, tc)
+            for i in range(N_STATE):
+                y[i] = x[i] + h * k3[i]
+            k4 = _deriv(y, u, bc, tc)
+            for i in range(N_STATE):
+                x[i] = x[i] + h6 * (k1[i] + 2.0 * (k2[i] + k3[i]) + k4[i])
+    return x
+
+
 def _rk4_run(s, u, n, h, bc, tc):
     """``n`` classical Runge-Kutta steps of size ``h`` on an array state (the compiled loop)."""
     hh = 0.5 * h
@@ -304,7 +347,7 @@ def _compiled(name: str):
 
 
 _CALLS = {"_corner": (), "_lim": (), "_deriv": ("_corner", "_lim"), "_rk2_run": ("_deriv",),
-          "_rk4_run": ("_deriv",)}
+          "_rk4_run": ("_deriv",), "_rk2_rows": ("_deriv",), "_rk4_rows": ("_deriv",)}
 
 
 def _compiled_stepper(p, method: str, n_sub: int, h: float):
@@ -323,10 +366,18 @@ def _compiled_stepper(p, method: str, n_sub: int, h: float):
         """`advance` on float64 arrays (state ``x``, inputs ``u``): a new state array, no list
         conversion (the same compiled loop, so the same numbers as `advance`)."""
         return run(x, u, n_steps * n_sub, h, bc, tc)
+
+    def on_rows(x, us):
+        """One outer step per row of ``us`` (float64, one input a row), in turn: the state after
+        them, as `on_arrays` called once a row gives it (the same compiled loop body)."""
+        return rows(x, us, n_sub, h, bc, tc)
     advance.on_arrays = on_arrays
+    advance.on_rows = on_rows
     # load the compiled code now (from numba's cache, or compile it), not at the first step, which
     # on the bench comes after the first tick: a car at rest on mu 1, result discarded
     run(np.zeros(N_STATE), array((0.0,) * 5 + (1.0,) * 4, dtype=f64), 1, h, bc, tc)
+    rows = _compiled(f"_{method}_rows")
+    rows(np.zeros(N_STATE), array([(0.0,) * 5 + (1.0,) * 4], dtype=f64), 1, h, bc, tc)
     return advance
 
 

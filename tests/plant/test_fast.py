@@ -75,3 +75,55 @@ def test_plant_array_state_equals_list_state():
     assert runs[0] == runs[1]
     assert runs[0][0][3] > 1.0                         # it moved: the comparison is not trivial
     assert len({r["mu_fl"] for r in runs[0][1]} | {r["mu_fr"] for r in runs[0][1]}) > 1   # two mu zones met
+
+
+def test_plant_rows_equal_one_call_a_step():
+    """On a uniform road the plant computes the inputs up to the next driver update first and
+    integrates them in one compiled call (`on_rows`); a run that calls the compiled step once a
+    step (`on_rows` off) gives the same states, inputs and truth records bit for bit, with
+    stretches that start and end off the 10 ms grid, a steering path driver and inverter commands
+    that change between them."""
+    from hil_sim.scenario import load_scenario
+    from plant.sim import PlantSim
+
+    runs = []
+    for rows in (True, False):
+        sim = PlantSim(load_scenario("dlc-high-mu"))
+        assert not sim.road.zones
+        assert sim._on_rows is not None                # the compiled stepper's rows entry
+        if not rows:
+            sim._on_rows = None
+        records = []
+        for k in range(400):
+            for axle in "FR":
+                sim.inverters[axle].receive(sim.t_s, 150.0 + 0.5 * k, 8.0 - 0.1 * k, 1, True)
+            sim.step((3, 7, 10, 1, 12, 2)[k % 6])
+            records.append((sim.t_s, sim.u, sim.truth()))
+        runs.append((sim.state, records))
+    assert runs[0] == runs[1]
+    assert runs[0][0][3] > 30.0                        # it moved
+    assert len({r[2]["steering_wheel_deg"] for r in runs[0][1]}) > 10   # and steered
+
+
+def test_compiled_rows_equal_compiled_steps(params):
+    """`advance.on_rows(x, us)` (one outer step per row) equals `on_arrays` once a row, bit for bit."""
+    import math
+
+    import numpy as np
+
+    from plant.model.fast import make_stepper
+    from plant.model.vehicle import initial_state
+
+    adv = make_stepper(params, compiled=True)
+    x = np.array(initial_state(params, 5.0))
+    us = np.array([(0.02 * math.sin(j / 3.0), 100.0 + j, 3.0 - j, 90.0, -2.0, 0.9, 0.9, 0.8, 0.8)
+                   for j in range(10)])
+    one = x
+    for j in range(10):
+        one = adv.on_arrays(one, us[j].copy(), 1)
+    for m in (1, 4, 10):
+        step = x
+        for j in range(m):
+            step = adv.on_arrays(step, us[j].copy(), 1)
+        assert adv.on_rows(x, us[:m]).tolist() == step.tolist()
+    assert adv.on_rows(x, us).tolist() == one.tolist() != x.tolist()
