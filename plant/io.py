@@ -101,10 +101,14 @@ class PlantIO:
         return [(name, fn) for period_ms, name, fn in self._due_ms if k_ms % period_ms == 0]
 
     def send_due(self, t_s: float) -> int:
+        """Send the messages `due` at t_s, in the schedule's order; returns how many."""
+        k_ms = int(round(t_s * 1000.0))
+        send = self.tx.send
         n = 0
-        for name, fn in self.due(t_s):
-            self.tx.send(name, fn())
-            n += 1
+        for period_ms, name, fn in self._due_ms:      # `due`, without its list
+            if k_ms % period_ms == 0:
+                send(name, fn())
+                n += 1
         self.frames_tx += n
         return n
 

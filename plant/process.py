@@ -206,15 +206,16 @@ class PlantProcess:
         """The simulated inverters' fault memory: a ``dtc`` event (node INV_x, code from the
         bench's DTC table) when an inverter's command supervision sees invalid or lost
         MCU_x_InvCmd frames, at the time that began; cleared when it ends."""
-        from hil_sim.core.dtc_table import dtc_description, node_code
-
+        dtcs = self._inv_dtcs
         for axle, inv in self.sim.inverters.items():
             for what, began in inv.command_faults().items():
                 active = began is not None
                 key = (axle, what)
-                if self._inv_dtcs.get(key, False) == active:
+                if dtcs.get(key, False) == active:       # no change (every wake-up): nothing to import
                     continue
-                self._inv_dtcs[key] = active
+                from hil_sim.core.dtc_table import dtc_description, node_code
+
+                dtcs[key] = active
                 node = f"INV_{axle}"
                 code = node_code(node, "U04" if what == "invalid" else "U01")
                 t = began if active else self.sim.t_s

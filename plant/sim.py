@@ -30,7 +30,18 @@ from plant.sensors import Sensors
 from plant.truth import TRUTH_FIELDS
 
 DRIVER_PERIOD_STEPS = 10
-_truth_values = operator.itemgetter(*TRUTH_FIELDS)
+# the truth fields the plant fills itself (`PlantSim.truth`'s ``own`` tuple, in this order); every
+# other truth field is the model output of that name
+_TRUTH_OWN = ("t_s", "x_m", "y_m", "yaw_rad", "vx_m_s", "vy_m_s", "yaw_rate_rad_s",
+              "steering_wheel_deg", "pedal_pct",
+              "trac_torque_cmd_f_nm", "tv_torque_cmd_f_nm", "trac_torque_cmd_r_nm", "tv_torque_cmd_r_nm",
+              "inv_state_f", "inv_state_r", "lateral_deviation_m", "path_y_ref_m", "path_s_m",
+              "path_end_reached", "cones_hit", "done")
+_TRUTH_FROM_OUTPUTS = tuple(f for f in TRUTH_FIELDS if f not in _TRUTH_OWN)
+_truth_outputs = operator.itemgetter(*_TRUTH_FROM_OUTPUTS)
+# position of each truth field in (outputs' values + own values)
+_truth_order = operator.itemgetter(*(_TRUTH_FROM_OUTPUTS.index(f) if f in _TRUTH_FROM_OUTPUTS
+                                     else len(_TRUTH_FROM_OUTPUTS) + _TRUTH_OWN.index(f) for f in TRUTH_FIELDS))
 
 
 class PlantSim:
@@ -235,23 +246,25 @@ class PlantSim:
         return self._out
 
     def truth(self, done: bool = False) -> dict:
+        """The ground-truth record: TRUTH_FIELDS in order, each the plant's own value (`_TRUTH_OWN`,
+        in that order) or else the model output of that name."""
         s = self.state
-        tr = self.outputs().copy()
-        tr.update({
-            "t_s": self.t_s, "x_m": s[0], "y_m": s[1], "yaw_rad": s[2], "vx_m_s": s[3], "vy_m_s": s[4],
-            "yaw_rate_rad_s": s[5],
-            "steering_wheel_deg": self.driver.steering_wheel_deg, "pedal_pct": self.driver.pedal_pct,
-            "trac_torque_cmd_f_nm": self.u[1], "tv_torque_cmd_f_nm": self.u[2],
-            "trac_torque_cmd_r_nm": self.u[3], "tv_torque_cmd_r_nm": self.u[4],
-            "inv_state_f": self.inverters["F"].state, "inv_state_r": self.inverters["R"].state,
-            "lateral_deviation_m": self._path_dev[1] if self.path is not None else 0.0,
-            "path_y_ref_m": self._path_dev[2] if self.path is not None else 0.0,
-            "path_s_m": self._path_dev[0] if self.path is not None else s[0],
-            "path_end_reached": int(self.path_end_reached),
-            "cones_hit": len(self.cones_hit),
-            "done": int(done),
-        })
-        return dict(zip(TRUTH_FIELDS, _truth_values(tr)))      # TRUTH_FIELDS' order
+        u = self.u
+        path = self.path is not None
+        own = (
+            self.t_s, s[0], s[1], s[2], s[3], s[4], s[5],
+            self.driver.steering_wheel_deg, self.driver.pedal_pct,
+            u[1], u[2], u[3], u[4],
+            self.inverters["F"].state, self.inverters["R"].state,
+            self._path_dev[1] if path else 0.0,
+            self._path_dev[2] if path else 0.0,
+            self._path_dev[0] if path else s[0],
+            int(self.path_end_reached),
+            len(self.cones_hit),
+            int(done),
+        )
+        # the outputs' values then the plant's, picked in TRUTH_FIELDS' order (no merged dict)
+        return dict(zip(TRUTH_FIELDS, _truth_order(_truth_outputs(self.outputs()) + own)))
 
     # -- sensor frames (physical DBC signal values) ---------------------------------------------
     def imu_signals(self) -> dict:

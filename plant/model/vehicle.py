@@ -101,8 +101,9 @@ def _evaluate(s, u, p, want_outputs: bool):
         d[base + 5] = res[5]
         hs[2 * j] = res[6]
         hs[2 * j + 1] = res[7]
-        d[base + 6] = motor_torque_derivative(s[base + 6], u[1 + 2 * j], s[base], tm)
-        d[base + 7] = motor_torque_derivative(s[base + 7], u[2 + 2 * j], s[base + 1], tvm)
+        if not want_outputs:     # the motors' torque response: in the derivative only, no output reads it
+            d[base + 6] = motor_torque_derivative(s[base + 6], u[1 + 2 * j], s[base], tm)
+            d[base + 7] = motor_torque_derivative(s[base + 7], u[2 + 2 * j], s[base + 1], tvm)
 
     # tyre forces into body axes (front wheels steered by delta)
     c = cos(delta)
@@ -119,11 +120,11 @@ def _evaluate(s, u, p, want_outputs: bool):
     mz = (bp.cg_to_front_axle_m * (fy_fl + fy_fr) - bp.cg_to_rear_axle_m * (fy_rl + fy_rr)
           + ht * (fx_fr + fx_rr - fx_fl - fx_rl))
     db = body_derivative(s[2], vx, vy, r, fx_sum, fy_sum, mz, bp)
-    d[0], d[1], d[2], d[3], d[4], d[5] = db[0], db[1], db[2], db[3], db[4], db[5]
-    tau = bp.load_transfer_time_constant_s
-    d[6] = (db[6] - s[6]) / tau
-    d[7] = (db[7] - s[7]) / tau
     if not want_outputs:
+        d[0], d[1], d[2], d[3], d[4], d[5] = db[0], db[1], db[2], db[3], db[4], db[5]
+        tau = bp.load_transfer_time_constant_s
+        d[6] = (db[6] - s[6]) / tau
+        d[7] = (db[7] - s[7]) / tau
         return d
 
     floor = tp.slip_floor_speed_m_s
@@ -160,7 +161,7 @@ def _evaluate(s, u, p, want_outputs: bool):
         out[klv] = motor_torque_limit_nm(s[base + 1], tvm)
     out["ftv_front_n"] = fxw[0] - fxw[1]      # F_TV = F_xL - F_xR (5.33)
     out["ftv_rear_n"] = fxw[2] - fxw[3]
-    return d, out
+    return d, out         # d: the slip and eAWD derivatives only (the rest is the derivative's alone)
 
 
 def derivative(s, u, p) -> list:

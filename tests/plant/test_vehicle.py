@@ -175,3 +175,24 @@ def test_split_mu_launch_yaws_towards_the_low_mu_side(params):
         mz_int += 0.001 * 0.5 * params.body.track_m * (o["fx_fr_n"] + o["fx_rr_n"] - o["fx_fl_n"] - o["fx_rl_n"])
     assert mz_int > 0.0
     assert s[5] > 0.0 and s[2] > 0.0
+
+
+def test_outputs_skip_the_derivative_only_terms(params, monkeypatch):
+    """`outputs` (the truth and the IMU every 10 ms) evaluates the model without the motors'
+    torque response, which only the derivative uses: the same outputs with that function gone,
+    and the derivative still calls it."""
+    import plant.model.vehicle as vehicle
+
+    s = initial_state(params, 20.0)
+    s[AXLE_F + 6], s[AXLE_R + 7] = 80.0, -5.0
+    u = (0.02, 150.0, 10.0, 140.0, -8.0, 1.0, 1.0, 0.9, 0.9)
+    want = outputs(s, u, params)
+    d = vehicle.derivative(s, u, params)
+
+    def gone(*_a):
+        raise AssertionError("motor_torque_derivative called for the outputs")
+    monkeypatch.setattr(vehicle, "motor_torque_derivative", gone)
+    assert outputs(s, u, params) == want
+    with pytest.raises(AssertionError):
+        vehicle.derivative(s, u, params)
+    assert d[AXLE_F + 6] != 0.0                      # the term is there in the derivative
