@@ -124,6 +124,7 @@ class InProcessLaunch(Launch):
             raise BenchFailure(str(exc)) from None
         self._set_env()
         self._start_logging()
+        self.local.defer_gc()           # the collector waits for the first tick (the nodes' start-up)
         try:
             self.local.start_thread()
         except BusServerError as exc:

@@ -325,6 +325,7 @@ class LocalServer(BusServer):
         self.first_tick_wall: float | None = None
         self.first_tick_cpu: float | None = None       # process CPU time at the first tick [s]
         self._unfreeze = False                         # `_freeze_start_up` froze the heap: `_close` thaws it
+        self._gc_deferred = False                      # `defer_gc`: the collector is off until the first tick
         self.error: str | None = None
         self._looping = threading.Event()
         # set when a task ends or the loop fails: a supervisor waits on it instead of polling
@@ -353,6 +354,24 @@ class LocalServer(BusServer):
             if self._unfreeze:
                 self._unfreeze = False
                 gc.unfreeze()
+            self._gc_resume()               # no first tick (a node failed at start): on again
+
+    def defer_gc(self) -> None:
+        """The cyclic collector off from now until the first tick (`_freeze_start_up`), or the
+        close: the nodes' start-up (imports, controllers, codecs: ~140 000 objects that live for
+        the whole run) runs without the collections that walk them again and again (in a
+        12 s dlc-high-mu bench ~250 ms of CPU before the first tick, two full collections among
+        them), and leaves almost no cyclic garbage (~60 objects). Nothing changes when the
+        collector is off already; reference counting frees objects as always, and no output
+        depends on when the collector runs."""
+        if gc.isenabled() and not self._gc_deferred:
+            gc.disable()
+            self._gc_deferred = True
+
+    def _gc_resume(self) -> None:
+        if self._gc_deferred:
+            self._gc_deferred = False
+            gc.enable()
 
     def start_thread(self) -> "LocalServer":
         super().start_thread()
@@ -451,6 +470,7 @@ class LocalServer(BusServer):
         counting frees objects as before; no output depends on when the collector runs."""
         self._unfreeze = gc.get_freeze_count() == 0
         gc.freeze()
+        self._gc_resume()                   # after the freeze: the start-up is not collected young
 
     # -- loop
     def _loop(self) -> None:

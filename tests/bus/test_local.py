@@ -306,3 +306,49 @@ def test_a_close_that_fails_still_thaws_the_start_up_heap(sockdir, monkeypatch):
         assert gc.get_freeze_count() == 0 and not srv._unfreeze
     finally:
         gc.unfreeze()
+
+
+def test_collector_off_through_the_start_up_and_on_from_the_first_tick(sockdir):
+    """`LocalServer.defer_gc` (the in-process bench's launch): the cyclic collector is off while
+    the nodes start (a task before its first clock_wait sees it off), on again from the first
+    tick, after the start-up heap is frozen (a task in the run sees it on); a server closed
+    before any tick turns it on again too; a collector the caller had turned off stays off."""
+    import gc
+    import time
+
+    import can
+
+    def run(channel: str, tick: bool) -> list:
+        seen = []
+        srv = LocalServer(channel=channel, expect_participants=1, name_to_id={})
+        srv.defer_gc()
+        srv.start_thread()
+
+        def node() -> None:
+            bus = can.Bus(interface="hilsim", channel=channel, node="N", clocked=True)
+            seen.append(gc.isenabled())
+            if tick:
+                t = bus.clock_wait(0.0)
+                seen.append((gc.isenabled(), gc.get_freeze_count() > 0))
+                bus.clock_wait(t + 0.001)
+            bus.shutdown()
+        try:
+            srv._in_loop(lambda: srv.spawn("n", node))
+            deadline = time.monotonic() + 20.0
+            while time.monotonic() < deadline and any(t.alive for t in srv.tasks):
+                time.sleep(0.01)
+        finally:
+            srv.stop()
+            srv._thread.join()
+        seen.append(gc.isenabled())
+        return seen
+
+    assert gc.isenabled()
+    try:
+        assert run("tgc1", True) == [False, (True, True), True]
+        assert run("tgc2", False) == [False, True]
+        gc.disable()
+        assert run("tgc3", True) == [False, (False, True), False]
+    finally:
+        gc.enable()
+        gc.unfreeze()
