@@ -203,6 +203,54 @@ class _MessageAppender:
                 self._finalize()
 
 
+    def add_channel(self, channel_id: int, log_times: list, datas: list) -> None:
+        """`add_many` of records that all go to ``channel_id`` (a delivery's raw frames): the same
+        bytes, statistics, indexes and chunks, the channel's index and count taken once a chunk."""
+        n = len(datas)
+        st, b = self._stats, self._builder
+        pack = _MESSAGE_HEAD.pack
+        head_size, limit = _MESSAGE_HEAD.size, self._chunk_size
+        fixed = _MESSAGE_FIXED
+        i = 0
+        while i < n:
+            start = i
+            offset = b.record_writer._buffer.tell()
+            index = b.message_indices.get(channel_id)
+            if index is None:
+                index = b.message_indices[channel_id] = _fast_message_index()(channel_id=channel_id, records=[])
+            records = index.records
+            pieces = []
+            full = False
+            while i < n:
+                log_ns, data = log_times[i], datas[i]
+                size = len(data)
+                records.append(log_ns)
+                records.append(offset)
+                pieces.append(pack(_MESSAGE_OPCODE, fixed + size, channel_id, 0, log_ns, log_ns))
+                pieces.append(data)
+                offset += head_size + size
+                i += 1
+                if offset > limit:
+                    full = True
+                    break
+            seg = log_times[start:i] if start or i < n else log_times
+            lo, hi = min(seg), max(seg)
+            if st.message_count == 0 or lo < st.message_start_time:
+                st.message_start_time = lo
+            if hi > st.message_end_time:
+                st.message_end_time = hi
+            st.channel_message_counts[channel_id] += i - start
+            st.message_count += i - start
+            if b.num_messages == 0 or lo < b.message_start_time:
+                b.message_start_time = lo
+            if hi > b.message_end_time:
+                b.message_end_time = hi
+            b.num_messages += i - start
+            b.record_writer._buffer.write(b"".join(pieces))
+            if full:
+                self._finalize()
+
+
 def compression_type(name: str):
     """The ``mcap.writer.CompressionType`` of ``zstd``, ``lz4`` or ``none`` (``""``); ValueError else."""
     from mcap.writer import CompressionType
@@ -409,7 +457,11 @@ class Recorder:
                 pass
             else:
                 deferred.append((t, log_ns, can_id, extended, data))
-        self._put_many([self._frame_channel] * len(datas), log_times, datas)
+        self._append.add_channel(self._frame_channel, log_times, datas)   # `_put_many` of one channel
+        self._dirty = True
+        last = max(log_times)
+        if last > self._last_log_ns:
+            self._last_log_ns = last
         if kept_rows is not None:
             kept.frames_many(kept_rows)
         self.frames += len(datas)

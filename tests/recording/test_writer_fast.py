@@ -160,3 +160,37 @@ def test_frames_many_at_once_are_the_same_file_and_copy_as_one_by_one(tmp_path, 
         files.append(path.read_bytes())
     assert len(files[0]) > 20_000 and files[0] == files[1]
     assert copies[0] == copies[1] and copies[0][1] == len(frames) and copies[0][2] == 12
+
+
+def test_one_channel_at_once_is_the_same_bytes_as_one_by_one(tmp_path):
+    """`_MessageAppender.add_channel` (a delivery's raw frames, one channel) against `add` in turn:
+    times out of order, chunks full in the middle of a batch, batches of one."""
+    import random
+
+    from mcap.writer import Writer
+
+    rnd = random.Random(5)
+    recs = [(1000 * k + 5000 - (700 if k % 11 == 0 else 0), bytes(rnd.getrandbits(8) for _ in range(rnd.randint(0, 120))))
+            for k in range(3000)]
+    files = []
+    for many in (False, True):
+        path = tmp_path / f"{many}.mcap"
+        with open(path, "wb") as f:
+            w = Writer(f, chunk_size=2048)
+            w.start(profile="", library="t")
+            w.register_channel(topic="/t1", message_encoding="json", schema_id=0)
+            w.register_channel(topic="/t2", message_encoding="json", schema_id=0)
+            app = _MessageAppender.for_writer(w)
+            if many:
+                for a, b in ((0, 1), (1, 1000), (1000, 1001), (1001, 2500), (2500, 3000)):
+                    part = recs[a:b]
+                    app.add_channel(2, [r[0] for r in part], [r[1] for r in part])
+                    app.add(1, part[0][0], b"{}")
+            else:
+                for a, b in ((0, 1), (1, 1000), (1000, 1001), (1001, 2500), (2500, 3000)):
+                    for lt, data in recs[a:b]:
+                        app.add(2, lt, data)
+                    app.add(1, recs[a][0], b"{}")
+            w.finish()
+        files.append(path.read_bytes())
+    assert len(files[0]) > 100_000 and files[0] == files[1]
