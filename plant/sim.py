@@ -30,7 +30,18 @@ from plant.sensors import Sensors
 from plant.truth import TRUTH_FIELDS
 
 DRIVER_PERIOD_STEPS = 10
-_truth_values = operator.itemgetter(*TRUTH_FIELDS)
+# the truth fields the plant fills itself (`PlantSim.truth`'s ``own`` tuple, in this order); every
+# other truth field is the model output of that name
+_TRUTH_OWN = ("t_s", "x_m", "y_m", "yaw_rad", "vx_m_s", "vy_m_s", "yaw_rate_rad_s",
+              "steering_wheel_deg", "pedal_pct",
+              "trac_torque_cmd_f_nm", "tv_torque_cmd_f_nm", "trac_torque_cmd_r_nm", "tv_torque_cmd_r_nm",
+              "inv_state_f", "inv_state_r", "lateral_deviation_m", "path_y_ref_m", "path_s_m",
+              "path_end_reached", "cones_hit", "done")
+_TRUTH_FROM_OUTPUTS = tuple(f for f in TRUTH_FIELDS if f not in _TRUTH_OWN)
+_truth_outputs = operator.itemgetter(*_TRUTH_FROM_OUTPUTS)
+# position of each truth field in (outputs' values + own values)
+_truth_order = operator.itemgetter(*(_TRUTH_FROM_OUTPUTS.index(f) if f in _TRUTH_FROM_OUTPUTS
+                                     else len(_TRUTH_FROM_OUTPUTS) + _TRUTH_OWN.index(f) for f in TRUTH_FIELDS))
 
 
 class PlantSim:
@@ -61,6 +72,10 @@ class PlantSim:
         # `state` (a list, what every reader gets) is converted from it once per step at most
         self._on_arrays = getattr(self.advance, "on_arrays", None)
         self._ua = np.zeros(9)           # the input u as the array the compiled step reads
+        # on a uniform road the inputs of the steps up to the next driver update do not depend on
+        # the state: they are computed first, one row each, and integrated in one compiled call
+        self._on_rows = getattr(self.advance, "on_rows", None)
+        self._us = np.zeros((DRIVER_PERIOD_STEPS, 9))
         self.state = initial_state(self.p, scenario.initial.speed_kph / 3.6)
         self.k = 0                       # step counter: t = k h
         self.override = None
@@ -102,6 +117,9 @@ class PlantSim:
 
     def step(self, n: int = 1) -> None:
         """Advance n steps of 1 ms."""
+        if self._on_rows is not None and not self.road.zones and self._on_arrays is not None:
+            self._step_rows(n)
+            return
         h = self.h
         p = self.p
         bp = p.body
@@ -154,6 +172,57 @@ class PlantSim:
             if k % DRIVER_PERIOD_STEPS == 0:
                 self._track_path()
 
+    def _step_rows(self, n: int) -> None:
+        """`step` on a uniform road with the compiled stepper: per stretch up to the next driver
+        update (every `DRIVER_PERIOD_STEPS`), the driver update at its start, then each step's
+        input (steering filter, inverters: the same calls in the same order as `step` makes
+        them, none of which reads the vehicle state on a uniform road) into a row, then one
+        compiled call for the stretch (`on_rows`: the same numbers as one call a step), then the
+        path tracking at its end."""
+        h = self.h
+        ratio = self.p.body.steering_ratio
+        inv_f, inv_r = self.inverters["F"], self.inverters["R"]
+        update_f, update_r = inv_f.update, inv_r.update
+        steer_filter = self.driver.steer_filter
+        radians = math.radians
+        override = self.override
+        mu = self.road.mu
+        mus = (mu,) * 4
+        us = self._us
+        if us[0, 5] != mu or us[-1, 8] != mu:
+            us[:, 5:] = mu
+        on_rows = self._on_rows
+        period = DRIVER_PERIOD_STEPS
+        while n > 0:
+            k = self.k
+            if k % period == 0 and k:
+                self._driver_update()
+            m = period - k % period
+            if m > n:
+                m = n
+            for j in range(m):
+                sw_deg = steer_filter(h)
+                if override is None:
+                    t = (k + j) * h
+                    tf, vf = update_f(t, h)
+                    tr, vr = update_r(t, h)
+                else:
+                    tf, vf, tr, vr = override
+                delta = radians(sw_deg) / ratio
+                row = us[j]
+                row[0] = delta
+                row[1] = tf
+                row[2] = vf
+                row[3] = tr
+                row[4] = vr
+            self.u = (delta, tf, vf, tr, vr) + mus
+            self._x = on_rows(self._x, us[:m] if m < period else us)
+            self._state = None
+            self.k = k = k + m
+            n -= m
+            if k % period == 0:
+                self._track_path()
+
     def _track_path(self) -> None:
         if self.path is None:
             return
@@ -177,23 +246,25 @@ class PlantSim:
         return self._out
 
     def truth(self, done: bool = False) -> dict:
+        """The ground-truth record: TRUTH_FIELDS in order, each the plant's own value (`_TRUTH_OWN`,
+        in that order) or else the model output of that name."""
         s = self.state
-        tr = self.outputs().copy()
-        tr.update({
-            "t_s": self.t_s, "x_m": s[0], "y_m": s[1], "yaw_rad": s[2], "vx_m_s": s[3], "vy_m_s": s[4],
-            "yaw_rate_rad_s": s[5],
-            "steering_wheel_deg": self.driver.steering_wheel_deg, "pedal_pct": self.driver.pedal_pct,
-            "trac_torque_cmd_f_nm": self.u[1], "tv_torque_cmd_f_nm": self.u[2],
-            "trac_torque_cmd_r_nm": self.u[3], "tv_torque_cmd_r_nm": self.u[4],
-            "inv_state_f": self.inverters["F"].state, "inv_state_r": self.inverters["R"].state,
-            "lateral_deviation_m": self._path_dev[1] if self.path is not None else 0.0,
-            "path_y_ref_m": self._path_dev[2] if self.path is not None else 0.0,
-            "path_s_m": self._path_dev[0] if self.path is not None else s[0],
-            "path_end_reached": int(self.path_end_reached),
-            "cones_hit": len(self.cones_hit),
-            "done": int(done),
-        })
-        return dict(zip(TRUTH_FIELDS, _truth_values(tr)))      # TRUTH_FIELDS' order
+        u = self.u
+        path = self.path is not None
+        own = (
+            self.t_s, s[0], s[1], s[2], s[3], s[4], s[5],
+            self.driver.steering_wheel_deg, self.driver.pedal_pct,
+            u[1], u[2], u[3], u[4],
+            self.inverters["F"].state, self.inverters["R"].state,
+            self._path_dev[1] if path else 0.0,
+            self._path_dev[2] if path else 0.0,
+            self._path_dev[0] if path else s[0],
+            int(self.path_end_reached),
+            len(self.cones_hit),
+            int(done),
+        )
+        # the outputs' values then the plant's, picked in TRUTH_FIELDS' order (no merged dict)
+        return dict(zip(TRUTH_FIELDS, _truth_order(_truth_outputs(self.outputs()) + own)))
 
     # -- sensor frames (physical DBC signal values) ---------------------------------------------
     def imu_signals(self) -> dict:

@@ -25,6 +25,7 @@ from hil_sim.recording.schema import (BENCH_METADATA, DEFAULT_CHANNEL, DEFAULT_C
                                       FRAME_SCHEMA_NAME, META_SCHEMA, META_SCHEMA_NAME, PROFILE,
                                       RECORDER_METADATA, TOPIC_META, FrameJson, can_topic, dumps, dumps_row,
                                       message_schema, side_schema)
+from hil_sim.recording.schema import _STAMP_TEXT
 
 
 class _DirectFile:
@@ -202,6 +203,54 @@ class _MessageAppender:
                 self._finalize()
 
 
+    def add_channel(self, channel_id: int, log_times: list, datas: list) -> None:
+        """`add_many` of records that all go to ``channel_id`` (a delivery's raw frames): the same
+        bytes, statistics, indexes and chunks, the channel's index and count taken once a chunk."""
+        n = len(datas)
+        st, b = self._stats, self._builder
+        pack = _MESSAGE_HEAD.pack
+        head_size, limit = _MESSAGE_HEAD.size, self._chunk_size
+        fixed = _MESSAGE_FIXED
+        i = 0
+        while i < n:
+            start = i
+            offset = b.record_writer._buffer.tell()
+            index = b.message_indices.get(channel_id)
+            if index is None:
+                index = b.message_indices[channel_id] = _fast_message_index()(channel_id=channel_id, records=[])
+            records = index.records
+            pieces = []
+            full = False
+            while i < n:
+                log_ns, data = log_times[i], datas[i]
+                size = len(data)
+                records.append(log_ns)
+                records.append(offset)
+                pieces.append(pack(_MESSAGE_OPCODE, fixed + size, channel_id, 0, log_ns, log_ns))
+                pieces.append(data)
+                offset += head_size + size
+                i += 1
+                if offset > limit:
+                    full = True
+                    break
+            seg = log_times[start:i] if start or i < n else log_times
+            lo, hi = min(seg), max(seg)
+            if st.message_count == 0 or lo < st.message_start_time:
+                st.message_start_time = lo
+            if hi > st.message_end_time:
+                st.message_end_time = hi
+            st.channel_message_counts[channel_id] += i - start
+            st.message_count += i - start
+            if b.num_messages == 0 or lo < b.message_start_time:
+                b.message_start_time = lo
+            if hi > b.message_end_time:
+                b.message_end_time = hi
+            b.num_messages += i - start
+            b.record_writer._buffer.write(b"".join(pieces))
+            if full:
+                self._finalize()
+
+
 def compression_type(name: str):
     """The ``mcap.writer.CompressionType`` of ``zstd``, ``lz4`` or ``none`` (``""``); ValueError else."""
     from mcap.writer import CompressionType
@@ -258,6 +307,7 @@ class Recorder:
         self._kept = KeptCopy(can_topic(channel)) if keep else None
         self._frame_channel = self._channel_for(can_topic(channel), FRAME_SCHEMA_NAME, FRAME_SCHEMA)
         self._frame_json = FrameJson()
+        self._frame_parts: dict[tuple, tuple] = {}   # `_frames_batch`: (id, ...) -> (before, after, node)
         from hil_sim.recording.senders import SenderMap, shipped_sender_map
 
         self._senders = SenderMap(db) if db is not None else shipped_sender_map()
@@ -363,10 +413,59 @@ class Recorder:
         with self._lock:
             if self._closed or not frames:
                 return
-            frame = self._frame
-            for fields in frames:
-                frame(*fields)
+            if self._append is not None and (self._decoder is None or self._deferred is not None):
+                self._frames_batch(frames)
+            else:
+                frame = self._frame
+                for fields in frames:
+                    frame(*fields)
             self._flush_if_due()
+
+    def _frames_batch(self, frames) -> None:
+        """`_frame` of each frame in ``frames``, in order, when no decoded record comes between
+        two frames' records (decoding deferred or off): the same ``/can/`` records (the bytes
+        `FrameJson` makes: the pieces around the timestamp and the payload, cached per id,
+        flags, dlc and process, with the sending node), written in one piece
+        (`_MessageAppender.add_many`: the same bytes, statistics, indexes and chunks as one
+        `add` each), the same kept copy and deferred list."""
+        parts = self._frame_parts
+        kept, deferred = self._kept, self._deferred
+        stamp_text = _STAMP_TEXT
+        isfinite = math.isfinite
+        log_times, datas = [], []
+        kept_rows = [] if kept is not None else None
+        errors = 0
+        for t, can_id, extended, remote, error, fd, dlc, data, process in frames:
+            log_ns = int(round(t * 1e9)) if t is not None and isfinite(t) and t >= 0 else 0   # `_ns`
+            key = (can_id, extended, dlc, remote, error, fd, process)
+            got = parts.get(key)
+            if got is None:
+                node = process if error else self._senders.node_of(can_id, extended, process)
+                got = parts[key] = (*self._frame_json.parts(can_id, extended, dlc, node, error, remote, fd,
+                                                            process), node)
+            before, after, node = got
+            # FrameJson's stamp: msgspec's text where repr() is positional, else repr(), NaN/inf null
+            stamp = stamp_text(t) if 1e-4 <= t < 1e16 else (repr(t) if t - t == 0.0 else "null").encode()
+            log_times.append(log_ns)
+            datas.append(b'{"timestamp":' + stamp + before + data.hex().encode() + after)
+            if kept_rows is not None:
+                kept_rows.append((log_ns, t, can_id, extended, dlc, data if data.__class__ is bytes else bytes(data),
+                                  node, error, remote, fd, process))
+            if error:
+                errors += 1
+            elif remote or deferred is None:
+                pass
+            else:
+                deferred.append((t, log_ns, can_id, extended, data))
+        self._append.add_channel(self._frame_channel, log_times, datas)   # `_put_many` of one channel
+        self._dirty = True
+        last = max(log_times)
+        if last > self._last_log_ns:
+            self._last_log_ns = last
+        if kept_rows is not None:
+            kept.frames_many(kept_rows)
+        self.frames += len(datas)
+        self.error_frames += errors
 
     def _frame(self, t: float, can_id: int, extended: bool, remote: bool, error: bool, fd: bool,
                dlc: int, data: bytes, process: str) -> None:
