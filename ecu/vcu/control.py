@@ -210,20 +210,31 @@ class VcuController:
         x = min(max(x, 0.0), 1.0)
         return c.lateral_opposing_share + (1.0 - c.lateral_opposing_share) * x
 
-    def _seen_noise_share(self, a: str, fb) -> float:
+    def _seen_noise_share(self, fb: dict) -> float:
         """0..1: the share of the sensor model's wheel-speed noise ([wheel_speed_sensor]) the VCU sees
-        on the axle's wheel speeds (`SeenNoise` on their difference, one update per task with the
-        ESC's samples; exactly 0 on a noise-free sensor), held: the sensor's noise does not go away
-        while a motion masks it (the launch's spin-up: the estimate read 0 at the noisy engagements
-        of seeds 2 and 15), decaying by the model's std in ``[slip] noise_hold_s``. Only a fresh ESC
+        on its wheel speeds: `SeenNoise` on each axle's wheel-speed difference (one update per task with
+        the ESC's samples; exactly 0 on a noise-free sensor), the larger of the two axles' (``fb``: the
+        AxleFeedback per axle; an axle without a valid ESC frame does not count). The four sensors are one
+        ESC's, one noise model, and one axle's estimate can read none: a difference oscillation at 12.5-37.5
+        Hz (the walking-pace cycle, the wheel/shaft mode) makes the lag-two product negative. On the noisy
+        ice launch (seed 32) the rear read 0 from the press on while the front read the model's noise, so
+        the rear's noise guards (the walking-pace engagement bound, the wheels-alike test) were off: its
+        regulation let go on the ratio test, the limited slip shifted 124 N on uniform ice and the favoured
+        wheel spun to slip 0.42, the other braked to -0.125. Each estimate is held: the sensor's noise
+        does not go away while a motion masks it (the launch's spin-up: the estimate read 0 at the noisy
+        engagements of seeds 2 and 15), decaying by the model's std in ``[slip] noise_hold_s``. Only a fresh ESC
         sample (``fb.esc_fresh``) updates it, as in the TV motor (`TvMotorController._idle_share`): on
         the wall clock a task can run before the next frame, and the held sample repeated gives a
         second difference that is no sensor noise (x, x, y: a = y - x, then -(y - x)), which the lag-one
         product reads as noise and a noise-free sensor then shows a share."""
-        noise = self.wheel_noise[a]
-        if fb.esc_fresh:
-            noise.update(fb.wheel_speed_l_rad_s - fb.wheel_speed_r_rad_s)
-        return noise.share()
+        share = 0.0
+        for a in AXLES:
+            if fb[a].esc_valid:
+                noise = self.wheel_noise[a]
+                if fb[a].esc_fresh:
+                    noise.update(fb[a].wheel_speed_l_rad_s - fb[a].wheel_speed_r_rad_s)
+                share = max(share, noise.share())
+        return share
 
     def _wheels_alike(self, a: str, lo: float, hi: float, vx_m_s: float) -> bool:
         """Both wheels of the axle slip alike (`SlipLimiter.wheels_alike`: the walking-pace regulation,
@@ -331,6 +342,7 @@ class VcuController:
         lsd_can = self.lsd is not None and self.lateral is not None and o.tv_enable and o.slip_control
         lsd_on = {a: (lsd_can and avail[a] and fb[a].esc_valid and demand[a] > sc.min_demand_n and straight)
                   for a in AXLES}
+        noise_share = self._seen_noise_share(fb) if o.slip_control else 0.0
         for a in AXLES:
             if lsd_on[a]:        # the gripping wheel while the TV shift has authority (tv_limited_slip)
                 s = self.lsd[a].axle_slip(*slips[a])
@@ -342,7 +354,7 @@ class VcuController:
                 self.slip[a].vx_m_s = vx
                 self.slip[a].ax_m_s2 = inp.ax_m_s2 if inp.imu_valid else 0.0
                 lo, hi = min(slips[a]), max(slips[a])
-                self.slip[a].noise_share = self._seen_noise_share(a, fb[a])
+                self.slip[a].noise_share = noise_share
                 self.slip[a].wheels_alike = self._wheels_alike(a, lo, hi, vx)
                 tgt = self._lsd_target(a) if lsd_on[a] else None
                 slip_factor[a] = self.slip[a].step(s, demand[a] * fx_f, fx_est[a], target=tgt)  # 4.8.2

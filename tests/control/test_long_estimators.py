@@ -235,7 +235,7 @@ def test_vcu_seen_noise_takes_fresh_esc_samples_only(cal):
                 d = round((10.0 + 0.05 * k) / 0.01) * 0.01
             fb = AxleFeedback(wheel_speed_l_rad_s=d, wheel_speed_r_rad_s=0.0, esc_valid=True,
                               esc_fresh=not (held and fresh_flag))
-            out = vcu._seen_noise_share("F", fb)
+            out = vcu._seen_noise_share({"F": fb, "R": AxleFeedback(esc_valid=False)})
         return out
 
     assert share(fresh_flag=False) > 0.5          # every sample taken: the held ones read as noise
