@@ -294,6 +294,9 @@ class WheelSpeedSensorCal(Config):
     """The VCU's model of the ESC wheel-speed sensors (ecu.control.sensor_noise)."""
     noise_std_rad_s: NonNegative          # white measurement noise, standard deviation
     resolution_rad_s: NonNegative         # quantisation step of the signal (DBC)
+    # the axle slip the engaged slip limiter regulates, with the noise seen: the two wheels' mean while their
+    # difference is within share x this x its noise std (ecu.vcu.control._axle_slip; 0: the higher wheel's)
+    axle_slip_noise_sigmas: NonNegative = 0.0
 
 
 TV_LSD_ENGAGE_N = 100.0   # [tv_lsd] engage_n's default (also the TV motor's idle fade without a limited slip)

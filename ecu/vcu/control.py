@@ -79,6 +79,10 @@ class VcuController:
         # the noise of the two wheels' slip difference per unit of max(|Vx|, floor) [m/s] the wheels-alike
         # test allows with the noise seen ([slip] launch_regulation_noise_sigmas; 0 on a noise-free sensor)
         self.alike_noise_m_s = sc.launch_regulation_noise_sigmas * self.r_w * self.diff_std_rad_s
+        # the wheel-speed difference within which the slip limiter takes the two wheels' mean slip, with
+        # the noise seen ([wheel_speed_sensor] axle_slip_noise_sigmas x its std [m/s]; 0 without a model)
+        self.axle_slip_noise_m_s = (sensor.axle_slip_noise_sigmas * self.r_w * self.diff_std_rad_s
+                                    if sensor is not None else 0.0)
         # per-wheel slip control through the TV motor (active limited slip); needs the TV path
         self.lsd = ({a: TvLimitedSlip(cal) for a in AXLES}
                     if cal.tv_lsd is not None and cal.tv_lsd.enable else None)
@@ -236,6 +240,30 @@ class VcuController:
                 share = max(share, noise.share())
         return share
 
+    def _axle_slip(self, s: float, wheel_slips, vx_m_s: float, share: float) -> float:
+        """The slip the engaged axle limiter regulates, given ``s`` (the higher wheel's, or the limited
+        slip's choice) and the wheel-speed noise seen (``share``). Two noisy readings of one slip: the
+        higher one is biased up by sigma_d / sqrt(2 pi) = 0.4 sigma_d, sigma_d the noise of their
+        difference in slip (r sqrt(2) sigma_w / max(|Vx|, floor): 0.0087 at walking pace, so +0.0035
+        against targets of 0.023-0.036), and its predicted slip carries the noise of one wheel, not of
+        the mean. On the noisy ice launch that higher reading's dips let the fuzzy rate raise the force
+        past the capacity just over walking pace (seeds 24, 27: the rear to 0.069, band 0.057 / 0.056) and
+        the walking-pace regulation held the tyres under what they carry (seed 10: 0.927 mu m g). So, while
+        the higher wheel is the one taken, a difference within share x ``[wheel_speed_sensor]
+        axle_slip_noise_sigmas`` x sigma_d counts as noise: the two wheels' mean, and beyond it the higher
+        less that half-width (continuous; a real split reads as the higher wheel, less at most 0.013 at
+        walking pace and 1.5 sigma_d at speed). The engagement keeps the higher wheel (the VCU calls this
+        only while engaged): on the mean it came later, at a deeper first saturation, and the walking-pace
+        cycle after it drove wheels to -0.11 to -0.16 (seeds 18, 22, 25, 29). No noise seen (share 0):
+        ``s`` itself, bit for bit (every noise-free trace as before)."""
+        if share <= 0.0 or self.axle_slip_noise_m_s <= 0.0:
+            return s
+        lo, hi = min(wheel_slips), max(wheel_slips)
+        if s != hi:
+            return s
+        width = share * self.axle_slip_noise_m_s / max(abs(vx_m_s), self.cal.slip.floor_speed_m_s)
+        return 0.5 * (lo + hi) + 0.5 * max(hi - lo - width, 0.0)
+
     def _wheels_alike(self, a: str, lo: float, hi: float, vx_m_s: float) -> bool:
         """Both wheels of the axle slip alike (`SlipLimiter.wheels_alike`: the walking-pace regulation,
         the grip ramp's pause, the rise preview's hold): the lower slip at least ``[slip]
@@ -357,6 +385,9 @@ class VcuController:
                 self.slip[a].noise_share = noise_share
                 self.slip[a].wheels_alike = self._wheels_alike(a, lo, hi, vx)
                 tgt = self._lsd_target(a) if lsd_on[a] else None
+                signed = slips[a] if axle_target[a] >= 0.0 else [-x for x in slips[a]]
+                if self.slip[a].allowed_n != math.inf:     # engaged: its regulation, not its engagement
+                    s = self._axle_slip(s, signed, vx, self.slip[a].noise_share)
                 slip_factor[a] = self.slip[a].step(s, demand[a] * fx_f, fx_est[a], target=tgt)  # 4.8.2
             else:
                 slip_factor[a] = 1.0
