@@ -226,6 +226,8 @@ class SlipLimiter:
         self._a_rate = 1.0 if tau <= 0.0 else 1.0 - math.exp(-self.ts_s / tau)
         tau = self.c.road_force_filter_s
         self._a_road = 1.0 if tau <= 0.0 else 1.0 - math.exp(-self.ts_s / tau)
+        tau = self.c.launch_regulation_filter_s
+        self._a_reg = 1.0 if tau <= 0.0 else 1.0 - math.exp(-self.ts_s / tau)
         c = self.c                                            # the grip ramp's exit (hysteresis, _grip_phase)
         self._grip_exit_error = c.grip_error if c.grip_exit_error is None else max(c.grip_exit_error, c.grip_error)
         self.reset()
@@ -245,6 +247,7 @@ class SlipLimiter:
         self.reset_grip()
         self.err_now = 0.0                                    # this task's error of the measured slip
         self._regulated = False                               # the last task's allowed force was the walking-pace regulation's
+        self.regulation_n = 0.0                               # the walking-pace regulation's allowed force, filtered
 
     def reset_grip(self) -> None:
         """Start the grip search (``_grip_phase``) afresh: its whole state, at every place it
@@ -509,7 +512,18 @@ class SlipLimiter:
         c = self.c
         dv = (self.slip_pred - self.target) * max(self.vx_m_s, c.floor_speed_m_s)
         f = max(road_force_n, 0.0) + self.m_wheels_kg * (self.ax_m_s2 - dv / c.launch_regulation_time_s)
-        return min(max(f, 0.0), demand_n)
+        f = min(max(f, 0.0), demand_n)
+        if self._regulated and self._a_reg < 1.0:
+            # first-order lag (``launch_regulation_filter_s``) from the second regulated task on: the
+            # law passes the unfiltered COO force through, which holds the shaft force the MCU applied
+            # one loop delay ago (F_hat = F_shaft - m_w dv/dt, (4.25)-(4.28)), so the law is an
+            # integrator repeating itself every loop delay, and on the wall clock that delay and
+            # the ESC samples (held one task, two in one task) jitter: a held sample read +266 N at
+            # an engagement and the wheels swung from +0.28 to -0.33 (task-timing loop, timing seed
+            # 52). README issue 15 (18).
+            f = min(self.regulation_n + self._a_reg * (f - self.regulation_n), demand_n)
+        self.regulation_n = f
+        return f
 
     def _spin_down_n(self) -> float:
         """Force below the carried one that brings a wheel spinning past the sliding limit back to
