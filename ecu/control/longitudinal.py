@@ -513,8 +513,10 @@ class SlipLimiter:
         dv = (self.slip_pred - self.target) * max(self.vx_m_s, c.floor_speed_m_s)
         f = max(road_force_n, 0.0) + self.m_wheels_kg * (self.ax_m_s2 - dv / c.launch_regulation_time_s)
         f = min(max(f, 0.0), demand_n)
-        if self._regulated and self._a_reg < 1.0:
-            # first-order lag (``launch_regulation_filter_s``) from the second regulated task on: the
+        if self._regulated and self._a_reg < 1.0 and not self.gripping:
+            # first-order lag (``launch_regulation_filter_s``) from the second regulated task on, but
+            # not in a grip phase (its ramp, added after this, reaches the law through the carried
+            # force: lagged, it left a starved axle starved, walking-pace traction -6 % at 40 ms): the
             # law passes the unfiltered COO force through, which holds the shaft force the MCU applied
             # one loop delay ago (F_hat = F_shaft - m_w dv/dt, (4.25)-(4.28)), so the law is an
             # integrator repeating itself every loop delay, and on the wall clock that delay and

@@ -7,7 +7,7 @@ test_tv_lsd_task_timing.py) runs the VCU, both MCUs and the plant in-process wit
 and start delays (simulated time only: deterministic, whatever this machine's load). With the
 walking-pace regulation's law unfiltered, timing seeds 0-39 give 6 of 40 under -0.1 (10: -0.144,
 16: -0.119, 18: -0.165, 29: -0.110, 34: -0.186, 39: -0.333) and seeds 0-99 11 of 100; with
-``[slip] launch_regulation_filter_s`` 0.04 s none (worst -0.094)."""
+``[slip] launch_regulation_filter_s`` 0.02 s none of 0-39 (worst -0.078) and 1 of 0-99 (96: -0.107)."""
 import sys
 from pathlib import Path
 
