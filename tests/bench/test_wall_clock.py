@@ -160,7 +160,8 @@ def test_a_node_that_never_comes_up_stops_the_wall_clock_bench_with_one_line(tmp
     last = proc.stderr.strip().splitlines()[-1]
     # the plant may not be built within 3 s either on a loaded machine: it is named too then
     assert last.startswith("hil-sim bench: start: VCU") and "not up within 3 s of the launch" in last, last
-    assert "no frame from VCU (a message the DBC has it send) on the bus" in last, last
+    # ... and so may the MCUs (seen at load 9: "no frame from VCU, MCU_F (a message the DBC has each send)")
+    assert re.search(r"no frame from VCU(, MCU_[FR])* \(a message the DBC has (it|each) send\) on the bus", last), last
     assert ("PLANT" in last) == ("the plant did not say ready at its start gate" in last), last
     assert not s.get("completed") and not s.get("sim_time_s") and s["failure"].startswith("start: VCU"), s
     assert no_processes_left(ch)
