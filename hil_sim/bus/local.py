@@ -374,7 +374,11 @@ class LocalServer(BusServer):
             gc.enable()
 
     def start_thread(self) -> "LocalServer":
-        super().start_thread()
+        try:
+            super().start_thread()
+        except BaseException:
+            self._gc_resume()                # a bind that failed never reaches `_close`: on again
+            raise
         self._looping.wait(10.0)
         return self
 

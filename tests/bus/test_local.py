@@ -352,3 +352,25 @@ def test_collector_off_through_the_start_up_and_on_from_the_first_tick(sockdir):
     finally:
         gc.enable()
         gc.unfreeze()
+
+
+def test_a_server_that_cannot_bind_turns_the_deferred_collector_on_again(sockdir):
+    """A bind that fails (the channel in use by another bench) never reaches the server's close:
+    the collector `defer_gc` turned off must be on again when `start_thread` raises, or the
+    process that carries on (pytest, a campaign's worker) runs without it."""
+    import gc
+
+    from hil_sim.bus.server import BusServerError
+
+    first = LocalServer(channel="tgc4", name_to_id={}).start_thread()
+    try:
+        second = LocalServer(channel="tgc4", name_to_id={})
+        second.defer_gc()
+        assert not gc.isenabled()
+        with pytest.raises(BusServerError):
+            second.start_thread()
+        assert gc.isenabled()
+    finally:
+        gc.enable()
+        first.stop()
+        first._thread.join()
