@@ -21,6 +21,7 @@ from concurrent.futures import ThreadPoolExecutor, as_completed
 from pathlib import Path
 
 from hil_sim.campaign.matrix import Job
+from hil_sim.core.childenv import child_env
 from hil_sim.core.exitcodes import EXIT_STOPPED
 
 RESULT_FILE = "result.json"
@@ -207,7 +208,7 @@ def _fresh_interpreter(args: list, log_path: Path) -> subprocess.Popen:
     are daemonic and may not fork children of multiprocessing) that calls `_child`."""
     code = "import json, sys; from hil_sim.campaign.execute import _child; _child(*json.loads(sys.argv[1]))"
     with open(log_path, "wb") as log:
-        return subprocess.Popen([sys.executable, "-c", code, json.dumps(args)],
+        return subprocess.Popen([sys.executable, "-c", code, json.dumps(args)], env=child_env(),
                                 stdin=subprocess.DEVNULL, stdout=log, stderr=subprocess.STDOUT)
 
 

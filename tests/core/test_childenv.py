@@ -3,6 +3,7 @@
 ``python -m`` puts the current directory first on ``sys.path``: a bench started from inside another
 checkout would run that checkout's ECUs and plant beside its own supervisor (a mixed bench).
 """
+import os
 import subprocess
 import sys
 from types import SimpleNamespace
@@ -56,5 +57,23 @@ def test_the_bench_starts_its_children_with_the_parents_packages(shadow_checkout
 
 def test_the_parents_path_comes_first_and_its_own_pythonpath_is_kept():
     env = child_env({"PYTHONPATH": "/somewhere/else"})
-    assert env["PYTHONPATH"].split(":") == [str(PACKAGE_ROOT), "/somewhere/else"]
+    assert env["PYTHONPATH"].split(os.pathsep) == [str(PACKAGE_ROOT), "/somewhere/else"]
     assert env["PYTHONSAFEPATH"] == "1"
+
+
+def test_a_campaign_run_in_a_fresh_interpreter_gets_the_child_environment(tmp_path, monkeypatch):
+    """The campaign's run without its fork server (`HILSIM_CAMPAIGN_FORK=0`, or a fork server
+    that died) starts ``python -c``: with the parent's packages first, as every other child."""
+    from hil_sim.campaign import execute
+
+    seen = {}
+
+    class Popen:
+        def __init__(self, argv, env=None, **kw):
+            seen["argv"], seen["env"] = argv, env
+
+    monkeypatch.setattr(execute.subprocess, "Popen", Popen)
+    execute._fresh_interpreter(["x"], tmp_path / "log")
+    assert seen["argv"][1] == "-c"
+    assert seen["env"]["PYTHONSAFEPATH"] == "1"
+    assert seen["env"]["PYTHONPATH"].split(os.pathsep)[0] == str(PACKAGE_ROOT)
