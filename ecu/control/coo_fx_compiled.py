@@ -21,11 +21,14 @@ and random inputs.
 """
 from __future__ import annotations
 
+import logging
 import os
 import sys
 from pathlib import Path
 
 import numpy as np
+
+log = logging.getLogger("ecu.control.coo_fx_compiled")
 
 # the constants of one CooFx law in one float64 array (one argument per call): offsets
 _CA, _CE, _K, _AB, _BB, _EB, _N = 0, 12, 14, 18, 54, 66, 72
@@ -151,8 +154,10 @@ def self_check(kernel, p, wosa, n: int = 300, seed: int = 12) -> bool:
         wl, wr = (float(v) for v in rng.standard_normal(2) * 200.0)
         tq = float(rng.standard_normal() * 200.0)
         ref_x, ref_u = numpy_step(wosa, x, wl, wr, tq)
-        u0, u1 = kernel(p, x, out, wl, wr, tq)
-        if (u0, u1) != tuple(ref_u.tolist()) or out.tolist() != ref_x.tolist():
+        u = kernel(p, x, out, wl, wr, tq)
+        # bit for bit: the bytes, so that -0.0 against 0.0 (equal as floats) is a difference too
+        if np.array(u, dtype=float).tobytes() != np.asarray(ref_u, dtype=float).tobytes() \
+                or out.tobytes() != np.asarray(ref_x, dtype=float).tobytes():
             return False
     return True
 
@@ -173,14 +178,17 @@ def compiled_coo_fx(wosa, compiled: bool | None = None):
     p = pack(wosa)
     if p is None:
         return None
-    try:
-        if not _KERNEL:
-            _KERNEL.append(_build_kernel())
-        kernel = _KERNEL[0]
-    except ImportError:
-        return None
     key = p.tobytes()
     ok = _CHECKED.get(key)
     if ok is None:
-        ok = _CHECKED[key] = self_check(kernel, p, wosa)
-    return (kernel, p) if ok else None
+        # numba compiles the kernel at its first call, inside the check: an import, typing,
+        # lowering or cache error there is a numpy step, not a VCU that cannot be built
+        try:
+            if not _KERNEL:
+                _KERNEL.append(_build_kernel())
+            ok = self_check(_KERNEL[0], p, wosa)
+        except Exception as exc:  # noqa: BLE001 - any failure of the compiled path: the numpy form
+            log.warning("CooFx: compiled step unavailable (%s: %s); the numpy form runs", type(exc).__name__, exc)
+            ok = False
+        _CHECKED[key] = ok
+    return (_KERNEL[0], p) if ok else None

@@ -6,7 +6,6 @@ inputs spanning many magnitudes, a closed loop (its own states fed back, as in t
 recorded-like drive, and ``HILSIM_VCU_COMPILED=0`` / ``compiled=False`` keep the numpy form.
 """
 import math
-import os
 import random
 import subprocess
 import sys
@@ -17,6 +16,7 @@ import pytest
 from ecu.control import coo_fx_compiled
 from ecu.control.calibration import load_calibration
 from ecu.control.longitudinal import CooFx
+from hil_sim.core.childenv import child_env
 
 pytest.importorskip("numba")
 
@@ -51,15 +51,14 @@ def _fresh(env: dict) -> str:
             "from ecu.control.longitudinal import CooFx; c = CooFx(load_calibration()); "
             "print(c.compiled, 'numba' in sys.modules)")
     run = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True,
-                         env={**os.environ, **env})
+                         env={**child_env(), **env})
     return run.stdout.split()
 
 
 def test_a_process_without_numba_keeps_the_numpy_form(monkeypatch):
     """By default a process that has not loaded numba (the 5-process bench's VCU) does not load it
     for the observer; HILSIM_VCU_COMPILED=1 does."""
-    env = {k: v for k, v in os.environ.items() if k != "HILSIM_VCU_COMPILED"}
-    monkeypatch.setattr(os, "environ", env)
+    monkeypatch.delenv("HILSIM_VCU_COMPILED", raising=False)
     assert _fresh({}) == ["False", "False"]
     assert _fresh({"HILSIM_VCU_COMPILED": "1"}) == ["True", "True"]
 
@@ -117,3 +116,36 @@ def test_a_kernel_that_differs_is_refused(cal):
     p_off = p.copy()
     p_off[25] = np.nextafter(p_off[25], np.inf)          # one bit off in A_bar[1, 1]
     assert not coo_fx_compiled.self_check(kernel, p_off, wosa)
+
+
+def test_a_kernel_that_differs_in_a_zeros_sign_only_is_refused(cal, monkeypatch):
+    """Bit for bit means the bytes: -0.0 where the numpy form gives 0.0 is a difference (the two
+    compare equal as floats)."""
+    wosa = CooFx(cal).wosa
+    monkeypatch.setattr(coo_fx_compiled, "numpy_step", lambda w, x, wl, wr, tq: (np.zeros(6), np.zeros(2)))
+
+    def signed_zeros(p, x, out, wl, wr, tq):
+        out[:] = -0.0
+        return (-0.0, -0.0)
+
+    def zeros(p, x, out, wl, wr, tq):
+        out[:] = 0.0
+        return (0.0, 0.0)
+
+    assert coo_fx_compiled.self_check(zeros, None, wosa, n=3)
+    assert not coo_fx_compiled.self_check(signed_zeros, None, wosa, n=3)
+
+
+def test_a_compiled_path_that_fails_to_build_falls_back_to_numpy(cal, monkeypatch):
+    """numba compiles at the kernel's first call, inside the start-up check: a typing, lowering
+    or cache error there gives the numpy form (with a warning), not a VCU that cannot start."""
+    def broken():
+        raise RuntimeError("numba lowering error (simulated)")
+
+    monkeypatch.setattr(coo_fx_compiled, "_build_kernel", broken)
+    monkeypatch.setattr(coo_fx_compiled, "_KERNEL", [])
+    monkeypatch.setattr(coo_fx_compiled, "_CHECKED", {})
+    monkeypatch.delenv("HILSIM_VCU_COMPILED", raising=False)
+    fx = CooFx(cal)
+    assert not fx.compiled
+    assert fx.step(10.0, 30.0, 30.0, 9.0) == CooFx(cal, compiled=False).step(10.0, 30.0, 30.0, 9.0)
