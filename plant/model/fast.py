@@ -15,9 +15,10 @@ from __future__ import annotations
 
 import os
 from math import atan, cos, sin, sqrt, tanh
-from pathlib import Path
 
 import numpy as np
+
+from hil_sim.core.numba_jit import numba_jit
 
 N_STATE = 32          # the state layout of plant/model/vehicle.py
 
@@ -234,19 +235,6 @@ def compiled_default() -> bool:
     return os.environ.get("HILSIM_PLANT_COMPILED", "1").strip().lower() not in ("0", "no", "off", "false")
 
 
-def _numba_jit():
-    """numba's njit with an on-disk cache (``$HILSIM_CACHE_DIR/numba`` or numba's own place;
-    closure constants are part of numba's cache key, so other parameters compile anew)."""
-    if "NUMBA_CACHE_DIR" not in os.environ:
-        env = os.environ.get("HILSIM_CACHE_DIR")
-        if not (env and env.lower() in ("off", "0", "none")):
-            base = Path(env) if env else Path(os.environ.get("XDG_CACHE_HOME", Path.home() / ".cache")) / "eawd-hil-sim"
-            os.environ["NUMBA_CACHE_DIR"] = str(base / "numba")
-    from numba import njit
-
-    return njit(cache=True)
-
-
 def _rk2_run(s, u, n, h, bc, tc):
     """``n`` Heun steps of size ``h`` on an array state (the compiled loop)."""
     hh = 0.5 * h
@@ -264,44 +252,11 @@ def _rk2_run(s, u, n, h, bc, tc):
 
 def _rk2_rows(s, us, n, h, bc, tc):
     """`_rk2_run` of ``n`` steps with each row of ``us`` in turn, the state carried over: one
-    call for several outer steps, each with its own input (the same loop body, so the same
+    call for several outer steps, each with its own input (`_rk2_run` itself, so the same
     numbers as one `_rk2_run` call per row)."""
-    hh = 0.5 * h
     x = s.copy()
-    y = np.empty(N_STATE)
     for j in range(us.shape[0]):
-        u = us[j]
-        for _ in range(n):
-            k1 = _deriv(x, u, bc, tc)
-            for i in range(N_STATE):
-                y[i] = x[i] + h * k1[i]
-            k2 = _deriv(y, u, bc, tc)
-            for i in range(N_STATE):
-                x[i] = x[i] + hh * (k1[i] + k2[i])
-    return x
-
-
-def _rk4_rows(s, us, n, h, bc, tc):
-    """`_rk4_run` of ``n`` steps with each row of ``us`` in turn (see `_rk2_rows`)."""
-    hh = 0.5 * h
-    h6 = h / 6.0
-    x = s.copy()
-    y = np.empty(N_STATE)
-    for j in range(us.shape[0]):
-        u = us[j]
-        for _ in range(n):
-            k1 = _deriv(x, u, bc, tc)
-            for i in range(N_STATE):
-                y[i] = x[i] + hh * k1[i]
-            k2 = _deriv(y, u, bc, tc)
-            for i in range(N_STATE):
-                y[i] = x[i] + hh * k2[i]
-            k3 = _deriv(y, u, bc, tc)
-            for i in range(N_STATE):
-                y[i] = x[i] + h * k3[i]
-            k4 = _deriv(y, u, bc, tc)
-            for i in range(N_STATE):
-                x[i] = x[i] + h6 * (k1[i] + 2.0 * (k2[i] + k3[i]) + k4[i])
+        x = _rk2_run(x, us[j], n, h, bc, tc)
     return x
 
 
@@ -327,6 +282,14 @@ def _rk4_run(s, u, n, h, bc, tc):
     return x
 
 
+def _rk4_rows(s, us, n, h, bc, tc):
+    """`_rk4_run` of ``n`` steps with each row of ``us`` in turn (see `_rk2_rows`)."""
+    x = s.copy()
+    for j in range(us.shape[0]):
+        x = _rk4_run(x, us[j], n, h, bc, tc)
+    return x
+
+
 _COMPILED: dict = {}
 
 
@@ -337,7 +300,7 @@ def _compiled(name: str):
     if fn is None:
         import types
 
-        jit = _numba_jit()
+        jit = numba_jit()
         glb = dict(globals())
         for callee in _CALLS.get(name, ()):
             glb[callee] = _compiled(callee)
@@ -347,7 +310,7 @@ def _compiled(name: str):
 
 
 _CALLS = {"_corner": (), "_lim": (), "_deriv": ("_corner", "_lim"), "_rk2_run": ("_deriv",),
-          "_rk4_run": ("_deriv",), "_rk2_rows": ("_deriv",), "_rk4_rows": ("_deriv",)}
+          "_rk4_run": ("_deriv",), "_rk2_rows": ("_rk2_run",), "_rk4_rows": ("_rk4_run",)}
 
 
 def _compiled_stepper(p, method: str, n_sub: int, h: float):
