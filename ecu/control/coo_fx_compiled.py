@@ -23,9 +23,10 @@ from __future__ import annotations
 
 import os
 import sys
-from pathlib import Path
 
 import numpy as np
+
+from hil_sim.core.numba_jit import numba_jit
 
 # the constants of one CooFx law in one float64 array (one argument per call): offsets
 _CA, _CE, _K, _AB, _BB, _EB, _N = 0, 12, 14, 18, 54, 66, 72
@@ -40,19 +41,6 @@ def compiled_default() -> bool | None:
     if v in ("", "auto"):
         return None
     return v not in ("0", "no", "off", "false")
-
-
-def _numba_jit():
-    """numba's njit with an on-disk cache in the plant's place (plant/model/fast.py:
-    ``$HILSIM_CACHE_DIR/numba`` or numba's own)."""
-    if "NUMBA_CACHE_DIR" not in os.environ:
-        env = os.environ.get("HILSIM_CACHE_DIR")
-        if not (env and env.lower() in ("off", "0", "none")):
-            base = Path(env) if env else Path(os.environ.get("XDG_CACHE_HOME", Path.home() / ".cache")) / "eawd-hil-sim"
-            os.environ["NUMBA_CACHE_DIR"] = str(base / "numba")
-    from numba import njit
-
-    return njit(cache=True)
 
 
 def fma(a: float, b: float, c: float) -> float:
@@ -100,7 +88,7 @@ def _build_kernel():
     from numba import types
     from numba.extending import intrinsic
 
-    jit = _numba_jit()
+    jit = numba_jit()
 
     @intrinsic
     def llvm_fma(typingctx, a, b, c):
