@@ -70,6 +70,13 @@ def dumps_row(row: dict) -> bytes:
     return _ROW_ENCODER.encode(row)
 
 
+def stamp(t: float) -> bytes:
+    """A raw-frame record's timestamp text, as `dumps` writes it: a float as repr(), NaN/inf as
+    null; msgspec writes repr()'s text where repr() is positional (1e-4 <= t < 1e16,
+    hil_sim.core.jsonsafe), faster."""
+    return _STAMP_TEXT(t) if 1e-4 <= t < 1e16 else (repr(t) if t - t == 0.0 else "null").encode()
+
+
 class FrameJson:
     """The `dumps` bytes of a raw-frame record (``/can/<channel>``), assembled from
     cached pieces: the text around the timestamp and the payload depends only on
@@ -79,41 +86,34 @@ class FrameJson:
         self._heads: dict[tuple, str] = {}
         self._tails: dict[tuple, str] = {}
 
+    def _pieces(self, can_id: int, extended: bool, dlc: int, sender: str, error_frame: bool, remote_frame: bool,
+                fd: bool, process: str) -> tuple[str, str]:
+        """``(head, tail)`` from the caches: ``"id":...,"data":"`` and ``","sender":...}``."""
+        key = (can_id, extended, dlc)
+        head = self._heads.get(key)
+        if head is None:
+            head = self._heads[key] = _ENCODER.encode(
+                {"id": can_id, "extended": extended, "dlc": dlc})[1:-1] + ',"data":"'
+        key = (sender, error_frame, remote_frame, fd, process)
+        tail = self._tails.get(key)
+        if tail is None:
+            tail = self._tails[key] = '",' + _ENCODER.encode(
+                {"sender": sender, "error_frame": error_frame, "remote_frame": remote_frame,
+                 "fd": fd, "process": process})[1:]
+        return head, tail
+
     def parts(self, can_id: int, extended: bool, dlc: int, sender: str, error_frame: bool, remote_frame: bool,
               fd: bool, process: str = "") -> tuple[bytes, bytes]:
         """``(before, after)``: the record's bytes before its payload's hex, from just after the
         timestamp (``,"id":...,"data":"``), and after it (`__call__`'s pieces, from its caches):
-        ``b'{"timestamp":' + stamp + before + hex + after`` is `__call__`'s result."""
-        key = (can_id, extended, dlc)
-        head = self._heads.get(key)
-        if head is None:
-            head = self._heads[key] = _ENCODER.encode(
-                {"id": can_id, "extended": extended, "dlc": dlc})[1:-1] + ',"data":"'
-        key = (sender, error_frame, remote_frame, fd, process)
-        tail = self._tails.get(key)
-        if tail is None:
-            tail = self._tails[key] = '",' + _ENCODER.encode(
-                {"sender": sender, "error_frame": error_frame, "remote_frame": remote_frame,
-                 "fd": fd, "process": process})[1:]
+        ``b'{"timestamp":' + stamp(t) + before + hex + after`` is `__call__`'s result."""
+        head, tail = self._pieces(can_id, extended, dlc, sender, error_frame, remote_frame, fd, process)
         return ("," + head).encode(), tail.encode()
 
     def __call__(self, t: float, can_id: int, extended: bool, dlc: int, data_hex: str,
                  sender: str, error_frame: bool, remote_frame: bool, fd: bool, process: str = "") -> bytes:
-        key = (can_id, extended, dlc)
-        head = self._heads.get(key)
-        if head is None:
-            head = self._heads[key] = _ENCODER.encode(
-                {"id": can_id, "extended": extended, "dlc": dlc})[1:-1] + ',"data":"'
-        key = (sender, error_frame, remote_frame, fd, process)
-        tail = self._tails.get(key)
-        if tail is None:
-            tail = self._tails[key] = '",' + _ENCODER.encode(
-                {"sender": sender, "error_frame": error_frame, "remote_frame": remote_frame,
-                 "fd": fd, "process": process})[1:]
-        # a float is written as repr(); NaN/inf as null, as dumps does; msgspec writes repr()'s
-        # text where repr() is positional (1e-4 <= t < 1e16, hil_sim.core.jsonsafe), faster
-        stamp = _STAMP_TEXT(t).decode() if 1e-4 <= t < 1e16 else repr(t) if t - t == 0.0 else "null"
-        return f'{{"timestamp":{stamp},{head}{data_hex}{tail}'.encode()
+        head, tail = self._pieces(can_id, extended, dlc, sender, error_frame, remote_frame, fd, process)
+        return f'{{"timestamp":{stamp(t).decode()},{head}{data_hex}{tail}'.encode()
 
 
 # --------------------------------------------------------------------------- JSON schemas

@@ -24,8 +24,7 @@ from hil_sim.recording.kept import KeptCopy
 from hil_sim.recording.schema import (BENCH_METADATA, DEFAULT_CHANNEL, DEFAULT_CHUNK_SIZE, FRAME_SCHEMA,
                                       FRAME_SCHEMA_NAME, META_SCHEMA, META_SCHEMA_NAME, PROFILE,
                                       RECORDER_METADATA, TOPIC_META, FrameJson, can_topic, dumps, dumps_row,
-                                      message_schema, side_schema)
-from hil_sim.recording.schema import _STAMP_TEXT
+                                      message_schema, side_schema, stamp)
 
 
 class _DirectFile:
@@ -183,25 +182,9 @@ class _MessageAppender:
                 if offset > limit:
                     full = True
                     break
-            seg = log_times[start:i]
-            lo, hi = min(seg), max(seg)
-            # the file's statistics, the chunk's times and count: what `add` leaves after each
-            if st.message_count == 0 or lo < st.message_start_time:
-                st.message_start_time = lo
-            if hi > st.message_end_time:
-                st.message_end_time = hi
             for cid in channel_ids[start:i]:
                 counts[cid] += 1
-            st.message_count += i - start
-            if b.num_messages == 0 or lo < b.message_start_time:
-                b.message_start_time = lo
-            if hi > b.message_end_time:
-                b.message_end_time = hi
-            b.num_messages += i - start
-            b.record_writer._buffer.write(b"".join(pieces))
-            if full:
-                self._finalize()
-
+            self._end_segment(log_times[start:i], pieces, full)
 
     def add_channel(self, channel_id: int, log_times: list, datas: list) -> None:
         """`add_many` of records that all go to ``channel_id`` (a delivery's raw frames): the same
@@ -233,22 +216,30 @@ class _MessageAppender:
                 if offset > limit:
                     full = True
                     break
-            seg = log_times[start:i] if start or i < n else log_times
-            lo, hi = min(seg), max(seg)
-            if st.message_count == 0 or lo < st.message_start_time:
-                st.message_start_time = lo
-            if hi > st.message_end_time:
-                st.message_end_time = hi
             st.channel_message_counts[channel_id] += i - start
-            st.message_count += i - start
-            if b.num_messages == 0 or lo < b.message_start_time:
-                b.message_start_time = lo
-            if hi > b.message_end_time:
-                b.message_end_time = hi
-            b.num_messages += i - start
-            b.record_writer._buffer.write(b"".join(pieces))
-            if full:
-                self._finalize()
+            self._end_segment(log_times[start:i] if start or i < n else log_times, pieces, full)
+
+    def _end_segment(self, seg: list, pieces: list, full: bool) -> None:
+        """The end of one chunk's part of an `add_many`/`add_channel` batch (its log times ``seg``,
+        its records' bytes ``pieces``; the channels' counts are the caller's): the file's statistics,
+        the chunk's times and count (what `add` leaves after each record), the records written in
+        one piece, and the chunk finalized when ``full``."""
+        st, b = self._stats, self._builder
+        n = len(seg)
+        lo, hi = min(seg), max(seg)
+        if st.message_count == 0 or lo < st.message_start_time:
+            st.message_start_time = lo
+        if hi > st.message_end_time:
+            st.message_end_time = hi
+        st.message_count += n
+        if b.num_messages == 0 or lo < b.message_start_time:
+            b.message_start_time = lo
+        if hi > b.message_end_time:
+            b.message_end_time = hi
+        b.num_messages += n
+        b.record_writer._buffer.write(b"".join(pieces))
+        if full:
+            self._finalize()
 
 
 def compression_type(name: str):
@@ -426,17 +417,16 @@ class Recorder:
         two frames' records (decoding deferred or off): the same ``/can/`` records (the bytes
         `FrameJson` makes: the pieces around the timestamp and the payload, cached per id,
         flags, dlc and process, with the sending node), written in one piece
-        (`_MessageAppender.add_many`: the same bytes, statistics, indexes and chunks as one
+        (`_MessageAppender.add_channel`: the same bytes, statistics, indexes and chunks as one
         `add` each), the same kept copy and deferred list."""
         parts = self._frame_parts
         kept, deferred = self._kept, self._deferred
-        stamp_text = _STAMP_TEXT
-        isfinite = math.isfinite
+        ns = self._ns
         log_times, datas = [], []
         kept_rows = [] if kept is not None else None
         errors = 0
         for t, can_id, extended, remote, error, fd, dlc, data, process in frames:
-            log_ns = int(round(t * 1e9)) if t is not None and isfinite(t) and t >= 0 else 0   # `_ns`
+            log_ns = ns(t)
             key = (can_id, extended, dlc, remote, error, fd, process)
             got = parts.get(key)
             if got is None:
@@ -444,10 +434,8 @@ class Recorder:
                 got = parts[key] = (*self._frame_json.parts(can_id, extended, dlc, node, error, remote, fd,
                                                             process), node)
             before, after, node = got
-            # FrameJson's stamp: msgspec's text where repr() is positional, else repr(), NaN/inf null
-            stamp = stamp_text(t) if 1e-4 <= t < 1e16 else (repr(t) if t - t == 0.0 else "null").encode()
             log_times.append(log_ns)
-            datas.append(b'{"timestamp":' + stamp + before + data.hex().encode() + after)
+            datas.append(b'{"timestamp":' + stamp(t) + before + data.hex().encode() + after)
             if kept_rows is not None:
                 kept_rows.append((log_ns, t, can_id, extended, dlc, data if data.__class__ is bytes else bytes(data),
                                   node, error, remote, fd, process))
