@@ -170,6 +170,9 @@ class SlipCal(Config):
     launch_regulation_alike_share: Fraction = 0.5    # ... while the lower wheel slip is >= this x the higher
     launch_regulation_noise_sigmas: NonNegative = 0.0  # ... or, with the noise seen, within share x this x its noise
     launch_regulation_noise_shift_n: NonNegative = 0.0  # ... and the TV shift within share x this
+    # the axle slip the engaged limiter regulates, with the noise seen: the two wheels' mean while their
+    # difference is within share x this x its noise std (ecu.vcu.control._axle_slip; 0: the higher wheel's)
+    axle_slip_noise_sigmas: NonNegative = 0.0
     engage_min_road_n: NonNegative = 0.0  # engage only while the axle's tyres carry at least this (COO, filtered)
     # walking pace with the wheel-speed noise seen (ecu.control.sensor_noise.SeenNoise on each axle's
     # wheel-speed difference, ecu.vcu.control; 0 on a noise-free sensor): engage only while the tyres
@@ -295,9 +298,6 @@ class WheelSpeedSensorCal(Config):
     """The VCU's model of the ESC wheel-speed sensors (ecu.control.sensor_noise)."""
     noise_std_rad_s: NonNegative          # white measurement noise, standard deviation
     resolution_rad_s: NonNegative         # quantisation step of the signal (DBC)
-    # the axle slip the engaged slip limiter regulates, with the noise seen: the two wheels' mean while their
-    # difference is within share x this x its noise std (ecu.vcu.control._axle_slip; 0: the higher wheel's)
-    axle_slip_noise_sigmas: NonNegative = 0.0
 
 
 TV_LSD_ENGAGE_N = 100.0   # [tv_lsd] engage_n's default (also the TV motor's idle fade without a limited slip)

@@ -313,13 +313,13 @@ class SlipLimiter:
             self.capacity_n = road
         elif err > c.feedforward_error:
             self.capacity_n += (road - self.capacity_n) * min(self.ts_s / c.capacity_decay_s, 1.0)
-        self.sliding = err > c.feedforward_error and self.allowed_n != math.inf
+        self.sliding = err > c.feedforward_error and self.engaged
         cap = max(self.capacity_n, c.min_demand_n)
         if demand <= c.min_demand_n:                         # (almost) nothing asked: nothing to limit
             self.allowed_n = math.inf
             self.factor = self.state = 1.0
             return 1.0
-        if self.allowed_n == math.inf:
+        if not self.engaged:
             # engage over target; at walking pace (under ``launch_regulation_speed_m_s``) only once
             # the tyres carry ``engage_min_road_n``: under it no tyre on a road the VCU drives on is
             # saturated and a slip over target is the sensors' noise (the slip (4.2) is the wheel's
@@ -453,17 +453,22 @@ class SlipLimiter:
         return False
 
     @property
+    def engaged(self) -> bool:
+        """Limiting: an allowed force is set (``allowed_n`` finite; ``math.inf`` while disengaged)."""
+        return self.allowed_n != math.inf
+
+    @property
     def gripping(self) -> bool:
         """Engaged and far under target for ``grip_time_s``: more grip than the capacity says."""
         c = self.c
-        return (self.allowed_n != math.inf and c.grip_time_s > 0.0
+        return (self.engaged and c.grip_time_s > 0.0
                 and self.grip_s >= c.grip_time_s - 1e-9)
 
     def preview_grip(self, capacity_n: float) -> None:
         """The road ahead carries at least ``capacity_n`` (a friction rise the front axle found,
         ecu.vcu.control): raise the capacity memory to it and the allowed force to the
         feed-forward level of it (the fuzzy regulation goes on from there)."""
-        if self.allowed_n == math.inf or not capacity_n > self.capacity_n:
+        if not self.engaged or not capacity_n > self.capacity_n:
             return
         c = self.c
         self.capacity_n = capacity_n
@@ -490,7 +495,7 @@ class SlipLimiter:
         self.engaged_once = True
         limit = c.feedforward_margin * capacity_n
         if self.allowed_n > limit:
-            if self.allowed_n == math.inf:                   # engages here: a new grip search
+            if not self.engaged:                             # engages here: a new grip search
                 self.reset_grip()
             self.allowed_n = limit
 

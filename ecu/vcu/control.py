@@ -25,8 +25,6 @@ pedal/IMU/steering/wheel speeds invalid), Safe (both axles lost).
 """
 from __future__ import annotations
 
-import math
-
 from ecu.control.calibration import Calibration
 from ecu.control.friction import axle_friction, axle_loads_n, peak_slip_of_capacity
 from ecu.control.longitudinal import (CooFx, CooVx, FrontRearSplit, FxAdjustFactor, PedalMap, SlipLimiter,
@@ -80,8 +78,8 @@ class VcuController:
         # test allows with the noise seen ([slip] launch_regulation_noise_sigmas; 0 on a noise-free sensor)
         self.alike_noise_m_s = sc.launch_regulation_noise_sigmas * self.r_w * self.diff_std_rad_s
         # the wheel-speed difference within which the slip limiter takes the two wheels' mean slip, with
-        # the noise seen ([wheel_speed_sensor] axle_slip_noise_sigmas x its std [m/s]; 0 without a model)
-        self.axle_slip_noise_m_s = (sensor.axle_slip_noise_sigmas * self.r_w * self.diff_std_rad_s
+        # the noise seen ([slip] axle_slip_noise_sigmas x its std [m/s]; 0 without a sensor model)
+        self.axle_slip_noise_m_s = (sc.axle_slip_noise_sigmas * self.r_w * self.diff_std_rad_s
                                     if sensor is not None else 0.0)
         # per-wheel slip control through the TV motor (active limited slip); needs the TV path
         self.lsd = ({a: TvLimitedSlip(cal) for a in AXLES}
@@ -249,7 +247,7 @@ class VcuController:
         the mean. On the noisy ice launch that higher reading's dips let the fuzzy rate raise the force
         past the capacity just over walking pace (seeds 24, 27: the rear to 0.069, band 0.057 / 0.056) and
         the walking-pace regulation held the tyres under what they carry (seed 10: 0.927 mu m g). So, while
-        the higher wheel is the one taken, a difference within share x ``[wheel_speed_sensor]
+        the higher wheel is the one taken, a difference within share x ``[slip]
         axle_slip_noise_sigmas`` x sigma_d counts as noise: the two wheels' mean, and beyond it the higher
         less that half-width (continuous; a real split reads as the higher wheel, less at most 0.013 at
         walking pace and 1.5 sigma_d at speed). The engagement keeps the higher wheel (the VCU calls this
@@ -386,7 +384,7 @@ class VcuController:
                 self.slip[a].wheels_alike = self._wheels_alike(a, lo, hi, vx)
                 tgt = self._lsd_target(a) if lsd_on[a] else None
                 signed = slips[a] if axle_target[a] >= 0.0 else [-x for x in slips[a]]
-                if self.slip[a].allowed_n != math.inf:     # engaged: its regulation, not its engagement
+                if self.slip[a].engaged:                   # its regulation, not its engagement
                     s = self._axle_slip(s, signed, vx, self.slip[a].noise_share)
                 slip_factor[a] = self.slip[a].step(s, demand[a] * fx_f, fx_est[a], target=tgt)  # 4.8.2
             else:
@@ -441,7 +439,7 @@ class VcuController:
                     # only while the axle is slip-limited or over its target (a wheel slips): not a
                     # yaw-control tool, the slip difference TV makes in a lane change stays TV's
                     lim = self.slip[a]
-                    slipping = lim.allowed_n != math.inf or max(slips[a]) > lim.target
+                    slipping = lim.engaged or max(slips[a]) > lim.target
                     sh = self.lsd[a].step(*slips[a], lim.target, vx, r, lsd_on[a] and slipping,
                                          axle_force_n=min(self.last_force_n[a], fx_est[a]),
                                          axle_request_n=self.last_force_n[a])

@@ -1,7 +1,7 @@
 """The noisy ice launch (launch-low-mu, ``noise = true``): the wheel-speed noise the VCU sees is the
 ESC's, one sensor model on all four wheels (ecu.vcu.control._seen_noise_share), and, with it seen, the
 engaged slip limiter regulates the slip of the axle's two wheels without the bias of the higher of two
-noisy readings (ecu.vcu.control._axle_slip, ``[wheel_speed_sensor] axle_slip_noise_sigmas``)."""
+noisy readings (ecu.vcu.control._axle_slip, ``[slip] axle_slip_noise_sigmas``)."""
 from __future__ import annotations
 
 import math
@@ -66,7 +66,7 @@ def test_vcu_axle_slip_takes_the_mean_of_two_noisy_wheels_alike(cal):
     from ecu.vcu.control import VcuController
 
     vcu = VcuController(cal, lateral=None)
-    sigma_d = vcu.axle_slip_noise_m_s / cal.wheel_speed_sensor.axle_slip_noise_sigmas   # m/s (slip at 1 m/s)
+    sigma_d = vcu.axle_slip_noise_m_s / cal.slip.axle_slip_noise_sigmas   # m/s (slip at 1 m/s)
     sensor = cal.wheel_speed_sensor
     sample_std = math.sqrt(sensor.noise_std_rad_s ** 2 + sensor.resolution_rad_s ** 2 / 12.0)
     assert sigma_d == pytest.approx(cal.vehicle.wheel_radius_m * math.sqrt(2.0) * sample_std)
