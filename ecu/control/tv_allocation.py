@@ -63,18 +63,9 @@ class TvAllocator:
         else:
             self.weights = {"F": 0.5, "R": 0.5}
 
-    def split(self, mz_nm: float, available: dict | None = None) -> dict:
-        """Mz -> {axle: Mz_axle}, renormalised over the available axles."""
-        avail = {a: True if available is None else bool(available.get(a, False)) for a in AXLES}
-        wsum = sum(self.weights[a] for a in AXLES if avail[a])
-        if wsum <= 0.0:
-            return {a: 0.0 for a in AXLES}
-        return {a: (mz_nm * self.weights[a] / wsum if avail[a] else 0.0) for a in AXLES}
-
-    def allocate(self, mz_nm: float, available: dict | None = None) -> dict:
-        """F_TV targets [N] per axle from the fuzzy surface (Fig. 5.12), within capacity: each
-        axle's share of `split` through the table (every VCU task: `split` written out for the
-        two axles, the same operations)."""
+    def _shares(self, mz_nm: float, available: dict | None) -> tuple[float, float] | None:
+        """``(Mz_F, Mz_R)``: Mz by the weights renormalised over the available axles (an axle not
+        available 0.0); None when no weight is available."""
         if available is None:
             on_f = on_r = True
         else:
@@ -85,11 +76,26 @@ class TvAllocator:
             wsum = wsum + w["F"]
         if on_r:
             wsum = wsum + w["R"]
-        lim, table = self.f_tv_max_n, self.table
         if wsum <= 0.0:
+            return None
+        return (mz_nm * w["F"] / wsum if on_f else 0.0), (mz_nm * w["R"] / wsum if on_r else 0.0)
+
+    def split(self, mz_nm: float, available: dict | None = None) -> dict:
+        """Mz -> {axle: Mz_axle}, renormalised over the available axles."""
+        shares = self._shares(mz_nm, available)
+        if shares is None:
+            return {a: 0.0 for a in AXLES}
+        return {"F": shares[0], "R": shares[1]}
+
+    def allocate(self, mz_nm: float, available: dict | None = None) -> dict:
+        """F_TV targets [N] per axle from the fuzzy surface (Fig. 5.12), within capacity: each
+        axle's share of `split` (`_shares`, no dict on the way: every VCU task) through the table."""
+        shares = self._shares(mz_nm, available)
+        lim = self.f_tv_max_n
+        if shares is None:
             return {"F": max(-lim, min(lim, 0.0)), "R": max(-lim, min(lim, 0.0))}
-        mz_f = mz_nm * w["F"] / wsum if on_f else 0.0
-        mz_r = mz_nm * w["R"] / wsum if on_r else 0.0
+        mz_f, mz_r = shares
+        table = self.table
         f_f = float(table(mz_f)) if mz_f != 0.0 else 0.0
         f_r = float(table(mz_r)) if mz_r != 0.0 else 0.0
         return {"F": max(-lim, min(lim, f_f)), "R": max(-lim, min(lim, f_r))}
