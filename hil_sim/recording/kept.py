@@ -68,8 +68,9 @@ class KeptCopy:
             self.usable = False                # another channel's frames: the file is read
         self.channels[channel_id] = _Channel(topic, "json")
 
-    def _count(self) -> bool:
-        self._n += 1
+    def _count(self, n: int = 1) -> bool:
+        """Count ``n`` more records; past the limit stop keeping (False)."""
+        self._n += n
         if self._n > self.limit:
             self.drop()
             return False
@@ -82,13 +83,8 @@ class KeptCopy:
 
     def frames_many(self, rows: list) -> None:
         """`frame` of each row (its arguments as a tuple) in turn."""
-        if not self.usable:
-            return
-        self._n += len(rows)
-        if self._n > self.limit:
-            self.drop()
-            return
-        self.frames += rows
+        if self.usable and self._count(len(rows)):
+            self.frames += rows
 
     def message(self, channel_id: int, log_ns: int, data: bytes) -> None:
         if self.usable and self._count():
@@ -97,11 +93,7 @@ class KeptCopy:
     def decoded_rows(self, channel_ids: list, log_ns: list, rows: list, data: list) -> None:
         """Decoded-topic records, in write order: ``rows[i]`` must be what `loads` gives for
         ``data[i]`` (`hil_sim.recording.decoding.FrameDecoder.decode` says which rows are)."""
-        if not self.usable:
-            return
-        self._n += len(rows)
-        if self._n > self.limit:
-            self.drop()
+        if not (self.usable and self._count(len(rows))):
             return
         cids, lts, kept_rows, datas = self.decoded
         cids += channel_ids

@@ -12,6 +12,21 @@ from hil_sim.bus import protocol as P
 from hil_sim.bus.local import LocalServer, LocalSocket
 
 
+def _run_node_to_its_end(srv: LocalServer, node) -> None:
+    """Run ``node`` as a task of the started ``srv`` until it ends (20 s at most), then stop the
+    server and wait for its close (stop's own join gives up after 5 s)."""
+    import time
+
+    try:
+        srv._in_loop(lambda: srv.spawn("n", node))
+        deadline = time.monotonic() + 20.0
+        while time.monotonic() < deadline and any(t.alive for t in srv.tasks):
+            time.sleep(0.01)
+    finally:
+        srv.stop()
+        srv._thread.join()
+
+
 def _replies(link: LocalSocket) -> list:
     reader = P.RecordReader(strict=False, limits=P.ANY_LIMITS)
     records = reader.feed(b"".join(link.inbox))
@@ -248,7 +263,6 @@ def test_start_up_heap_frozen_from_the_first_tick_and_thawed_at_close(sockdir):
     permanent generation (the run's full collections skip it) and gives it back when it closes,
     unless the process had frozen objects before (those stay frozen)."""
     import gc
-    import time
 
     import can
 
@@ -262,14 +276,7 @@ def test_start_up_heap_frozen_from_the_first_tick_and_thawed_at_close(sockdir):
             seen.append(gc.get_freeze_count())
             bus.clock_wait(t + 0.001)
             bus.shutdown()
-        try:
-            srv._in_loop(lambda: srv.spawn("n", node))
-            deadline = time.monotonic() + 20.0
-            while time.monotonic() < deadline and any(t.alive for t in srv.tasks):
-                time.sleep(0.01)
-        finally:
-            srv.stop()
-            srv._thread.join()               # its close done (stop's join gives up after 5 s)
+        _run_node_to_its_end(srv, node)
         return seen[0], gc.get_freeze_count()
 
     gc.unfreeze()
@@ -314,7 +321,6 @@ def test_collector_off_through_the_start_up_and_on_from_the_first_tick(sockdir):
     tick, after the start-up heap is frozen (a task in the run sees it on); a server closed
     before any tick turns it on again too; a collector the caller had turned off stays off."""
     import gc
-    import time
 
     import can
 
@@ -332,14 +338,7 @@ def test_collector_off_through_the_start_up_and_on_from_the_first_tick(sockdir):
                 seen.append((gc.isenabled(), gc.get_freeze_count() > 0))
                 bus.clock_wait(t + 0.001)
             bus.shutdown()
-        try:
-            srv._in_loop(lambda: srv.spawn("n", node))
-            deadline = time.monotonic() + 20.0
-            while time.monotonic() < deadline and any(t.alive for t in srv.tasks):
-                time.sleep(0.01)
-        finally:
-            srv.stop()
-            srv._thread.join()
+        _run_node_to_its_end(srv, node)
         seen.append(gc.isenabled())
         return seen
 

@@ -9,6 +9,7 @@ import math
 import random
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -21,15 +22,8 @@ from hil_sim.core.childenv import child_env
 pytest.importorskip("numba")
 
 
-def _bits(v: float) -> tuple:
-    return (float(v), math.copysign(1.0, float(v)))
-
-
-def _value(rng: random.Random) -> float:
-    kind = rng.random()
-    if kind < 0.05:
-        return rng.choice((0.0, -0.0))
-    return rng.choice((-1.0, 1.0)) * rng.uniform(0.5, 2.0) * 10.0 ** rng.uniform(-6, 5)
+sys.path.insert(0, str(Path(__file__).parent))
+from float_cases import bits as _bits, random_value as _value  # noqa: E402
 
 
 @pytest.fixture(scope="module")

@@ -5,8 +5,9 @@ sums (left to right from +0.0); the MCU controllers, the vehicle WOSA and the Vx
 on them. Each is checked bit for bit, signed zeros included, against the numpy form on the
 shipped calibration's solvers over inputs spanning many magnitudes.
 """
-import math
 import random
+import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -18,15 +19,8 @@ from ecu.control.motor_tv import TvMotorController
 from ecu.control.wosa import LinearWosa
 
 
-def _bits(v: float) -> tuple:
-    return (float(v), math.copysign(1.0, float(v)))
-
-
-def _value(rng: random.Random) -> float:
-    kind = rng.random()
-    if kind < 0.05:
-        return rng.choice((0.0, -0.0))
-    return rng.choice((-1.0, 1.0)) * rng.uniform(0.5, 2.0) * 10.0 ** rng.uniform(-6, 5)
+sys.path.insert(0, str(Path(__file__).parent))
+from float_cases import bits as _bits, random_value as _value  # noqa: E402
 
 
 @pytest.fixture(scope="module")
