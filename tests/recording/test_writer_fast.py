@@ -44,34 +44,40 @@ def test_fast_message_path_writes_the_same_bytes(tmp_path, chunk_size, compressi
     assert fast == slow
 
 
+def _appended_file(path, n_channels: int, fill) -> bytes:
+    """The bytes of an MCAP file (2 KiB chunks, channels /t1../tN) whose messages ``fill(app)``
+    adds through the fast path's `_MessageAppender`."""
+    from mcap.writer import Writer
+
+    with open(path, "wb") as f:
+        w = Writer(f, chunk_size=2048)
+        w.start(profile="", library="t")
+        for c in range(1, n_channels + 1):
+            w.register_channel(topic=f"/t{c}", message_encoding="json", schema_id=0)
+        fill(_MessageAppender.for_writer(w))
+        w.finish()
+    return path.read_bytes()
+
+
 def test_many_messages_at_once_are_the_same_bytes_as_one_by_one(tmp_path):
     """`_MessageAppender.add_many` (the deferred decoded topics at close) against `add` in turn:
     channels interleaved, times out of order, chunks full in the middle of a batch."""
     import random
 
-    from mcap.writer import Writer
-
     rnd = random.Random(3)
     recs = [(1 + k % 3, 1000 * k + 5000 - (700 if k % 13 == 0 else 0),
              bytes(rnd.getrandbits(8) for _ in range(rnd.randint(0, 90)))) for k in range(3000)]
-    files = []
-    for many in (False, True):
-        path = tmp_path / f"{many}.mcap"
-        with open(path, "wb") as f:
-            w = Writer(f, chunk_size=2048)
-            w.start(profile="", library="t")
-            for c in (1, 2, 3):
-                w.register_channel(topic=f"/t{c}", message_encoding="json", schema_id=0)
-            app = _MessageAppender.for_writer(w)
-            if many:
-                for a, b in ((0, 1), (1, 1000), (1000, 1001), (1001, 3000)):
-                    part = recs[a:b]
-                    app.add_many([r[0] for r in part], [r[1] for r in part], [r[2] for r in part])
-            else:
-                for cid, lt, data in recs:
-                    app.add(cid, lt, data)
-            w.finish()
-        files.append(path.read_bytes())
+
+    def fill(app, many: bool) -> None:
+        if many:
+            for a, b in ((0, 1), (1, 1000), (1000, 1001), (1001, 3000)):
+                part = recs[a:b]
+                app.add_many([r[0] for r in part], [r[1] for r in part], [r[2] for r in part])
+        else:
+            for cid, lt, data in recs:
+                app.add(cid, lt, data)
+
+    files = [_appended_file(tmp_path / f"{many}.mcap", 3, lambda app, m=many: fill(app, m)) for many in (False, True)]
     assert len(files[0]) > 100_000 and files[0] == files[1]
 
 
@@ -167,30 +173,19 @@ def test_one_channel_at_once_is_the_same_bytes_as_one_by_one(tmp_path):
     times out of order, chunks full in the middle of a batch, batches of one."""
     import random
 
-    from mcap.writer import Writer
-
     rnd = random.Random(5)
     recs = [(1000 * k + 5000 - (700 if k % 11 == 0 else 0), bytes(rnd.getrandbits(8) for _ in range(rnd.randint(0, 120))))
             for k in range(3000)]
-    files = []
-    for many in (False, True):
-        path = tmp_path / f"{many}.mcap"
-        with open(path, "wb") as f:
-            w = Writer(f, chunk_size=2048)
-            w.start(profile="", library="t")
-            w.register_channel(topic="/t1", message_encoding="json", schema_id=0)
-            w.register_channel(topic="/t2", message_encoding="json", schema_id=0)
-            app = _MessageAppender.for_writer(w)
+
+    def fill(app, many: bool) -> None:
+        for a, b in ((0, 1), (1, 1000), (1000, 1001), (1001, 2500), (2500, 3000)):
             if many:
-                for a, b in ((0, 1), (1, 1000), (1000, 1001), (1001, 2500), (2500, 3000)):
-                    part = recs[a:b]
-                    app.add_channel(2, [r[0] for r in part], [r[1] for r in part])
-                    app.add(1, part[0][0], b"{}")
+                part = recs[a:b]
+                app.add_channel(2, [r[0] for r in part], [r[1] for r in part])
             else:
-                for a, b in ((0, 1), (1, 1000), (1000, 1001), (1001, 2500), (2500, 3000)):
-                    for lt, data in recs[a:b]:
-                        app.add(2, lt, data)
-                    app.add(1, recs[a][0], b"{}")
-            w.finish()
-        files.append(path.read_bytes())
+                for lt, data in recs[a:b]:
+                    app.add(2, lt, data)
+            app.add(1, recs[a][0], b"{}")
+
+    files = [_appended_file(tmp_path / f"{many}.mcap", 2, lambda app, m=many: fill(app, m)) for many in (False, True)]
     assert len(files[0]) > 100_000 and files[0] == files[1]
