@@ -48,6 +48,7 @@ from typing import Annotated, Literal
 
 import numpy as np
 
+from hil_sim.core.cachedir import cache_dir as shared_cache_dir
 from hil_sim.core.config import Config, ConfigError, Positive, Range, convert, read_toml
 
 FUZZY_DIR = Path(__file__).resolve().parent.parent / "data" / "fuzzy"
@@ -290,15 +291,10 @@ _TABLES: dict[str, LookupTable] = {}
 
 
 def cache_dir() -> Path | None:
-    """Where compiled tables are kept between runs: ``$HILSIM_CACHE_DIR`` or
-    ``~/.cache/eawd-hil-sim``; ``HILSIM_CACHE_DIR=off`` disables the cache."""
-    import os
-
-    env = os.environ.get("HILSIM_CACHE_DIR")
-    if env and env.lower() in ("off", "0", "none"):
-        return None
-    base = Path(env) if env else Path(os.environ.get("XDG_CACHE_HOME", Path.home() / ".cache")) / "eawd-hil-sim"
-    return base / "fuzzy"
+    """Where compiled tables are kept between runs: the ``fuzzy`` folder of the bench's cache
+    (`hil_sim.core.cachedir.cache_dir`, the one rule for ``HILSIM_CACHE_DIR``); None when the
+    cache is off (``HILSIM_CACHE_DIR=off``)."""
+    return shared_cache_dir("fuzzy")
 
 
 def _cache_key(path: Path, n_points: int | None) -> str:

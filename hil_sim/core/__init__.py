@@ -18,6 +18,8 @@ it so). One job per module:
 - `hil_sim.core.process`: the process/command skeleton (`run_main`, `CommandError`,
   one-line errors, SIGTERM/SIGINT);
 - `hil_sim.core.jsonsafe`: the one JSON sanitiser (NaN/inf as null, numpy values);
+- `hil_sim.core.cachedir`: the one rule for the bench's cache folder (``HILSIM_CACHE_DIR``,
+  ``off``, XDG), used by the fuzzy tables and `numba_jit`;
 - `hil_sim.core.numba_jit`: numba's njit with the bench's on-disk cache (the compiled plant
   and VCU step);
 - `hil_sim.core.config`: the typed-config mechanism (TOML -> frozen msgspec structs; unknown

@@ -1,21 +1,22 @@
-"""`numba_jit`: numba's njit with the bench's on-disk cache, the one place that picks the cache
-directory for the compiled plant (plant/model/fast.py) and the compiled VCU step
-(ecu/control/coo_fx_compiled.py)."""
+"""`numba_jit`: numba's njit with the bench's on-disk cache, the one place that hands numba
+the cache folder (chosen by `hil_sim.core.cachedir`) for the compiled plant
+(plant/model/fast.py) and the compiled VCU step (ecu/control/coo_fx_compiled.py)."""
 from __future__ import annotations
 
 import os
-from pathlib import Path
+
+from hil_sim.core.cachedir import cache_dir
 
 
 def numba_jit():
-    """numba's njit with an on-disk cache (``$HILSIM_CACHE_DIR/numba`` or numba's own place;
-    ``HILSIM_CACHE_DIR=off`` leaves numba's default; closure constants are part of numba's
-    cache key, so other parameters compile anew). numba is imported here, at the first call."""
+    """numba's njit with an on-disk cache (the ``numba`` folder of
+    `hil_sim.core.cachedir.cache_dir`; with the cache off, or ``NUMBA_CACHE_DIR`` already set,
+    numba's own choice; closure constants are part of numba's cache key, so other parameters
+    compile anew). numba is imported here, at the first call."""
     if "NUMBA_CACHE_DIR" not in os.environ:
-        env = os.environ.get("HILSIM_CACHE_DIR")
-        if not (env and env.lower() in ("off", "0", "none")):
-            base = Path(env) if env else Path(os.environ.get("XDG_CACHE_HOME", Path.home() / ".cache")) / "eawd-hil-sim"
-            os.environ["NUMBA_CACHE_DIR"] = str(base / "numba")
+        folder = cache_dir("numba")
+        if folder is not None:
+            os.environ["NUMBA_CACHE_DIR"] = str(folder)
     from numba import njit
 
     return njit(cache=True)
