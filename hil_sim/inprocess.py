@@ -99,6 +99,7 @@ class InProcessLaunch(Launch):
         self._log_handler = None
         self._old_level = None
         self._old_env: dict[str, str | None] = {}
+        self._old_numba_host: bool | None = None
         self._pump_recorder = None
 
     # ------------------------------------------------------------------ start
@@ -147,13 +148,24 @@ class InProcessLaunch(Launch):
         itself: ``HILSIM_RUN_DIR`` (the ECUs' NVM files). Restored at `stop`."""
         import os
 
+        from hil_sim.core.numba_jit import set_numba_host
+        from plant.model.fast import compiled_default as plant_compiled
+
         for key, value in (("HILSIM_RUN_DIR", str(self.out)),):
             self._old_env[key] = os.environ.get(key)
             os.environ[key] = value
+        # the compiled plant runs in this process: the VCU's optional compiled step costs no
+        # numba start-up here (ecu/control/coo_fx_compiled.py compiled_default); restored at stop
+        self._old_numba_host = set_numba_host(plant_compiled())
 
     def _restore_env(self) -> None:
         import os
 
+        from hil_sim.core.numba_jit import set_numba_host
+
+        if self._old_numba_host is not None:
+            set_numba_host(self._old_numba_host)
+            self._old_numba_host = None
         for key, old in self._old_env.items():
             if old is None:
                 os.environ.pop(key, None)

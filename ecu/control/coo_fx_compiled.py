@@ -15,19 +15,18 @@ Everything else is numba's plain IEEE arithmetic (no fast-math, no contraction),
 the numpy form. `compiled_coo_fx(wosa)` returns the kernel only after checking it against the
 numpy form of `LinearWosa` on random states and inputs, bit for bit; on any difference (another
 BLAS kernel on another CPU), without numba, with ``HILSIM_VCU_COMPILED=0``, or by default in a
-process that has not loaded numba (see `compiled_default`) it returns None and `CooFx` keeps the
-numpy form: the same bits either way, so the choice is one of CPU only. tests/control/test_coo_fx_compiled.py checks both on recorded
-and random inputs.
+process whose host has not declared that it runs numba's code anyway (see `compiled_default`) it
+returns None and `CooFx` keeps the numpy form: the same bits either way, so the choice is one of
+CPU only. tests/control/test_coo_fx_compiled.py checks both on recorded and random inputs.
 """
 from __future__ import annotations
 
 import logging
 import os
-import sys
 
 import numpy as np
 
-from hil_sim.core.numba_jit import numba_jit
+from hil_sim.core.numba_jit import numba_host, numba_jit
 
 log = logging.getLogger("ecu.control.coo_fx_compiled")
 
@@ -35,14 +34,22 @@ log = logging.getLogger("ecu.control.coo_fx_compiled")
 _CA, _CE, _K, _AB, _BB, _EB, _N = 0, 12, 14, 18, 54, 66, 72
 
 
-def compiled_default() -> bool | None:
-    """``HILSIM_VCU_COMPILED``: ``1`` the compiled step, ``0`` the numpy form, unset or ``auto``
-    (None) the compiled step when numba is loaded in the process already (the in-process bench
-    and the campaign's forked runs, whose plant loads it): a process of its own (the 5-process
-    bench's VCU) would pay ~0.9 s of CPU to import and start numba for ~0.1 s saved in a 12 s run."""
+def compiled_default() -> bool:
+    """Whether `CooFx` runs the compiled step when its caller does not say:
+
+    - ``HILSIM_VCU_COMPILED=1`` the compiled step, ``0`` the numpy form;
+    - unset or ``auto``: the compiled step exactly when the process's host declared that it
+      runs numba's code anyway (`hil_sim.core.numba_jit.numba_host`: the in-process bench,
+      and so the campaign's forked runs, with the plant's compiled path on), else the numpy form
+      (the 5-process bench's VCU, ``hil-sim replay``, a library user).
+
+    Why: the compiled step saves ~0.1 s of CPU in a 12 s run, but a process that does not load
+    numba anyway would pay ~0.9 s to import and start it. The rule is a declaration made before
+    any node starts, never "is numba in sys.modules": that depended on which module happened
+    to import numba first. The VCU's trace is the same bits either way (`self_check`)."""
     v = os.environ.get("HILSIM_VCU_COMPILED", "auto").strip().lower()
     if v in ("", "auto"):
-        return None
+        return numba_host()
     return v not in ("0", "no", "off", "false")
 
 
@@ -155,12 +162,10 @@ _CHECKED: dict = {}      # constants (bytes) -> the kernel's self_check on them,
 
 def compiled_coo_fx(wosa, compiled: bool | None = None):
     """``(kernel, constants)`` for a `LinearWosa` of CooFx's shapes when the compiled step is on
-    (``compiled``, default `compiled_default`; None: when numba is loaded already), numba loads
-    and the kernel passes `self_check` on these constants; else None."""
+    (``compiled``; None: `compiled_default`), numba loads and the kernel passes `self_check` on
+    these constants; else None."""
     if compiled is None:
         compiled = compiled_default()
-    if compiled is None:
-        compiled = "numba" in sys.modules
     if not compiled:
         return None
     p = pack(wosa)

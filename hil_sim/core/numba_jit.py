@@ -1,6 +1,7 @@
 """`numba_jit`: numba's njit with the bench's on-disk cache, the one place that hands numba
 the cache folder (chosen by `hil_sim.core.cachedir`) for the compiled plant
-(plant/model/fast.py) and the compiled VCU step (ecu/control/coo_fx_compiled.py)."""
+(plant/model/fast.py) and the compiled VCU step (ecu/control/coo_fx_compiled.py); and whether
+this process declared that it runs numba's code anyway (`set_numba_host`, `numba_host`)."""
 from __future__ import annotations
 
 import os
@@ -20,3 +21,23 @@ def numba_jit():
     from numba import njit
 
     return njit(cache=True)
+
+
+_HOST = [False]          # set_numba_host's declaration, False until a host makes it
+
+
+def set_numba_host(on: bool) -> bool:
+    """Declare (``on``) or withdraw that this process runs numba-compiled code anyway: the
+    in-process bench (and so the campaign's forks, which run it) when the plant's compiled
+    path is on. Optional compiled steps of other parts (the VCU's CooFx,
+    ecu/control/coo_fx_compiled.py) then cost no numba start-up of their own, so they are
+    on by default. Made by the host before any node starts, so it never depends on which
+    module imported numba first. Returns the previous declaration (to restore it)."""
+    old = _HOST[0]
+    _HOST[0] = bool(on)
+    return old
+
+
+def numba_host() -> bool:
+    """`set_numba_host`'s declaration for this process (False when none was made)."""
+    return _HOST[0]

@@ -4,6 +4,8 @@ The VCU's tyre-force observer runs compiled by default; the bench's traces are t
 form, so the compiled step must give its bits: each state and force, signed zeros included, over
 inputs spanning many magnitudes, a closed loop (its own states fed back, as in the VCU) and a
 recorded-like drive, and ``HILSIM_VCU_COMPILED=0`` / ``compiled=False`` keep the numpy form.
+By default it is compiled where the host declared that numba runs in the process anyway
+(`hil_sim.core.numba_jit.set_numba_host`: the in-process bench), whichever module imported numba first.
 """
 import math
 import random
@@ -18,6 +20,7 @@ from ecu.control import coo_fx_compiled
 from ecu.control.calibration import load_calibration
 from ecu.control.longitudinal import CooFx
 from hil_sim.core.childenv import child_env
+from hil_sim.core.numba_jit import set_numba_host
 
 pytest.importorskip("numba")
 
@@ -31,17 +34,36 @@ def cal():
     return load_calibration()
 
 
-def test_compiled_by_default_and_switch_off(cal, monkeypatch):
+@pytest.fixture
+def numba_host():
+    """This process declared a numba host (as the in-process bench does), withdrawn after."""
+    old = set_numba_host(True)
+    yield
+    set_numba_host(old)
+
+
+def test_compiled_by_default_on_a_numba_host_and_switch_off(cal, monkeypatch, numba_host):
     monkeypatch.delenv("HILSIM_VCU_COMPILED", raising=False)
-    assert CooFx(cal).compiled                       # numba is loaded here (importorskip)
+    assert CooFx(cal).compiled
     assert not CooFx(cal, compiled=False).compiled
     monkeypatch.setenv("HILSIM_VCU_COMPILED", "0")
     assert not CooFx(cal).compiled
     assert CooFx(cal, compiled=True).compiled
 
 
-def _fresh(env: dict) -> str:
-    code = ("import sys; from ecu.control.calibration import load_calibration; "
+def test_numpy_form_by_default_without_a_host_even_with_numba_loaded(cal, monkeypatch):
+    """numba is loaded in this process (importorskip), but no host declared it: the numpy form."""
+    monkeypatch.delenv("HILSIM_VCU_COMPILED", raising=False)
+    assert "numba" in sys.modules
+    assert not CooFx(cal).compiled
+    monkeypatch.setenv("HILSIM_VCU_COMPILED", "1")
+    assert CooFx(cal).compiled
+
+
+def _fresh(env: dict, numba_first: bool = False, host: bool = False) -> list[str]:
+    code = ("import sys; " + ("import numba; " if numba_first else "")
+            + ("from hil_sim.core.numba_jit import set_numba_host; set_numba_host(True); " if host else "")
+            + "from ecu.control.calibration import load_calibration; "
             "from ecu.control.longitudinal import CooFx; c = CooFx(load_calibration()); "
             "print(c.compiled, 'numba' in sys.modules)")
     run = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True,
@@ -50,14 +72,23 @@ def _fresh(env: dict) -> str:
 
 
 def test_a_process_without_numba_keeps_the_numpy_form(monkeypatch):
-    """By default a process that has not loaded numba (the 5-process bench's VCU) does not load it
-    for the observer; HILSIM_VCU_COMPILED=1 does."""
+    """By default a process of its own (the 5-process bench's VCU) does not load numba for the
+    observer; HILSIM_VCU_COMPILED=1 does."""
     monkeypatch.delenv("HILSIM_VCU_COMPILED", raising=False)
     assert _fresh({}) == ["False", "False"]
     assert _fresh({"HILSIM_VCU_COMPILED": "1"}) == ["True", "True"]
 
 
-def test_kernel_is_the_numpy_form_bit_for_bit(cal):
+def test_the_default_does_not_depend_on_who_imported_numba_first(monkeypatch):
+    """The same decision whether numba was imported before CooFx is built or not: numpy without a
+    host declaration, compiled with one."""
+    monkeypatch.delenv("HILSIM_VCU_COMPILED", raising=False)
+    assert _fresh({}, numba_first=True) == ["False", "True"]
+    assert _fresh({}, numba_first=False, host=True) == ["True", "True"]
+    assert _fresh({}, numba_first=True, host=True) == ["True", "True"]
+
+
+def test_kernel_is_the_numpy_form_bit_for_bit(cal, numba_host):
     """One step from random states and inputs (every magnitude, signed zeros): next state and
     forces as numpy gives them."""
     wosa = CooFx(cal).wosa
@@ -73,7 +104,7 @@ def test_kernel_is_the_numpy_form_bit_for_bit(cal):
         assert [_bits(v) for v in out.tolist()] == [_bits(v) for v in ref_x.tolist()], (x.tolist(), wl, wr, tq)
 
 
-def test_closed_loop_steps_are_the_numpy_form(cal):
+def test_closed_loop_steps_are_the_numpy_form(cal, numba_host):
     """CooFx fed with a launch-like drive (torque ramp, wheels spinning up, noise): every force
     and state of the compiled observer equals the numpy one, over its own fed-back states."""
     fast, ref = CooFx(cal), CooFx(cal, compiled=False)
@@ -98,10 +129,10 @@ def test_closed_loop_steps_are_the_numpy_form(cal):
 def test_other_shapes_get_no_kernel(cal):
     from ecu.control.wosa import LinearWosa
 
-    assert coo_fx_compiled.compiled_coo_fx(LinearWosa([[0.0]], [[1.0]], [[1.0]], 0.01, 1.0, 0.0)) is None
+    assert coo_fx_compiled.compiled_coo_fx(LinearWosa([[0.0]], [[1.0]], [[1.0]], 0.01, 1.0, 0.0), True) is None
 
 
-def test_a_kernel_that_differs_is_refused(cal):
+def test_a_kernel_that_differs_is_refused(cal, numba_host):
     """The start-up check refuses a kernel that is not the numpy form (as another CPU's BLAS
     kernel would make it): CooFx then keeps the numpy form."""
     wosa = CooFx(cal).wosa
@@ -130,7 +161,7 @@ def test_a_kernel_that_differs_in_a_zeros_sign_only_is_refused(cal, monkeypatch)
     assert not coo_fx_compiled.self_check(signed_zeros, None, wosa, n=3)
 
 
-def test_a_compiled_path_that_fails_to_build_falls_back_to_numpy(cal, monkeypatch):
+def test_a_compiled_path_that_fails_to_build_falls_back_to_numpy(cal, monkeypatch, numba_host):
     """numba compiles at the kernel's first call, inside the start-up check: a typing, lowering
     or cache error there gives the numpy form (with a warning), not a VCU that cannot start."""
     def broken():
