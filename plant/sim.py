@@ -30,18 +30,31 @@ from plant.sensors import Sensors
 from plant.truth import TRUTH_FIELDS
 
 DRIVER_PERIOD_STEPS = 10
-# the truth fields the plant fills itself (`PlantSim.truth`'s ``own`` tuple, in this order); every
-# other truth field is the model output of that name
+# the truth fields the plant fills itself (`PlantSim.truth` builds them by name); every other
+# truth field is the model output of that name
 _TRUTH_OWN = ("t_s", "x_m", "y_m", "yaw_rad", "vx_m_s", "vy_m_s", "yaw_rate_rad_s",
               "steering_wheel_deg", "pedal_pct",
               "trac_torque_cmd_f_nm", "tv_torque_cmd_f_nm", "trac_torque_cmd_r_nm", "tv_torque_cmd_r_nm",
               "inv_state_f", "inv_state_r", "lateral_deviation_m", "path_y_ref_m", "path_s_m",
               "path_end_reached", "cones_hit", "done")
-_TRUTH_FROM_OUTPUTS = tuple(f for f in TRUTH_FIELDS if f not in _TRUTH_OWN)
-_truth_outputs = operator.itemgetter(*_TRUTH_FROM_OUTPUTS)
-# position of each truth field in (outputs' values + own values)
-_truth_order = operator.itemgetter(*(_TRUTH_FROM_OUTPUTS.index(f) if f in _TRUTH_FROM_OUTPUTS
-                                     else len(_TRUTH_FROM_OUTPUTS) + _TRUTH_OWN.index(f) for f in TRUTH_FIELDS))
+
+
+def _truth_pickers(own_names: tuple[str, ...]):
+    """(outputs' values, own values, TRUTH_FIELDS' order): the getters `PlantSim.truth` composes,
+    every one by name: ``own_names``' order is only the order in which the values are laid
+    side by side, so a reordered tuple changes no record."""
+    unknown = sorted(set(own_names) - set(TRUTH_FIELDS))
+    if unknown or len(set(own_names)) != len(own_names):
+        raise ValueError(f"the plant's own truth fields must be distinct TRUTH_FIELDS: {unknown or own_names}")
+    from_outputs = tuple(f for f in TRUTH_FIELDS if f not in own_names)
+    # position of each truth field in (outputs' values + own values)
+    order = tuple(from_outputs.index(f) if f in from_outputs else len(from_outputs) + own_names.index(f)
+                  for f in TRUTH_FIELDS)
+    return (operator.itemgetter(*from_outputs), operator.itemgetter(*own_names),
+            operator.itemgetter(*order))
+
+
+_truth_outputs, _truth_own, _truth_order = _truth_pickers(_TRUTH_OWN)
 
 
 class PlantSim:
@@ -247,24 +260,26 @@ class PlantSim:
 
     def truth(self, done: bool = False) -> dict:
         """The ground-truth record: TRUTH_FIELDS in order, each the plant's own value (`_TRUTH_OWN`,
-        in that order) or else the model output of that name."""
+        named here) or else the model output of that name."""
         s = self.state
         u = self.u
         path = self.path is not None
-        own = (
-            self.t_s, s[0], s[1], s[2], s[3], s[4], s[5],
-            self.driver.steering_wheel_deg, self.driver.pedal_pct,
-            u[1], u[2], u[3], u[4],
-            self.inverters["F"].state, self.inverters["R"].state,
-            self._path_dev[1] if path else 0.0,
-            self._path_dev[2] if path else 0.0,
-            self._path_dev[0] if path else s[0],
-            int(self.path_end_reached),
-            len(self.cones_hit),
-            int(done),
-        )
-        # the outputs' values then the plant's, picked in TRUTH_FIELDS' order (no merged dict)
-        return dict(zip(TRUTH_FIELDS, _truth_order(_truth_outputs(self.outputs()) + own)))
+        own = {
+            "t_s": self.t_s, "x_m": s[0], "y_m": s[1], "yaw_rad": s[2],
+            "vx_m_s": s[3], "vy_m_s": s[4], "yaw_rate_rad_s": s[5],
+            "steering_wheel_deg": self.driver.steering_wheel_deg, "pedal_pct": self.driver.pedal_pct,
+            "trac_torque_cmd_f_nm": u[1], "tv_torque_cmd_f_nm": u[2],
+            "trac_torque_cmd_r_nm": u[3], "tv_torque_cmd_r_nm": u[4],
+            "inv_state_f": self.inverters["F"].state, "inv_state_r": self.inverters["R"].state,
+            "lateral_deviation_m": self._path_dev[1] if path else 0.0,
+            "path_y_ref_m": self._path_dev[2] if path else 0.0,
+            "path_s_m": self._path_dev[0] if path else s[0],
+            "path_end_reached": int(self.path_end_reached),
+            "cones_hit": len(self.cones_hit),
+            "done": int(done),
+        }
+        # the outputs' values then the plant's (both picked by name), in TRUTH_FIELDS' order
+        return dict(zip(TRUTH_FIELDS, _truth_order(_truth_outputs(self.outputs()) + _truth_own(own))))
 
     # -- sensor frames (physical DBC signal values) ---------------------------------------------
     def imu_signals(self) -> dict:
