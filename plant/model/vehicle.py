@@ -59,6 +59,11 @@ def initial_state(p, speed_m_s: float = 0.0, x_m: float = 0.0, y_m: float = 0.0,
 
 
 def _evaluate(s, u, p, want_outputs: bool):
+    """The vehicle's equations at (s, u), behind both entries: ``want_outputs`` False, the
+    derivative (`derivative`: every entry of d state / dt, a list); True, the named
+    intermediate quantities (`outputs`, a dict) and no derivative: that path skips what only
+    the derivative needs (the motors' torque response, the body's rates, the load-transfer
+    lags), so it returns nothing a caller could integrate."""
     bp = p.body
     tp = p.tyre
     ep = p.eawd
@@ -161,7 +166,7 @@ def _evaluate(s, u, p, want_outputs: bool):
         out[klv] = motor_torque_limit_nm(s[base + 1], tvm)
     out["ftv_front_n"] = fxw[0] - fxw[1]      # F_TV = F_xL - F_xR (5.33)
     out["ftv_rear_n"] = fxw[2] - fxw[3]
-    return d, out         # d: the slip and eAWD derivatives only (the rest is the derivative's alone)
+    return out            # d stays local here: its slip and eAWD entries only, no derivative
 
 
 def derivative(s, u, p) -> list:
@@ -171,4 +176,4 @@ def derivative(s, u, p) -> list:
 
 def outputs(s, u, p) -> dict:
     """Named intermediate quantities (forces, loads, slips, accelerations) at (s, u)."""
-    return _evaluate(s, u, p, True)[1]
+    return _evaluate(s, u, p, True)

@@ -196,3 +196,19 @@ def test_outputs_skip_the_derivative_only_terms(params, monkeypatch):
     with pytest.raises(AssertionError):
         vehicle.derivative(s, u, params)
     assert d[AXLE_F + 6] != 0.0                      # the term is there in the derivative
+
+
+def test_the_output_path_returns_no_derivative(params):
+    """`_evaluate`'s output path (what `outputs` reads) gives the named outputs alone: nothing
+    shaped like a state derivative, whose motor-torque and body entries it does not compute;
+    the derivative path gives every entry."""
+    import plant.model.vehicle as vehicle
+
+    s = initial_state(params, 20.0)
+    s[AXLE_F + 6], s[AXLE_R + 7] = 80.0, -5.0
+    u = (0.02, 150.0, 10.0, 140.0, -8.0, 1.0, 1.0, 0.9, 0.9)
+    res = vehicle._evaluate(s, u, params, True)
+    assert isinstance(res, dict) and res == outputs(s, u, params)
+    d = vehicle._evaluate(s, u, params, False)
+    assert d == vehicle.derivative(s, u, params) and len(d) == vehicle.N_STATE
+    assert all(d[i] != 0.0 for i in (AXLE_F + 6, AXLE_F + 7, AXLE_R + 6, AXLE_R + 7, 0, 3))
