@@ -129,7 +129,10 @@ class PlantSim:
         self.driver.update(self.t_s, DRIVER_PERIOD_STEPS * self.h, s[0], s[1], s[2], s[3], s[5])
 
     def step(self, n: int = 1) -> None:
-        """Advance n steps of 1 ms."""
+        """Advance n steps of 1 ms. With the compiled stepper a uniform road goes through
+        `_step_rows`; the loop here serves a zoned road (mu from the state each step) and the
+        Python path, and with ``_on_rows`` off (tests/plant/test_fast.py, the per-step reference
+        of `_step_rows`) a uniform road on the compiled stepper, with no branch of its own."""
         if self._on_rows is not None and not self.road.zones and self._on_arrays is not None:
             self._step_rows(n)
             return
@@ -146,8 +149,6 @@ class PlantSim:
         mu4 = (road.mu,) * 4
         on_arrays = self._on_arrays
         ua = self._ua
-        if uniform:
-            ua[5], ua[6], ua[7], ua[8] = mu4
         for _ in range(n):
             k = self.k
             if k % DRIVER_PERIOD_STEPS == 0 and k:
@@ -175,8 +176,7 @@ class PlantSim:
                 ua[2] = vf
                 ua[3] = tr
                 ua[4] = vr
-                if not uniform:
-                    ua[5], ua[6], ua[7], ua[8] = mus
+                ua[5], ua[6], ua[7], ua[8] = mus
                 self._x = on_arrays(self._x, ua, 1)
                 self._state = None
             else:
