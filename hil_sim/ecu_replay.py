@@ -18,10 +18,13 @@ others' frames began later still (the start gate): the replayed ECU runs on the 
 own time from its first task run (`hil_sim.replay_wall.ecu_origin`), with the run window and RX
 settings the bench gives a wall-clock ECU, and the verdict is its mode entries against the
 recorded ones (`hil_sim.replay_wall.compare_modes`); the output table is the signal differences.
+A restarted ECU's lives (`hil_sim.replay_wall.ecu_lives`) are replayed apart, each a new ECU on
+its own origin, and their checks summed.
 """
 from __future__ import annotations
 
 import bisect
+import math
 import time
 from collections import deque
 from dataclasses import dataclass, field
@@ -114,8 +117,10 @@ class ReplayResult:
     diffs: list[MessageDiff]
     task_stats: dict = field(default_factory=dict)   # the ECU's tasks, timed as on the bench
     run_cpu_s: float = 0.0                           # thread CPU time of the ECU's runtime loop
-    origin: ReplayOrigin | None = None    # wall-clock recording: the origin it ran from
+    origin: ReplayOrigin | None = None    # wall-clock recording: the origin it ran from (its first life's)
     modes: ModeCheck | None = None        # wall-clock recording: its mode entries against the recorded ones
+    lives: list = field(default_factory=list)   # wall-clock recording: (Life, ReplayOrigin) of each life replayed
+    note: str = ""                        # wall-clock recording: why its lives are not replayed apart, if so
 
     @property
     def identical(self) -> bool:
@@ -143,8 +148,6 @@ def replay_ecu(rec, ecu: str, db, calibration=None, end_s: float | None = None,
     its outputs with the recorded ones (`hil_sim.output_compare`: by message and time;
     frames under the run's medium faults set aside; wall-clock signals left out unless
     ``include_wallclock``)."""
-    from ecu.common.process import rx_settings
-    from ecu.common.runtime import Runtime
     from ecu.control.calibration import load_calibration
 
     node = ECU_NODES[ecu]
@@ -166,37 +169,77 @@ def replay_ecu(rec, ecu: str, db, calibration=None, end_s: float | None = None,
         raise ValueError(f"the recording has no frames sent by {node}")
     horizon = end_s if end_s is not None else last_own
     meta = rec.meta or {}
-    wall = meta.get("clock") == "wall"
-    bus = ReplayBus(inputs)
-    if wall:
-        # the ECU's own time, its tasks' releases and its first run as recorded; the RX and run
-        # window settings the bench gives a wall-clock ECU (ecu.common.process, hil_sim.bench.launch)
-        from ecu.common.diagnostics import RunWindow
-        from hil_sim.replay_wall import ecu_origin
-
-        rec_times = {fid: [m.timestamp for m in f] for fid, f in recorded.items()}
-        origin = ecu_origin(rec, node, rec_times, db)
-        clock = ReplayClock(bus, origin.zero_s, origin.start_s)
-        rt = Runtime(node=node, bus=bus, clock=clock, db=db, **rx_settings("wall"))
-        duration = (meta.get("scenario") or {}).get("duration_s")
-        if isinstance(duration, (int, float)) and duration > 0:
-            RunWindow(None, float(duration)).attach(rt)
-    else:
-        origin = None
-        clock = ReplayClock(bus)
-        # the RX supervision the bench ECU had: a recorded CRC error or late frame, same reaction
-        rt = Runtime(node=node, bus=bus, clock=clock, db=db, **rx_settings("virtual"))
-    rt.handle_signals = False
     cal = load_calibration(calibration)
+    opts = None
     if ecu == "vcu":
-        from ecu.vcu.control import VcuController
-        from ecu.vcu.process import VcuProcess
-
-        opts = _vcu_options(rec.meta or {})
+        opts = _vcu_options(meta)
         if options:
             from hil_sim.core.config import replace
 
             opts = replace(opts, **options)
+    rec_out = {fid: [(x.timestamp, bytes(x.data)) for x in frames] for fid, frames in recorded.items()}
+    faults = fault_windows(rec, db)
+    if meta.get("clock") != "wall":
+        bus = ReplayBus(inputs)
+        # the RX supervision the bench ECU had: a recorded CRC error or late frame, same reaction
+        rt = _ecu(ecu, node, bus, ReplayClock(bus), db, cal, opts, "virtual", None)
+        replayed, run_cpu_s = _run(rt, bus, horizon)
+        diffs = compare_outputs(rec_out, replayed, db, start_s=0.0, end_s=horizon, faults=faults,
+                                include_wallclock=include_wallclock)
+        return ReplayResult(ecu, horizon, diffs, rt.task_stats(), run_cpu_s)
+    # wall clock: each life of the ECU (one unless it was restarted) on its own time, its tasks'
+    # releases and its first run as recorded; the RX and run window settings the bench gives a
+    # wall-clock ECU (ecu.common.process, hil_sim.bench.launch)
+    from hil_sim.replay_wall import ModeCheck, compare_modes, delivery_lag, ecu_lives, ecu_origin
+
+    rec_times = {fid: [m.timestamp for m in f] for fid, f in recorded.items()}
+    duration = (meta.get("scenario") or {}).get("duration_s")
+    run_s = float(duration) if isinstance(duration, (int, float)) and duration > 0 else None
+    res = ReplayResult(ecu, horizon, [], modes=ModeCheck())
+    per_life = []
+    for life in ecu_lives(rec, node, rec_times):
+        first_s, last_s = life.frames_span
+        if first_s > horizon and per_life:      # --end before this life
+            break
+        origin = ecu_origin(rec, node, life.own, db, connect=life.connect)
+        zero = origin.zero_s
+        bus = ReplayBus([m for m in inputs if life.start_s <= m.timestamp <= life.end_s])
+        rt = _ecu(ecu, node, bus, ReplayClock(bus, zero, origin.start_s), db, cal, opts, "wall", run_s)
+        end = horizon if life.end_s == math.inf else min(horizon, last_s)
+        replayed, cpu_s = _run(rt, bus, end - zero)
+        # release times -> the recorded frames' median delivery after their releases (the pairing)
+        lag = delivery_lag(life.own, db, zero)
+        replayed = {fid: [(t + lag.get(fid, 0.0), d) for t, d in frames] for fid, frames in replayed.items()}
+        start = zero + origin.start_s
+        mine = {fid: [x for x in frames if first_s <= x[0] <= last_s] for fid, frames in rec_out.items()}
+        per_life.append(compare_outputs(mine, replayed, db, start_s=start, end_s=end, faults=faults,
+                                        include_wallclock=include_wallclock))
+        res.modes.add_life(compare_modes(rec, node, bus.events, recorded_events=life.events), zero)
+        res.lives.append((life, origin))
+        res.note = res.note or life.note
+        res.run_cpu_s += cpu_s
+        if not res.task_stats:
+            res.task_stats = rt.task_stats()
+    res.origin = res.lives[0][1]
+    res.diffs = merge_diffs(per_life)
+    return res
+
+
+def _ecu(ecu: str, node: str, bus, clock, db, cal, opts, clock_kind: str, run_s: float | None):
+    """A fresh ECU (runtime and process, as a new process of it builds them) on ``bus``/``clock``."""
+    from ecu.common.process import rx_settings
+    from ecu.common.runtime import Runtime
+
+    rt = Runtime(node=node, bus=bus, clock=clock, db=db, **rx_settings(clock_kind))
+    if run_s is not None:
+        from ecu.common.diagnostics import RunWindow
+
+        RunWindow(None, run_s).attach(rt)
+    rt.handle_signals = False
+    if ecu == "vcu":
+        from ecu.vcu.control import VcuController
+        from ecu.vcu.process import VcuProcess
+
         VcuProcess(rt, VcuController(cal, opts))
     else:
         from ecu.mcu.control import McuController
@@ -204,32 +247,43 @@ def replay_ecu(rec, ecu: str, db, calibration=None, end_s: float | None = None,
 
         axle = "F" if ecu == "mcu-front" else "R"
         McuProcess(rt, McuController(cal, axle), axle)
-    zero = origin.zero_s if origin is not None else 0.0
+    return rt
+
+
+def _run(rt, bus, until_s: float) -> tuple[dict, float]:
+    """Run ``rt`` to its own time ``until_s``: (frame ID -> [(own time, data)] it sent, its CPU time)."""
     cpu0 = time.thread_time()
     try:
-        rt.run(until_s=horizon if origin is None else horizon - zero)
+        rt.run(until_s=until_s)
     finally:
         run_cpu_s = time.thread_time() - cpu0
         bus.shutdown()
     replayed: dict[int, list] = {}
     for t, msg in bus.sent:
         replayed.setdefault(msg.arbitration_id, []).append((t, bytes(msg.data)))
-    if origin is not None:
-        # release times -> the recorded frames' median delivery after their releases (the pairing)
-        from hil_sim.replay_wall import delivery_lag
+    return replayed, run_cpu_s
 
-        lag = delivery_lag(rec_times, db, zero)
-        replayed = {fid: [(t + lag.get(fid, 0.0), d) for t, d in frames] for fid, frames in replayed.items()}
-    rec_out = {fid: [(x.timestamp, bytes(x.data)) for x in frames] for fid, frames in recorded.items()}
-    start = 0.0 if origin is None else zero + origin.start_s
-    diffs = compare_outputs(rec_out, replayed, db, start_s=start, end_s=horizon,
-                            faults=fault_windows(rec, db), include_wallclock=include_wallclock)
-    res = ReplayResult(ecu, horizon, diffs, rt.task_stats(), run_cpu_s, origin=origin)
-    if origin is not None:
-        from hil_sim.replay_wall import compare_modes
 
-        res.modes = compare_modes(rec, node, bus.events)
-    return res
+def merge_diffs(parts: list[list[MessageDiff]]) -> list[MessageDiff]:
+    """Per message, the diffs of several windows (a restarted ECU's lives) as one: counts
+    summed, the first difference the earliest, each signal's largest difference."""
+    if len(parts) == 1:
+        return parts[0]
+    out: dict[str, MessageDiff] = {}
+    for part in parts:
+        for d in part:
+            m = out.get(d.name)
+            if m is None:
+                out[d.name] = MessageDiff(d.name, ignored_signals=d.ignored_signals)
+                m = out[d.name]
+            for k in ("recorded", "replayed", "identical", "compared", "missing", "extra", "under_fault"):
+                setattr(m, k, getattr(m, k) + getattr(d, k))
+            if d.first_mismatch_s is not None and (m.first_mismatch_s is None
+                                                   or d.first_mismatch_s < m.first_mismatch_s):
+                m.first_mismatch_s, m.first_detail = d.first_mismatch_s, d.first_detail
+            for sig, v in d.max_abs_diff.items():
+                m.max_abs_diff[sig] = max(v, m.max_abs_diff.get(sig, v))
+    return [out[n] for n in sorted(out)]
 
 
 def print_result(res: ReplayResult) -> None:
@@ -239,7 +293,7 @@ def print_result(res: ReplayResult) -> None:
         return
     from hil_sim.replay_wall import print_modes
 
-    print_modes(res.ecu, res.modes, res.origin)
+    print_modes(res.ecu, res.modes, res.origin, res.lives, res.note)
     print_diffs(title + " (recording time)", res.diffs, res.identical)
     if res.ok:
         print(f"replay consistent with the wall-clock recording: {res.ecu} entered safe mode only where "

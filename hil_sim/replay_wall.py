@@ -12,8 +12,8 @@ recorded ones did (the runtime releases each task on multiples of its period fro
 The origin rule (`ecu_origin`), in recording (bus) time:
 
 - the zero of the ECU's clock: the bus's ``client_connected`` event of the node in
-  ``/events`` (the ECU makes its clock right after it connects, `ecu.common.process`; the
-  first one: a restarted ECU's later lives are not replayed apart), when its own frames keep
+  ``/events`` (the ECU makes its clock right after it connects, `ecu.common.process`; of a
+  restarted ECU, each life's own connection, see below), when its own frames keep
   to that clock's grid (each message's median delivery within the first half cycle after a
   release);
 - else (a loaded machine made the clock late, or no bus events) from the ECU's own frames: the
@@ -27,6 +27,17 @@ The origin rule (`ecu_origin`), in recording (bus) time:
   frames' grid), so that its first task run is the recorded first one (the ``process_start``
   event is not used: the first run is the next release after it, and it can lie a hair before
   one).
+
+A restarted ECU (``--fault restart:...``, or any process that connected again) lived more than
+once, each life on a clock of its own made when it connected, with its state built afresh
+(`ecu_lives`): a life is the node's ``client_connected`` event to its ``client_dropped`` (the
+next connection for its own frames), with the node's own events from its ``process_start`` on.
+Each life is replayed apart, as the recorded one ran: a new ECU on that life's origin
+(`ecu_origin` on the life's own frames and connection), fed the inputs delivered while it was
+connected, its mode entries compared with that life's recorded ones and its outputs within that
+life's window. When the lives cannot be told apart (the node's ``process_start`` events do not
+pair with its connections), the replay says so and runs one life on the first origin
+(`Life.note`).
 
 A wall-clock replay cannot be bit for bit: the recorded ECU read its inputs when the
 scheduler let it, the replayed one at its releases; an overloaded ECU skipped releases the
@@ -117,12 +128,74 @@ def _keeps_grid(own: dict, cycles: dict, zero_s: float) -> bool:
     return all(0.0 <= med < cycles[fid] / 2 for fid, med in _median_offsets(own, cycles, zero_s).items())
 
 
-def ecu_origin(rec, node: str, own: dict, db) -> ReplayOrigin:
-    """Where the replay of ``node`` starts on a wall-clock recording (module docstring).
-    ``own``: the node's recorded frames, frame ID -> times in order."""
+def _connections(events, node: str) -> list[dict]:
+    return [e for e in events if e.get("source") == "bus" and e.get("kind") == "client_connected"
+            and e.get("node") == node and isinstance(e.get("t_s"), (int, float))]
+
+
+@dataclass(frozen=True)
+class Life:
+    """One life of a wall-clock ECU process (module docstring), in recording time."""
+    index: int                       # 0: the first process, 1: after the first restart, ...
+    connect: dict | None             # the bus's client_connected event of this life
+    start_s: float                   # inputs delivered from here (-inf for the first life)
+    end_s: float                     # ... up to here: its client_dropped (inf: to the end)
+    own: dict                        # frame ID -> times of the frames it sent
+    events: list                     # the node's own events of this life (own clock)
+    note: str = ""                   # why lives after the first are not replayed apart, if so
+
+    @property
+    def frames_span(self) -> tuple[float, float]:
+        """Recording time of its first and last own frame."""
+        return (min(t[0] for t in self.own.values()), max(t[-1] for t in self.own.values()))
+
+
+def ecu_lives(rec, node: str, own: dict) -> list[Life]:
+    """The lives of ``node`` in a wall-clock recording (module docstring): one per connection of
+    the node when its own events have a ``process_start`` for each, in order; else one life
+    (the whole recording) with a ``note`` when it connected more than once. ``own``: the
+    node's recorded frames, frame ID -> times in order. Lives that sent nothing are left out."""
     events = rec.events or []
-    connect = next((e for e in events if e.get("source") == "bus" and e.get("kind") == "client_connected"
-                    and e.get("node") == node and isinstance(e.get("t_s"), (int, float))), None)
+    conns = _connections(events, node)
+    mine = [e for e in events if e.get("node") == node and e.get("source") is None]
+    groups: list[list] = []
+    for e in mine:
+        if e.get("kind") == "process_start" or not groups:
+            groups.append([])
+        groups[-1].append(e)
+    if len(conns) <= 1 or len(groups) != len(conns):
+        note = ""
+        if len(conns) > 1:
+            t1 = float(conns[1]["t_s"])
+            note = (f"{node} connected {len(conns)} times but its events show {len(groups)} process starts: "
+                    f"the lives are not told apart, all compared on the first life's origin "
+                    f"(frames and modes from recording time {t1:.3f} s on are another life's)")
+        return [Life(0, conns[0] if conns else None, -math.inf, math.inf, own, mine, note)]
+    drops = {e.get("client"): float(e["t_s"]) for e in events
+             if e.get("source") == "bus" and e.get("kind") == "client_dropped" and e.get("node") == node
+             and isinstance(e.get("t_s"), (int, float))}
+    lives = []
+    for i, (conn, evs) in enumerate(zip(conns, groups)):
+        t0 = float(conn["t_s"])
+        t_next = float(conns[i + 1]["t_s"]) if i + 1 < len(conns) else math.inf
+        end = min(drops.get(conn.get("client"), t_next), t_next)
+        frames = {}
+        for fid, times in own.items():
+            sel = [t for t in times if (i == 0 or t >= t0) and t < t_next]
+            if sel:
+                frames[fid] = sel
+        if frames:
+            lives.append(Life(i, conn, -math.inf if i == 0 else t0, end, frames, evs))
+    return lives
+
+
+def ecu_origin(rec, node: str, own: dict, db, connect: dict | None = None) -> ReplayOrigin:
+    """Where the replay of ``node`` starts on a wall-clock recording (module docstring).
+    ``own``: the node's recorded frames, frame ID -> times in order; ``connect``: the bus's
+    ``client_connected`` event of the life replayed (default: the node's first)."""
+    events = rec.events or []
+    if connect is None:
+        connect = next(iter(_connections(events, node)), None)
     cycles = _cycles(own, db)
     first = min(own, key=lambda f: own[f][0])
     first_t = float(own[first][0])
@@ -160,6 +233,15 @@ class ModeCheck:
     replayed: list = field(default_factory=list)     # the same, of the replayed ECU
     unmatched: list = field(default_factory=list)    # replayed entries with no recorded counterpart
     have_events: bool = True                         # the recording has the node's events
+    unmatched_zero: list = field(default_factory=list)   # per unmatched entry: its life's clock zero [s]
+
+    def add_life(self, other: "ModeCheck", zero_s: float) -> None:
+        """One life's check (its own clock, zero at recording time ``zero_s``) into this one."""
+        self.recorded += other.recorded
+        self.replayed += other.replayed
+        self.unmatched += other.unmatched
+        self.unmatched_zero += [zero_s] * len(other.unmatched)
+        self.have_events = self.have_events and other.have_events
 
     @property
     def ok(self) -> bool:
@@ -181,11 +263,12 @@ def _entries(events, node: str | None) -> list:
     return out
 
 
-def compare_modes(rec, node: str, replayed_events, tolerance_s: float = MODE_TOLERANCE_S) -> ModeCheck:
+def compare_modes(rec, node: str, replayed_events, tolerance_s: float = MODE_TOLERANCE_S,
+                  recorded_events: list | None = None) -> ModeCheck:
     """Every mode entry of the replayed ECU (own time, mode, reasons) against the recorded
-    ECU's mode events (its own time too): one with the same mode and reasons within
-    ``tolerance_s`` matches it."""
-    events = rec.events or []
+    ECU's mode events (its own time too; ``recorded_events``: those of one life, default all
+    of the recording's): one with the same mode and reasons within ``tolerance_s`` matches it."""
+    events = (rec.events or []) if recorded_events is None else recorded_events
     chk = ModeCheck(have_events=any(e.get("node") == node and e.get("source") is None for e in events))
     chk.recorded = _entries(events, node)
     chk.replayed = _entries(replayed_events, None)
@@ -195,13 +278,25 @@ def compare_modes(rec, node: str, replayed_events, tolerance_s: float = MODE_TOL
     return chk
 
 
-def print_modes(ecu: str, chk: ModeCheck, origin: ReplayOrigin) -> None:
-    def fmt(entry) -> str:
+def print_modes(ecu: str, chk: ModeCheck, origin: ReplayOrigin, lives: list | None = None,
+                note: str = "") -> None:
+    """``lives``: (life, origin) of each life replayed apart (a restarted ECU); ``note``: why
+    the lives after the first are not (`Life.note`)."""
+    def fmt(entry, zero_s) -> str:
         t, mode, reasons = entry
         why = ", ".join(f"{k}->{v}" for k, v in reasons) or "no active reasons"
-        return f"{mode} at t = {t:.3f} s (recording {origin.zero_s + t:.3f} s; {why})"
+        return f"{mode} at t = {t:.3f} s (recording {zero_s + t:.3f} s; {why})"
 
-    print(f"wall-clock recording: {ecu} {origin.describe()}")
+    if lives and len(lives) > 1:
+        print(f"wall-clock recording: {ecu} lived {len(lives)} times (restarted); each life replayed apart, "
+              "a new ECU on its own clock:")
+        for life, o in lives:
+            a, b = life.frames_span
+            print(f"  life {life.index + 1} (its frames at recording time {a:.3f}-{b:.3f} s): {o.describe()}")
+    else:
+        print(f"wall-clock recording: {ecu} {origin.describe()}")
+    if note:
+        print(f"NOTE: {note}")
     print(f"compared: the mode entries (mode and reasons, within {MODE_TOLERANCE_S:g} s; an entry into "
           f"{'/'.join(VERDICT_MODES)} the recorded ECU did not have fails); the outputs below are the signal "
           "differences, not a criterion (task phases and input timing differ from the recorded run; replayed "
@@ -212,5 +307,6 @@ def print_modes(ecu: str, chk: ModeCheck, origin: ReplayOrigin) -> None:
     print(f"mode entries: {len(chk.recorded)} recorded, {len(chk.replayed)} replayed, "
           f"{len(chk.unmatched)} not in the recording, {len(chk.failing)} of them into "
           f"{'/'.join(VERDICT_MODES)} (a brief degraded entry can be the replay's input timing)")
-    for entry in chk.unmatched[:10]:
-        print(f"  replayed, not recorded: {fmt(entry)}")
+    zeros = chk.unmatched_zero or [origin.zero_s] * len(chk.unmatched)
+    for entry, zero in list(zip(chk.unmatched, zeros))[:10]:
+        print(f"  replayed, not recorded: {fmt(entry, zero)}")
