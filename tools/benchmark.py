@@ -23,12 +23,18 @@ run's start to the last run's end, from the runs' ``result.json``) and the fixed
 (the command's start-up, the fork server's warm-up, the report), and gives the throughput of
 the runs phase: what a long campaign (100 runs, ``--matrix
 scenarios/campaigns/throughput-100.toml``) converges to, as its fixed part is paid once.
+
+``--cpus 0`` runs every section on CPU 0 only (the benches inherit the affinity): the two modes
+on one core, where the in-process bench runs anyway and the 5 processes can no longer spread
+over two; ``python tools/benchmark.py modes --cpus 0`` beside ``python tools/benchmark.py modes``
+shows how much of the process bench's speed is its second core.
 """
 from __future__ import annotations
 
 import argparse
 import importlib
 import json
+import os
 import subprocess
 import sys
 import tempfile
@@ -301,10 +307,31 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--matrix", type=Path, default=CAMPAIGN_MATRIX, metavar="TOML",
                    help="the campaign section's matrix (default scenarios/campaigns/throughput-8.toml)")
     p.add_argument("--jobs", type=int, default=2, metavar="N", help="the campaign section's --jobs (default 2)")
+    p.add_argument("--cpus", default=None, metavar="LIST",
+                   help="run every section on these CPUs only, e.g. 0 or 0,1 (os.sched_setaffinity: the "
+                        "benches' children inherit it); --cpus 0 compares the two bench modes on one core, "
+                        "where the 5 processes cannot spread over two (default: all this process may use)")
     p.add_argument("--modes", nargs="+", choices=list(MODE_NAMES), default=None, metavar="MODE",
                    help=f"the campaign section's modes, of {', '.join(MODE_NAMES)} (fresh: in-process runs in "
                         "fresh interpreters, no fork server); default all")
     return p
+
+
+def parse_cpus(text: str) -> set[int]:
+    """``--cpus``: a comma-separated list of CPU numbers this process may run on."""
+    try:
+        cpus = {int(c) for c in text.split(",") if c.strip()}
+    except ValueError:
+        raise ValueError(f"--cpus {text}: expected CPU numbers such as 0 or 0,1") from None
+    allowed = os.sched_getaffinity(0)
+    if not cpus or not cpus <= allowed:
+        raise ValueError(f"--cpus {text}: expected a non-empty subset of this process's CPUs {sorted(allowed)}")
+    return cpus
+
+
+def pin(cpus: set[int]) -> None:
+    """Run this process, and so every bench it starts, on ``cpus`` only."""
+    os.sched_setaffinity(0, cpus)
 
 
 def main(argv: list[str]) -> int:
@@ -326,6 +353,14 @@ def main(argv: list[str]) -> int:
     if "campaign" in (args.sections or ALL_SECTIONS) and not args.matrix.is_file():
         print(f"{p.prog}: --matrix {args.matrix}: no such file", file=sys.stderr)
         return 2
+    if args.cpus is not None:
+        try:
+            cpus = parse_cpus(args.cpus)
+        except ValueError as exc:
+            print(f"{p.prog}: {exc}", file=sys.stderr)
+            return 2
+        pin(cpus)
+        print(f"== pinned to CPUs {','.join(map(str, sorted(cpus)))} (every bench below runs there)", flush=True)
     results = {}
     for name in args.sections or ALL_SECTIONS:
         print(f"== {name}", flush=True)

@@ -22,7 +22,7 @@ def _bench(*args: str) -> subprocess.CompletedProcess:
 def test_help_names_every_section_and_the_campaign_options():
     out = _bench("--help")
     assert out.returncode == 0, out.stderr
-    for word in ("bus", "plant", "modes", "campaign", "--repeats", "--matrix", "--jobs", "--modes",
+    for word in ("bus", "plant", "modes", "campaign", "--repeats", "--matrix", "--jobs", "--modes", "--cpus",
                  "throughput-100.toml"):
         assert word in out.stdout, word
 
@@ -32,7 +32,10 @@ def test_bad_arguments_give_one_line_and_exit_2(tmp_path):
                        (["modes", "--repeats", "0"], "--repeats 0: expected >= 1"),
                        (["campaign", "--jobs", "0"], "--jobs 0: expected >= 1"),
                        (["campaign", "--matrix", str(tmp_path / "missing.toml")], "no such file"),
-                       (["campaign", "--modes", "threads"], "invalid choice")):
+                       (["campaign", "--modes", "threads"], "invalid choice"),
+                       (["modes", "--cpus", "x"], "--cpus x: expected CPU numbers"),
+                       (["modes", "--cpus", "4096"], "--cpus 4096: expected a non-empty subset"),
+                       (["modes", "--cpus", ","], "expected a non-empty subset")):
         out = _bench(*args)
         assert out.returncode == 2, (args, out.stdout, out.stderr)
         assert says in out.stderr, (args, out.stderr)
@@ -62,3 +65,13 @@ def test_runs_phase_is_unknown_when_a_run_has_no_result(tmp_path):
     (tmp_path / "c").mkdir()
     (tmp_path / "c" / "result.json").write_text("{not json")
     assert runs_phase_s([tmp_path / "a", tmp_path / "c"]) is None
+
+
+def test_cpus_pins_the_benchmark_and_what_it_starts():
+    """``--cpus 0``: this process and its children (the benches) run on CPU 0 only."""
+    code = ("import os, subprocess, sys; from tools.benchmark import parse_cpus, pin; pin(parse_cpus('0')); "
+            "print(sorted(os.sched_getaffinity(0)), subprocess.run([sys.executable, '-c', "
+            "'import os; print(sorted(os.sched_getaffinity(0)))'], capture_output=True, text=True).stdout.strip())")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=REPO, timeout=60)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.split() == ["[0]", "[0]"], out.stdout
