@@ -204,7 +204,8 @@ def replay_ecu(rec, ecu: str, db, calibration=None, end_s: float | None = None,
         origin = ecu_origin(rec, node, life.own, db, connect=life.connect)
         zero = origin.zero_s
         bus = ReplayBus([m for m in inputs if life.start_s <= m.timestamp <= life.end_s])
-        rt = _ecu(ecu, node, bus, ReplayClock(bus, zero, origin.start_s), db, cal, opts, "wall", run_s)
+        rt = _ecu(ecu, node, bus, ReplayClock(bus, zero, origin.start_s), db, cal, opts, "wall", run_s,
+                  run_origin_s=_run_origin(life.events))
         end = horizon if life.end_s == math.inf else min(horizon, last_s)
         replayed, cpu_s = _run(rt, bus, end - zero)
         # release times -> the recorded frames' median delivery after their releases (the pairing)
@@ -225,8 +226,20 @@ def replay_ecu(rec, ecu: str, db, calibration=None, end_s: float | None = None,
     return res
 
 
-def _ecu(ecu: str, node: str, bus, clock, db, cal, opts, clock_kind: str, run_s: float | None):
-    """A fresh ECU (runtime and process, as a new process of it builds them) on ``bus``/``clock``."""
+def _run_origin(events: list) -> float | None:
+    """The run's start a restarted life was given (its ``run_start`` event's ``origin_s``, own
+    clock; ecu.common.diagnostics.RunWindow), else None (its window counts from its first vehicle
+    frame, as a first life's)."""
+    for e in events:
+        if e.get("kind") == "run_start" and isinstance(e.get("origin_s"), (int, float)):
+            return float(e["origin_s"])
+    return None
+
+
+def _ecu(ecu: str, node: str, bus, clock, db, cal, opts, clock_kind: str, run_s: float | None,
+         run_origin_s: float | None = None):
+    """A fresh ECU (runtime and process, as a new process of it builds them) on ``bus``/``clock``;
+    ``run_s``/``run_origin_s``: its run window (wall clock), as the bench gave the recorded life."""
     from ecu.common.process import rx_settings
     from ecu.common.runtime import Runtime
 
@@ -234,7 +247,7 @@ def _ecu(ecu: str, node: str, bus, clock, db, cal, opts, clock_kind: str, run_s:
     if run_s is not None:
         from ecu.common.diagnostics import RunWindow
 
-        RunWindow(None, run_s).attach(rt)
+        RunWindow(None, run_s, origin_s=run_origin_s).attach(rt)
     rt.handle_signals = False
     if ecu == "vcu":
         from ecu.vcu.control import VcuController

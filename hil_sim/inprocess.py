@@ -187,11 +187,12 @@ class InProcessLaunch(Launch):
         for name in self.start_order():
             self.spawn(name)
 
-    def spawn(self, name: str):
-        """Start (or start again) the node ``name`` as a task (in the loop's thread)."""
+    def spawn(self, name: str, extra_argv=()):
+        """Start (or start again) the node ``name`` as a task (in the loop's thread); ``extra_argv``:
+        for this start only (a restart's `restart_argv`, as the process bench's `Child.start`)."""
         from hil_sim.core.signals import HOST
 
-        argv = self.child_argv(name)
+        argv = self.child_argv(name) + list(extra_argv)
         self.logs.mkdir(exist_ok=True)
         with open(self.logs / f"{name}.log", "a") as f:
             f.write(f"--- start (in-process): {' '.join(argv[2:])}\n")
@@ -265,7 +266,7 @@ class InProcessLaunch(Launch):
         the fault timer's task, hold the barrier until the new node has joined."""
         self.restarting.add(name)
         self.tasks[name].kill()
-        new = self.spawn(name)
+        new = self.spawn(name, self.restart_argv(name))       # [] on the virtual clock
         self.restarting.discard(name)
         if wait:
             self._wait_joined(new)

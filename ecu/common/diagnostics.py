@@ -20,6 +20,14 @@ so the vehicle leaving the bus, and the ECUs after it, is not lost communication
 is supervised for timeouts only after its first frame (`ecu.common.rx`: ``never`` until
 then).
 
+An ECU the bench restarts during the run (a process fault, `hil_sim.bench.launch.Launch.restart_argv`)
+is a new process: its first vehicle frame is the one after its restart, so a window counted
+from there would reach past the vehicle's end (the silence of every input logged as 7 lost
+communications and a safe mode after the plant stopped). It is given the run's start instead
+(``origin_s``, on its own clock: ``--run-start-monotonic``): its window ends where the run's
+does (``origin_s + duration_s - guard_s``); its monitoring still starts at its own first vehicle
+frame, and the start-up grace counts from there (its inputs had not reached it before).
+
 DTC numbering (bench assignment, SAE J2012 layout): ``U01xx`` lost
 communication with the sending module, ``U04xx`` invalid data received from
 it, with the same ``xx``. Codes and descriptions come from the bench's one DTC
@@ -46,14 +54,18 @@ BEFORE, IN_RUN, AFTER = "before", "in", "after"
 class RunWindow:
     """The run of a wall-clock ECU: ``duration_s`` from the vehicle's first frame (see the
     module). `update(now_s)` returns ``"before"``, ``"in"`` or ``"after"``; ``start_s`` is
-    the estimated time of the vehicle's first frame (None before it)."""
+    the estimated time of the vehicle's first frame (None before it). ``origin_s``: the run's
+    start when it is known in advance (an ECU restarted during the run): the window ends
+    ``duration_s`` after it, not after this ECU's first vehicle frame."""
 
-    def __init__(self, rt, duration_s: float, guard_s: float = RUN_END_GUARD_S) -> None:
+    def __init__(self, rt, duration_s: float, guard_s: float = RUN_END_GUARD_S,
+                 origin_s: float | None = None) -> None:
         self.rt = rt
         self.duration_s = float(duration_s)
         self.guard_s = guard_s
+        self.origin_s = origin_s
         self.start_s: float | None = None
-        self.end_s: float | None = None
+        self.end_s: float | None = None if origin_s is None else origin_s + self.duration_s - guard_s
         self.closed = False
         self._vehicle: list | None = None
 
@@ -85,13 +97,21 @@ class RunWindow:
             first = [rm.last_rx_s - (rm.rx_count - 1) * (rm.cycle_s or 0.0)
                      for rm in self._vehicle if rm.rx_count and rm.last_rx_s is not None]
             if not first:
+                if self.end_s is not None and now_s >= self.end_s:
+                    return self._close()         # restarted after the run's end: no vehicle to wait for
                 return BEFORE
             self.start_s = min(first)
-            self.end_s = self.start_s + self.duration_s - self.guard_s
-            self.rt.event("run_start", start_s=self.start_s, end_s=self.end_s)
+            if self.origin_s is None:
+                self.end_s = self.start_s + self.duration_s - self.guard_s
+                self.rt.event("run_start", start_s=self.start_s, end_s=self.end_s)
+            else:
+                self.rt.event("run_start", start_s=self.start_s, end_s=self.end_s, origin_s=self.origin_s)
             self.rt.restart_lateness()           # the tasks' worst stall counts within the run
         if now_s < self.end_s:
             return IN_RUN
+        return self._close()
+
+    def _close(self) -> str:
         self.closed = True                       # the operation cycle ends: statuses and mode freeze
         self.rt.dtc.cycle_closed = True        # not the tester's DTC setting: a session change keeps it
         self.rt.mode.frozen = True

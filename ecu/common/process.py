@@ -58,6 +58,10 @@ def add_common_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--run-duration", type=float, default=None, metavar="S",
                         help="wall clock: the run is S seconds from the vehicle's first frame; DTCs and "
                              "modes are monitored only within it (ecu.common.diagnostics.RunWindow)")
+    parser.add_argument("--run-start-monotonic", type=float, default=None, metavar="T",
+                        help="wall clock, with --run-duration: the run began at this time.monotonic() "
+                             "reading [s] (the bench gives it to an ECU it restarts during the run: its "
+                             "window ends where the run's does, not --run-duration after its restart)")
     parser.add_argument("--rx-timeout-cycles", type=float, default=RX_TIMEOUT_CYCLES, metavar="K",
                         help="RX timeout in cycle times (default: %(default)s)")
     parser.add_argument("--nvm", metavar="FILE", default=None,
@@ -107,7 +111,14 @@ def run_ecu(args: argparse.Namespace, node: str, prog: str,
 
             if not args.run_duration > 0.0:
                 raise CommandError(f"--run-duration {args.run_duration:g}: expected a duration > 0 s")
-            window = RunWindow(None, args.run_duration)
+            origin = getattr(args, "run_start_monotonic", None)
+            if origin is not None:
+                if clock.kind != "wall":
+                    raise CommandError("--run-start-monotonic needs --clock wall")
+                origin = clock.at_monotonic(origin)      # the run's start on this process's clock
+            window = RunWindow(None, args.run_duration, origin_s=origin)
+        elif getattr(args, "run_start_monotonic", None) is not None:
+            raise CommandError("--run-start-monotonic needs --run-duration")
         while True:
             # one pass per power cycle: a UDS ECUReset ends the runtime with "ecu_reset" and the
             # ECU is built anew on the same bus and clock (its NVM store outlives the runtime)

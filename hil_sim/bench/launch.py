@@ -158,6 +158,8 @@ class Launch:
         self.t_plant_ready: float | None = None    # ... when (monotonic)
         self.t_launch: float | None = None         # when the participants were started (monotonic)
         self.t_start_gate: float | None = None     # wall clock: when the gate opened (monotonic)
+        self.t_run_origin: float | None = None     # wall clock: the run's start, no later than the plant's
+                                                   # time 0 (monotonic, taken just before GO; `restart_argv`)
         self._gate = None
         self._recorder_sender_of = None            # wall clock: the recorder's sender_of, unwrapped
         self._last_frame_t_s = 0.0                 # wall clock: bus time of the latest frame recorded
@@ -201,6 +203,18 @@ class Launch:
             return py + ["ecu.vcu"] + common + ["--scenario-ecu", json.dumps(to_builtins(sc.ecu))]
         axle = "front" if name == "mcu-front" else "rear"
         return py + ["ecu.mcu", "--axle", axle] + common
+
+    def restart_argv(self, name: str) -> list:
+        """What a restart of ``name`` (a process fault, both bench modes) adds to its `child_argv`.
+        Wall clock, an ECU, the run under way: the run's start (``--run-start-monotonic``, the
+        bench's `t_run_origin`), so that the new process's window (its ``--run-duration``,
+        ecu.common.diagnostics.RunWindow) ends where the run's does, not that long after its
+        restart, past the plant's end. Nothing on the virtual clock (the ECUs' ``--until`` is
+        the run's end on the bus's clock already) nor before the run began (the new process
+        finds the vehicle's first frame as the first one does)."""
+        if name == "plant" or self.cfg.clock != "wall" or self.t_run_origin is None:
+            return []
+        return ["--run-start-monotonic", repr(self.t_run_origin)]
 
     def write_plant_setup(self) -> None:
         """The plant's part of the scenario into the run folder (the plant process reads it)."""
@@ -397,6 +411,7 @@ class Launch:
         (a ``start_gate`` event, seconds since the launch), and give the recorder its own
         ``sender_of`` back. A plant that exited since it said ready (its end of the pipe closed):
         `BenchFailure` naming it, as a process that exits during the wait."""
+        t_origin = time.monotonic()          # before GO: the plant's time 0 is no earlier
         try:
             os.write(w_go, b"g")
         except BrokenPipeError:
@@ -409,6 +424,7 @@ class Launch:
             self._check_alive_at_start()
             raise BenchFailure("start: the plant closed its start gate (GO) before the run began") from None
         self.t_start_gate = time.monotonic()
+        self.t_run_origin = t_origin
         t0 = self.t_launch
         up = {node: round(t - t0, 3) for node, t in self.nodes_seen.items()}
         up["PLANT"] = round(self.t_plant_ready - t0, 3)

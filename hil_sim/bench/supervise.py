@@ -267,7 +267,7 @@ class Bench:
                 pass
             child.restarts += 1
             child.log_file.close()
-            child.start(launch.env())
+            child.start(launch.env(), extra_argv=launch.restart_argv(fault.target))
             child.expected_exit = child.restarting = False   # only now: the watch loop must not see the old one die
             if launch.fault_timer is not None and threading.current_thread() is launch.fault_timer:
                 self._wait_clocked(child)       # hold the barrier until the new process has joined

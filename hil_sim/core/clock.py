@@ -94,6 +94,11 @@ class WallClock:
     def now_s(self) -> float:
         return self._monotonic() - self._t0
 
+    def at_monotonic(self, t_mono_s: float) -> float:
+        """A reading of ``time.monotonic`` (CLOCK_MONOTONIC: one clock for every process on the
+        machine, e.g. the bench's) on this clock [s]."""
+        return t_mono_s - self._t0
+
     def wait_until(self, t_s: float) -> float:
         while True:
             remaining = t_s - self.now_s()

@@ -98,17 +98,23 @@ def test_lives_that_cannot_be_told_apart_are_said_so(restarted, capsys):
     assert "NOTE: VCU connected 2 times" in capsys.readouterr().out
 
 
-def test_a_wall_run_with_a_restart_replays_each_life_from_its_connection(tmp_path):
-    """A short wall-clock run whose VCU is restarted: the replay finds both lives and puts each
-    one's clock at its own connection (within a task cycle: a loaded machine can make the clock
-    late, the frames' phase then decides), and says so."""
-    out = tmp_path / "wall"
+@pytest.fixture(scope="module")
+def wall_restart(tmp_path_factory):
+    """A short wall-clock run whose VCU is restarted: (run folder, recording)."""
+    out = tmp_path_factory.mktemp("wallrestart") / "wall"
     proc = subprocess.run([sys.executable, "-m", "hil_sim", "bench", "--clock", "wall", "--scenario",
                            "launch-high-mu", "--duration", "3", "--fault", "restart:vcu@1.5", "--out", str(out),
                            "--quiet", "--no-plots", "-c", "rw" + uuid.uuid4().hex[:8]],
                           capture_output=True, text=True, cwd=ROOT, timeout=240)
     assert proc.returncode in (0, 1), proc.stderr
-    rec = read_recording(out / "recording.mcap", require_truth=False)
+    return out, read_recording(out / "recording.mcap", require_truth=False)
+
+
+def test_a_wall_run_with_a_restart_replays_each_life_from_its_connection(wall_restart):
+    """A short wall-clock run whose VCU is restarted: the replay finds both lives and puts each
+    one's clock at its own connection (within a task cycle: a loaded machine can make the clock
+    late, the frames' phase then decides), and says so."""
+    out, rec = wall_restart
     connects = [e["t_s"] for e in rec.events if e.get("source") == "bus" and e.get("kind") == "client_connected"
                 and e.get("node") == "VCU"]
     assert len(connects) == 2
@@ -122,3 +128,57 @@ def test_a_wall_run_with_a_restart_replays_each_life_from_its_connection(tmp_pat
                          capture_output=True, text=True, cwd=ROOT, timeout=240)
     assert rep.returncode in (0, 1), rep.stderr
     assert "vcu lived 2 times (restarted); each life replayed apart" in rep.stdout
+
+
+def test_a_restarted_wall_ecu_stores_nothing_after_the_plant_and_replays_consistent(wall_restart):
+    """The restarted VCU is a new process whose first vehicle frame comes after its restart; the
+    bench gives it the run's start (``--run-start-monotonic``, hil_sim.bench.launch.Launch.restart_argv),
+    so its run window (ecu.common.diagnostics.RunWindow) closes before the plant's last frame and
+    the vehicle leaving stores no DTC. Before: its window counted ``--run-duration`` from its own
+    first vehicle frame, ran past the plant's end, and it stored 7 U01xx codes and went to safe
+    mode after the plant had stopped; its replay (the same window) entered safe mode there with
+    the reasons in another order and exited 1 unless given ``--end``. Now the replay gives each
+    life the window its recorded life had (its ``run_start``'s ``origin_s``) and exits 0."""
+    out, rec = wall_restart
+    assert "--run-start-monotonic" in (out / "logs" / "vcu.log").read_text()     # the restart's argv
+    fr = rec.frames
+    vehicle = [float(t) for t, s in zip(fr.t_s, fr.sender) if s not in ("VCU", "MCU_F", "MCU_R")]
+    plant_end = max(vehicle)
+    res = replay_ecu(rec, "vcu", load_dbc())
+    assert len(res.lives) == 2
+    life, origin = res.lives[1]
+    starts = [e for e in life.events if e.get("kind") == "run_start"]
+    ends = [e for e in life.events if e.get("kind") == "run_end"]
+    assert len(starts) == 1 and isinstance(starts[0].get("origin_s"), float)
+    assert len(ends) == 1 and origin.zero_s + ends[0]["end_s"] < plant_end     # recording time
+    # the life's events are on its own clock: its 0 (within a task cycle) at its connection
+    late = [(e["code"], round(origin.zero_s + e["t_s"], 3)) for e in life.events
+            if e.get("kind") == "dtc" and e.get("active") and origin.zero_s + e["t_s"] > plant_end]
+    assert late == [], f"DTCs stored after the plant's last frame at {plant_end:.3f} s"
+    modes = [e for e in life.events if e.get("kind") == "mode" and origin.zero_s + e["t_s"] > plant_end]
+    assert modes == []
+    rep = subprocess.run([sys.executable, "-m", "hil_sim", "replay", "--ecu", "vcu", str(out / "recording.mcap")],
+                         capture_output=True, text=True, cwd=ROOT, timeout=240)
+    assert rep.returncode == 0, rep.stdout[-2000:] + rep.stderr
+    assert "replay consistent with the wall-clock recording" in rep.stdout
+
+
+def test_a_restart_on_the_wall_clock_is_given_the_runs_start():
+    """What a restart adds to a node's argv (both bench modes): on the wall clock, an ECU, once the
+    run began, the run's start on CLOCK_MONOTONIC, which the new process puts on its own clock;
+    nothing for the plant, before the start gate opened, or on the virtual clock (traces unchanged)."""
+    from types import SimpleNamespace
+
+    from hil_sim.bench.launch import Launch
+    from hil_sim.core.clock import WallClock
+
+    def launch(clock, origin):
+        return SimpleNamespace(cfg=SimpleNamespace(clock=clock), t_run_origin=origin)
+
+    assert Launch.restart_argv(launch("wall", 1234.5), "vcu") == ["--run-start-monotonic", "1234.5"]
+    assert Launch.restart_argv(launch("wall", 1234.5), "mcu-rear") == ["--run-start-monotonic", "1234.5"]
+    assert Launch.restart_argv(launch("wall", 1234.5), "plant") == []
+    assert Launch.restart_argv(launch("wall", None), "vcu") == []
+    assert Launch.restart_argv(launch("virtual", 1234.5), "vcu") == []
+    clock = WallClock(monotonic=lambda: 1235.1, epoch=lambda: 0.0)      # made 0.6 s after the run began
+    assert clock.at_monotonic(1234.5) == pytest.approx(-0.6)

@@ -129,6 +129,66 @@ def test_a_run_window_monitors_only_from_the_vehicles_first_frame_to_its_end(db,
     assert rt.mode.frozen and rt.dtc.cycle_closed and not rt.dtc.recording
 
 
+def test_a_restarted_ecus_run_window_ends_where_the_run_does(db, bus_pair, clock):
+    """An ECU the bench restarts during a wall-clock run is a new process: the vehicle's first
+    frame it sees is the one after its restart. Given the run's start (``origin_s``, here 0.6 s
+    before the new process's clock 0), its window ends where the run's does (origin + 1.0 s - the
+    guard = 0.3 s), not 1.0 s after its own first frame, so the vehicle leaving at 0.4 s is no
+    lost communication (before: 7 U01xx codes and safe mode at the VCU after the plant stopped).
+    Its monitoring and the start-up grace still count from its own first vehicle frame."""
+    from ecu.common.diagnostics import RunWindow
+
+    a, b = bus_pair
+    rt = Runtime("MCU_R", b, clock, db, handle_signals=False)
+    window = RunWindow(None, 1.0, guard_s=0.1, origin_s=-0.6).attach(rt)
+    assert window.end_s == pytest.approx(0.3)
+    side = McuInputSide(rt, "rear", grace_s=0.05)
+    vcu, plant = TxLayer(db, a, "VCU"), TxLayer(db, a, "plant")
+
+    def tick(t, vehicle=True, vcu_on=True):
+        if vcu_on:
+            vcu.send("VCU_AxleReq_R", {"ReqMode": 1})
+            vcu.send("VCU_Status", {"VcuMode": 1})
+        if vehicle:
+            plant.send("ESC_WheelSpeeds_R", {"WheelSpeedL": 50.0, "WheelSpeedR": 50.0})
+            plant.send("INV_R_Fb", {"InvState": 1})
+        drain(b, rt.rx, t)
+        rt.rx.update(t)
+        side.read(t)
+
+    for k in range(40):                       # the new process hears the vehicle from 0 s to its end at 0.4 s
+        tick(k * 0.01)
+    assert window.start_s == pytest.approx(0.0) and window.closed
+    assert rt.dtc.get("U0163").first_s == pytest.approx(0.06, abs=0.011)    # grace from its first frame
+    for k in range(40, 120):                  # the vehicle, then the VCU leave
+        tick(k * 0.01, vehicle=False, vcu_on=k < 60)
+    assert rt.dtc.active() == ["U0163"]
+    assert rt.mode.frozen and rt.dtc.cycle_closed
+    starts = [e for e in rt.events if e["kind"] == "run_start"]
+    assert [(e["start_s"], e["end_s"], e["origin_s"]) for e in starts] == [
+        (pytest.approx(0.0), pytest.approx(0.3), -0.6)]
+    assert [e["end_s"] for e in rt.events if e["kind"] == "run_end"] == [pytest.approx(0.3)]
+
+
+def test_a_window_restarted_after_the_runs_end_closes_without_the_vehicle(db, bus_pair, clock):
+    """A restart after the run's end (its window's end already past, no vehicle frame coming):
+    the window closes at once, nothing is monitored."""
+    from ecu.common.diagnostics import RunWindow
+
+    a, b = bus_pair
+    rt = Runtime("MCU_R", b, clock, db, handle_signals=False)
+    window = RunWindow(None, 1.0, guard_s=0.1, origin_s=-2.0).attach(rt)
+    side = McuInputSide(rt, "rear", grace_s=0.05)
+    vcu = TxLayer(db, a, "VCU")
+    for k in range(50):
+        vcu.send("VCU_AxleReq_R", {"ReqMode": 1})
+        drain(b, rt.rx, k * 0.01)
+        rt.rx.update(k * 0.01)
+        side.read(k * 0.01)
+    assert window.closed and window.start_s is None
+    assert rt.dtc.active() == [] and rt.dtc.cycle_closed
+
+
 def test_a_tester_reopens_no_closed_run_and_its_dtc_setting_off_still_freezes(db, bus_pair, clock):
     """The run's end closes the fault memory's operation cycle (`FaultMemory.cycle_closed`), a
     flag apart from the UDS DTC setting: after it, a tester's default session (ISO 14229-1: DTC
