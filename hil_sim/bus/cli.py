@@ -33,6 +33,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="virtual clock: hold time 0 until N clocked participants joined")
     parser.add_argument("--end", type=float, default=None, metavar="S",
                         help="virtual clock: open no tick after S seconds (a deterministic end of run)")
+    parser.add_argument("--fault-origin", choices=("start", "plant"), default="start",
+                        help="wall clock: medium fault times count from the server's start (default) or "
+                             "from the vehicle's time 0, the plant's first truth record (the bench's rule)")
     parser.add_argument("-v", "--verbose", action="count", default=0, help="debug log output")
 
 
@@ -48,7 +51,7 @@ def run(args: argparse.Namespace) -> int:
         server = BusServer(channel=args.channel, bitrate=args.bitrate, clock=args.clock, pace=args.pace,
                            socket_path=args.socket, participant_timeout_s=args.participant_timeout,
                            join_timeout_s=args.join_timeout, expect_participants=args.participants,
-                           end_s=args.end, allow_group=args.allow_group)
+                           end_s=args.end, allow_group=args.allow_group, fault_origin=args.fault_origin)
     except ValueError as exc:
         print(f"hil-sim bus: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT

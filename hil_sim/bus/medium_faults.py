@@ -22,7 +22,8 @@ matches the frames of clients opened with that ``node=`` (case-insensitive) and
 the IDs the DBC lists the node as transmitter of.
 
 A fault is active for bus times ``start_s <= t < end_s`` (``end_s`` None or inf:
-forever). Probabilities draw from a generator seeded from the fault text (or the
+forever), counted from ``origin_ns`` (`FaultSet`; 0 but on a wall-clock bench, whose fault
+times are the vehicle's: the bus server's ``fault_origin``). Probabilities draw from a generator seeded from the fault text (or the
 ``seed`` parameter), so a run with the same frames is affected the same way.
 """
 from __future__ import annotations
@@ -165,7 +166,7 @@ class _Active:
                  "delay_ns", "babble_id", "babble_period_ns", "babble_next_ns", "babble_dlc", "count",
                  "probability", "rng", "node_ids")
 
-    def __init__(self, fault: MediumFault, name_to_id: dict, node_ids: dict) -> None:
+    def __init__(self, fault: MediumFault, name_to_id: dict, node_ids: dict, origin_ns: int = 0) -> None:
         kind = _ALIASES.get(str(fault.kind).lower())
         if kind is None:
             raise MediumFaultError(f"medium fault {fault}: unknown kind {fault.kind!r} "
@@ -185,8 +186,9 @@ class _Active:
             self.node_ids = frozenset(node_ids.get(self.node, ()))
         if kind == "busoff" and self.node is None:
             raise MediumFaultError(f"medium fault {fault}: bus-off needs a node name as target")
-        self.start_ns = int(round(fault.start_s * 1e9))
-        self.end_ns = None if fault.end_s is None or math.isinf(fault.end_s) else int(round(fault.end_s * 1e9))
+        self.start_ns = int(round(fault.start_s * 1e9)) + origin_ns
+        self.end_ns = None if fault.end_s is None or math.isinf(fault.end_s) else \
+            int(round(fault.end_s * 1e9)) + origin_ns
         self.probability = float(fault.params.get("probability", 1.0))
         seed = fault.params.get("seed", zlib.crc32(str(fault).encode()))
         self.rng = random.Random(int(seed))
@@ -215,20 +217,34 @@ class _Active:
 class FaultSet:
     """The medium's fault hook: :meth:`apply` per frame, :meth:`babble` per time window."""
 
-    def __init__(self, faults=(), name_to_id: dict | None = None, node_ids: dict | None = None) -> None:
+    def __init__(self, faults=(), name_to_id: dict | None = None, node_ids: dict | None = None,
+                 origin_ns: int = 0) -> None:
         """``name_to_id``: DBC message name -> CAN ID; ``node_ids``: DBC node name -> IDs it sends
-        (a node target matches those IDs and frames from a client of that node name)."""
+        (a node target matches those IDs and frames from a client of that node name);
+        ``origin_ns``: the bus time the faults' times count from (their ``str``/``to_dict`` keep
+        the times as given)."""
         self.name_to_id = dict(name_to_id or {})
         nodes = {str(k).upper(): set(v) for k, v in (node_ids or {}).items()}
         faults = list(faults)
         if len(faults) > MAX_FAULTS:
             raise MediumFaultError(f"{len(faults)} medium faults: at most {MAX_FAULTS} at once")
-        self._items = [_Active(MediumFault.from_obj(f), self.name_to_id, nodes) for f in faults]
+        self.origin_ns = int(origin_ns)
+        self._items = [_Active(MediumFault.from_obj(f), self.name_to_id, nodes, self.origin_ns) for f in faults]
         self._last_data: dict[int, bytes] = {}
         self.error_frames: dict[str, int] = {}
 
     def __bool__(self) -> bool:
         return bool(self._items)
+
+    def set_origin(self, origin_ns: int) -> None:
+        """Count the faults' times from ``origin_ns`` from now on (a better estimate of it)."""
+        shift = int(origin_ns) - self.origin_ns
+        self.origin_ns = int(origin_ns)
+        for a in self._items:
+            a.start_ns += shift
+            a.babble_next_ns = max(a.babble_next_ns, a.start_ns) if a.count else a.start_ns
+            if a.end_ns is not None:
+                a.end_ns += shift
 
     @property
     def faults(self) -> list[MediumFault]:

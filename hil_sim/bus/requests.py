@@ -49,7 +49,10 @@ class RequestsMixin:
                                       "channel's control token")
             if topic.startswith("/plant/") and c.node != self.truth_node:
                 raise P.ProtocolError(f"{topic} comes only from the plant ({self.truth_node}), not {c.node}")
-            rec = P.repack_side_time(body, self.bus_time_ns() if t_ns < 0 else t_ns)
+            stamp_ns = self.bus_time_ns() if t_ns < 0 else t_ns
+            rec = P.repack_side_time(body, stamp_ns)
+            if self._origin_records and topic == self.truth_topic:
+                self._take_fault_origin(stamp_ns, payload)
             lane_rec = rec if as_dict is None else P.payload_side(rec, as_dict)
             for m in self._monitors:
                 if m is not c or m.receive_own:
@@ -117,7 +120,31 @@ class RequestsMixin:
         faults = self.medium.faults
         if faults:
             for fault, what in faults.transitions(t_ns):
-                self.event(f"fault_{what}", t_ns=t_ns, fault=str(fault), spec=fault.to_dict())
+                extra = {} if self.fault_origin == "start" else {"vehicle_t_s": (t_ns - faults.origin_ns) / 1e9}
+                self.event(f"fault_{what}", t_ns=t_ns, fault=str(fault), spec=fault.to_dict(), **extra)
+
+    def _take_fault_origin(self, stamp_ns: int, payload: bytes) -> None:
+        """``fault_origin="plant"``: the plant's truth records (``plant_t_s``: the plant's time,
+        stamped ``stamp_ns`` on arrival) fix the vehicle's time 0 on the bus's time line: the
+        earliest stamp less plant time of its first ``ORIGIN_RECORDS`` (1 s; the first record may
+        come late, its step the slowest). The medium faults given meanwhile take effect at the first
+        (``fault_origin`` events: the first and the final estimate)."""
+        try:
+            plant_t_s = float(P.unpack_json(payload).get("plant_t_s"))
+        except (AttributeError, TypeError, ValueError):
+            return
+        origin_ns = stamp_ns - int(round(plant_t_s * 1e9))
+        self._origin_records -= 1
+        first = self._fault_origin_ns is None
+        if first or origin_ns < self._fault_origin_ns:
+            self._fault_origin_ns = origin_ns
+            if first and self._fault_items is not None:
+                self._set_faults(self._fault_items)
+            elif self.medium.faults:
+                self.medium.faults.set_origin(origin_ns)
+        if first or not self._origin_records:
+            self.event("fault_origin", t_ns=stamp_ns, origin_s=self._fault_origin_ns / 1e9,
+                       final=not self._origin_records)
 
     def _resolve_names(self) -> tuple[dict, dict]:
         """DBC message name -> ID and node name -> IDs it transmits (loaded once, when needed)."""
@@ -167,7 +194,13 @@ class RequestsMixin:
         needs_names = any(isinstance(f.target, str) and not f.target.lower().startswith("0x")
                           and not f.target.isdigit() for f in items)
         names, nodes = self._resolve_names() if needs_names else ({}, {})
-        fs = FaultSet(items, names, nodes)
+        if self._fault_origin_ns is None:        # wall clock, from the vehicle's time 0: not yet
+            FaultSet(items, names, nodes)        # refused now if it cannot be applied later
+            self._fault_items = items
+            self.event("faults_set", faults=[str(f) for f in items], waiting_for="vehicle time 0")
+            return
+        fs = FaultSet(items, names, nodes, origin_ns=self._fault_origin_ns)
+        self._fault_items = items
         self.medium.set_faults(fs)
         self.event("faults_set", faults=[str(f) for f in items])
         self._fault_transitions(self.bus_time_ns())
@@ -190,7 +223,8 @@ class RequestsMixin:
             "overruns": {c.node: c.overruns for c in self._clients.values() if c.overruns},
             "dropped_clients": list(self._dropped[-100:]),
             "bus": self.stats.snapshot(t),
-            "faults": self.medium.faults.counts() if self.medium.faults else [],
+            "faults": self.medium.faults.counts() if self.medium.faults else
+            [{"fault": str(f), "active": False, "frames": 0, "spec": f.to_dict()} for f in self._fault_items or ()],
             "busoff_error_frames": dict(self.medium.faults.error_frames) if self.medium.faults else {},
             "pending_frames": self.medium.pending,
             "medium_dropped": self.medium.dropped,

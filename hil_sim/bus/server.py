@@ -25,7 +25,10 @@ virtual time, so a run also ends the same way (participants then wait in
 
 Wall clock: bus time is ``time.monotonic()`` seconds since the server started
 (the same clock in every process on the host); frames are queued on arrival,
-arbitrated and delivered at the modelled end of their transmission.
+arbitrated and delivered at the modelled end of their transmission. With
+``fault_origin="plant"`` (the bench's wall clock) medium fault times are the
+vehicle's: they count from the plant's time 0 (its first ``/plant/truth`` record's
+stamp minus its ``plant_t_s``; a ``fault_origin`` event), and no fault acts before it.
 
 Every client has a bounded queue of outgoing frames (``max_queue``, and at
 most ``max_total_queue`` over all clients); a frame that does not fit is
@@ -79,6 +82,11 @@ DEFAULT_MAX_PENDING = 200_000       # frames queued on the medium (beyond: dropp
 MAX_BITRATE = 10_000_000            # bit/s (CAN FD data phases reach 8 Mbit/s)
 MAX_TIMEOUT_S = 3600.0              # participant, join and stall timeouts
 MAX_PACE = 1000.0
+TRUTH_TOPIC = "/plant/truth"        # the plant's ground truth (plant.truth.TRUTH_TOPIC)
+# where medium fault times count from: "start" the bus time (the virtual clock's is the vehicle's
+# time); "plant" (wall clock) the vehicle's time 0, the plant's first truth record minus its time
+FAULT_ORIGINS = ("start", "plant")
+ORIGIN_RECORDS = 100                # "plant": the vehicle's time 0 from the earliest of this many truth records
 _LOG = logging.getLogger("hil_sim.bus")
 
 __all__ = ["BusServer", "BusServerError", "BusSecurityError", "MAX_PACE", "ROLES", "HELLO_TIMEOUT_S",
@@ -106,9 +114,11 @@ class BusServer(AdmissionMixin, SessionMixin, BarrierMixin, DeliveryMixin, Reque
                  allow_group: str | None = None, max_clients: int = DEFAULT_MAX_CLIENTS,
                  max_total_queue: int = DEFAULT_MAX_TOTAL_QUEUE, max_pending: int = DEFAULT_MAX_PENDING,
                  stall_timeout_s: float | None = None, hello_timeout_s: float = HELLO_TIMEOUT_S,
-                 truth_node: str = "PLANT") -> None:
+                 truth_node: str = "PLANT", fault_origin: str = "start") -> None:
         if clock not in ("virtual", "wall"):
             raise ValueError(f"clock {clock!r}: expected 'virtual' or 'wall'")
+        if fault_origin not in FAULT_ORIGINS:
+            raise ValueError(f"fault origin {fault_origin!r}: expected one of {', '.join(FAULT_ORIGINS)}")
         if pace is not None and not (isinstance(pace, (int, float)) and math.isfinite(pace)
                                      and 0 < pace <= MAX_PACE):
             raise ValueError(f"pace {pace}: expected a positive real-time factor up to {MAX_PACE:g}")
@@ -138,6 +148,13 @@ class BusServer(AdmissionMixin, SessionMixin, BarrierMixin, DeliveryMixin, Reque
         self.stall_timeout_s = float(stall_timeout_s if stall_timeout_s is not None else participant_timeout_s)
         self.hello_timeout_s = float(hello_timeout_s)
         self.truth_node = truth_node
+        self.truth_topic = TRUTH_TOPIC
+        # the bus time medium fault times count from: 0, or (wall clock, "plant") the vehicle's
+        # time 0, unknown (None) until the plant's first truth record (`_take_fault_origin`)
+        self.fault_origin = "plant" if fault_origin == "plant" and clock == "wall" else "start"
+        self._fault_origin_ns: int | None = None if self.fault_origin == "plant" else 0
+        self._fault_items: list | None = None      # the medium faults given (kept while they wait)
+        self._origin_records = ORIGIN_RECORDS if self.fault_origin == "plant" else 0   # truth records still read
         self._token: str | None = None
         self._names: dict[str, Peer] = {}          # node name -> its connection (unique)
         self._lossless: list[Peer] = []
