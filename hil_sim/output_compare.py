@@ -79,12 +79,17 @@ def fault_windows(rec, db) -> list[FaultWindow]:
     for m in db.messages:
         for n in m.senders or ():
             by_node.setdefault(n, set()).add(m.frame_id)
+    # a wall-clock bench's fault times are the vehicle's: on the recording's (bus) time line they
+    # count from the bus server's ``fault_origin`` (the plant's time 0; its last estimate)
+    origins = [float(e["origin_s"]) for e in rec.events or [] if e.get("kind") == "fault_origin"
+               and isinstance(e.get("origin_s"), (int, float))]
+    origin = origins[-1] if origins else 0.0
     out = []
     for s in specs:
         kind, target = str(s.get("kind")), str(s.get("target", ""))
-        start = float(s.get("start_s") or 0.0)
+        start = float(s.get("start_s") or 0.0) + origin
         end = s.get("end_s")
-        end = float("inf") if end is None else float(end)
+        end = float("inf") if end is None else float(end) + origin
         params = s.get("params") or {}
         if kind == "delay":
             end += float(params.get("ms", 0.0)) / 1000.0

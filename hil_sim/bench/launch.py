@@ -216,6 +216,11 @@ class Launch:
             return []
         return ["--run-start-monotonic", repr(self.t_run_origin)]
 
+    def vehicle_time_s(self) -> float | None:
+        """Wall clock: the vehicle's time now (seconds since the start gate opened, `t_run_origin`;
+        None before it opened), what process fault times count from."""
+        return None if self.t_run_origin is None else time.monotonic() - self.t_run_origin
+
     def write_plant_setup(self) -> None:
         """The plant's part of the scenario into the run folder (the plant process reads it)."""
         write_setup(self.cfg.scenario.plant_setup(), self.out / PLANT_SETUP_FILE)
@@ -275,6 +280,8 @@ class Launch:
                 argv += ["--participant-timeout", repr(PARTICIPANT_TIMEOUT_S)]
             if cfg.pace:
                 argv += ["--pace", str(cfg.pace)]
+            if self.wall_start_gate():     # medium fault times are the vehicle's, as on the virtual clock
+                argv += ["--fault-origin", "plant"]
             self.server = Child("bus", argv, self.logs / "bus.log")
             self.server.start(env)
             self._wait_for_socket(sock)

@@ -5,7 +5,9 @@ last log lines; a wall-clock timeout does too; Ctrl-C / SIGTERM stop everything
 within 2 s and still finalise the recording. Process faults (kill, pause, restart)
 are applied here: on the virtual clock kill/restart, from the command line or sent with
 `hil-sim inject` while the bench runs, at their exact time by a clocked participant
-(`hil_sim.process_faults`), else (wall clock) when the watch loop sees their time pass.
+(`hil_sim.process_faults`), else (wall clock) by the watch loop at their time on the vehicle's
+clock: seconds since the start gate opened (`Launch.vehicle_time_s`, the plant's time 0), as the
+bus server counts medium faults from the plant's time 0 (``--fault-origin plant``).
 """
 from __future__ import annotations
 
@@ -156,7 +158,8 @@ class Bench:
                     if f.kind == "pause" and not math.isinf(f.end_s):
                         pending.append((f.end_s, "end", f))
                     pending.sort(key=lambda item: item[0])
-                while pending and self.sim_time_s >= pending[0][0]:
+                now_s = self._fault_clock_s()
+                while pending and now_s is not None and now_s >= pending[0][0]:
                     _, phase, fault = pending.pop(0)
                     self._apply_process_fault(fault, phase)
                 plant = launch.children["plant"]
@@ -180,9 +183,18 @@ class Bench:
                 if launch.server is not None and not launch.server.alive():
                     raise BenchFailure("the bus server died unexpectedly; last log lines:\n" + launch.server.tail())
                 self._check_round(deadline, duration)
-                time.sleep(WATCH_PERIOD_S)
+                now_s = self._fault_clock_s()
+                due_in = pending[0][0] - now_s if pending and now_s is not None else WATCH_PERIOD_S
+                time.sleep(min(WATCH_PERIOD_S, max(0.0, due_in)))    # a fault acts at its time
             progress.update(launch.rec_thread.sim_time_s)
         self._check_fault_timer(duration)
+
+    def _fault_clock_s(self) -> float | None:
+        """The time the watch loop's process faults count on: the vehicle's (wall clock with the
+        start gate: seconds since it opened; None before), else the recording's bus time."""
+        if self.launch.wall_start_gate():
+            return self.launch.vehicle_time_s()
+        return self.sim_time_s
 
     def _check_round(self, deadline: float, duration_s: float) -> None:
         """The checks of every watch round that both bench modes share: the recorder, the fault
@@ -247,8 +259,11 @@ class Bench:
         child = launch.children.get(fault.target)
         if child is None or self.stopping:
             return
+        vehicle_t_s = self._fault_clock_s() if t_s is None and launch.wall_start_gate() else None
         t_s = self.sim_time_s if t_s is None else t_s
         event = {"kind": "fault", "fault": fault.to_dict(), "phase": phase, "t_s": t_s}
+        if vehicle_t_s is not None:       # wall clock: when it acted on the vehicle's time line
+            event["vehicle_t_s"] = round(vehicle_t_s, 6)
         if fault.kind == "kill":
             child.expected_exit = True
             child.signal(signal.SIGKILL)
