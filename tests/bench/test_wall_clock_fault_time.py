@@ -56,13 +56,16 @@ def test_a_wall_clock_drop_leaves_its_gap_at_the_vehicle_time_it_names(runs):
 def test_a_wall_clock_restart_acts_at_the_vehicle_time_it_names(runs):
     rec = runs["restart"]
     origin = _origin(rec)
-    (e,) = [e for e in rec.events if e.get("kind") == "fault" and e["fault"]["kind"] == "restart"]
-    assert abs(e["t_s"] - origin - 1.5) <= TOL_S, e                 # on the plant's time line
-    assert abs(e["vehicle_t_s"] - 1.5) <= TOL_S, e                  # when it acted, as recorded
     # the new VCU connected after the vehicle's 1.5 s (before: as the gate opened, at its time 0)
     connects = [x["t_s"] - origin for x in rec.events if x.get("source") == "bus"
                 and x.get("kind") == "client_connected" and x.get("node") == "VCU"]
     assert len(connects) == 2 and connects[1] >= 1.5 - TOL_S, connects
+    # on the plant's time line the first VCU's frames run up to 1.5 s and stop there
+    t = np.asarray(rec.message("VCU_AxleReq_F").t_s) - origin
+    last_old = float(t[t < connects[1]].max())
+    assert abs(last_old - 1.5) <= TOL_S, last_old
+    (e,) = [e for e in rec.events if e.get("kind") == "fault" and e["fault"]["kind"] == "restart"]
+    assert abs(e["vehicle_t_s"] - 1.5) <= TOL_S, e                  # when it acted, as recorded
     assert rec.truth["plant_t_s"][-1] >= 2.9                   # the vehicle drove on to its end
 
 
