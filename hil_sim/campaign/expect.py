@@ -7,6 +7,12 @@
 "expected U0100 at MCU_F within 30 ms of 2.000 s; first seen at 2.060 s".
 Detection time = first ``dtc`` event of the expected code at the expected node at or after
 the fault's start, minus the start (COORD.md, "fault reaction table").
+
+Every time these checks compare is on one time line per run, the vehicle's (`time_base`): the
+fault's ``start_s``, an ``after_s``, the messages' seconds. On the virtual clock all of a run's
+times already are (one bus time). On the wall clock an ECU's event ``t_s`` is on its own clock and
+the signals on the recording's (bus) time line: both are converted at the edge (`TimeBase`), and a
+fault counts from when it acted (its ``fault_activated`` / ``fault`` event).
 """
 from __future__ import annotations
 
@@ -94,10 +100,161 @@ def applies_to(exp: Expectation, scenario: dict | None) -> bool:
     return not (lat.get("mode") == "path" and lat.get("path") == "straight")
 
 
+# ------------------------------------------------------------------ the run's time base
+LIFE_BREAK_S = 0.5      # an ECU's event clock going back by more than this: a new process (restart)
+
+
+@dataclass(frozen=True)
+class TimeBase:
+    """The one time line of a run's checks: the vehicle's. ``identity`` (virtual clock, or a run
+    without the wall clock's records): every time is taken as it is. Wall clock: ``origin_s`` is
+    the vehicle's time 0 on the recording's (bus) time line (the bus server's last ``fault_origin``,
+    else the plant's truth stamps less ``plant_t_s``); ``dtcs`` the ``dtc`` events with ``t_s`` on
+    the vehicle's line (the ECU's clock taken onto the bus line by the smallest log time less
+    ``t_s`` of that node's events of the same process life, ``t_ecu_s`` the time as sent);
+    ``acts``: (fault key, vehicle time it first acted) from the fault events."""
+
+    identity: bool = True
+    origin_s: float = 0.0
+    dtcs: tuple = ()
+    acts: tuple = ()
+
+    def signal_s(self, t):
+        """Times on the recording's line (signals, truth) -> the vehicle's."""
+        return t if self.identity else np.asarray(t, float) - self.origin_s
+
+    def fault_start_s(self, fault) -> float:
+        """When ``fault`` acted, on the vehicle's line (its ``start_s`` when no event says)."""
+        if not self.identity:
+            want = _fault_key(fault)
+            for key, t in self.acts:
+                if key == want:
+                    return t
+        return fault.start_s
+
+
+IDENTITY = TimeBase()
+
+
+def _run_clock(run) -> str:
+    rec = getattr(run, "rec", None)
+    clock = (getattr(rec, "meta", None) or {}).get("clock") if rec is not None else None
+    if clock is None:
+        try:
+            clock = (run.summary or {}).get("clock")
+        except Exception:  # noqa: BLE001 - a run without a summary: its recording's word only
+            clock = None
+    return str(clock or "virtual")
+
+
+def _fault_key(f) -> tuple | None:
+    """(kind, target, start, end) of a fault spec (a `FaultSpec`, or a dict: its ``to_dict`` or the
+    bus server's medium form), for finding the fault's events."""
+    d = f if isinstance(f, dict) else {"kind": getattr(f, "kind", None), "target": getattr(f, "target", None),
+                                       "start_s": getattr(f, "start_s", None), "end_s": getattr(f, "end_s", None)}
+    try:
+        kind, target = str(d["kind"]), d.get("target")
+        start = round(float(d.get("start_s") or 0.0), 9)
+        end = d.get("end_s")
+        end = math.inf if end is None else round(float(end), 9)
+    except (KeyError, TypeError, ValueError):
+        return None
+    if kind == "babble":
+        target = None                            # the bus names its babbler "BABBLER"
+    elif isinstance(target, str) and target.lower().startswith("0x"):
+        try:
+            target = int(target, 16)
+        except ValueError:
+            pass
+    return kind, target, start, end
+
+
+def time_base(run) -> TimeBase:
+    """The run's `TimeBase` (computed once per run object)."""
+    tb = getattr(run, "_expect_time_base", None)
+    if tb is not None:
+        return tb
+    tb = _make_time_base(run)
+    try:
+        run._expect_time_base = tb
+    except AttributeError:
+        pass
+    return tb
+
+
+def _make_time_base(run) -> TimeBase:
+    rec = getattr(run, "rec", None)
+    if _run_clock(run) != "wall" or rec is None:
+        return IDENTITY
+    events = list(getattr(rec, "events", None) or [])
+    logs = list(getattr(rec, "event_log_s", None) or [])
+    if len(logs) != len(events):
+        return IDENTITY                          # no log times: nothing to convert with
+    origins = [float(e["origin_s"]) for e in events if e.get("kind") == "fault_origin"
+               and isinstance(e.get("origin_s"), (int, float))]
+    if origins:
+        origin = origins[-1]
+    else:
+        origin = 0.0
+        truth = getattr(rec, "truth", None)
+        if truth is not None and truth.has("plant_t_s") and truth.n:
+            pt = np.asarray(truth["plant_t_s"], float)
+            ok = np.isfinite(pt)
+            if ok.any():
+                origin = float(np.min(np.asarray(truth.t_s, float)[ok] - pt[ok]))
+    # an ECU's clock onto the bus line, per node and process life (a restart starts a new clock)
+    by_node: dict = {}
+    for e, lt in sorted(zip(events, logs), key=lambda x: x[1]):
+        node = e.get("node")
+        if node is None or e.get("source") == "bus" or not isinstance(e.get("t_s"), (int, float)):
+            continue
+        lives = by_node.setdefault(node, [])
+        t = float(e["t_s"])
+        if not lives or t < lives[-1]["last"] - LIFE_BREAK_S:
+            lives.append({"last": t, "offset": lt - t, "events": []})
+        life = lives[-1]
+        life["last"] = t
+        life["offset"] = min(life["offset"], lt - t)
+        life["events"].append(e)
+    dtcs = []
+    for lives in by_node.values():
+        for life in lives:
+            for e in life["events"]:
+                if e.get("kind") == "dtc":
+                    t_ecu = float(e["t_s"])
+                    dtcs.append({**e, "t_s": t_ecu + life["offset"] - origin, "t_ecu_s": t_ecu})
+    dtcs.sort(key=lambda e: e["t_s"])
+    acts: dict = {}
+    for e, lt in zip(events, logs):
+        kind = e.get("kind")
+        if kind == "fault_activated":            # the bus server's: its t_s is on the bus line
+            key, t = _fault_key(e.get("spec")), float(e.get("t_s", lt)) - origin
+        elif kind == "fault" and e.get("phase") == "start" and isinstance(e.get("vehicle_t_s"), (int, float)):
+            key, t = _fault_key(e.get("fault")), float(e["vehicle_t_s"])
+        else:
+            continue
+        if key is not None and key not in acts:
+            acts[key] = t
+    return TimeBase(False, origin, tuple(dtcs), tuple(acts.items()))
+
+
+def fault_start_s(run, fault) -> float:
+    """When ``fault`` acted on the run's time line (`time_base`): its ``start_s`` on the virtual clock."""
+    return time_base(run).fault_start_s(fault)
+
+
+def run_dtc_events(run, code: str | None = None, node: str | None = None) -> list[dict]:
+    """The run's ``dtc`` events with ``t_s`` on its time line (`time_base`), in time order."""
+    tb = time_base(run)
+    if tb.identity:
+        return run.dtc_events(code, node) if (code, node) != (None, None) else run.dtc_events()
+    return [e for e in tb.dtcs if (code is None or e.get("code") == code) and (node is None or e.get("node") == node)]
+
+
 # ------------------------------------------------------------------ checks on a run
 def first_dtc(run, code: str, node: str, after_s: float):
     """Time of the first ``dtc`` event ``code`` at ``node`` at or after ``after_s`` (None: never)."""
-    for e in run.dtc_events(code, node):
+    for e in run_dtc_events(run, code, node):
         t = float(e.get("t_s") or 0.0)
         if t >= after_s - 1e-9:
             return t
@@ -108,6 +265,7 @@ def first_value_time(run, signal: str, value, after_s: float):
     """First time at or after ``after_s`` that ``signal`` has ``value`` (a number or a DBC value
     name; None: never)."""
     t, v = run.signal(signal)
+    t = time_base(run).signal_s(t)
     want = run.signal_value(signal, value)
     hit = np.flatnonzero((t >= after_s - 1e-9) & np.isclose(v.astype(float), want, rtol=0.0, atol=1e-9))
     return float(t[hit[0]]) if hit.size else None
@@ -145,7 +303,7 @@ def evaluate(run, fault, exp: Expectation) -> dict:
            # the scenario's own [pass] criteria (summary.json "passed"): reported, not the campaign's
            # outcome, which is the fault expectation's (a faulted run may miss a lane-change target)
            "criteria_ok": bool(s.get("passed"))}
-    dtcs = run.dtc_events()
+    dtcs = run_dtc_events(run)
     if fault is None:                        # baseline: a clean run stores no DTC and completes
         out["dtc"] = " ".join(sorted({f"{e.get('code')}@{e.get('node')}" for e in dtcs}))
         out["detected"] = bool(dtcs)
@@ -156,7 +314,7 @@ def evaluate(run, fault, exp: Expectation) -> dict:
             out["why"].append(f"not completed ({s.get('completed_reason') or s.get('failure') or '?'})")
         out["passed"] = ok
         return out
-    start = fault.start_s
+    start = fault_start_s(run, fault)
     out["dtc"] = exp.dtc
     ok = True
     t_det = None
@@ -215,7 +373,7 @@ def assert_dtc(run, code: str, node: str, within_ms: float, after_s: float = 0.0
     t = first_dtc(run, code, node, after_s)
     if t is None or (t - after_s) * 1e3 > within_ms + 1e-6:
         seen = sorted({f"{e.get('code')}@{e.get('node')} ({float(e.get('t_s') or 0):.3f} s)"
-                       for e in run.dtc_events()})
+                       for e in run_dtc_events(run)})
         msg = dtc_message(code, node, within_ms, after_s, t)
         if t is None and seen:
             msg += f" (DTCs stored: {', '.join(seen[:6])})"
@@ -224,7 +382,7 @@ def assert_dtc(run, code: str, node: str, within_ms: float, after_s: float = 0.0
 
 
 def assert_no_dtc(run, after_s: float = 0.0) -> None:
-    evs = [e for e in run.dtc_events() if float(e.get("t_s") or 0.0) >= after_s]
+    evs = [e for e in run_dtc_events(run) if float(e.get("t_s") or 0.0) >= after_s]
     if evs:
         first = evs[0]
         raise AssertionError(f"expected no DTC after {after_s:.3f} s; {len(evs)} stored, the first "
@@ -249,9 +407,10 @@ def assert_safe_state(run, state: str) -> None:
 def assert_reaction(run, fault, exp: Expectation) -> None:
     """Everything the expectation asks: detection within the limit, the signal reactions, the safe state."""
     t_det = None
+    start = fault_start_s(run, fault)
     if exp.dtc:
-        t_det = assert_dtc(run, exp.dtc, exp.dtc_node, exp.detect_within_ms, fault.start_s)
-    ref = t_det if t_det is not None else fault.start_s
+        t_det = assert_dtc(run, exp.dtc, exp.dtc_node, exp.detect_within_ms, start)
+    ref = t_det if t_det is not None else start
     for sig, value, within_ms in exp.reaction:
-        assert_signal(run, sig, value, within_ms, ref, search_from_s=fault.start_s)
+        assert_signal(run, sig, value, within_ms, ref, search_from_s=start)
     assert_safe_state(run, exp.safe_state)

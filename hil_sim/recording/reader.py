@@ -151,6 +151,9 @@ class Recording:
     truncated: bool = False            # read with allow_truncated from a file without footer
     truncation_reason: str = ""
     trace_sha256: str | None = None    # with read_recording(trace_hash=True): see there
+    # the log time [s] of each of ``events`` (same order): when the record reached the recording's
+    # (bus) time line; an ECU's event ``t_s`` is on its own clock on the wall clock
+    event_log_s: list[float] = field(default_factory=list)
 
     def message(self, name: str) -> Table:
         try:
@@ -612,6 +615,7 @@ def _assemble(p: Path, msgs: list, metadata: list, *, require_truth: bool, chann
     truth_rows: list[dict] = []
     truth_times: list[float] = []
     events: list[dict] = []
+    event_log_s: list[float] = []
     meta: dict = {}
     side: dict[str, list[dict]] = defaultdict(list)
     frame_cols = None                        # the frame topic's columns (`_frame_columns`)
@@ -661,6 +665,7 @@ def _assemble(p: Path, msgs: list, metadata: list, *, require_truth: bool, chann
             for (_j, m), b in zip(items, rows):
                 b.setdefault("t_s", m.log_time / 1e9)
             events = rows
+            event_log_s = [m.log_time / 1e9 for _j, m in items]
         elif topic == TOPIC_META:
             for b in rows:
                 if isinstance(b, dict):
@@ -717,4 +722,5 @@ def _assemble(p: Path, msgs: list, metadata: list, *, require_truth: bool, chann
     return Recording(path=p, channel=channel, frames=frames, messages=messages, truth=truth,
                      events=events, meta=meta, topics=dict(topics), side=dict(side),
                      recorder_stats=stats, truncated=truncated, truncation_reason=reason,
-                     trace_sha256=trace.hexdigest() if trace is not None else None)
+                     trace_sha256=trace.hexdigest() if trace is not None else None,
+                     event_log_s=event_log_s)
