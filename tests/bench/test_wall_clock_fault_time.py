@@ -53,6 +53,25 @@ def test_a_wall_clock_drop_leaves_its_gap_at_the_vehicle_time_it_names(runs):
 
 
 @pytest.mark.slow
+def test_a_wall_clock_drop_is_detected_within_its_window_by_assert_dtc(runs):
+    # the MCU's dtc event is on its own process clock, the fault on the vehicle's: assert_dtc
+    # takes both onto one line (before: the MCU's clock read as vehicle time, over a second off)
+    from hil_sim.campaign.expect import assert_dtc, expectation_for, fault_start_s
+    from hil_sim.campaign.runs import BenchRun
+    from hil_sim.core.faults import FaultSpec
+
+    rec = runs["drop"]
+    run = BenchRun(rec.path.parent, recording=rec)
+    fault = FaultSpec.parse("drop:VCU_AxleReq_F@1.0-1.5")
+    exp = expectation_for(fault)
+    assert (exp.dtc, exp.dtc_node) == ("U0100", "MCU_F")
+    start = fault_start_s(run, fault)
+    assert abs(start - 1.0) <= TOL_S                       # when it acted, from its event
+    t = assert_dtc(run, exp.dtc, exp.dtc_node, exp.detect_within_ms + TOL_S * 1e3, after_s=start)
+    assert t > start
+
+
+@pytest.mark.slow
 def test_a_wall_clock_restart_acts_at_the_vehicle_time_it_names(runs):
     rec = runs["restart"]
     origin = _origin(rec)
