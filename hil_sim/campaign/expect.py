@@ -101,7 +101,7 @@ def applies_to(exp: Expectation, scenario: dict | None) -> bool:
 
 
 # ------------------------------------------------------------------ the run's time base
-LIFE_BREAK_S = 0.5      # an ECU's event clock going back by more than this: a new process (restart)
+LIFE_BREAK_S = 1e-6     # an ECU's event clock going back (in arrival order): a new process (restart)
 
 
 @dataclass(frozen=True)

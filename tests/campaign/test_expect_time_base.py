@@ -26,7 +26,7 @@ TRANSIT = 0.0005        # ECU event -> bus stamp
 FAULT = "drop:VCU_AxleReq_F@1.0-1.5"
 
 
-def _write_run(out, clock: str = "wall", origin_event: bool = True):
+def _write_run(out, clock: str = "wall", origin_event: bool = True, restart_at: float | None = None):
     db = load_dbc()
     st = db.get_message_by_name("MCU_F_Status")
     out.mkdir(parents=True, exist_ok=True)
@@ -55,7 +55,12 @@ def _write_run(out, clock: str = "wall", origin_event: bool = True):
                              "spec": {"kind": "drop", "target": "VCU_AxleReq_F", "start_s": 1.0, "end_s": 1.5,
                                       "params": {}}, "vehicle_t_s": 1.002}))
         det_ecu = 1.0255 + ORIGIN - ECU0 - TRANSIT
-        events.append((det_ecu + ECU0 + 0.003, {"t_s": det_ecu, "node": "MCU_F", "kind": "dtc", "code": "U0100",
+        if restart_at is not None:                     # MCU_F restarted at bus restart_at: a new clock 0
+            events.append((restart_at + 0.05 + TRANSIT, {"t_s": 0.05, "node": "MCU_F", "kind": "rx_status",
+                                                         "message": "VCU_AxleReq_F", "status": "never"}))
+            det_ecu = 1.0255 + ORIGIN - restart_at - TRANSIT
+        clock0 = ECU0 if restart_at is None else restart_at
+        events.append((det_ecu + clock0 + 0.003, {"t_s": det_ecu, "node": "MCU_F", "kind": "dtc", "code": "U0100",
                                                 "active": True, "count": 1, "first_s": det_ecu, "last_s": det_ecu}))
         for lt, e in sorted(events, key=lambda x: x[0]):
             rec.write_side("/events", lt, e)
@@ -84,6 +89,14 @@ def test_wall_run_without_origin_event_takes_the_plants_truth_stamps(tmp_path):
     assert time_base(run).origin_s == pytest.approx(ORIGIN + 0.0002)
     row = evaluate(run, fault, expectation_for(fault))
     assert row["within_limit"] is True and row["reaction_ok"] is True, row["why"]
+
+
+def test_a_restarted_ecus_new_clock_is_taken_onto_the_bus_line_on_its_own(tmp_path):
+    # MCU_F restarted at bus 1.2 s (vehicle 0.4 s): its DTC at its new clock's 0.6250 s is the vehicle's 1.0255 s
+    run, fault = _write_run(tmp_path / "wall", restart_at=1.2)
+    (e,) = [e for e in time_base(run).dtcs if e["code"] == "U0100"]
+    assert e["t_ecu_s"] == pytest.approx(0.625) and e["t_s"] == pytest.approx(1.0255, abs=1e-6)
+    assert evaluate(run, fault, expectation_for(fault))["detection_ms"] == 23.5
 
 
 def test_virtual_clock_takes_every_time_as_it_is(tmp_path):
