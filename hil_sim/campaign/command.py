@@ -36,6 +36,32 @@ def _fail(msg: str) -> int:
 
 
 def run(args: argparse.Namespace) -> int:
+    early = _start_fork_server_early(args)
+    try:
+        return _run(args)
+    finally:
+        if early:
+            from hil_sim.campaign.zygote import POOL
+
+            POOL.close()         # a campaign that ran no runs (bad input): its fork server killed
+
+
+def _start_fork_server_early(args: argparse.Namespace) -> bool:
+    """A local in-process campaign that will run: its fork server starts warming now, while this
+    process reads the matrix (reading it imports numpy, cantools and the DBC: ~0.4 CPU-s that the
+    first runs otherwise waited for on top of the warm-up). Not on --resume (perhaps no run)."""
+    if args.dry_run or args.resume or args.processes or args.executor != "local" or not args.out \
+            or args.jobs < 1:
+        return False
+    from hil_sim.campaign.zygote import POOL, fork_available
+
+    if not fork_available():
+        return False
+    POOL.prestart()
+    return True
+
+
+def _run(args: argparse.Namespace) -> int:
     from hil_sim.campaign.matrix import MatrixError, code_version, input_hash, load_matrix
 
     try:

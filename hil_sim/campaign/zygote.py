@@ -70,7 +70,9 @@ class Zygote:
     """The campaign's handle on one zygote process, which serves several runs at a time
     (`start_run`): a thread reads its messages and hands each run its own."""
 
-    def __init__(self) -> None:
+    def __init__(self, wait: bool = True) -> None:
+        """Start the zygote; ``wait``: until it is warm (`await_ready`), else it warms meanwhile
+        and the first `ZygotePool.take` waits for it."""
         code = "from hil_sim.campaign.zygote import serve; serve()"
         env = child_env()
         env[RESTORE_ENV] = json.dumps({k: os.environ.get(k) for k in ONE_THREAD_ENV})
@@ -82,11 +84,18 @@ class Zygote:
         self._runs_lock = threading.Lock()
         self._tags = itertools.count(1)
         self._gone = False                          # its messages ended: it died or was closed
+        self.ready = False                          # it said it is warm (`await_ready`)
+        if wait:
+            self.await_ready()
+
+    def await_ready(self) -> None:
+        """Wait until the zygote is warm, then follow its messages; `ZygoteError` if it is not."""
         msg = self._read(READY_TIMEOUT_S)
         if msg is None or "ready" not in msg:
             why = (msg or {}).get("error", "it exited at start" if self.proc.poll() is not None else "no answer")
             self.close()
             raise ZygoteError(f"the campaign's fork server did not start: {why}")
+        self.ready = True
         threading.Thread(target=self._dispatch, name="zygote-messages", daemon=True).start()
 
     def alive(self) -> bool:
@@ -168,7 +177,10 @@ class Zygote:
         return run
 
     def close(self) -> None:
-        """End of input: the zygote stops its children (if any) and exits."""
+        """End of input: the zygote stops its children (if any) and exits; one still warming up
+        (it has no children) is killed."""
+        if not self.ready and self.proc.poll() is None:
+            self.proc.kill()
         try:
             self.proc.stdin.close()
         except OSError:
@@ -230,9 +242,27 @@ class ZygotePool:
     def current(self) -> Zygote | None:
         return self._zygote
 
+    def prestart(self) -> None:
+        """Start this process's zygote now without waiting for its warm-up (the campaign, before
+        it reads its matrix): the first `take` waits for it; `close` kills it if still warming."""
+        with self._lock:
+            if self._zygote is None and not self.broken:
+                try:
+                    self._zygote = Zygote(wait=False)
+                except OSError as exc:
+                    self.broken = str(exc)
+
     def take(self) -> Zygote | None:
         with self._lock:
             z = self._zygote
+            if z is not None and not z.ready:       # started by `prestart`: warm it up to the end
+                try:
+                    z.await_ready()
+                except (ZygoteError, OSError) as exc:
+                    self.broken = str(exc)
+                    self._zygote = None
+                    return None
+                return z
             if z is not None and z.alive():
                 return z
             dead, z, self._zygote = z, None, None
@@ -423,6 +453,9 @@ def serve() -> None:
     zygote_pid = os.getpid()
     say({"ready": zygote_pid})
     _serve_runs(rfd, wake_r, own_fds, zygote_pid, say, stop)
+    # every child reaped and reported: exit without tearing the warmed interpreter down (its
+    # module and object teardown, ~0.15 s, is on the campaign's path to its report)
+    os._exit(0)
 
 
 class _Child:

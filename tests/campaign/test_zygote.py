@@ -153,3 +153,44 @@ def test_the_campaign_prepares_its_fork_server_and_plotting_while_it_sets_up(for
                          text=True, timeout=300)
     assert out.returncode == 0, out.stderr[-2000:]
     assert out.stdout.split() == ["plotting", "True", "zygote", str(fork_runs)], out.stdout
+
+
+def test_the_campaign_starts_its_fork_server_before_it_reads_the_matrix_and_kills_it_on_bad_input(
+        tmp_path, monkeypatch):
+    """A local in-process campaign starts its fork server warming before it reads the matrix (the
+    reading is then beside the warm-up, not before it); a matrix that does not read leaves no
+    fork server behind (killed while it warms, not waited for)."""
+    import argparse
+
+    from hil_sim.campaign import command, matrix
+    from hil_sim.core.exitcodes import EXIT_BAD_INPUT
+
+    POOL.close()
+    seen = []
+
+    def bad_matrix(path):
+        seen.append(POOL.current)
+        raise matrix.MatrixError(f"{path}: not a matrix")
+
+    monkeypatch.setattr(matrix, "load_matrix", bad_matrix)
+    args = argparse.Namespace(matrix="m.toml", out=str(tmp_path / "c"), jobs=2, executor="local", scheduler=None,
+                              dry_run=False, resume=False, processes=False, quiet=True)
+    assert command.run(args) == EXIT_BAD_INPUT
+    zygote = seen[0]
+    assert zygote is not None and not zygote.ready      # warming while the matrix was read
+    assert not zygote.alive() and POOL.current is None
+    assert zygote.proc.returncode == -signal.SIGKILL    # killed, not waited for until warm
+    args.processes = True                               # no fork server for --processes
+    seen.clear()
+    assert command.run(args) == EXIT_BAD_INPUT and seen == [None]
+
+
+def test_a_prestarted_fork_server_serves_runs_and_exits_cleanly_at_the_end(tmp_path):
+    POOL.close()
+    POOL.prestart()
+    zygote = POOL.current
+    assert zygote is not None and not zygote.ready
+    row = execute.run_job(_job(0), str(tmp_path / "a"))
+    assert row["status"] == "ok" and POOL.current is zygote and zygote.ready, row
+    POOL.close()
+    assert zygote.proc.returncode == 0 and POOL.current is None
