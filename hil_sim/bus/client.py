@@ -671,7 +671,20 @@ class HilSimBus(can.BusABC):
             raise self._no_server()
         data = bytes(data)
         n = len(data)
-        self._send_frame(self._checked_fields(can_id, P.F_EXT if is_extended_id else 0, n, data))
+        flags = P.F_EXT if is_extended_id else 0
+        if can_id.__class__ is int and 0 <= can_id <= (0x1FFFFFFF if flags else 0x7FF) and n <= 8:
+            fields = (can_id, flags, n, data)   # what `_checked_fields` returns for it (a classic frame)
+        else:
+            fields = self._checked_fields(can_id, flags, n, data)
+        if self._lane and self._in_tick:
+            # `_send_frame` -> `_send_items` inside a tick, inline (every frame a node sends): buffered
+            # until the tick's DONE; a buffer that would reach its bound takes the general path
+            with self._send_lock:
+                buf = self._txbuf
+                if len(buf) < TX_BUFFER_ITEMS - 1:
+                    buf.append(fields)
+                    return
+        self._send_frame(fields)
 
     def send_many(self, msgs) -> None:
         """Send several frames in one socket write (they are queued together, in this order)."""

@@ -163,7 +163,14 @@ class Medium:
             self.dropped += 1
             return
         self._n += 1
-        heapq.heappush(arrivals, (t_ns, self._n, frame, bits_of(frame) if self.bitrate else 0))
+        if not self.bitrate:
+            bits = 0
+        elif frame.flags & _ERR_OR_FD:
+            bits = bits_of(frame)
+        else:                   # `bits_of` of a classic frame, inline (every frame)
+            flags = frame.flags
+            bits = exact_frame_bits(frame.can_id, (flags & F_EXT) != 0, frame.dlc, frame.data, (flags & F_RTR) != 0)
+        heapq.heappush(arrivals, (t_ns, self._n, frame, bits))
 
     @property
     def pending(self) -> int:

@@ -20,6 +20,7 @@ import selectors
 import time
 
 from . import protocol as P
+from .frame import BusFrame
 from .peer import Peer
 
 LOSSLESS_FACTOR = 4                 # a lossless client's hard limit, in multiples of its queue limit,
@@ -85,8 +86,14 @@ class SessionMixin:
                 if item.__class__ is tuple:
                     # a frame of an in-process node's structured lane (fields the client checked
                     # with `P.check_frame`): the FRAME record's sender checks, then the medium
-                    self._check_frame_sender(c)
-                    self._enqueue_frame(c, *item)
+                    # (`_check_frame_sender` and `_enqueue_frame`, inline: every frame)
+                    if not c.hello or c.role == "control":
+                        self._check_frame_sender(c)
+                    can_id, flags, dlc, data = item
+                    c.seq += 1
+                    c.tx_frames += 1
+                    self.medium.enqueue(BusFrame(can_id, flags & ~P.F_OWN, dlc, data, cid, c.node, c.seq),
+                                        self._arrival_ns)
                     continue
                 if item.__class__ is int:    # DONE(next wake), as `_handle` takes the record
                     self._on_done(c, P.check_time(item, "DONE wake", allow_none=True))

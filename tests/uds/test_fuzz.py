@@ -172,3 +172,29 @@ def test_malformed_iso_tp_is_dropped_or_answered_per_the_standard():
     tester.send(bytes((0x22, 0xF1, 0x90, 0xF1, 0x89)))
     resp = _exchange(uds, clock, wire, tester)[-1]
     assert resp[:3] == b"\x62\xF1\x90" and len(resp) == 3 + 17 + 2 + 8
+
+
+def test_an_idle_link_stays_idle_without_looking_at_can_isotp_until_a_frame_or_a_response_reaches_it():
+    """`IsoTpLink.process` on a link that was idle at its last look and has had nothing since
+    (no frame, no response queued) changes nothing and does not look into can-isotp's queues; a
+    frame or a response wakes it (requests and multi-frame answers still go through)."""
+    rt, uds, clock, wire, tester = _node("VCU")
+    assert uds.link.process() == []                     # idle: remembered
+    stack = uds.link.stack
+    queues = (stack.tx_queue, stack.rx_queue)
+
+    class Untouchable:
+        def empty(self):
+            raise AssertionError("an idle link looked into can-isotp's queues")
+
+    stack.tx_queue = stack.rx_queue = Untouchable()
+    for _ in range(3):
+        clock.t += 0.01
+        uds.task(clock.t)
+    stack.tx_queue, stack.rx_queue = queues
+    tester.send(b"\x22\xF1\x90")                        # VIN: a multi-frame answer
+    got = _exchange(uds, clock, wire, tester)
+    assert got and got[-1][:3] == b"\x62\xF1\x90", [g.hex() for g in got]
+    tester.send(b"\x3E\x00")                            # and the next request after it
+    got = _exchange(uds, clock, wire, tester)
+    assert got == [b"\x7E\x00"], [g.hex() for g in got]

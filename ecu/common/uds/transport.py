@@ -82,6 +82,9 @@ class IsoTpLink:
                   "wait_func": lambda s: None, "logger_name": "ecu.isotp"}
         self.stack = _ClockedTransport(self._rxfn, self._txfn, address, error_handler=self._on_error,
                                        params=params, now_s=now_s)
+        # `_idle` held since it was last found true: nothing has reached the stack since (a frame,
+        # a response), and an idle stack runs no timer, so `process` would change nothing still
+        self._quiet = False
 
     # -- can-isotp callbacks -----------------------------------------------------------
     def _rxfn(self, timeout: float):
@@ -104,6 +107,7 @@ class IsoTpLink:
             self._on_error(ValueError("not a classic data frame"))
             return
         self.frames_in += 1
+        self._quiet = False
         self._rxq.append(isotp.CanMessage(arbitration_id=msg.arbitration_id, dlc=len(msg.data),
                                           data=bytes(msg.data), extended_id=False))
 
@@ -130,7 +134,10 @@ class IsoTpLink:
 
     def process(self) -> list[bytes]:
         """Run the ISO-TP state machines; returns the complete requests received."""
+        if self._quiet:
+            return []
         if self._idle():
+            self._quiet = True
             return []
         stack = self.stack
         for _ in range(_MAX_PASSES):
@@ -147,6 +154,7 @@ class IsoTpLink:
 
     def send(self, payload: bytes) -> None:
         """Queue a response; its frames leave in this and the following `process` calls."""
+        self._quiet = False
         if self.stack.transmitting():
             self.stack.stop_sending()           # a new response replaces one the tester abandoned
         self.stack.send(bytes(payload))
