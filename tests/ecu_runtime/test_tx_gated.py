@@ -7,6 +7,7 @@ from __future__ import annotations
 import math
 import random
 import struct
+import threading
 
 import can
 import pytest
@@ -112,6 +113,9 @@ def test_send_fields_sends_what_send_sends(lane, monkeypatch, tmp_path):
         def __init__(self) -> None:          # no server: only the encoding path is exercised
             self._lost = False
             self._lane = lane
+            self._in_tick = False
+            self._txbuf: list = []
+            self._send_lock = threading.Lock()
             self.items: list = []
 
         def _send_items(self, items, now=False) -> None:
@@ -127,6 +131,12 @@ def test_send_fields_sends_what_send_sends(lane, monkeypatch, tmp_path):
         a.send_fields(can_id, ext, data)
         b.send(can.Message(arbitration_id=can_id, is_extended_id=ext, data=data, check=False))
     assert a.items == b.items and len(a.items) == 4
+    if lane:                                 # inside a tick: the tick's buffer gets those tuples
+        a._in_tick = True
+        for can_id, ext, data in [(0x100, False, bytearray(8)), (0x1FFFFFFF, True, bytearray(range(8)))]:
+            a.send_fields(can_id, ext, data)
+        assert a._txbuf == [b.items[0], b.items[3]] and len(a.items) == 4
+        a._in_tick = False
     for can_id, ext, data in [(0x800, False, bytearray(1)), (0x100, False, bytearray(9))]:
         with pytest.raises(ValueError) as ea:
             a.send_fields(can_id, ext, data)
