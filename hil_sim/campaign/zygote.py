@@ -336,6 +336,25 @@ def warm() -> None:
 
     if compiled_default():
         make_stepper(load_params())     # numba's compiled code loaded from its cache (or compiled)
+    _warm_node_start_up()
+
+
+def _warm_node_start_up() -> None:
+    """What each run's nodes would otherwise do first in every forked child, done once here
+    with the shipped files (each is kept by content or constants, so a run with other files
+    does its own as before): the calibration's and the UDS tables' parses (`parse_toml`), the
+    package version the UDS nodes report, and a VCU built on the shipped calibration (with numba
+    loaded: its compiled tyre-force observer step and that step's check against the numpy form
+    on these constants, `ecu.control.coo_fx_compiled`)."""
+    from ecu.common.uds.node import software_version
+    from ecu.common.uds.tables import load_uds_tables
+    from ecu.control.calibration import load_calibration
+    from ecu.vcu.process import build_controller, build_parser
+
+    load_calibration()
+    load_uds_tables()
+    software_version()
+    build_controller(build_parser().parse_args([]))
 
 
 def _restore_env() -> None:

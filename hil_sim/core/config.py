@@ -273,21 +273,51 @@ def _message(exc: msgspec.ValidationError, data, root) -> str:
 def convert(data: Any, type_: type[T], source: str) -> T:
     """Validate parsed data (dicts, lists, scalars) into ``type_``; `ConfigError` naming
     ``source`` and the key path on the first problem."""
-    root = msgspec.inspect.type_info(type_)
+    # the type's description (`msgspec.inspect.type_info`, ~10 ms for a calibration) is what
+    # the messages need: built only for one
     bad = _non_finite(data)
     if bad is not None:
-        t = _type_at(root, bad)
+        t = _type_at(msgspec.inspect.type_info(type_), bad)
         if t is not None:
             raise ConfigError(f"{source}: {key_path(bad)}: expected {describe(t)}, got "
                               f"{show(_value_at(data, bad))}")
     try:
         out = msgspec.convert(data, type_, strict=True)
     except msgspec.ValidationError as exc:
-        raise ConfigError(f"{source}: {_message(exc, data, root)}") from None
+        raise ConfigError(f"{source}: {_message(exc, data, msgspec.inspect.type_info(type_))}") from None
     if bad is not None:        # a NaN the type accepted (e.g. inside an untyped table)
         raise ConfigError(f"{source}: {key_path(bad)}: expected a finite number, got "
                           f"{show(_value_at(data, bad))}")
     return out
+
+
+_PARSED: dict[bytes, dict] = {}      # a TOML document's bytes -> what tomllib made of them
+_PARSED_MAX = 64                     # documents kept (a bench reads a handful, several times)
+
+
+def parse_toml(raw: bytes) -> dict:
+    """``tomllib.load`` of a file whose bytes are ``raw`` (the same result and the same errors),
+    parsed once per process for the same bytes: a copy of that parse (the in-process bench's
+    nodes read the same calibration and UDS tables six times; a campaign's fork server parses
+    them before it forks)."""
+    got = _PARSED.get(raw)
+    if got is None:
+        got = tomllib.loads(raw.decode())      # what tomllib.load does with the file's bytes
+        if len(_PARSED) >= _PARSED_MAX:
+            _PARSED.clear()
+        _PARSED[raw] = got
+    return _copy_toml(got)
+
+
+def _copy_toml(value):
+    """A copy of a TOML document's value: its tables and arrays new, the rest (str, int, float,
+    bool, the datetime types: immutable) shared, as `copy.deepcopy` would give (~5x its speed)."""
+    cls = value.__class__
+    if cls is dict:
+        return {k: _copy_toml(v) for k, v in value.items()}
+    if cls is list:
+        return [_copy_toml(v) for v in value]
+    return value
 
 
 def read_toml(path: str | Path, what: str = "file") -> dict:
@@ -295,7 +325,7 @@ def read_toml(path: str | Path, what: str = "file") -> dict:
     p = Path(path)
     try:
         with open(p, "rb") as fh:
-            return tomllib.load(fh)
+            return parse_toml(fh.read())
     except FileNotFoundError:
         raise ConfigError(f"{p}: file: expected an existing {what}, got nothing at that path") from None
     except tomllib.TOMLDecodeError as exc:

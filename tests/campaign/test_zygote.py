@@ -194,3 +194,31 @@ def test_a_prestarted_fork_server_serves_runs_and_exits_cleanly_at_the_end(tmp_p
     assert row["status"] == "ok" and POOL.current is zygote and zygote.ready, row
     POOL.close()
     assert zygote.proc.returncode == 0 and POOL.current is None
+
+
+def test_the_fork_servers_warm_up_leaves_its_forks_no_calibration_or_uds_table_to_parse(monkeypatch):
+    """After `warm` (what the fork server does before it forks) the nodes' start-up reads of the
+    shipped calibration and UDS tables parse nothing (the same bytes were parsed in the warm-up),
+    and the VCU's compiled observer step is checked already for the shipped calibration."""
+    import tomllib
+
+    from ecu.common.uds.tables import load_uds_tables
+    from ecu.control.calibration import load_calibration
+    from hil_sim.campaign.zygote import warm
+    from hil_sim.core import config
+
+    warm()
+
+    def no_parse(_s):
+        raise AssertionError("parsed again after the warm-up")
+
+    monkeypatch.setattr(config.tomllib, "loads", no_parse)
+    assert load_calibration().source.endswith("calibration.toml")
+    assert load_uds_tables().vin
+    assert tomllib.loads is no_parse
+    import sys
+
+    from ecu.control import coo_fx_compiled
+
+    if "numba" in sys.modules:                          # the compiled plant loaded it: the VCU's step too
+        assert any(coo_fx_compiled._CHECKED.values())

@@ -65,3 +65,29 @@ def test_files(tmp_path):
     p.write_text("gain = nan\n")
     with pytest.raises(ConfigError, match=r"x\.toml: gain: expected a number, got nan"):
         load(p, Doc)
+
+
+def test_read_toml_parses_the_same_bytes_once_and_hands_out_copies(tmp_path, monkeypatch):
+    """The same document's bytes are parsed once per process (the in-process bench's nodes read
+    the same calibration six times, a campaign's forks read what their fork server parsed); each
+    read gets its own copy, and other bytes are parsed anew."""
+    import tomllib
+
+    from hil_sim.core import config
+
+    p = tmp_path / "doc.toml"
+    p.write_text('name = "once"\n[t]\nl = [1, {y = 2.5}]\nwhen = 1979-05-27T07:32:00Z\n')
+    first = read_toml(p)
+    parses = []
+    real = tomllib.loads
+    monkeypatch.setattr(config.tomllib, "loads", lambda s: parses.append(s) or real(s))
+    again = read_toml(p)
+    assert parses == [] and again == first == real(p.read_text())
+    assert again is not first and again["t"] is not first["t"] and again["t"]["l"][1] is not first["t"]["l"][1]
+    again["t"]["l"].append(3)                           # a reader's change stays its own
+    assert read_toml(p) == first
+    p.write_text('name = "twice"\n')
+    assert read_toml(p) == {"name": "twice"} and len(parses) == 1
+    p.write_text("name = \n")
+    with pytest.raises(ConfigError, match=r"doc\.toml: toml: expected valid TOML"):
+        read_toml(p)

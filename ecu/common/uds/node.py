@@ -24,6 +24,7 @@ calibration in effect, or a value written with 0x2E (kept in the NVM section
 from __future__ import annotations
 
 import dataclasses
+import functools
 import hashlib
 import json
 import logging
@@ -42,7 +43,9 @@ RESET_REASON = "ecu_reset"
 FUNCTIONAL_MESSAGE = "UDS_Func_Req"
 
 
+@functools.lru_cache(maxsize=1)
 def software_version() -> str:
+    """The package's version (read from its installed metadata once per process: ~15 ms a read)."""
     try:
         from importlib.metadata import version
 

@@ -14,6 +14,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from ecu.common.dtc import dtc_number
+from hil_sim.core.config import parse_toml
 
 DATA_PATH = Path(__file__).resolve().parents[2] / "data" / "uds.toml"
 NODES = ("VCU", "MCU_F", "MCU_R")
@@ -170,7 +171,7 @@ def load_uds_tables(path: str | Path | None = None) -> UdsTables:
     p = Path(path) if path is not None else DATA_PATH
     try:
         with open(p, "rb") as fh:
-            data = tomllib.load(fh)
+            data = parse_toml(fh.read())      # tomllib.load, parsed once per process for the same bytes
     except FileNotFoundError:
         raise UdsTableError(f"{p}: diagnostic table file not found") from None
     except tomllib.TOMLDecodeError as exc:
