@@ -27,6 +27,7 @@ from .frame import BusFrame
 from .medium_faults import FaultSet
 from .protocol import F_ERR, F_EXT, F_FD, F_RTR
 from .timing import ERROR_FRAME_BITS, exact_frame_bits, fd_frame_bits, frame_bits
+from .timing_compiled import compiled_frame_bits
 
 
 _ERR_OR_FD = F_ERR | F_FD
@@ -130,6 +131,14 @@ class Medium:
         self._babble_from = 0
         self.max_pending = max_pending   # frames waiting for the bus (None: unbounded)
         self.dropped = 0                 # frames refused because max_pending were waiting
+        self._compiled_bits = None       # `use_compiled_bits`: the compiled exact length, else the Python form
+
+    def use_compiled_bits(self) -> bool:
+        """Compute classic frames' exact lengths with the compiled form from now on, where it is
+        available (numba loaded in this process, its check passed: `hil_sim.bus.timing_compiled`;
+        the same numbers as the Python form). True when it is."""
+        self._compiled_bits = compiled_frame_bits()
+        return self._compiled_bits is not None
 
     @property
     def faults(self) -> FaultSet:
@@ -169,7 +178,11 @@ class Medium:
             bits = bits_of(frame)
         else:                   # `bits_of` of a classic frame, inline (every frame)
             flags = frame.flags
-            bits = exact_frame_bits(frame.can_id, (flags & F_EXT) != 0, frame.dlc, frame.data, (flags & F_RTR) != 0)
+            data = frame.data
+            if self._compiled_bits is not None and data.__class__ is bytes:
+                bits = self._compiled_bits(frame.can_id, flags, frame.dlc, data)
+            else:
+                bits = exact_frame_bits(frame.can_id, (flags & F_EXT) != 0, frame.dlc, data, (flags & F_RTR) != 0)
         heapq.heappush(arrivals, (t_ns, self._n, frame, bits))
 
     @property

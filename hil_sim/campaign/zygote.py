@@ -336,6 +336,9 @@ def warm() -> None:
 
     if compiled_default():
         make_stepper(load_params())     # numba's compiled code loaded from its cache (or compiled)
+        from hil_sim.bus.timing_compiled import compiled_frame_bits
+
+        compiled_frame_bits()           # the medium's compiled frame length, checked (numba is loaded)
     _warm_node_start_up()
 
 

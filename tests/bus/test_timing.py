@@ -4,6 +4,7 @@ from __future__ import annotations
 import random
 
 import can
+import pytest
 
 from hil_sim.bus.timing import (ERROR_FRAME_BITS, count_stuff_bits, crc15, frame_bits, message_bits,
                                 stuffed_region, worst_case_bits)
@@ -121,3 +122,44 @@ def test_table_driven_frame_bits_equal_the_string_definition():
         rtr = rng.random() < 0.1
         region = stuffed_region(can_id, ext, dlc, data, rtr)
         assert frame_bits(can_id, ext, dlc, data, rtr) == len(region) + count_stuff_bits(region) + TAIL_BITS
+
+
+def test_the_compiled_exact_length_is_the_python_one_and_the_in_process_medium_uses_it(monkeypatch):
+    """`hil_sim.bus.timing_compiled`: the compiled exact length equals `exact_frame_bits` on random
+    frames of both formats, remote frames and payloads of another length than the DLC; a medium
+    takes it once asked (the in-process server asks at its first tick) and queues the same bit
+    lengths with it; ``HILSIM_BUS_COMPILED=0`` keeps the Python form."""
+    import random
+
+    pytest.importorskip("numba")
+    from hil_sim.bus.frame import BusFrame
+    from hil_sim.bus.medium import Medium
+    from hil_sim.bus.protocol import F_EXT, F_RTR
+    from hil_sim.bus.timing import exact_frame_bits
+    from hil_sim.bus.timing_compiled import compiled_frame_bits
+
+    kernel = compiled_frame_bits(True)
+    assert kernel is not None
+    rng = random.Random(7)
+    frames = []
+    for _ in range(3000):
+        ext = rng.random() < 0.4
+        dlc = rng.randrange(16)
+        flags = (F_EXT if ext else 0) | (F_RTR if rng.random() < 0.1 else 0)
+        data = bytes(rng.choice((0, 0xFF, rng.randrange(256))) for _ in range(rng.choice((dlc, min(dlc, 8), 3))))
+        frames.append((rng.randrange((0x1FFFFFFF if ext else 0x7FF) + 1), flags, dlc, data))
+    for can_id, flags, dlc, data in frames:
+        assert kernel(can_id, flags, dlc, data) == exact_frame_bits(can_id, bool(flags & F_EXT), dlc, data,
+                                                                    bool(flags & F_RTR)), (can_id, flags, dlc, data)
+    queued = []
+    for compiled in (False, True):
+        m = Medium(bitrate=500_000)
+        assert m.use_compiled_bits() is True
+        if not compiled:
+            m._compiled_bits = None
+        for i, (can_id, flags, dlc, data) in enumerate(frames[:200]):
+            m.enqueue(BusFrame(can_id, flags, min(dlc, 8), data[:8], 1, "n", i), 1000 * i)
+        queued.append(sorted((t, n, bits) for t, n, _f, bits in m._arrivals))
+    assert queued[0] == queued[1]
+    monkeypatch.setenv("HILSIM_BUS_COMPILED", "0")
+    assert compiled_frame_bits() is None and Medium(bitrate=500_000).use_compiled_bits() is False
