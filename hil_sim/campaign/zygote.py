@@ -346,7 +346,8 @@ def _warm_node_start_up() -> None:
     """What each run's nodes would otherwise do first in every forked child, done once here
     with the shipped files (each is kept by content or constants, so a run with other files
     does its own as before): the calibration's and the UDS tables' parses (`parse_toml`), the
-    package version the UDS nodes report, and a VCU built on the shipped calibration (with numba
+    package version the UDS nodes report, every DBC message's codec and one-pass encoder
+    (`hil_sim.core.tx.prepare`), and a VCU built on the shipped calibration (with numba
     loaded: its compiled tyre-force observer step and that step's check against the numpy form
     on these constants, `ecu.control.coo_fx_compiled`)."""
     from ecu.common.uds.node import software_version
@@ -354,10 +355,14 @@ def _warm_node_start_up() -> None:
     from ecu.control.calibration import load_calibration
     from ecu.vcu.process import build_controller, build_parser
 
+    from hil_sim.core.dbc import load_dbc
+    from hil_sim.core.tx import prepare
+
     load_calibration()
     load_uds_tables()
     software_version()
     build_controller(build_parser().parse_args([]))
+    prepare(load_dbc())                 # every message's codec and one-pass encoder
 
 
 def _restore_env() -> None:

@@ -153,8 +153,22 @@ def gated_encoder(codec: FrameCodec, defaults: dict, bounds: dict, late: str | N
     src.append(f"        return bytearray(word.to_bytes({message.length}, 'little'))")
     src.append("    except Exception:  # not covered: the caller's general path decides")
     src.append("        return None")
-    exec(compile("\n".join(src), f"<gated encoder {message.name}>", "exec"), ns)
+    exec(_code("\n".join(src), f"<gated encoder {message.name}>"), ns)
     return ns["gated"]
+
+
+_CODE: dict[tuple[str, str], object] = {}     # (source, filename) -> its code object
+
+
+def _code(source: str, filename: str):
+    """``compile(source, filename, "exec")``, once per process for the same text (each node's
+    TX layer writes the same gated encoders; a campaign's fork server compiles them before it
+    forks): the code object is shared, each ``exec`` makes its functions in its own namespace."""
+    key = (source, filename)
+    code = _CODE.get(key)
+    if code is None:
+        code = _CODE[key] = compile(source, filename, "exec")
+    return code
 
 
 def _compile(message, tx: tuple, rx: tuple):
@@ -194,5 +208,5 @@ def _compile(message, tx: tuple, rx: tuple):
             expr = f"({expr})"
         items.append(f"{name!r}: {expr}" if scale is None else f"{name!r}: {expr} * _ds{k} + _do{k}")
     dec.append("    return {" + ", ".join(items) + "}")
-    exec(compile("\n".join(enc + [""] + dec), f"<FrameCodec {message.name}>", "exec"), ns)
+    exec(_code("\n".join(enc + [""] + dec), f"<FrameCodec {message.name}>"), ns)
     return ns["encode"], ns["decode"]

@@ -57,6 +57,14 @@ class _TxEntry:
                                    STATUS_COUNTER if self.status_counter is not None else None)
 
 
+def prepare(db) -> None:
+    """Build each of ``db``'s messages' codec and one-pass encoder once (`FrameCodec`,
+    `gated_encoder`: kept per message and per source text), so that the TX and RX layers built
+    later in this process, or in its forks, find them (the campaign's fork server calls it)."""
+    for message in db.messages:
+        _TxEntry(message)
+
+
 class TxLayer:
     """Packs and sends DBC messages as ``node``.
 

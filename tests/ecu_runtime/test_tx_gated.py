@@ -150,3 +150,28 @@ def test_send_fields_sends_what_send_sends(lane, monkeypatch, tmp_path):
         with pytest.raises(struct.error):
             b.send(can.Message(arbitration_id=can_id, data=bytearray(1), check=False))
     assert len(a.items) == len(b.items) == 4
+
+
+def test_a_message_s_encoders_are_compiled_once_per_process(monkeypatch):
+    """`hil_sim.core.tx.prepare` (the campaign's fork server) builds every message's codec and
+    one-pass encoder; TX layers built after it compile nothing and encode the same bytes."""
+    from hil_sim.core import codec
+    from hil_sim.core.dbc import load_dbc
+    from hil_sim.core.tx import TxLayer, prepare
+
+    db = load_dbc()
+    prepare(db)
+    before = TxLayer(db, None, "VCU", check_sender=False)
+
+    def no_compile(*_a, **_k):
+        raise AssertionError("compiled again")
+
+    monkeypatch.setattr(codec, "compile", no_compile, raising=False)
+    after = TxLayer(db, None, "VCU", check_sender=False)
+    for m in db.messages:
+        a, b = before.entry(m.name), after.entry(m.name)
+        assert (a.gated is None) == (b.gated is None)
+        if a.gated is not None:
+            assert a.gated is not b.gated                   # each entry its own function
+            late = a.status_counter
+            assert a.gated({}, late) == b.gated({}, late)
