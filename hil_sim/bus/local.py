@@ -459,8 +459,8 @@ class LocalServer(BusServer):
 
     def _open_tick(self, t: int) -> None:
         if self.first_tick_wall is None:
-            # every node has started (the plant has loaded numba, if it uses it): the medium's
-            # compiled frame length, part of the start-up (`hil_sim.bus.timing_compiled`)
+            # every node has started (a numba host's plant has loaded it): the medium's compiled
+            # frame length, part of the start-up (`hil_sim.bus.timing_compiled`)
             self.medium.use_compiled_bits()
             self.first_tick_wall = time.monotonic()
             self.first_tick_cpu = time.process_time()

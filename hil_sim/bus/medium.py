@@ -135,8 +135,8 @@ class Medium:
 
     def use_compiled_bits(self) -> bool:
         """Compute classic frames' exact lengths with the compiled form from now on, where it is
-        available (numba loaded in this process, its check passed: `hil_sim.bus.timing_compiled`;
-        the same numbers as the Python form). True when it is."""
+        on and available (a numba host, its check passed: `hil_sim.bus.timing_compiled`; the same
+        numbers as the Python form). True when it is."""
         self._compiled_bits = compiled_frame_bits()
         return self._compiled_bits is not None
 

@@ -1,5 +1,6 @@
-"""`exact_frame_bits` compiled with numba, for the medium of a process that has numba loaded
-already (the in-process bench and the campaign's forked runs, whose plant loads it).
+"""`exact_frame_bits` compiled with numba, for the medium of a process that runs numba's code
+anyway (its host declared it, `hil_sim.core.numba_jit.numba_host`: the in-process bench and the
+campaign's forked runs with the plant's compiled path on).
 
 The kernel walks the stuffed region bit by bit (SOF, arbitration and control fields, data,
 CRC-15) with the stuffing rule and the CRC register of `hil_sim.bus.timing` (integer
@@ -8,14 +9,13 @@ against the Python `exact_frame_bits` on a fixed set of frames before handing it
 difference or failure: None, and the medium keeps the Python form). It takes a frame whose
 payload is ``bytes`` and whose id and dlc are in range (every frame the server validated); the
 medium passes anything else to the Python form. ``HILSIM_BUS_COMPILED=1|0`` forces it on or
-off (default: on where numba is loaded).
+off (default: on in a numba host).
 """
 from __future__ import annotations
 
 import logging
 import os
 import random
-import sys
 
 from .protocol import F_EXT, F_RTR
 from .timing import CRC15_POLY, TAIL_BITS, exact_frame_bits
@@ -105,23 +105,25 @@ def python_bits(can_id: int, flags: int, dlc: int, data: bytes) -> int:
     return exact_frame_bits(can_id, (flags & F_EXT) != 0, dlc, data, (flags & F_RTR) != 0)
 
 
-def compiled_default() -> bool | None:
-    """``HILSIM_BUS_COMPILED``: ``1`` on, ``0`` off, unset or ``auto`` (None): on where numba is
-    loaded already."""
+def compiled_default() -> bool:
+    """``HILSIM_BUS_COMPILED``: ``1`` on, ``0`` off, unset or ``auto``: on exactly when this
+    process's host declared that it runs numba's code anyway (`numba_host`; the rule of the
+    VCU's compiled step, ecu/control/coo_fx_compiled.py), never by which module imported numba."""
     v = os.environ.get("HILSIM_BUS_COMPILED", "auto").strip().lower()
     if v in ("", "auto"):
-        return None
+        from hil_sim.core.numba_jit import numba_host
+
+        return numba_host()
     return v not in ("0", "no", "off", "false")
 
 
 def compiled_frame_bits(compiled: bool | None = None):
     """The compiled ``f(can_id, flags, dlc, data)`` of a classic frame (``flags``: its FRAME flags
-    without `F_ERR` / `F_FD`; ``data``: bytes), checked against `exact_frame_bits`; None when off (``compiled``, default `compiled_default`; None:
-    when numba is loaded already), numba fails or the check finds a difference."""
+    without `F_ERR` / `F_FD`; ``data``: bytes), checked against `exact_frame_bits` once per
+    process; None when off (``compiled``, default `compiled_default`), numba fails or the check
+    finds a difference."""
     if compiled is None:
         compiled = compiled_default()
-    if compiled is None:
-        compiled = "numba" in sys.modules
     if not compiled:
         return None
     if not _KERNEL:

@@ -338,18 +338,20 @@ def warm() -> None:
         make_stepper(load_params())     # numba's compiled code loaded from its cache (or compiled)
         from hil_sim.bus.timing_compiled import compiled_frame_bits
 
-        compiled_frame_bits()           # the medium's compiled frame length, checked (numba is loaded)
-    _warm_node_start_up()
+        # the medium's compiled frame length, loaded and checked: the forks' in-process benches
+        # declare themselves numba hosts (the plant's compiled path on) and take it
+        compiled_frame_bits(True)
+    _warm_node_start_up(numba_host=compiled_default())
 
 
-def _warm_node_start_up() -> None:
+def _warm_node_start_up(numba_host: bool) -> None:
     """What each run's nodes would otherwise do first in every forked child, done once here
     with the shipped files (each is kept by content or constants, so a run with other files
     does its own as before): the calibration's and the UDS tables' parses (`parse_toml`), the
     package version the UDS nodes report, every DBC message's codec and one-pass encoder
-    (`hil_sim.core.tx.prepare`), and a VCU built on the shipped calibration (with numba
-    loaded: its compiled tyre-force observer step and that step's check against the numpy form
-    on these constants, `ecu.control.coo_fx_compiled`)."""
+    (`hil_sim.core.tx.prepare`), and a VCU built on the shipped calibration (``numba_host``, the
+    plant's compiled path on: its compiled tyre-force observer step and that step's check
+    against the numpy form on these constants, `ecu.control.coo_fx_compiled`)."""
     from ecu.common.uds.node import software_version
     from ecu.common.uds.tables import load_uds_tables
     from ecu.control.calibration import load_calibration
@@ -358,10 +360,18 @@ def _warm_node_start_up() -> None:
     from hil_sim.core.dbc import load_dbc
     from hil_sim.core.tx import prepare
 
+    from hil_sim.core.numba_jit import set_numba_host
+
     load_calibration()
     load_uds_tables()
     software_version()
-    build_controller(build_parser().parse_args([]))
+    # as a fork's in-process bench declares it (`hil_sim.inprocess`), so that the VCU built here
+    # takes the compiled step its runs will take; the declaration withdrawn after
+    old = set_numba_host(numba_host)
+    try:
+        build_controller(build_parser().parse_args([]))
+    finally:
+        set_numba_host(old)
     prepare(load_dbc())                 # every message's codec and one-pass encoder
 
 

@@ -127,8 +127,9 @@ def test_table_driven_frame_bits_equal_the_string_definition():
 def test_the_compiled_exact_length_is_the_python_one_and_the_in_process_medium_uses_it(monkeypatch):
     """`hil_sim.bus.timing_compiled`: the compiled exact length equals `exact_frame_bits` on random
     frames of both formats, remote frames and payloads of another length than the DLC; a medium
-    takes it once asked (the in-process server asks at its first tick) and queues the same bit
-    lengths with it; ``HILSIM_BUS_COMPILED=0`` keeps the Python form."""
+    of a numba host takes it once asked (the in-process server asks at its first tick) and queues
+    the same bit lengths with it; ``HILSIM_BUS_COMPILED=0``, or no host declaration, keeps the
+    Python form."""
     import random
 
     pytest.importorskip("numba")
@@ -151,15 +152,27 @@ def test_the_compiled_exact_length_is_the_python_one_and_the_in_process_medium_u
     for can_id, flags, dlc, data in frames:
         assert kernel(can_id, flags, dlc, data) == exact_frame_bits(can_id, bool(flags & F_EXT), dlc, data,
                                                                     bool(flags & F_RTR)), (can_id, flags, dlc, data)
+    from hil_sim.core.numba_jit import set_numba_host
+
     queued = []
-    for compiled in (False, True):
-        m = Medium(bitrate=500_000)
-        assert m.use_compiled_bits() is True
+    old = set_numba_host(True)              # the in-process bench's declaration
+    try:
+        mediums = [Medium(bitrate=500_000), Medium(bitrate=500_000)]
+        assert all(m.use_compiled_bits() for m in mediums)
+    finally:
+        set_numba_host(old)
+    for compiled, m in zip((False, True), mediums):
         if not compiled:
             m._compiled_bits = None
         for i, (can_id, flags, dlc, data) in enumerate(frames[:200]):
             m.enqueue(BusFrame(can_id, flags, min(dlc, 8), data[:8], 1, "n", i), 1000 * i)
         queued.append(sorted((t, n, bits) for t, n, _f, bits in m._arrivals))
     assert queued[0] == queued[1]
-    monkeypatch.setenv("HILSIM_BUS_COMPILED", "0")
-    assert compiled_frame_bits() is None and Medium(bitrate=500_000).use_compiled_bits() is False
+    set_numba_host(False)                   # no host declaration: the Python form
+    try:
+        assert Medium(bitrate=500_000).use_compiled_bits() is False
+        monkeypatch.setenv("HILSIM_BUS_COMPILED", "0")
+        set_numba_host(True)
+        assert compiled_frame_bits() is None and Medium(bitrate=500_000).use_compiled_bits() is False
+    finally:
+        set_numba_host(old)
