@@ -46,9 +46,9 @@ def _starts(rng, t_end_ms: int, phase_ms: int, period_ms: int = 10) -> set:
 
 def run_with_task_timing(name: str, t_end_s: float, timing_seed: int, cal=None):
     """Closed loop with random task phases and start delays; rows (t, pedal, fx_total, vx, min wheel
-    slip, lateral deviation, shift F, shift R, axle force F, axle force R) at each VCU task, the
-    axle force being what the shift's walking-pace bound uses; ``cal``: a calibration (default: the
-    shipped one)."""
+    slip, lateral deviation, shift F, shift R, axle force F, axle force R, max wheel slip, the road's
+    offer sum(mu_w Fz_w)) at each VCU task, the axle force being what the shift's walking-pace bound
+    uses; ``cal``: a calibration (default: the shipped one)."""
     from hil_sim.scenario import load_scenario
     from plant.sim import PlantSim
     rng = np.random.default_rng(timing_seed)
@@ -88,7 +88,9 @@ def run_with_task_timing(name: str, t_end_s: float, timing_seed: int, cal=None):
                          min(tr[f"slip_ratio_{w}"] for w in ("fl", "fr", "rl", "rr")), tr["lateral_deviation_m"],
                          vcu.lsd["F"].shift_n, vcu.lsd["R"].shift_n,
                          min(vcu.last_force_n["F"], vcu.coo_fx["F"].axle_force_n),
-                         min(vcu.last_force_n["R"], vcu.coo_fx["R"].axle_force_n)])
+                         min(vcu.last_force_n["R"], vcu.coo_fx["R"].axle_force_n),
+                         max(tr[f"slip_ratio_{w}"] for w in ("fl", "fr", "rl", "rr")),
+                         sum(tr[f"mu_{w}"] * tr[f"fz_{w}_n"] for w in ("fl", "fr", "rl", "rr"))])
         for a in "FR":
             if k not in mcu_starts[a]:
                 continue
