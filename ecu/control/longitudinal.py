@@ -381,7 +381,14 @@ class SlipLimiter:
         if self.grip_hold_s > 0.0:
             self.grip_hold_s -= self.ts_s
             exit_err = max(exit_err, c.feedforward_error)
-        if self._grip_phase(err, exit_err, regulating and self.noise_share > 0.0):
+        # ``grip_walking_measured`` (off in the shipped calibration): at walking pace, both wheels alike, the
+        # search and the ramp on the measured slip. The prediction's slip-rate term there carries the 15-25 Hz
+        # wheel oscillation and the wall clock's held and doubled ESC samples (+-0.02 against a grip threshold
+        # 0.7 s* of 0.011-0.02), so the 80 ms search seldom completes. Only while alike: on split friction it
+        # ramped against the ice wheel (split-mu-ice-left 3947 -> 3791 N). README issue 15 (20)
+        walking_grip = (c.grip_walking_measured and self.vx_m_s < c.launch_regulation_speed_m_s
+                        and self.wheels_alike)
+        if self._grip_phase(self.err_now if walking_grip else err, exit_err, regulating and self.noise_share > 0.0):
             if c.grip_rate_1_s > 0.0:
                 self.allowed_n += c.grip_rate_1_s * cap * self.ts_s
             else:                                            # 0: hand the demand back at once

@@ -273,10 +273,23 @@ class VcuController:
         first cut (two slips near 0 or both negative: lo >= 0.5 hi cannot hold) and a few N of shift
         the noise started did too, so the regulation handed the axle to the fuzzy rate while its wheels
         were driven backwards (launch-low-mu noisy seeds 6, 7, 12, 16, 21, 26, 29: slip -0.10 to -0.18
-        at 0.55-0.7 s). On a noise-free sensor the share is exactly 0: the ratio test alone."""
+        at 0.55-0.7 s). On a noise-free sensor the share is exactly 0: the ratio test alone.
+
+        ``launch_regulation_alike_width`` (None: off, the shipped calibration): also two slips within it of
+        each other. The ratio test is for split friction (hi >> lo) and fails for two equal slips at or
+        under 0 (after every cut at walking pace), which hands the axle to the fuzzy rate every few tasks
+        and restarts the grip search at each hand-over: an axle whose capacity was learnt low at an early
+        engagement then stays starved. Task-timing loop (launch-low-mu 6.3 s, timing seeds 0-99) with 0.005:
+        all criteria 83 -> 88 of 100, traction >= 0.93 mu m g 90 -> 93, band 94 -> 99, but lowest slip >= -0.1
+        96 -> 95, and over 2 s (timing seeds 0-39, tests/control/test_walking_pace_task_timing.py) 40 -> 36
+        of 40: the regulation's law then holds on while both wheels are driven backwards, and its P action on
+        the negative slip error overshoots into the next spin. Not shipped (README issue 15 (20))."""
         sc = self.cal.slip
         shift = self.lsd[a].shift_n if self.lsd is not None else 0.0
         if lo >= sc.launch_regulation_alike_share * hi and shift == 0.0:
+            return True
+        w = sc.launch_regulation_alike_width
+        if w is not None and shift == 0.0 and hi - lo <= w:
             return True
         share = self.slip[a].noise_share
         if share <= 0.0 or self.alike_noise_m_s <= 0.0:
