@@ -385,7 +385,7 @@ class SlipLimiter:
         # search and the ramp on the measured slip. The prediction's slip-rate term there carries the 15-25 Hz
         # wheel oscillation and the wall clock's held and doubled ESC samples (+-0.02 against a grip threshold
         # 0.7 s* of 0.011-0.02), so the 80 ms search seldom completes. Only while alike: on split friction it
-        # ramped against the ice wheel (split-mu-ice-left 3947 -> 3791 N). README issue 15 (20)
+        # ramped against the ice wheel (split-mu-ice-left 3947 -> 3791 N). docs/traction-log.md (20)
         walking_grip = (c.grip_walking_measured and self.vx_m_s < c.launch_regulation_speed_m_s
                         and self.wheels_alike)
         if self._grip_phase(self.err_now if walking_grip else err, exit_err, regulating and self.noise_share > 0.0):
@@ -534,7 +534,7 @@ class SlipLimiter:
             # integrator repeating itself every loop delay, and on the wall clock that delay and
             # the ESC samples (held one task, two in one task) jitter: a held sample read +266 N at
             # an engagement and the wheels swung from +0.28 to -0.33 (task-timing loop, timing seed
-            # 52). README issue 15 (18).
+            # 52). docs/traction-log.md (18).
             f = min(self.regulation_n + self._a_reg * (f - self.regulation_n), demand_n)
         self.regulation_n = f
         return f

@@ -283,7 +283,7 @@ class VcuController:
         all criteria 83 -> 88 of 100, traction >= 0.93 mu m g 90 -> 93, band 94 -> 99, but lowest slip >= -0.1
         96 -> 95, and over 2 s (timing seeds 0-39, tests/control/test_walking_pace_task_timing.py) 40 -> 36
         of 40: the regulation's law then holds on while both wheels are driven backwards, and its P action on
-        the negative slip error overshoots into the next spin. Not shipped (README issue 15 (20))."""
+        the negative slip error overshoots into the next spin. Not shipped (docs/traction-log.md (20))."""
         sc = self.cal.slip
         shift = self.lsd[a].shift_n if self.lsd is not None else 0.0
         if lo >= sc.launch_regulation_alike_share * hi and shift == 0.0:

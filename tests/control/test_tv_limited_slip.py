@@ -121,7 +121,7 @@ def test_walking_pace_shift_started_the_wrong_way_turns(lsd):
 
 def _feedforward_calibration(share: float = 1.0):
     """The shipped calibration with ``[tv_lsd] request_feedforward`` = ``share`` (shipped: 0.0, off;
-    README (14))."""
+    docs/traction-log.md (14))."""
     from msgspec.structs import replace
 
     cal = load_calibration()

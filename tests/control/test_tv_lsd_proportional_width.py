@@ -1,5 +1,5 @@
 """The TV limited slip's P action and its width parameter ``[tv_lsd] proportional_speed_m_s``
-(ecu/control/tv_limited_slip.py, README (15) (b)):
+(ecu/control/tv_limited_slip.py, docs/traction-log.md (15) (b)):
 
     p_width = max(s_width, s* v_p / max(|V_x|, v_floor)),
     p = -sign(d_p) P_n min(max((|d_p| - p_width) / p_width, 0), e_max),
@@ -72,7 +72,7 @@ def test_zero_is_the_slip_difference_width_and_the_error_is_clamped():
 
 
 def test_the_shipped_calibration():
-    """The shipped width, through the same equation (README (15) (b): s* x 6 m/s / V_x)."""
+    """The shipped width, through the same equation (docs/traction-log.md (15) (b): s* x 6 m/s / V_x)."""
     c = BASE.tv_lsd
     assert c.proportional_speed_m_s == 6.0
     p, _ = _p_action(BASE, 0.12, 0.05, 4.0)

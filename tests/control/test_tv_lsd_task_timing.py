@@ -24,7 +24,7 @@ sys.path.insert(0, str(Path(__file__).parent))
 from test_long_plant_loop import _q, mcu_inputs, vcu_inputs  # noqa: E402
 
 # split-mu-ice-left-tv-off on the bench (its [pass] comment): the target is 1.8x this
-TV_OFF_TRACTION_N = 1920.0                    # docs/results.toml (1914 N before README (16))
+TV_OFF_TRACTION_N = 1920.0                    # docs/results.toml (1914 N before docs/traction-log.md (16))
 
 
 def _starts(rng, t_end_ms: int, phase_ms: int, period_ms: int = 10) -> set:

@@ -1,5 +1,5 @@
 """launch-low-mu's walking pace after an early engagement under wall-clock-like task timing (issue 15
-item 6; README issue 15 (20)): two levers of the slip limiter, off in the shipped calibration.
+item 6; docs/traction-log.md (20)): two levers of the slip limiter, off in the shipped calibration.
 
 On the wall clock some launches held the walking pace at 0.5-0.75 of the road's offer to ~1.5 s
 (0.90 mu m g over the launch, criterion 0.93). The task-timing loop (`run_with_task_timing`,

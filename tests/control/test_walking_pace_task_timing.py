@@ -1,4 +1,4 @@
-"""launch-low-mu's walking pace under wall-clock-like task timing (issue 15 item 6; README issue 15 (18)).
+"""launch-low-mu's walking pace under wall-clock-like task timing (issue 15 item 6; docs/traction-log.md (18)).
 
 On the wall clock the first cuts at walking pace undershot: a wheel driven backwards to slip -0.12 to
 -0.26 at 0.45-0.9 s (the scenario's criterion: no wheel below -0.1 during the launch), where the
