@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import functools
 import json
+import math
 import os
 import signal
 import subprocess
@@ -160,6 +161,8 @@ class Launch:
         self.t_start_gate: float | None = None     # wall clock: when the gate opened (monotonic)
         self.t_run_origin: float | None = None     # wall clock: the run's start, no later than the plant's
                                                    # time 0 (monotonic, taken just before GO; `restart_argv`)
+        self.fault_origin_bus_s: float | None = None   # wall clock, hilsim: the vehicle's time 0 on the bus
+                                                   # line, the bus server's latest ``fault_origin`` event
         self._gate = None
         self._recorder_sender_of = None            # wall clock: the recorder's sender_of, unwrapped
         self._last_frame_t_s = 0.0                 # wall clock: bus time of the latest frame recorded
@@ -216,9 +219,31 @@ class Launch:
             return []
         return ["--run-start-monotonic", repr(self.t_run_origin)]
 
+    def bus_time_s(self) -> float | None:
+        """The recording's (bus) time now: the hilsim recorder connection's clock (None: another
+        interface, or no recorder yet)."""
+        now_s = getattr(self.rec_bus, "now_s", None) if self.cfg.interface == "hilsim" else None
+        return None if now_s is None else now_s()
+
+    def take_fault_origin(self, event: dict) -> None:
+        """The bus server's ``fault_origin`` event (the recorder thread passes it on): the
+        vehicle's time 0 on the bus line, as the server found it from the plant's first truth
+        records; its latest estimate is the one the recording's checks use
+        (`hil_sim.campaign.expect.time_base`)."""
+        origin = event.get("origin_s")
+        if isinstance(origin, (int, float)) and math.isfinite(origin):
+            self.fault_origin_bus_s = float(origin)
+
     def vehicle_time_s(self) -> float | None:
-        """Wall clock: the vehicle's time now (seconds since the start gate opened, `t_run_origin`;
-        None before it opened), what process fault times count from."""
+        """Wall clock: the vehicle's time now, what process fault times count from: on the bus
+        line from the bus server's ``fault_origin`` (the plant's time 0, the zero its medium
+        faults and the recording's checks count from) once it sent one; before that (or
+        without a hilsim server) seconds since the start gate opened (`t_run_origin`, taken
+        just before GO: earlier than the plant's time 0 by its wake-up); None before it opened."""
+        if self.fault_origin_bus_s is not None:
+            now_s = self.bus_time_s()
+            if now_s is not None:
+                return now_s - self.fault_origin_bus_s
         return None if self.t_run_origin is None else time.monotonic() - self.t_run_origin
 
     def write_plant_setup(self) -> None:

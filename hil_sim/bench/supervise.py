@@ -6,8 +6,10 @@ within 2 s and still finalise the recording. Process faults (kill, pause, restar
 are applied here: on the virtual clock kill/restart, from the command line or sent with
 `hil-sim inject` while the bench runs, at their exact time by a clocked participant
 (`hil_sim.process_faults`), else (wall clock) by the watch loop at their time on the vehicle's
-clock: seconds since the start gate opened (`Launch.vehicle_time_s`, the plant's time 0), as the
-bus server counts medium faults from the plant's time 0 (``--fault-origin plant``).
+clock (`Launch.vehicle_time_s`): from the zero the bus server counts medium faults from, the
+plant's time 0 it found (``--fault-origin plant``, its ``fault_origin`` event), else from the start
+gate's opening. Each fault event records its act on the bus line too (``bus_t_s``), which the
+recording's checks take onto the vehicle's line by the server's final zero.
 """
 from __future__ import annotations
 
@@ -191,7 +193,7 @@ class Bench:
 
     def _fault_clock_s(self) -> float | None:
         """The time the watch loop's process faults count on: the vehicle's (wall clock with the
-        start gate: seconds since it opened; None before), else the recording's bus time."""
+        start gate: `Launch.vehicle_time_s`; None before it opened), else the recording's bus time."""
         if self.launch.wall_start_gate():
             return self.launch.vehicle_time_s()
         return self.sim_time_s
@@ -223,7 +225,12 @@ class Bench:
 
     # ----------------------------------------------------------- process faults
     def _on_side(self, topic: str, t_s, payload) -> None:
-        """Recorder thread: process faults that `hil-sim inject` published on ``/faults``."""
+        """Recorder thread: process faults that `hil-sim inject` published on ``/faults``; the bus
+        server's ``fault_origin`` events (the vehicle's time 0 the wall clock's faults count from)."""
+        if topic == "/events":
+            if isinstance(payload, dict) and payload.get("kind") == "fault_origin" and payload.get("source") == "bus":
+                self.launch.take_fault_origin(payload)
+            return
         if topic != "/faults" or not isinstance(payload, dict):
             return
         from hil_sim.core.faults import FaultSpec
@@ -259,11 +266,15 @@ class Bench:
         child = launch.children.get(fault.target)
         if child is None or self.stopping:
             return
-        vehicle_t_s = self._fault_clock_s() if t_s is None and launch.wall_start_gate() else None
+        wall = t_s is None and launch.wall_start_gate()
+        vehicle_t_s = self._fault_clock_s() if wall else None
+        bus_t_s = launch.bus_time_s() if wall else None
         t_s = self.sim_time_s if t_s is None else t_s
         event = {"kind": "fault", "fault": fault.to_dict(), "phase": phase, "t_s": t_s}
         if vehicle_t_s is not None:       # wall clock: when it acted on the vehicle's time line
             event["vehicle_t_s"] = round(vehicle_t_s, 6)
+        if bus_t_s is not None:           # ... and on the bus line (hil_sim.campaign.expect: less the final zero)
+            event["bus_t_s"] = round(bus_t_s, 6)
         if fault.kind == "kill":
             child.expected_exit = True
             child.signal(signal.SIGKILL)

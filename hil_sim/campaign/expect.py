@@ -112,7 +112,8 @@ class TimeBase:
     else the plant's truth stamps less ``plant_t_s``); ``dtcs`` the ``dtc`` events with ``t_s`` on
     the vehicle's line (the ECU's clock taken onto the bus line by the smallest log time less
     ``t_s`` of that node's events of the same process life, ``t_ecu_s`` the time as sent);
-    ``acts``: (fault key, vehicle time it first acted) from the fault events."""
+    ``acts``: (fault key, vehicle time it first acted) from the fault events (a process fault's act
+    on the bus line, ``bus_t_s``, less ``origin_s``)."""
 
     identity: bool = True
     origin_s: float = 0.0
@@ -229,8 +230,17 @@ def _make_time_base(run) -> TimeBase:
         kind = e.get("kind")
         if kind == "fault_activated":            # the bus server's: its t_s is on the bus line
             key, t = _fault_key(e.get("spec")), float(e.get("t_s", lt)) - origin
-        elif kind == "fault" and e.get("phase") == "start" and isinstance(e.get("vehicle_t_s"), (int, float)):
-            key, t = _fault_key(e.get("fault")), float(e["vehicle_t_s"])
+        elif kind == "fault" and e.get("phase") == "start":
+            # the supervisor's process fault: its act on the bus line, onto the vehicle's by the same
+            # zero as the bus's faults, DTCs and signals (its ``vehicle_t_s`` may count from another:
+            # the start gate's opening before the server's first ``fault_origin``, an earlier estimate)
+            if isinstance(e.get("bus_t_s"), (int, float)):
+                t = float(e["bus_t_s"]) - origin
+            elif isinstance(e.get("vehicle_t_s"), (int, float)):
+                t = float(e["vehicle_t_s"])
+            else:
+                continue
+            key = _fault_key(e.get("fault"))
         else:
             continue
         if key is not None and key not in acts:
