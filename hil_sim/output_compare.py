@@ -80,10 +80,10 @@ def fault_windows(rec, db) -> list[FaultWindow]:
         for n in m.senders or ():
             by_node.setdefault(n, set()).add(m.frame_id)
     # a wall-clock bench's fault times are the vehicle's: on the recording's (bus) time line they
-    # count from the bus server's ``fault_origin`` (the plant's time 0; its last estimate)
-    origins = [float(e["origin_s"]) for e in rec.events or [] if e.get("kind") == "fault_origin"
-               and isinstance(e.get("origin_s"), (int, float))]
-    origin = origins[-1] if origins else 0.0
+    # count from its time 0 (the bus server's ``fault_origin``, its last estimate; 0 on the virtual clock)
+    from hil_sim.recording.origin import vehicle_origin_s
+
+    origin = vehicle_origin_s(rec)
     out = []
     for s in specs:
         kind, target = str(s.get("kind")), str(s.get("target", ""))

@@ -229,7 +229,7 @@ class Launch:
         """The bus server's ``fault_origin`` event (the recorder thread passes it on): the
         vehicle's time 0 on the bus line, as the server found it from the plant's first truth
         records; its latest estimate is the one the recording's checks use
-        (`hil_sim.campaign.expect.time_base`)."""
+        (`hil_sim.recording.vehicle_origin_s`)."""
         origin = event.get("origin_s")
         if isinstance(origin, (int, float)) and math.isfinite(origin):
             self.fault_origin_bus_s = float(origin)

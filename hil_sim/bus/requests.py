@@ -128,7 +128,9 @@ class RequestsMixin:
         stamped ``stamp_ns`` on arrival) fix the vehicle's time 0 on the bus's time line: the
         earliest stamp less plant time of its first ``ORIGIN_RECORDS`` (1 s; the first record may
         come late, its step the slowest). The medium faults given meanwhile take effect at the first
-        (``fault_origin`` events: the first and the final estimate)."""
+        (``fault_origin`` events: the first and the final estimate). The live rule; the recording
+        side's (`hil_sim.recording.origin.vehicle_origin_s`: the last event, else the truth records)
+        mirrors it: change both together."""
         try:
             plant_t_s = float(P.unpack_json(payload).get("plant_t_s"))
         except (AttributeError, TypeError, ValueError):

@@ -108,8 +108,8 @@ LIFE_BREAK_S = 1e-6     # an ECU's event clock going back (in arrival order): a 
 class TimeBase:
     """The one time line of a run's checks: the vehicle's. ``identity`` (virtual clock, or a run
     without the wall clock's records): every time is taken as it is. Wall clock: ``origin_s`` is
-    the vehicle's time 0 on the recording's (bus) time line (the bus server's last ``fault_origin``,
-    else the plant's truth stamps less ``plant_t_s``); ``dtcs`` the ``dtc`` events with ``t_s`` on
+    the vehicle's time 0 on the recording's (bus) time line (`hil_sim.recording.vehicle_origin_s`: the
+    bus server's last ``fault_origin``, else the plant's truth stamps less ``plant_t_s``); ``dtcs`` the ``dtc`` events with ``t_s`` on
     the vehicle's line (the ECU's clock taken onto the bus line by the smallest log time less
     ``t_s`` of that node's events of the same process life, ``t_ecu_s`` the time as sent);
     ``acts``: (fault key, vehicle time it first acted) from the fault events (a process fault's act
@@ -191,18 +191,9 @@ def _make_time_base(run) -> TimeBase:
     logs = list(getattr(rec, "event_log_s", None) or [])
     if len(logs) != len(events):
         return IDENTITY                          # no log times: nothing to convert with
-    origins = [float(e["origin_s"]) for e in events if e.get("kind") == "fault_origin"
-               and isinstance(e.get("origin_s"), (int, float))]
-    if origins:
-        origin = origins[-1]
-    else:
-        origin = 0.0
-        truth = getattr(rec, "truth", None)
-        if truth is not None and truth.has("plant_t_s") and truth.n:
-            pt = np.asarray(truth["plant_t_s"], float)
-            ok = np.isfinite(pt)
-            if ok.any():
-                origin = float(np.min(np.asarray(truth.t_s, float)[ok] - pt[ok]))
+    from hil_sim.recording.origin import vehicle_origin_s
+
+    origin = vehicle_origin_s(rec, wall=True)
     # an ECU's clock onto the bus line, per node and process life (a restart starts a new clock)
     by_node: dict = {}
     for e, lt in sorted(zip(events, logs), key=lambda x: x[1]):

@@ -26,10 +26,12 @@ The modules, one job each:
   validates, before and after a bad one);
 - `repair`: `repair_recording` (``hil-sim convert --repair IN OUT``), what the
   scan recovers as a new, finished file, with how much was lost.
+- `origin`: `vehicle_origin_s`, the vehicle's time 0 of a recording on its time line.
 """
 from __future__ import annotations
 
 from hil_sim.recording.decoding import e2e_p01_ok
+from hil_sim.recording.origin import vehicle_origin_s
 from hil_sim.recording.pump import RecorderThread
 from hil_sim.recording.reader import Frames, Recording, Table, read_recording
 from hil_sim.recording.repair import RepairResult, repair_recording
@@ -42,5 +44,5 @@ __all__ = [
     "BENCH_METADATA", "DEFAULT_CHANNEL", "DEFAULT_CHUNK_SIZE", "MCAP_MAGIC", "PROFILE", "RECORDER_METADATA",
     "TOPIC_EVENTS", "TOPIC_META", "TOPIC_TRUTH", "Frames", "Recorder", "RecorderThread", "Recording",
     "RecordingError", "RepairResult", "Table", "can_topic", "e2e_p01_ok", "message_topic", "read_recording",
-    "repair_recording",
+    "repair_recording", "vehicle_origin_s",
 ]

@@ -2,8 +2,9 @@
 fault at ``@T`` acts T seconds after the plant's time 0 (the start gate's opening), not T seconds
 after the bus server started (before: during the processes' start-up, seconds before the gate).
 
-Times here are read on the plant's own time line, from ``/plant/truth`` (its records' recording
-time less their ``plant_t_s``), with a tolerance of tens of ms; no bound on how fast the machine is."""
+Times here are read on the vehicle's time line (`hil_sim.recording.vehicle_origin_s`: the bus
+server's ``fault_origin``, else the ``/plant/truth`` records' recording time less their
+``plant_t_s``), with a tolerance of tens of ms; no bound on how fast the machine is."""
 from __future__ import annotations
 
 import numpy as np
@@ -11,7 +12,7 @@ import pytest
 from benchrun import bench_many
 
 from hil_sim.bus.medium_faults import FaultSet, MediumFault
-from hil_sim.recording import read_recording
+from hil_sim.recording import read_recording, vehicle_origin_s
 
 TOL_S = 0.05                    # scheduling on 2 loaded cores; the bus's 1 ms loop, the watch loop
 ARGS = ("--scenario", "launch-high-mu", "--duration", "3", "--clock", "wall", "--no-plots")
@@ -32,9 +33,8 @@ def runs(tmp_path_factory):
 
 
 def _origin(rec) -> float:
-    """The plant's time 0 on the recording's (bus) time line: its truth records' earliest
-    recording time less plant time."""
-    return float(np.min(np.asarray(rec.truth.t_s) - np.asarray(rec.truth["plant_t_s"], float)))
+    """The plant's time 0 on the recording's (bus) time line (the recording side's one rule)."""
+    return vehicle_origin_s(rec)
 
 
 @pytest.mark.slow

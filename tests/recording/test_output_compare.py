@@ -41,6 +41,29 @@ def test_dropped_frames_under_a_recorded_fault_are_no_difference():
     assert not d.ok and d.missing == 20 and d.first_mismatch_s == pytest.approx(0.3)
 
 
+def test_fault_windows_count_from_the_recordings_vehicle_zero():
+    # one rule (hil_sim.recording.vehicle_origin_s): the server's last fault_origin event, else the
+    # plant's truth stamps less plant_t_s (a non-finite one left out) on the wall clock; 0 on the virtual
+    import numpy as np
+
+    from hil_sim.recording import vehicle_origin_s
+    from hil_sim.recording.reader import Table
+
+    db = load_dbc()
+    faults = [{"kind": "drop", "target": "VCU_AxleReq_F", "start_s": 0.3, "end_s": 0.5, "params": {}}]
+    pt = np.array([np.nan, 0.0, 0.01, 0.02])
+    truth = Table("/plant/truth", {"t_s": np.array([0.7, 0.8003, 0.8105, 0.8206]), "plant_t_s": pt})
+    events = [{"source": "bus", "kind": "fault_origin", "origin_s": 0.81, "final": False},
+              {"source": "bus", "kind": "fault_origin", "origin_s": 0.8001, "final": True}]
+    cases = [({"clock": "wall"}, events, 0.8001), ({"clock": "wall"}, [], 0.8003), ({"clock": "virtual"}, events, 0.0),
+             ({}, [], 0.0)]
+    for meta, evs, origin in cases:
+        rec = SimpleNamespace(meta={**meta, "faults": faults}, events=evs, truth=truth)
+        assert vehicle_origin_s(rec) == pytest.approx(origin)
+        (w,) = fault_windows(rec, db)
+        assert (w.start_s, w.end_s) == pytest.approx((0.3 + origin, 0.5 + origin)), meta
+
+
 def test_wallclock_signals_are_declared_in_the_dbc_and_left_out_unless_asked():
     text = dbc_path().read_text() + 'BA_ "WallClockMeasurement" SG_ 513 SolveIterCount 1;\n'
     db = cantools.database.load_string(text, database_format="dbc", strict=True)
