@@ -152,7 +152,8 @@ class Life:
 
 def ecu_lives(rec, node: str, own: dict) -> list[Life]:
     """The lives of ``node`` in a wall-clock recording (module docstring): one per connection of
-    the node when its own events have a ``process_start`` for each, in order; else one life
+    the node when its own events have a ``process_start`` for each (an ECUReset's, with
+    ``ecu_resets``, not counted), in order; else one life
     (the whole recording) with a ``note`` when it connected more than once. ``own``: the
     node's recorded frames, frame ID -> times in order. Lives that sent nothing are left out."""
     events = rec.events or []
@@ -160,7 +161,9 @@ def ecu_lives(rec, node: str, own: dict) -> list[Life]:
     mine = [e for e in events if e.get("node") == node and e.get("source") is None]
     groups: list[list] = []
     for e in mine:
-        if e.get("kind") == "process_start" or not groups:
+        # a UDS ECUReset's process_start (``ecu_resets`` > 0) is the same process, connection and
+        # clock (ecu.common.process.run_ecu): not a new life
+        if (e.get("kind") == "process_start" and not e.get("ecu_resets")) or not groups:
             groups.append([])
         groups[-1].append(e)
     if len(conns) <= 1 or len(groups) != len(conns):

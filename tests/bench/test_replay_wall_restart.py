@@ -182,3 +182,28 @@ def test_a_restart_on_the_wall_clock_is_given_the_runs_start():
     assert Launch.restart_argv(launch("virtual", 1234.5), "vcu") == []
     clock = WallClock(monotonic=lambda: 1235.1, epoch=lambda: 0.0)      # made 0.6 s after the run began
     assert clock.at_monotonic(1234.5) == pytest.approx(-0.6)
+
+
+def test_an_ecu_reset_in_a_life_is_not_another_life():
+    """A UDS ECUReset emits a ``process_start`` with ``ecu_resets`` in the same process (same
+    connection and clock): a restarted VCU that also got an ECUReset lived twice, not three
+    times (before: the starts and connections disagreed and it fell back to one life, a NOTE)."""
+    from types import SimpleNamespace
+
+    from hil_sim.replay_wall import ecu_lives
+
+    def bus(kind, t, client):
+        return {"source": "bus", "kind": kind, "t_s": t, "node": "VCU", "client": client}
+
+    def own(kind, t, **kw):
+        return {"node": "VCU", "kind": kind, "t_s": t, **kw}
+
+    events = [bus("client_connected", 1.0, 1), own("process_start", 0.0, clock="wall"), own("mode", 0.1),
+              own("process_start", 0.3, clock="wall", ecu_resets=1), own("mode", 0.35),
+              bus("client_dropped", 2.0, 1), bus("client_connected", 2.1, 2), own("process_start", 0.0, clock="wall")]
+    frames = {0x100: [1.01, 1.5, 2.11, 2.5]}
+    lives = ecu_lives(SimpleNamespace(events=events), "VCU", frames)
+    assert [(life.index, life.start_s, life.end_s, life.note) for life in lives] == \
+        [(0, -math.inf, 2.0, ""), (1, 2.1, math.inf, "")]
+    assert [e.get("ecu_resets", 0) for e in lives[0].events if e["kind"] == "process_start"] == [0, 1]
+    assert lives[0].own == {0x100: [1.01, 1.5]} and lives[1].own == {0x100: [2.11, 2.5]}
