@@ -10,6 +10,7 @@ server's own interface for other threads of its process (`_in_loop`, `set_faults
 """
 from __future__ import annotations
 
+import math
 import threading
 
 from . import protocol as P
@@ -134,6 +135,8 @@ class RequestsMixin:
         try:
             plant_t_s = float(P.unpack_json(payload).get("plant_t_s"))
         except (AttributeError, TypeError, ValueError):
+            return
+        if not math.isfinite(plant_t_s):         # no time: skipped, as an unreadable one (int() would raise)
             return
         origin_ns = stamp_ns - int(round(plant_t_s * 1e9))
         self._origin_records -= 1

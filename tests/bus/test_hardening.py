@@ -150,6 +150,24 @@ def test_cli_fault_grammar_bounds():
     assert FaultSpec.parse("babble:0x000@1,dlc=4,rate_hz=8000").params["dlc"] == 4
 
 
+def test_a_non_finite_plant_time_is_skipped_and_the_plant_stays(make_server):
+    # wall clock, fault origin "plant": a truth record whose plant_t_s is inf or NaN (the side channel
+    # carries those tokens) raised in _take_fault_origin and dropped the plant's connection
+    server = make_server(bitrate=0, clock="wall", fault_origin="plant")
+    plant = HilSimBus("tbus", node="PLANT")
+    for t in (float("inf"), float("nan"), -float("inf"), 0.25):
+        plant.publish_side("/plant/truth", {"plant_t_s": t})
+    with Control("tbus") as ctl:
+        wait_until(lambda: any(e["kind"] == "fault_origin" for e in ctl.events()))
+        events = ctl.events()
+    (origin,) = [e for e in events if e["kind"] == "fault_origin"]
+    assert origin["origin_s"] == pytest.approx(origin["t_s"] - 0.25)      # from the finite record
+    assert not [e for e in events if e["kind"] == "client_dropped"], events
+    assert "PLANT" in {c.node for c in server._clients.values()}
+    plant.shutdown()
+    _alive(server)
+
+
 # ---------------------------------------------------------------- item 4: bounded resources
 def test_a_monitor_that_never_reads_stays_bounded(make_server):
     server = make_server(bitrate=0, max_queue=50)
