@@ -216,9 +216,10 @@ def test_the_fork_servers_warm_up_leaves_its_forks_no_calibration_or_uds_table_t
     assert load_calibration().source.endswith("calibration.toml")
     assert load_uds_tables().vin
     assert tomllib.loads is no_parse
-    import sys
-
     from ecu.control import coo_fx_compiled
+    from plant.model.fast import compiled_default
 
-    if "numba" in sys.modules:                          # the compiled plant loaded it: the VCU's step too
+    # the warm-up's rule (zygote._warm_node_start_up): the plant's compiled path on, the forks'
+    # in-process benches declare themselves numba hosts, so the VCU's compiled step is checked too
+    if compiled_default():
         assert any(coo_fx_compiled._CHECKED.values())
