@@ -35,7 +35,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="virtual clock: open no tick after S seconds (a deterministic end of run)")
     parser.add_argument("--fault-origin", choices=("start", "plant"), default="start",
                         help="wall clock: medium fault times count from the server's start (default) or "
-                             "from the vehicle's time 0, the plant's first truth record (the bench's rule)")
+                             "from the vehicle's time 0, the plant's first truth record (the bench's rule); "
+                             "'plant' with the virtual clock: an error (exit 2)")
     parser.add_argument("-v", "--verbose", action="count", default=0, help="debug log output")
 
 

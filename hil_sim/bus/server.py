@@ -119,6 +119,9 @@ class BusServer(AdmissionMixin, SessionMixin, BarrierMixin, DeliveryMixin, Reque
             raise ValueError(f"clock {clock!r}: expected 'virtual' or 'wall'")
         if fault_origin not in FAULT_ORIGINS:
             raise ValueError(f"fault origin {fault_origin!r}: expected one of {', '.join(FAULT_ORIGINS)}")
+        if fault_origin == "plant" and clock != "wall":     # the virtual clock's bus time is the vehicle's
+            raise ValueError("fault origin 'plant': wall clock only (the virtual clock's faults count from "
+                             "its time 0, the plant's)")
         if pace is not None and not (isinstance(pace, (int, float)) and math.isfinite(pace)
                                      and 0 < pace <= MAX_PACE):
             raise ValueError(f"pace {pace}: expected a positive real-time factor up to {MAX_PACE:g}")
@@ -151,7 +154,7 @@ class BusServer(AdmissionMixin, SessionMixin, BarrierMixin, DeliveryMixin, Reque
         self.truth_topic = TRUTH_TOPIC
         # the bus time medium fault times count from: 0, or (wall clock, "plant") the vehicle's
         # time 0, unknown (None) until the plant's first truth record (`_take_fault_origin`)
-        self.fault_origin = "plant" if fault_origin == "plant" and clock == "wall" else "start"
+        self.fault_origin = fault_origin
         self._fault_origin_ns: int | None = None if self.fault_origin == "plant" else 0
         self._fault_items: list | None = None      # the medium faults given (kept while they wait)
         self._origin_records = ORIGIN_RECORDS if self.fault_origin == "plant" else 0   # truth records still read

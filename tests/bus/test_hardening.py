@@ -340,7 +340,7 @@ def _cpu_s(pid: int) -> float:
 @pytest.mark.parametrize("argv", [
     ["bus", "--bitrate", "-5"], ["bus", "--bitrate", "99999999999"], ["bus", "--pace", "nan"],
     ["bus", "--participant-timeout", "-1"], ["bus", "--end", "1e300"],
-    ["bus", "--allow-group", "no-such-group-xyz"],
+    ["bus", "--allow-group", "no-such-group-xyz"], ["bus", "--fault-origin", "plant"],    # virtual clock
 ])
 def test_bus_cli_bad_input_exits_2_with_one_line(argv, sockdir):
     out = subprocess.run([sys.executable, "-m", "hil_sim", *argv, "-c", "cli2"], env=subprocess_env(),
