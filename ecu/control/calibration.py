@@ -169,7 +169,7 @@ class SlipCal(Config):
     launch_regulation_time_s: Positive = 0.025       # time constant of the wheel-speed error
     launch_regulation_filter_s: NonNegative = 0.0    # first-order lag on the regulation's allowed force (0: none)
     launch_regulation_alike_share: Fraction = 0.5    # ... while the lower wheel slip is >= this x the higher
-    launch_regulation_alike_width: float | None = None  # ... or the two slips within this of each other (None: off)
+    launch_regulation_alike_width: NonNegative | None = None  # ... or the two slips within this of each other (None: off)
     launch_regulation_noise_sigmas: NonNegative = 0.0  # ... or, with the noise seen, within share x this x its noise
     launch_regulation_noise_shift_n: NonNegative = 0.0  # ... and the TV shift within share x this
     # the axle slip the engaged limiter regulates, with the noise seen: the two wheels' mean while their

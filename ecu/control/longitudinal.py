@@ -386,8 +386,7 @@ class SlipLimiter:
         # wheel oscillation and the wall clock's held and doubled ESC samples (+-0.02 against a grip threshold
         # 0.7 s* of 0.011-0.02), so the 80 ms search seldom completes. Only while alike: on split friction it
         # ramped against the ice wheel (split-mu-ice-left 3947 -> 3791 N). docs/traction-log.md (20)
-        walking_grip = (c.grip_walking_measured and self.vx_m_s < c.launch_regulation_speed_m_s
-                        and self.wheels_alike)
+        walking_grip = c.grip_walking_measured and regulating
         if self._grip_phase(self.err_now if walking_grip else err, exit_err, regulating and self.noise_share > 0.0):
             if c.grip_rate_1_s > 0.0:
                 self.allowed_n += c.grip_rate_1_s * cap * self.ts_s

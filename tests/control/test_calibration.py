@@ -55,6 +55,8 @@ def test_unknown_key_missing_key_and_type(tmp_path):
     ("freeze_when_slip_limited = true", "freeze_when_slip_limited = 1",
      "fx_adjust.freeze_when_slip_limited: expected true or false, got 1"),                         # type
     ("factor_max = 1.5", "factor_max = 0.5", "fx_adjust.factor_max: expected a number >= factor_min"),
+    ("[slip]\n", "[slip]\nlaunch_regulation_alike_width = -0.005\n",                               # range
+     "slip.launch_regulation_alike_width: expected a number >= 0, got -0.005"),
 ])
 def test_bad_values_name_the_key_path(tmp_path, old, new, message):
     base = DEFAULT_PATH.read_text()
