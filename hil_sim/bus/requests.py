@@ -102,7 +102,8 @@ class RequestsMixin:
 
     def _enqueue_frame(self, c: Peer, can_id: int, flags: int, dlc: int, data: bytes) -> None:
         """A client's validated frame to the medium, queued at ``_arrival_ns`` (`_feed` set it:
-        the open tick, or arrival)."""
+        the open tick, or arrival). Inlined, on purpose (a measured per-frame cut), in
+        sessions.SessionMixin._feed_items for an in-process lane's frames: change both together."""
         c.seq += 1
         c.tx_frames += 1
         self.medium.enqueue(BusFrame(can_id, flags & ~P.F_OWN, dlc, data, c.cid, c.node, c.seq), self._arrival_ns)

@@ -86,7 +86,9 @@ class SessionMixin:
                 if item.__class__ is tuple:
                     # a frame of an in-process node's structured lane (fields the client checked
                     # with `P.check_frame`): the FRAME record's sender checks, then the medium
-                    # (`_check_frame_sender` and `_enqueue_frame`, inline: every frame)
+                    # (`_check_frame_sender` and `_enqueue_frame`, inline: every frame; a measured
+                    # per-frame cut, kept on purpose). A copy of requests.RequestsMixin._enqueue_frame:
+                    # change both together
                     if not c.hello or c.role == "control":
                         self._check_frame_sender(c)
                     can_id, flags, dlc, data = item

@@ -1,6 +1,7 @@
 """MCU I/O sides: McuOutputs -> frames -> decode; request/feedback frames -> McuInputs."""
 from __future__ import annotations
 
+import functools
 import math
 
 import pytest
@@ -89,6 +90,20 @@ def test_lost_request_asks_for_safe(db, bus_pair, clock):
     assert d.first_s == pytest.approx(0.06) and d.count == 1
 
 
+def _window_tick(vcu, plant, b, rt, side, t, vehicle=True, vcu_on=True):
+    """One 10 ms step of the run-window tests: the VCU's and (``vehicle``) the vehicle's frames
+    sent, received and read by the rear MCU's input side at ``t``."""
+    if vcu_on:
+        vcu.send("VCU_AxleReq_R", {"ReqMode": 1})
+        vcu.send("VCU_Status", {"VcuMode": 1})
+    if vehicle:
+        plant.send("ESC_WheelSpeeds_R", {"WheelSpeedL": 50.0, "WheelSpeedR": 50.0})
+        plant.send("INV_R_Fb", {"InvState": 1})
+    drain(b, rt.rx, t)
+    rt.rx.update(t)
+    side.read(t)
+
+
 def test_a_run_window_monitors_only_from_the_vehicles_first_frame_to_its_end(db, bus_pair, clock):
     """Wall clock (ecu.common.diagnostics.RunWindow): an MCU that hears its VCU long before
     the vehicle stores nothing for the vehicle's silence; the start-up grace of a message
@@ -101,17 +116,7 @@ def test_a_run_window_monitors_only_from_the_vehicles_first_frame_to_its_end(db,
     window = RunWindow(None, 1.0, guard_s=0.1).attach(rt)
     side = McuInputSide(rt, "rear", grace_s=0.05)
     vcu, plant = TxLayer(db, a, "VCU"), TxLayer(db, a, "plant")
-
-    def tick(t, vehicle=True, vcu_on=True):
-        if vcu_on:
-            vcu.send("VCU_AxleReq_R", {"ReqMode": 1})
-            vcu.send("VCU_Status", {"VcuMode": 1})
-        if vehicle:
-            plant.send("ESC_WheelSpeeds_R", {"WheelSpeedL": 50.0, "WheelSpeedR": 50.0})
-            plant.send("INV_R_Fb", {"InvState": 1})
-        drain(b, rt.rx, t)
-        rt.rx.update(t)
-        side.read(t)
+    tick = functools.partial(_window_tick, vcu, plant, b, rt, side)
 
     for k in range(100):                      # 1 s of the VCU alone: the vehicle is not there yet
         tick(k * 0.01, vehicle=False)
@@ -144,17 +149,7 @@ def test_a_restarted_ecus_run_window_ends_where_the_run_does(db, bus_pair, clock
     assert window.end_s == pytest.approx(0.3)
     side = McuInputSide(rt, "rear", grace_s=0.05)
     vcu, plant = TxLayer(db, a, "VCU"), TxLayer(db, a, "plant")
-
-    def tick(t, vehicle=True, vcu_on=True):
-        if vcu_on:
-            vcu.send("VCU_AxleReq_R", {"ReqMode": 1})
-            vcu.send("VCU_Status", {"VcuMode": 1})
-        if vehicle:
-            plant.send("ESC_WheelSpeeds_R", {"WheelSpeedL": 50.0, "WheelSpeedR": 50.0})
-            plant.send("INV_R_Fb", {"InvState": 1})
-        drain(b, rt.rx, t)
-        rt.rx.update(t)
-        side.read(t)
+    tick = functools.partial(_window_tick, vcu, plant, b, rt, side)
 
     for k in range(40):                       # the new process hears the vehicle from 0 s to its end at 0.4 s
         tick(k * 0.01)
