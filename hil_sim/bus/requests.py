@@ -10,6 +10,7 @@ server's own interface for other threads of its process (`_in_loop`, `set_faults
 """
 from __future__ import annotations
 
+import math
 import threading
 
 from . import protocol as P
@@ -101,7 +102,8 @@ class RequestsMixin:
 
     def _enqueue_frame(self, c: Peer, can_id: int, flags: int, dlc: int, data: bytes) -> None:
         """A client's validated frame to the medium, queued at ``_arrival_ns`` (`_feed` set it:
-        the open tick, or arrival)."""
+        the open tick, or arrival). Inlined, on purpose (a measured per-frame cut), in
+        sessions.SessionMixin._feed_items for an in-process lane's frames: change both together."""
         c.seq += 1
         c.tx_frames += 1
         self.medium.enqueue(BusFrame(can_id, flags & ~P.F_OWN, dlc, data, c.cid, c.node, c.seq), self._arrival_ns)
@@ -128,10 +130,14 @@ class RequestsMixin:
         stamped ``stamp_ns`` on arrival) fix the vehicle's time 0 on the bus's time line: the
         earliest stamp less plant time of its first ``ORIGIN_RECORDS`` (1 s; the first record may
         come late, its step the slowest). The medium faults given meanwhile take effect at the first
-        (``fault_origin`` events: the first and the final estimate)."""
+        (``fault_origin`` events: the first and the final estimate). The live rule; the recording
+        side's (`hil_sim.recording.origin.vehicle_origin_s`: the last event, else the truth records)
+        mirrors it: change both together."""
         try:
             plant_t_s = float(P.unpack_json(payload).get("plant_t_s"))
         except (AttributeError, TypeError, ValueError):
+            return
+        if not math.isfinite(plant_t_s):         # no time: skipped, as an unreadable one (int() would raise)
             return
         origin_ns = stamp_ns - int(round(plant_t_s * 1e9))
         self._origin_records -= 1
