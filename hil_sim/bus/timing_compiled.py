@@ -42,28 +42,21 @@ def _bits(can_id, flags, dlc, data):
     run = 0
     stuffed = 0
     crc = 0
-    for i in range(width + 8 * n):
+    in_crc = width + 8 * n      # SOF .. data: the bits the CRC covers
+    for i in range(in_crc + 15):
         if i < width:
             b = (head >> (width - 1 - i)) & 1
-        else:
+        elif i < in_crc:
             j = (i - width) >> 3
             byte = data[j] if j < len(data) else 0
             b = (byte >> (7 - ((i - width) & 7))) & 1
-        nxt = b ^ ((crc >> 14) & 1)
-        crc = (crc << 1) & 0x7FFF
-        if nxt:
-            crc ^= CRC15_POLY
-        if b == level:
-            run += 1
-        else:
-            level = b
-            run = 1
-        if run == 5:
-            stuffed += 1
-            level = 1 - b
-            run = 1
-    for i in range(14, -1, -1):                 # the CRC sequence: stuffed, not in the CRC
-        b = (crc >> i) & 1
+        else:                   # the CRC sequence (the register is final here): stuffed, not in the CRC
+            b = (crc >> (14 - (i - in_crc))) & 1
+        if i < in_crc:
+            nxt = b ^ ((crc >> 14) & 1)
+            crc = (crc << 1) & 0x7FFF
+            if nxt:
+                crc ^= CRC15_POLY
         if b == level:
             run += 1
         else:
